@@ -1,0 +1,1 @@
+"""oceandiv: diffusion-augmented TorchRL framework for robust AUV control."""

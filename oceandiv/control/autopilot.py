@@ -1,0 +1,173 @@
+"""20 Hz autopilot: yaw and depth references plus a propeller reference to REMUS 100 commands.
+
+The autopilot turns a vehicle state and references into the ``[*B, 3]`` command (rudder rad,
+stern plane rad, propeller rpm) of :meth:`oceandiv.physics.remus100.Remus100.step`:
+
+- errors: yaw e = wrap(psi_ref - psi) (rad, in (-pi, pi]), e_dot = -r; depth e = z_ref - z (m),
+  e_dot = -z_dot with z_dot the NED heave rate (Fossen 2021, eq. 2.18, third row of R(Theta) times
+  the body velocity). Taking e_dot from the measured rates rather than from a finite difference of
+  e treats the reference as slowly varying: a step of the reference (the high level changes it
+  once per second) then gives no derivative kick, and no noise is differentiated;
+- one batched two-channel law (:class:`~oceandiv.control.s_surface.SSurfaceController`,
+  :class:`~oceandiv.control.pid.PIDController` or :class:`~oceandiv.control.smc.SMCController`)
+  maps (e, e_dot) ``[*B, 2]`` to a normalised command in [-1, 1];
+- an inner pitch term, identical for every law: the stern plane sees
+  ``u_depth + pitch_gain theta + pitch_rate_gain q``. Depth through the stern plane is a chain
+  fin -> pitch rate -> pitch -> heave (heave rate ~ -U theta); the inner term gives the pitch mode
+  stiffness and damping so that the outer law effectively commands pitch (Fossen 2021 §15.3,
+  successive-loop depth autopilot). Its sign: positive stern plane pitches the nose down, so a
+  nose-up pitch or pitch rate is answered by positive stern plane;
+- fin commands are clipped to [-1, 1] and scaled to +-fin_limit_rad; the rpm reference is clipped
+  to ``rpm_limits`` and rate-limited to ``rpm_rate_limit`` rpm/s, starting from the vehicle's
+  actual rpm after a reset.
+
+Controllers are built by name with :func:`make_controller` / :func:`build_controller`.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+from torch import nn
+
+from oceandiv.control.pid import PIDConfig, PIDController
+from oceandiv.control.s_surface import SSurfaceConfig, SSurfaceController
+from oceandiv.control.smc import SMCConfig, SMCController
+from oceandiv.physics.kinematics import wrap_angle
+from oceandiv.physics.remus100 import VehicleState
+
+__all__ = ["CONTROLLERS", "Autopilot", "make_controller", "build_controller", "build_autopilot"]
+
+CONTROLLERS: dict[str, tuple[type[nn.Module], type]] = {
+    "s_surface": (SSurfaceController, SSurfaceConfig),
+    "pid": (PIDController, PIDConfig),
+    "smc": (SMCController, SMCConfig),
+}
+"""Controller name -> (module class, config dataclass)."""
+
+
+def make_controller(name: str, **cfg: Any) -> nn.Module:
+    """Controller ``name`` (one of :data:`CONTROLLERS`) with its config fields given as keywords.
+
+    Unknown fields raise ValueError naming them and the allowed ones; values are validated by the
+    controller's config dataclass.
+    """
+    if name not in CONTROLLERS:
+        raise ValueError(f"controller.name must be one of {sorted(CONTROLLERS)}, got {name!r}")
+    module_cls, config_cls = CONTROLLERS[name]
+    allowed = config_cls.__dataclass_fields__
+    unknown = sorted(set(cfg) - set(allowed))
+    if unknown:
+        raise ValueError(f"controller.{unknown[0]} is not a {name} setting; allowed: {sorted(allowed)}")
+    return module_cls(config_cls(**cfg))
+
+
+def build_controller(cfg: Mapping[str, Any]) -> nn.Module:
+    """Controller from a mapping (a dict or Hydra DictConfig) holding ``name`` and config fields."""
+    if "name" not in cfg:
+        raise ValueError(f"controller.name is required, one of {sorted(CONTROLLERS)}")
+    fields = {k: v for k, v in cfg.items() if k != "name"}
+    return make_controller(str(cfg["name"]), **fields)
+
+
+def build_autopilot(controller_cfg: Mapping[str, Any], **autopilot_kwargs: Any) -> "Autopilot":
+    """:class:`Autopilot` around ``build_controller(controller_cfg)``, sharing its ``dt``."""
+    controller = build_controller(controller_cfg)
+    autopilot_kwargs.setdefault("dt", controller.dt)
+    return Autopilot(controller, **autopilot_kwargs)
+
+
+def _check(key: str, value: float, *, positive: bool) -> float:
+    value = float(value)
+    if not math.isfinite(value) or value < 0 or (positive and value == 0):
+        raise ValueError(f"autopilot.{key} must be a finite number {'>' if positive else '>='} 0, got {value}")
+    return value
+
+
+class Autopilot(nn.Module):
+    """Batched yaw/depth/rpm autopilot for the REMUS 100 at a fixed control period.
+
+    Args:
+        controller: a two-channel law mapping (e, e_dot) ``[*B, 2]`` to [-1, 1] ``[*B, 2]`` with a
+            ``dt`` attribute and ``reset(mask)``.
+        fin_limit_rad: fin deflection at a normalised command of 1 (rad).
+        rpm_limits: (min, max) propeller rpm.
+        rpm_rate_limit: largest rpm change per second of the propeller command (rpm/s).
+        dt: control period (s); must equal ``controller.dt``.
+        pitch_gain: inner-loop pitch stiffness, normalised stern command per rad of pitch.
+        pitch_rate_gain: inner-loop pitch damping, normalised stern command per rad/s of pitch rate.
+    """
+
+    def __init__(
+        self,
+        controller: nn.Module,
+        fin_limit_rad: float = math.radians(15.0),
+        rpm_limits: tuple[float, float] = (0.0, 1525.0),
+        rpm_rate_limit: float = 500.0,
+        dt: float = 0.05,
+        pitch_gain: float = 1.0,
+        pitch_rate_gain: float = 1.0,
+    ) -> None:
+        super().__init__()
+        self.fin_limit_rad = _check("fin_limit_rad", fin_limit_rad, positive=True)
+        lo, hi = (float(v) for v in rpm_limits)
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
+            raise ValueError(f"autopilot.rpm_limits must be finite with 0 <= min < max, got {tuple(rpm_limits)}")
+        self.rpm_limits = (lo, hi)
+        self.rpm_rate_limit = _check("rpm_rate_limit", rpm_rate_limit, positive=True)
+        self.dt = _check("dt", dt, positive=True)
+        if not math.isclose(self.dt, float(controller.dt), rel_tol=1e-9):
+            raise ValueError(f"autopilot.dt ({self.dt}) must equal controller.dt ({controller.dt})")
+        self.pitch_gain = _check("pitch_gain", pitch_gain, positive=False)
+        self.pitch_rate_gain = _check("pitch_rate_gain", pitch_rate_gain, positive=False)
+        self.controller = controller
+        self._rpm_step = self.rpm_rate_limit * self.dt
+        self._key: tuple | None = None
+        self._rpm: torch.Tensor | None = None
+
+    def _allocate(self, ref: torch.Tensor) -> None:
+        # Previous rpm command; NaN marks "take the vehicle's actual rpm" (first call, after reset).
+        self._rpm = torch.full(ref.shape, math.nan, dtype=ref.dtype, device=ref.device)
+        self._key = (ref.shape, ref.dtype, ref.device)
+
+    def forward(
+        self, state: VehicleState, yaw_ref: torch.Tensor, depth_ref: torch.Tensor, rpm_ref: torch.Tensor
+    ) -> torch.Tensor:
+        """Command ``[*B, 3]`` (rudder rad, stern plane rad, rpm) from the state and references ``[*B]``.
+
+        yaw_ref in rad (any branch; the error is wrapped), depth_ref in m (NED z, positive down),
+        rpm_ref in rpm.
+        """
+        if self._key != (rpm_ref.shape, rpm_ref.dtype, rpm_ref.device):
+            self._allocate(rpm_ref)
+        eta, nu = state.eta, state.nu
+        phi, theta = eta[..., 3], eta[..., 4]
+        u, v, w, q, r = nu[..., 0], nu[..., 1], nu[..., 2], nu[..., 4], nu[..., 5]
+        cth = torch.cos(theta)
+        z_dot = cth * (v * torch.sin(phi) + w * torch.cos(phi)) - u * torch.sin(theta)
+        error = torch.stack((wrap_angle(yaw_ref - eta[..., 5]), depth_ref - eta[..., 2]), -1)
+        error_rate = torch.stack((-r, -z_dot), -1)
+        cmd = self.controller(error, error_rate)
+        inner = self.pitch_gain * theta + self.pitch_rate_gain * q
+        fins = torch.stack((cmd[..., 0], cmd[..., 1] + inner), -1).clamp(-1.0, 1.0) * self.fin_limit_rad
+
+        prev = self._rpm
+        prev = torch.where(torch.isnan(prev), state.actuators[..., 2], prev)
+        target = rpm_ref.clamp(*self.rpm_limits)
+        rpm = prev + (target - prev).clamp(-self._rpm_step, self._rpm_step)
+        self._rpm = rpm
+        return torch.cat((fins, rpm.unsqueeze(-1)), -1)
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        """Reset the controller state and the rpm rate limiter of the rows where ``mask [*B]`` is True."""
+        self.controller.reset(mask)
+        if self._rpm is None:
+            return
+        if mask is None:
+            self._rpm = torch.full_like(self._rpm, math.nan)
+            return
+        if mask.shape != self._rpm.shape:
+            raise ValueError(f"reset mask must have the batch shape {tuple(self._rpm.shape)}, got {tuple(mask.shape)}")
+        self._rpm = self._rpm.masked_fill(mask, math.nan)

@@ -1,0 +1,204 @@
+"""AUV power draw (propulsion + hotel load, or hovering) and a batched energy meter.
+
+The model is the one of DESIGN §4.5, itself taken from the predecessor code of the Ocean Diviner
+paper's authors: while moving at speed V (m/s)
+
+    F = 0.5 Cd S V^2,   eta(V) = c3 V^3 + c2 V^2 + c1 V + c0,   P = F V / eta(V) + P_hotel,
+
+with Cd = 0.7, S = 60, (c3, c2, c1, c0) = (-0.081, 0.215, -0.01, 0.541) and P_hotel = 15 W; while
+hovering over a sensor node to collect data, P = P_hover + P_hotel = 90 + 15 W. The drag is the
+quadratic drag law (Fossen 2021, Handbook of Marine Craft Hydrodynamics, §6.4) with the water
+density folded into S; the efficiency cubic is an empirical propeller/motor fit of that code, with
+no published source. The paper reports energy consumption (EC) as mean power over the episode (W).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import torch
+
+__all__ = ["MIN_EFFICIENCY", "PropulsionEnergy", "EnergyMeter"]
+
+MIN_EFFICIENCY = 0.05
+"""Smallest propulsive efficiency `PropulsionEnergy` accepts over its speed range; it bounds
+P = F V / eta away from the division blow-up a fitted polynomial reaches past its zero."""
+
+
+@dataclass(frozen=True)
+class PropulsionEnergy:
+    """Electrical power of a REMUS-class AUV, moving or hovering (DESIGN §4.5; predecessor code).
+
+    Fields (validated; ValueError names the field):
+    - `drag_coefficient` Cd (> 0), default 0.7.
+    - `reference_area` S (> 0), default 60. Honest caveat: this is the predecessor code's value, and
+      with F = 0.5 Cd S V^2 (no density term) it is a lumped rho*A coefficient in kg/m, not an area
+      in m^2. Read as rho*A with rho = 1026 kg/m^3 it means A = 0.058 m^2, about twice the REMUS 100
+      frontal area pi (0.19/2)^2 = 0.028 m^2; with Cd = 0.7 the drag at 1.5 m/s (47 N) is about 3.4x
+      that of the REMUS figures of Allen et al. (2000) (Cd = 0.42 on the frontal area, 14 N). Kept
+      for comparability with the paper's EC numbers.
+    - `efficiency_coeffs` (c3, c2, c1, c0) of eta(V), highest power first.
+    - `efficiency_max_speed_mps` (> 0), default 2.5 (the REMUS 100 top speed at 1525 rpm): the
+      validity range of the efficiency fit is taken as [0, 2.5] m/s, where the default cubic lies in
+      [0.541, 0.748]. Beyond it the cubic falls to 0 near 3.25 m/s and then goes negative, so eta is
+      evaluated at min(|V|, efficiency_max_speed_mps): above the range, power keeps the cubic drag
+      growth at the efficiency of the range's end. The coefficients are rejected unless
+      MIN_EFFICIENCY <= eta <= 1 on the whole range, so the division can never blow up.
+    - `hotel_power_w` (>= 0), default 15 W: sensors, computer, always on.
+    - `hover_thruster_power_w` (>= 0), default 90 W: station keeping over a node, on top of the
+      hotel load (named so that `hover_power_w()`, the total 105 W, stays the method name).
+
+    Speeds are magnitudes in m/s: a negative value (sternway) costs what its absolute value does.
+    """
+
+    drag_coefficient: float = 0.7
+    reference_area: float = 60.0
+    efficiency_coeffs: tuple[float, float, float, float] = (-0.081, 0.215, -0.01, 0.541)
+    efficiency_max_speed_mps: float = 2.5
+    hotel_power_w: float = 15.0
+    hover_thruster_power_w: float = 90.0
+
+    _drag_factor: float = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        checks = (
+            ("drag_coefficient", self.drag_coefficient > 0.0, "> 0"),
+            ("reference_area", self.reference_area > 0.0, "> 0"),
+            ("efficiency_max_speed_mps", self.efficiency_max_speed_mps > 0.0, "> 0"),
+            ("hotel_power_w", self.hotel_power_w >= 0.0, ">= 0"),
+            ("hover_thruster_power_w", self.hover_thruster_power_w >= 0.0, ">= 0"),
+        )
+        for name, ok, allowed in checks:
+            value = getattr(self, name)
+            if not (ok and math.isfinite(value)):
+                raise ValueError(f"PropulsionEnergy.{name} must be finite and {allowed}, got {value!r}")
+        coeffs = tuple(float(c) for c in self.efficiency_coeffs)
+        if len(coeffs) != 4 or not all(math.isfinite(c) for c in coeffs):
+            raise ValueError(
+                f"PropulsionEnergy.efficiency_coeffs must be 4 finite numbers (c3, c2, c1, c0), "
+                f"got {self.efficiency_coeffs!r}"
+            )
+        object.__setattr__(self, "efficiency_coeffs", coeffs)
+        lo, hi = _cubic_range(coeffs, self.efficiency_max_speed_mps)
+        if not (lo >= MIN_EFFICIENCY and hi <= 1.0):
+            raise ValueError(
+                f"PropulsionEnergy.efficiency_coeffs must give {MIN_EFFICIENCY} <= eta(V) <= 1 for V in "
+                f"[0, efficiency_max_speed_mps={self.efficiency_max_speed_mps}] m/s, got eta in "
+                f"[{lo:.4g}, {hi:.4g}] for {coeffs}"
+            )
+        object.__setattr__(self, "_drag_factor", 0.5 * self.drag_coefficient * self.reference_area)
+
+    def propulsion_efficiency(self, speed_mps: torch.Tensor) -> torch.Tensor:
+        """eta(min(|V|, efficiency_max_speed_mps)), dimensionless, any shape; dtype/device of V."""
+        return self._efficiency_of_magnitude(speed_mps.abs())
+
+    def _efficiency_of_magnitude(self, v: torch.Tensor) -> torch.Tensor:
+        c3, c2, c1, c0 = self.efficiency_coeffs
+        v = v.clamp_max(self.efficiency_max_speed_mps)
+        return (v * c3).add_(c2).mul_(v).add_(c1).mul_(v).add_(c0)
+
+    def moving_power_w(self, speed_mps: torch.Tensor) -> torch.Tensor:
+        """P = 0.5 Cd S |V|^3 / eta(V) + P_hotel in W, V in m/s (any shape; dtype/device of V)."""
+        v = speed_mps.abs()
+        eta = self._efficiency_of_magnitude(v)
+        return (v * v * v).mul_(self._drag_factor).div_(eta).add_(self.hotel_power_w)
+
+    def hover_power_w(self) -> float:
+        """Power while hovering to collect, P_hover + P_hotel in W (105 W by default)."""
+        return self.hover_thruster_power_w + self.hotel_power_w
+
+    def power_w(self, speed_mps: torch.Tensor, hovering: torch.Tensor) -> torch.Tensor:
+        """Per-AUV power in W: `hover_power_w()` where the bool tensor `hovering` is True, else
+        `moving_power_w(speed_mps)`; the two broadcast together (e.g. both `[*E, A]`)."""
+        return torch.where(hovering, self.hover_power_w(), self.moving_power_w(speed_mps))
+
+
+def _cubic_range(coeffs: tuple[float, float, float, float], v_max: float) -> tuple[float, float]:
+    """Min and max of c3 v^3 + c2 v^2 + c1 v + c0 over [0, v_max]: endpoints and interior stationary points."""
+    c3, c2, c1, c0 = coeffs
+    candidates = [0.0, v_max]
+    a, b, c = 3.0 * c3, 2.0 * c2, c1  # derivative a v^2 + b v + c
+    if a != 0.0:
+        disc = b * b - 4.0 * a * c
+        if disc >= 0.0:
+            candidates += [(-b + s * math.sqrt(disc)) / (2.0 * a) for s in (1.0, -1.0)]
+    elif b != 0.0:
+        candidates.append(-c / b)
+    values = [((c3 * v + c2) * v + c1) * v + c0 for v in candidates if 0.0 <= v <= v_max]
+    return min(values), max(values)
+
+
+class EnergyMeter:
+    """Running energy (J) and elapsed time (s) per environment and AUV, as `[*E, A]` tensors.
+
+    `update(power_w, dt_s)` integrates power with the rectangle rule (power held over the step, as
+    the simulator applies it); `mean_power_w` is the paper's EC metric, energy / duration (0 before
+    any update); `reset(mask)` zeroes the selected entries at episode starts. Tensors are replaced,
+    never modified in place, so references taken earlier (e.g. into a TensorDict) stay valid.
+    Precision: float32 sums drift (measured over 20000 steps of 0.05 s at ~100 W: energy 4e-6,
+    duration and so mean power 2e-4 relative, as 0.05 is inexact in binary); pass
+    dtype=torch.float64 where that matters.
+    """
+
+    def __init__(
+        self,
+        batch_shape: Sequence[int],
+        *,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        shape = torch.Size(batch_shape)
+        if len(shape) < 1:
+            raise ValueError(f"EnergyMeter batch_shape must be [*E, A] with at least the AUV dim, got {tuple(shape)}")
+        self.shape = shape
+        self._energy = torch.zeros(shape, device=device, dtype=dtype)
+        self._duration = torch.zeros(shape, device=device, dtype=dtype)
+
+    @property
+    def energy_j(self) -> torch.Tensor:
+        """Energy consumed since the last reset, J, `[*E, A]`."""
+        return self._energy
+
+    @property
+    def duration_s(self) -> torch.Tensor:
+        """Time integrated since the last reset, s, `[*E, A]`."""
+        return self._duration
+
+    @property
+    def mean_power_w(self) -> torch.Tensor:
+        """energy_j / duration_s in W, `[*E, A]`; 0 where nothing was integrated yet."""
+        return self._energy / self._duration.clamp_min(torch.finfo(self._duration.dtype).tiny)
+
+    def update(self, power_w: torch.Tensor, dt_s: float | torch.Tensor) -> None:
+        """Add power_w * dt_s to the energy and dt_s to the duration; power_w has the meter's shape."""
+        if power_w.shape != self.shape:
+            raise ValueError(f"EnergyMeter.update power_w must have shape {tuple(self.shape)}, got {tuple(power_w.shape)}")
+        if isinstance(dt_s, torch.Tensor):
+            if torch.broadcast_shapes(dt_s.shape, self.shape) != self.shape:
+                raise ValueError(
+                    f"EnergyMeter.update dt_s must broadcast to {tuple(self.shape)}, got {tuple(dt_s.shape)}"
+                )
+            self._energy = self._energy + power_w * dt_s
+        else:
+            if not dt_s >= 0.0:
+                raise ValueError(f"EnergyMeter.update dt_s must be >= 0, got {dt_s!r}")
+            self._energy = torch.add(self._energy, power_w, alpha=dt_s)
+        self._duration = self._duration + dt_s
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        """Zero energy and duration where the bool `mask` is True (`[*E]` per env, or `[*E, A]`);
+        all entries when mask is None."""
+        if mask is None:
+            self._energy = torch.zeros_like(self._energy)
+            self._duration = torch.zeros_like(self._duration)
+            return
+        if mask.dtype != torch.bool or mask.shape not in (self.shape, self.shape[:-1]):
+            raise ValueError(
+                f"EnergyMeter.reset mask must be a bool tensor of shape {tuple(self.shape[:-1])} or "
+                f"{tuple(self.shape)}, got {mask.dtype} {tuple(mask.shape)}"
+            )
+        if mask.shape != self.shape:
+            mask = mask.unsqueeze(-1)
+        self._energy = self._energy.masked_fill(mask, 0.0)
+        self._duration = self._duration.masked_fill(mask, 0.0)

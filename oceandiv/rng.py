@@ -1,0 +1,108 @@
+"""Counter-based random streams, one per environment, drawn in one batched tensor program.
+
+Why not ``torch.Generator``: a batch of ``E`` envs must produce exactly the numbers that ``E``
+single envs with the same seeds produce, while drawing for all envs at once (no Python loop over
+envs). A single generator shared by the batch cannot do that. Here every number is a pure function
+``hash(seed[e], counter[e], element)`` (SplitMix64 finaliser, Steele, Lea & Flood 2014, "Fast
+splittable pseudorandom number generators", OOPSLA), so env ``e`` sees the same stream whatever
+batch it is part of, on CPU and CUDA alike.
+
+Each draw advances the per-env ``counter`` by one; ``reseed`` restarts the stream of the envs in a
+mask. Integer arithmetic wraps modulo 2**64 in int64 tensors, which SplitMix64 relies on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+
+__all__ = ["BatchRNG", "splitmix64"]
+
+
+def _signed(c: int) -> int:
+    """A 64-bit unsigned constant as the int64 with the same bits."""
+    return c - (1 << 64) if c >= (1 << 63) else c
+
+
+_GOLDEN = _signed(0x9E3779B97F4A7C15)
+_M1 = _signed(0xBF58476D1CE4E5B9)
+_M2 = _signed(0x94D049BB133111EB)
+_STREAM = _signed(0xD1B54A32D192ED03)
+
+
+def _shr(x: torch.Tensor, s: int) -> torch.Tensor:
+    """Logical right shift of int64 bits (torch's ``>>`` is arithmetic on signed ints)."""
+    return (x >> s) & ((1 << (64 - s)) - 1)
+
+
+def splitmix64(x: torch.Tensor) -> torch.Tensor:
+    """SplitMix64 finaliser on int64 tensors: a bijective 64-bit mix with good avalanche."""
+    z = x + _GOLDEN
+    z = (z ^ _shr(z, 30)) * _M1
+    z = (z ^ _shr(z, 27)) * _M2
+    return z ^ _shr(z, 31)
+
+
+class BatchRNG:
+    """Independent, reproducible random streams for a batch of environments.
+
+    Args:
+        seeds: int64 tensor ``[*E]`` of per-env seeds (or a sequence of ints).
+        device: where the counters live; draws are made there.
+
+    Draws are shaped ``[*E, *shape]``. Env ``e``'s numbers depend only on ``seeds[e]`` and on how
+    many draws that env has made since its last ``reseed``.
+    """
+
+    def __init__(self, seeds: torch.Tensor | Sequence[int], device: torch.device | str | None = None):
+        seeds = torch.as_tensor(seeds, dtype=torch.int64, device=device)
+        self.seed = seeds.clone()
+        self.counter = torch.zeros_like(seeds)
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self.seed.shape
+
+    @property
+    def device(self) -> torch.device:
+        return self.seed.device
+
+    def reseed(self, seeds: torch.Tensor | None = None, mask: torch.Tensor | None = None) -> None:
+        """Restart the streams of the envs in ``mask`` (all if None).
+
+        With ``seeds`` given, those envs take the new seeds; without, each derives a fresh seed from
+        its current one, so successive episodes of one env differ yet stay reproducible.
+        """
+        new = splitmix64(self.seed ^ _STREAM) if seeds is None else torch.as_tensor(
+            seeds, dtype=torch.int64, device=self.device).expand_as(self.seed)
+        if mask is None:
+            self.seed = new.clone()
+            self.counter = torch.zeros_like(self.counter)
+        else:
+            self.seed = torch.where(mask, new, self.seed)
+            self.counter = torch.where(mask, torch.zeros_like(self.counter), self.counter)
+
+    def bits(self, *shape: int) -> torch.Tensor:
+        """Raw 64-bit draws ``[*E, *shape]`` as int64; advances every env's counter by one."""
+        n = math.prod(shape)
+        idx = torch.arange(n, device=self.device, dtype=torch.int64)
+        key = splitmix64(self.seed * _M2 + self.counter * _STREAM)
+        self.counter = self.counter + 1
+        out = splitmix64(key.unsqueeze(-1) + idx * _GOLDEN)
+        return out.reshape(*self.seed.shape, *shape)
+
+    def uniform(self, *shape: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        """Uniform draws in the open interval (0, 1), ``[*E, *shape]``."""
+        b = self.bits(*shape)
+        if dtype == torch.float64:
+            return (_shr(b, 11).to(dtype) + 0.5) * 2.0**-53
+        # 23 bits keep both ends exactly representable in float32: (2^-24, 1 - 2^-24).
+        return (_shr(b, 41).to(dtype) + 0.5) * 2.0**-23
+
+    def normal(self, *shape: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        """Standard normal draws ``[*E, *shape]`` (Box-Muller on two uniform streams)."""
+        u = self.uniform(2, *shape, dtype=dtype)
+        u1, u2 = u.unbind(len(self.seed.shape))
+        return torch.sqrt(-2.0 * torch.log(u1)) * torch.cos(2.0 * math.pi * u2)

@@ -1,0 +1,185 @@
+"""REMUS 100 dynamics: still-water behaviour, signs, currents, integrator accuracy, batching."""
+
+import math
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from oceandiv.physics.kinematics import rotation_matrix, wrap_angle
+from oceandiv.physics.remus100 import Remus100, Remus100Params, VehicleState
+
+DEG = math.pi / 180
+F64 = torch.float64
+
+
+def simulate(cmd, seconds, dt=0.05, u0=0.0, rpm0=0.0, water=None, dtype=F64, batch=(1,)):
+    sim = Remus100(dt=dt, dtype=dtype)
+    s = sim.initial_state(batch, u=u0, rpm=rpm0)
+    c = torch.as_tensor(cmd, dtype=dtype).expand(*batch, 3)
+    w = None if water is None else torch.as_tensor(water, dtype=dtype).expand(*batch, 3)
+    trace = []
+    for _ in range(int(round(seconds / dt))):
+        s, _ = sim.step(s, c, w)
+        trace.append(s.nu[..., 0].clone())
+    return s, torch.stack(trace)
+
+
+def test_steady_surge_monotonic_in_rpm_and_25_mps_at_full():
+    speeds = [simulate([0, 0, rpm], 40.0)[0].nu[0, 0].item() for rpm in (300, 600, 900, 1200, 1525)]
+    assert all(b > a for a, b in zip(speeds, speeds[1:])), speeds
+    assert speeds[-1] == pytest.approx(2.5, rel=0.05)
+
+
+def test_surge_settles_with_time_constant_of_a_few_seconds():
+    _, u = simulate([0, 0, 1525], 40.0)
+    u = u[:, 0]
+    final = u[-1].item()
+    assert (u[-100:] - final).abs().max() < 1e-3 * final  # settled, not drifting
+    t63 = (u >= 0.632 * final).nonzero()[0].item() * 0.05
+    assert 0.5 <= t63 <= 5.0, t63
+
+
+def test_constant_rudder_gives_steady_turn_growing_with_angle():
+    rates = []
+    for deg in (3, 6, 10, 15):
+        s, _ = simulate([deg * DEG, 0, 1200], 60.0, u0=1.8, rpm0=1200)
+        s2, _ = simulate([deg * DEG, 0, 1200], 65.0, u0=1.8, rpm0=1200)
+        r = s.nu[0, 5].item()
+        assert r > 0  # positive rudder turns to starboard (psi grows)
+        assert s2.nu[0, 5].item() == pytest.approx(r, rel=1e-3)  # steady
+        rates.append(r)
+    assert all(b > a for a, b in zip(rates, rates[1:])), rates
+
+
+def test_positive_stern_plane_pitches_down_and_dives():
+    s, _ = simulate([0, 5 * DEG, 1200], 8.0, u0=1.8, rpm0=1200)
+    assert s.eta[0, 4].item() < -2 * DEG  # nose down in NED (theta < 0)
+    assert s.eta[0, 2].item() > 1.0  # depth grows
+    s, _ = simulate([0, -5 * DEG, 1200], 8.0, u0=1.8, rpm0=1200)
+    assert s.eta[0, 4].item() > 2 * DEG and s.eta[0, 2].item() < -1.0
+
+
+def test_passive_vehicle_drifts_with_uniform_current():
+    current = torch.tensor([0.3, -0.2, 0.05], dtype=F64)
+    s, _ = simulate([0, 0, 0], 120.0, water=current)
+    ang = s.eta[:, 3:]
+    ground = (rotation_matrix(ang.cos(), ang.sin()) @ s.nu[:, :3, None])[0, :, 0]
+    torch.testing.assert_close(ground, current, atol=2e-3, rtol=0)
+
+
+def test_integrator_matches_ten_times_finer_step():
+    """Semi-implicit Euler at 0.05 s against 0.005 s over a 60 s combined turn and dive."""
+    cmd = [6 * DEG, 3 * DEG, 1300]
+    coarse, _ = simulate(cmd, 60.0, dt=0.05, u0=1.5, rpm0=1300)
+    fine, _ = simulate(cmd, 60.0, dt=0.005, u0=1.5, rpm0=1300)
+    travelled = 60.0 * 1.5
+    assert (coarse.eta[0, :3] - fine.eta[0, :3]).norm() < 1e-3 * travelled
+    assert wrap_angle(coarse.eta[0, 3:] - fine.eta[0, 3:]).abs().max() < 0.5 * DEG
+    assert (coarse.nu - fine.nu).abs().max() < 1e-3
+
+
+def test_batched_equals_per_vehicle_and_float32_matches_float64():
+    gen = torch.Generator().manual_seed(0)
+    n = 6
+    cmds = torch.stack([(torch.rand(n, generator=gen) - 0.5) * 0.5, (torch.rand(n, generator=gen) - 0.5) * 0.5,
+                        400 + 1100 * torch.rand(n, generator=gen)], -1).to(F64)
+    water = ((torch.rand(n, 3, generator=gen) - 0.5) * 0.8).to(F64)
+
+    def run(dtype, idx=None):
+        sim = Remus100(dtype=dtype)
+        c, w = cmds.to(dtype), water.to(dtype)
+        if idx is not None:
+            c, w = c[idx:idx + 1], w[idx:idx + 1]
+        s = sim.initial_state(c.shape[:1], u=1.0, rpm=800)
+        for _ in range(400):
+            s, _ = sim.step(s, c, w)
+        return s
+
+    batched = run(F64)
+    for i in range(n):
+        single = run(F64, i)
+        torch.testing.assert_close(batched.eta[i], single.eta[0], rtol=1e-12, atol=1e-12)
+    f32 = run(torch.float32)
+    torch.testing.assert_close(f32.eta.to(F64), batched.eta, rtol=0, atol=5e-3)
+    torch.testing.assert_close(f32.nu.to(F64), batched.nu, rtol=0, atol=1e-3)
+
+
+def test_extra_batch_dims_broadcast():
+    sim = Remus100()
+    s = sim.initial_state((3, 2), u=1.0, rpm=900)
+    s2, sat = sim.step(s, torch.zeros(3, 2, 3), torch.zeros(3, 2, 3), torch.zeros(3, 2, 3))
+    assert s2.eta.shape == (3, 2, 6) and sat.shape == (3, 2, 3)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), current=st.floats(0.0, 1.0), wave=st.floats(0.0, 3.0))
+def test_random_commands_and_seas_stay_finite(seed, current, wave):
+    """1000 steps of random (also out-of-range) commands in rough water never give NaN/Inf."""
+    gen = torch.Generator().manual_seed(seed)
+    sim = Remus100()
+    b = 8
+    s = sim.initial_state((b,), u=1.0, rpm=800)
+    heading = torch.rand(b, generator=gen) * 2 * math.pi
+    base = torch.stack([heading.cos(), heading.sin(), torch.zeros(b)], -1) * current
+    for k in range(1000):
+        cmd = torch.stack([torch.randn(b, generator=gen) * 0.5, torch.randn(b, generator=gen) * 0.5,
+                           torch.rand(b, generator=gen) * 2500 - 300], -1)
+        phase = 2 * math.pi * k * 0.05 / 12.0 + heading
+        orb = wave * torch.stack([phase.cos(), phase.sin() * 0.3, phase.sin()], -1)
+        acc = wave * (2 * math.pi / 12.0) * torch.stack([-phase.sin(), phase.cos() * 0.3, phase.cos()], -1)
+        s, _ = sim.step(s, cmd, base + orb, acc)
+        assert torch.isfinite(s.eta).all() and torch.isfinite(s.nu).all()
+    assert (s.actuators[:, :2].abs() <= 15 * DEG + 1e-6).all()
+
+
+@settings(max_examples=30, deadline=None)
+@given(rudder=st.floats(-3.0, 3.0), stern=st.floats(-3.0, 3.0), rpm=st.floats(-5000.0, 5000.0))
+def test_out_of_range_commands_saturate_and_are_recorded(rudder, stern, rpm):
+    sim = Remus100(dtype=F64)
+    s = sim.initial_state((1,))
+    cmd = torch.tensor([[rudder, stern, rpm]], dtype=F64)
+    for _ in range(200):
+        s, sat = sim.step(s, cmd)
+    lim = 15 * DEG
+    expected_sat = [abs(rudder) > lim, abs(stern) > lim, rpm < 0 or rpm > 1525]
+    assert sat[0].tolist() == expected_sat
+    assert abs(s.actuators[0, 0].item()) <= lim + 1e-12 and abs(s.actuators[0, 1].item()) <= lim + 1e-12
+    assert 0.0 <= s.actuators[0, 2].item() <= 1525.0
+
+
+def test_state_where_and_clone():
+    sim = Remus100()
+    a = sim.initial_state((4,))
+    b = sim.initial_state((4,), u=1.0)
+    m = torch.tensor([True, False, True, False])
+    c = a.where(m, b)
+    assert c.nu[:, 0].tolist() == [1.0, 0.0, 1.0, 0.0]
+    d = c.clone()
+    d.nu[0, 0] = 5.0
+    assert c.nu[0, 0].item() == 1.0
+    assert isinstance(d, VehicleState)
+
+
+@pytest.mark.parametrize("kwargs, key", [
+    (dict(length_m=-1.0), "length_m"),
+    (dict(t_rpm_s=0.0), "t_rpm_s"),
+    (dict(rho_kg_m3=float("nan")), "rho_kg_m3"),
+    (dict(crossflow_strips=0), "crossflow_strips"),
+])
+def test_bad_parameters_are_rejected_with_the_key(kwargs, key):
+    with pytest.raises(ValueError, match=key):
+        Remus100Params(**kwargs)
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.05, float("inf")])
+def test_bad_time_step_is_rejected(dt):
+    with pytest.raises(ValueError, match="dt"):
+        Remus100(dt=dt)
+
+
+def test_mass_matches_published_figure():
+    """Spheroid mass plus surge added mass is the published 31.9 kg."""
+    d = Remus100Params().derived()
+    assert d["mass"] + d["added"][0] == pytest.approx(31.9, abs=0.1)
