@@ -1,0 +1,88 @@
+"""Hydra / OmegaConf config handling: structured schemas for every config group and builders.
+
+Each group of ``conf/`` is checked against a structured config built from the library's own frozen
+dataclasses (so a wrong type or an unknown key fails with OmegaConf's ``full_key``), then the
+dataclass itself checks values (ranges, lengths). Either way the error is a ``ValueError`` that
+names the offending key, e.g. ``sea_state.hs_m must be >= 0, got -1.0``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from oceandiv.control.autopilot import CONTROLLERS
+from oceandiv.physics.ocean import SeaState
+
+__all__ = ["CONF_DIR", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against"]
+
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+"""The repository's ``conf/`` directory (for ``hydra.initialize_config_dir``)."""
+
+
+def to_dict(cfg: Mapping[str, Any] | DictConfig | None) -> dict:
+    """A plain, resolved dict from a DictConfig or mapping (None -> {})."""
+    if cfg is None:
+        return {}
+    if isinstance(cfg, DictConfig):
+        return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
+    return dict(cfg)
+
+
+def check_against(schema: type, cfg: Mapping[str, Any], group: str) -> dict:
+    """Merge ``cfg`` into the structured config of dataclass ``schema``; return a plain dict.
+
+    Raises ValueError naming ``group.<key>`` for unknown keys and wrong types."""
+    try:
+        merged = OmegaConf.merge(OmegaConf.structured(schema), to_dict(cfg))
+    except OmegaConfBaseException as e:
+        key = getattr(e, "full_key", None) or "?"
+        allowed = sorted(f.name for f in dataclasses.fields(schema))
+        raise ValueError(f"{group}.{key}: {str(e).splitlines()[0]} (allowed keys: {allowed})") from None
+    return OmegaConf.to_container(merged, resolve=True)  # type: ignore[return-value]
+
+
+def sea_state_from_cfg(cfg: Mapping[str, Any]) -> SeaState:
+    """A validated :class:`SeaState` from the ``sea_state`` group."""
+    d = check_against(SeaState, cfg, "sea_state")
+    try:
+        return SeaState(**d)
+    except ValueError as e:
+        msg = str(e)
+        raise ValueError(msg if msg.startswith("sea_state") else f"sea_state: {msg}") from None
+
+
+def controller_from_cfg(cfg: Mapping[str, Any], dt: float | None = None) -> dict:
+    """A validated controller mapping (``name`` + gains) from the ``controller`` group.
+
+    ``dt`` (the physics step) overrides the group's own when given. The result is what
+    :func:`oceandiv.control.autopilot.build_controller` takes."""
+    d = to_dict(cfg)
+    name = d.pop("name", None)
+    if name not in CONTROLLERS:
+        raise ValueError(f"controller.name must be one of {sorted(CONTROLLERS)}, got {name!r}")
+    if dt is not None:
+        d["dt"] = dt
+    d = check_against(CONTROLLERS[name][1], d, "controller")
+    CONTROLLERS[name][1](**d)  # value checks (ranges) with the key named
+    return {"name": name, **d}
+
+
+def resolve_device(name: str | torch.device | None) -> torch.device:
+    """``auto`` -> CUDA when available else CPU; ``cpu`` / ``cuda`` / ``cuda:N`` as given."""
+    if isinstance(name, torch.device):
+        return name
+    name = "auto" if name is None else str(name)
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cpu" or name.startswith("cuda"):
+        if name.startswith("cuda") and not torch.cuda.is_available():
+            raise ValueError(f"device={name!r} requested but CUDA is not available; allowed here: auto, cpu")
+        return torch.device(name)
+    raise ValueError(f"device must be one of auto, cpu, cuda[:N], got {name!r}")

@@ -1,0 +1,606 @@
+"""The multi-AUV underwater data-collection task of the paper (§III-A) as a batched TorchRL env.
+
+Sensor nodes (SNs) on a procedural seabed generate data; AUVs, steered at 1 Hz by a high-level
+policy through a 20 Hz low-level autopilot, visit SNs and collect their buffers over an acoustic
+link. Everything is batched over ``[n_envs, n_auv]`` with per-env counter-based randomness
+(:class:`oceandiv.rng.BatchRNG`), so a batch of envs reproduces the same envs run one by one.
+
+Model (DESIGN.md §4.3-§5; the predecessor task of Xu et al., see the paper's ref. [30]):
+
+- SN data: Poisson arrivals per RL step with rates drawn from ``data_rates``; buffers start
+  U{0..buffer_init_max} and are capped at ``buffer_capacity`` (a full buffer counts an overflow).
+- Target choice: priority ``lambda_i b_i / capacity - alpha d`` (d in m, 3-D), never another AUV's
+  target.
+- Collection: within ``collect_radius_m`` (3-D) of its target an AUV hovers for
+  ``ceil(Q b_i / capacity / R)`` RL steps, with ``R`` the acoustic link rate at that distance; the
+  buffer empties. SDR sums the per-collection rates R (Mbit/s), as the paper's tables do.
+- Action per AUV in [-1, 1]^3: depth reference += ``depth_step_m a0``; yaw reference +=
+  ``yaw_step_rad a1``; propeller ``(a2 + 3) rpm_per_unit`` (760-1520 rpm by default).
+- Reward per AUV (weights in :class:`RewardWeights`): approach to the target (m gained), collection
+  bonus, energy (per kJ), AUV-AUV proximity inside ``proximity_m``, leaving the area, seabed or
+  surface clearance violations.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from oceandiv.control.autopilot import Autopilot, build_controller
+from oceandiv.control.metrics import TrackingStats
+from oceandiv.envs.specs import done_spec
+from oceandiv.physics.acoustics import AcousticChannel
+from oceandiv.physics.energy import PropulsionEnergy
+from oceandiv.physics.kinematics import wrap_angle
+from oceandiv.physics.ocean import Ocean, SeaState, get_sea_state
+from oceandiv.physics.remus100 import Remus100, Remus100Params, VehicleState
+from oceandiv.physics.terrain import Seabed
+from oceandiv.rng import BatchRNG
+from oceandiv.simulation import ClosedLoop
+
+__all__ = ["RewardWeights", "DataCollectionConfig", "DataCollectionEnv", "EPISODE_METRICS"]
+
+EPISODE_METRICS = (
+    "sdr_mbps", "data_mbit", "ec_w", "energy_j", "ssn", "collisions", "border_violations",
+    "seabed_violations", "surface_violations", "overflows", "yaw_err_mean", "yaw_err_std",
+    "depth_err_mean", "depth_err_std", "fin_tv", "actions_clipped", "fin_saturation_frac",
+)
+
+
+def _fail(key: str, rule: str, value) -> None:
+    raise ValueError(f"env.{key} must be {rule}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the dense per-AUV reward terms (each term documented in the module docstring)."""
+
+    approach: float = 0.5  # per metre closer to the target
+    collect: float = 10.0  # per started collection
+    energy: float = 0.002  # per kJ... per J/1000 over the step (i.e. per kW s)
+    proximity: float = 1.0  # times (1 - d/proximity_m) for every other AUV closer than proximity_m
+    border: float = 1.0  # per step outside the area
+    clearance: float = 1.0  # per step below the seabed margin or above the surface margin
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                _fail(f"reward.{f.name}", "a finite number >= 0", v)
+
+
+@dataclass(frozen=True)
+class DataCollectionConfig:
+    """Configuration of :class:`DataCollectionEnv` (SI units). Validated on construction."""
+
+    n_auv: int = 2
+    n_sensors: int = 60
+    area_m: float = 200.0
+    seabed_depth_m: tuple[float, float] = (40.0, 60.0)
+    sensor_margin_m: float = 10.0
+    start_altitude_m: float = 10.0
+    start_separation_m: float = 20.0
+    rl_dt_s: float = 1.0
+    physics_dt_s: float = 0.05
+    episode_s: float = 1000.0
+    data_rates: tuple[float, ...] = (4.0, 6.0, 9.0, 12.0)
+    buffer_init_max: int = 999
+    buffer_capacity: float = 5000.0
+    priority_alpha: float = 0.05
+    collect_radius_m: float = 18.0
+    packet_mbit: float = 2.0  # Q: data of a full buffer (Mbit)
+    depth_step_m: float = 0.8
+    yaw_step_rad: float = 0.15
+    rpm_per_unit: float = 380.0
+    collision_m: float = 5.0
+    proximity_m: float = 10.0
+    min_altitude_m: float = 2.0
+    min_depth_m: float = 1.0
+    positioning_noise_m: float = 0.0  # USBL-style noise on observed positions (std, m)
+    terminate_on_collision: bool = False
+    reward: RewardWeights = field(default_factory=RewardWeights)
+
+    def __post_init__(self):
+        if isinstance(self.reward, dict):
+            object.__setattr__(self, "reward", RewardWeights(**self.reward))
+        object.__setattr__(self, "seabed_depth_m", tuple(float(v) for v in self.seabed_depth_m))
+        object.__setattr__(self, "data_rates", tuple(float(v) for v in self.data_rates))
+        for key in ("n_auv", "n_sensors"):
+            v = getattr(self, key)
+            if not (isinstance(v, int) and v >= 1):
+                _fail(key, "an integer >= 1", v)
+        for key in ("area_m", "rl_dt_s", "physics_dt_s", "episode_s", "buffer_capacity", "collect_radius_m",
+                    "packet_mbit", "depth_step_m", "yaw_step_rad", "rpm_per_unit", "start_altitude_m"):
+            v = getattr(self, key)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                _fail(key, "a finite number > 0", v)
+        for key in ("sensor_margin_m", "start_separation_m", "priority_alpha", "collision_m", "proximity_m",
+                    "min_altitude_m", "min_depth_m", "positioning_noise_m"):
+            v = getattr(self, key)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                _fail(key, "a finite number >= 0", v)
+        lo, hi = self.seabed_depth_m
+        if not (0 < lo < hi):
+            _fail("seabed_depth_m", "(min, max) with 0 < min < max", self.seabed_depth_m)
+        if self.start_altitude_m >= lo:
+            _fail("start_altitude_m", f"below the shallowest seabed ({lo} m)", self.start_altitude_m)
+        if 2 * self.sensor_margin_m >= self.area_m:
+            _fail("sensor_margin_m", f"< area_m / 2 = {self.area_m / 2}", self.sensor_margin_m)
+        steps = self.rl_dt_s / self.physics_dt_s
+        if abs(steps - round(steps)) > 1e-9:
+            _fail("rl_dt_s", f"a whole multiple of physics_dt_s = {self.physics_dt_s}", self.rl_dt_s)
+        if not self.data_rates or min(self.data_rates) <= 0:
+            _fail("data_rates", "a non-empty tuple of rates > 0 (units/s)", self.data_rates)
+        if not (isinstance(self.buffer_init_max, int) and 0 <= self.buffer_init_max <= self.buffer_capacity):
+            _fail("buffer_init_max", f"an integer in [0, buffer_capacity={self.buffer_capacity}]",
+                  self.buffer_init_max)
+        if self.n_auv > self.n_sensors:
+            _fail("n_auv", f"<= n_sensors ({self.n_sensors}) so every AUV can have its own target", self.n_auv)
+        # AUVs start on a line with start_separation_m spacing, 10 m inside the border.
+        span = (self.n_auv - 1) * self.start_separation_m
+        if span > self.area_m - 20.0:
+            _fail("n_auv", f"at most {int((self.area_m - 20.0) // max(self.start_separation_m, 1e-9)) + 1} "
+                  f"AUVs fit {self.start_separation_m} m apart in a {self.area_m} m area", self.n_auv)
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.rl_dt_s / self.physics_dt_s))
+
+    @property
+    def max_steps(self) -> int:
+        return int(math.ceil(self.episode_s / self.rl_dt_s))
+
+    @property
+    def obs_dim(self) -> int:
+        return 3 * (self.n_auv - 1) + 20
+
+
+class DataCollectionEnv(EnvBase):
+    """Batched multi-AUV IoUT data-collection env (TorchRL ``EnvBase``).
+
+    Keys (``A = n_auv``): ``("agents", "observation") [E, A, obs_dim]``, ``("agents", "action")
+    [E, A, 3]`` in [-1, 1], ``("agents", "reward") [E, A, 1]``, root ``done`` / ``terminated`` /
+    ``truncated`` ``[E, 1]``, and the running episode metrics ``("episode", name) [E]`` (final
+    when ``done``; see :data:`EPISODE_METRICS`).
+
+    Args:
+        config: task configuration.
+        sea_state: a :class:`SeaState` or a preset name (``ideal``, ``es``, ``ves``).
+        controller: low-level controller config mapping with ``name`` (``s_surface``, ``pid``,
+            ``smc``) and its gains, e.g. ``{"name": "pid"}``.
+        channel: acoustic channel model.
+        energy: propulsion energy model.
+        vehicle: REMUS 100 parameters.
+        batch_size: ``[n_envs]``.
+        seed: first env's seed; env ``i`` gets ``seed + i``.
+        device: torch device of all state.
+        dtype: floating dtype of the simulation.
+    """
+
+    def __init__(self, config: DataCollectionConfig | None = None, sea_state: SeaState | str = "ideal",
+                 controller: dict | None = None, channel: AcousticChannel | None = None,
+                 energy: PropulsionEnergy | None = None, vehicle: Remus100Params | None = None,
+                 batch_size=(1,), seed: int = 0, device=None, dtype: torch.dtype = torch.float32,
+                 autopilot: dict | None = None):
+        device = torch.device(device) if device is not None else torch.device("cpu")
+        batch_size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
+        if len(batch_size) != 1 or batch_size[0] < 1:
+            raise ValueError(f"env.batch_size must be [n_envs] with n_envs >= 1, got {list(batch_size)}")
+        super().__init__(device=device, batch_size=batch_size)
+        self.cfg = cfg = config or DataCollectionConfig()
+        self.sea = get_sea_state(sea_state) if isinstance(sea_state, str) else sea_state
+        self.channel = channel or AcousticChannel()
+        self.energy_model = energy or PropulsionEnergy()
+        self.sim_dtype = dtype
+        self.controller_cfg = dict(controller or {"name": "s_surface"})
+        E, A = batch_size[0], cfg.n_auv
+        self.n_envs, self.n_auv = E, A
+        kw = dict(device=device, dtype=dtype)
+        self._kw = kw
+
+        self.rng = BatchRNG(seed + torch.arange(E), device=device)
+        self.seabed = Seabed((E,), size_m=(cfg.area_m, cfg.area_m), depth_range_m=cfg.seabed_depth_m,
+                             device=device, dtype=dtype)
+        self.ocean = Ocean(self.sea, (E,), water_depth_m=sum(cfg.seabed_depth_m) / 2, device=device, dtype=dtype)
+        vehicle_model = Remus100(vehicle, dt=cfg.physics_dt_s, device=device, dtype=dtype)
+        ctrl = build_controller({**self.controller_cfg, "dt": cfg.physics_dt_s})
+        pilot = Autopilot(ctrl, fin_limit_rad=vehicle_model.params.fin_limit_rad,
+                          rpm_limits=(0.0, vehicle_model.params.rpm_max), dt=cfg.physics_dt_s,
+                          **(autopilot or {}))
+        self.loop = ClosedLoop(vehicle_model, pilot, self.ocean)
+
+        rates = torch.tensor(cfg.data_rates, **kw)
+        self._rates = rates
+        lam_max = float(rates.max()) * cfg.rl_dt_s
+        self._poisson_k = torch.arange(int(math.ceil(lam_max + 10 * math.sqrt(lam_max) + 10)), **kw)
+        self._alloc_state()
+        self._make_specs()
+        # Allocate the controller's internal state now (it is lazy) so snapshots always hold it.
+        z = torch.zeros(E, A, **kw)
+        self.loop.autopilot(self.vehicles, z, z, z)
+        self.loop.autopilot.reset()
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self):
+        E, A, dev = self.n_envs, self.n_auv, self.device
+        fdt = self.sim_dtype
+        self.observation_spec = Composite(
+            agents=Composite(observation=Unbounded((E, A, self.cfg.obs_dim), device=dev, dtype=fdt),
+                             shape=(E, A), device=dev),
+            episode=Composite({k: Unbounded((E,), device=dev, dtype=fdt) for k in EPISODE_METRICS},
+                              shape=(E,), device=dev),
+            shape=(E,), device=dev,
+        )
+        self.action_spec = Composite(
+            agents=Composite(action=Bounded(-1.0, 1.0, (E, A, 3), device=dev, dtype=fdt), shape=(E, A), device=dev),
+            shape=(E,), device=dev,
+        )
+        self.reward_spec = Composite(
+            agents=Composite(reward=Unbounded((E, A, 1), device=dev, dtype=fdt), shape=(E, A), device=dev),
+            shape=(E,), device=dev,
+        )
+        self.done_spec = done_spec(E, dev)
+
+    # ------------------------------------------------------------------ state
+    def _alloc_state(self):
+        E, A, N = self.n_envs, self.n_auv, self.cfg.n_sensors
+        kw = self._kw
+        z = lambda *s: torch.zeros(*s, **kw)  # noqa: E731
+        self.vehicles = self.loop.vehicle.initial_state((E, A))
+        self.t_s = z(E)
+        self.steps = torch.zeros(E, dtype=torch.long, device=self.device)
+        self.yaw_ref, self.depth_ref, self.rpm_ref = z(E, A), z(E, A), z(E, A)
+        self.sensor_pos = z(E, N, 3)
+        self.sensor_rate = z(E, N)
+        self.poisson_cdf = z(E, N, len(self._poisson_k))
+        self.buffers = z(E, N)
+        self.target = torch.zeros(E, A, dtype=torch.long, device=self.device)
+        self.target_dist = z(E, A)
+        self.hover_left = torch.zeros(E, A, dtype=torch.long, device=self.device)
+        self.metrics = {k: z(E) for k in EPISODE_METRICS}
+        self.energy_j = z(E, A)
+        self.violations = z(E, A)
+        self.tracking = TrackingStats()
+        # Allocate the accumulators now so that snapshots taken before the first step hold them.
+        self.tracking.update(z(E, A), z(E, A), z(E, A, 2))
+        self.tracking.reset()
+        self.sat_count = z(E)
+        self.close_pairs = torch.zeros(E, A, A, dtype=torch.bool, device=self.device)
+
+    #: attributes of the env itself that make up its dynamic state (see :meth:`snapshot`).
+    _STATE_ATTRS = ("t_s", "steps", "yaw_ref", "depth_ref", "rpm_ref", "sensor_pos", "sensor_rate", "poisson_cdf",
+                    "buffers", "target", "target_dist", "hover_left", "energy_j", "violations", "sat_count",
+                    "close_pairs")
+
+    def _components(self):
+        """Stateful sub-objects whose tensor attributes with a leading env dim are part of the state."""
+        return {"rng": self.rng, "seabed": self.seabed, "current": self.ocean.current,
+                "waves": self.ocean.waves, "autopilot": self.loop.autopilot,
+                "controller": self.loop.autopilot.controller, "tracking": self.tracking}
+
+    def snapshot(self) -> TensorDict:
+        """Full dynamic state as a TensorDict ``[n_envs]`` (cloned): vehicles, references, sensor
+        buffers, targets, metrics, RNG streams, ocean, seabed and controller internals.
+
+        :meth:`restore` puts it back; together they let one state be cloned and rolled out K times
+        (see :func:`repeat_snapshot`)."""
+        E = self.n_envs
+        out = {k: getattr(self, k) for k in self._STATE_ATTRS}
+        out["vehicles"] = {"eta": self.vehicles.eta, "nu": self.vehicles.nu, "actuators": self.vehicles.actuators}
+        out["metrics"] = dict(self.metrics)
+        for name, obj in self._components().items():
+            out[name] = {k: v for k, v in vars(obj).items()
+                         if isinstance(v, torch.Tensor) and v.dim() > 0 and v.shape[0] == E}
+        return TensorDict(out, batch_size=[E], device=self.device).clone()
+
+    def restore(self, snap: TensorDictBase) -> None:
+        """Load a state written by :meth:`snapshot` (same config, same ``n_envs``)."""
+        if tuple(snap.batch_size) != (self.n_envs,):
+            raise ValueError(f"snapshot has batch size {list(snap.batch_size)}, env has [{self.n_envs}]; "
+                             "use repeat_snapshot() to tile one env's state")
+        snap = snap.clone()
+        for k in self._STATE_ATTRS:
+            setattr(self, k, snap[k])
+        v = snap["vehicles"]
+        self.vehicles = VehicleState(v["eta"], v["nu"], v["actuators"])
+        self.metrics = {k: snap["metrics", k] for k in EPISODE_METRICS}
+        for name, obj in self._components().items():
+            for k, val in snap[name].items():
+                setattr(obj, k, val)
+
+    # ------------------------------------------------------------------ seeding
+    def _set_seed(self, seed: int | None):
+        seed = 0 if seed is None else int(seed)
+        self.rng.reseed(seed + torch.arange(self.n_envs, device=self.device))
+        return seed + self.n_envs
+
+    # ------------------------------------------------------------------ reset
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        E, A, N, cfg = self.n_envs, self.n_auv, self.cfg.n_sensors, self.cfg
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict["_reset"].reshape(E)
+            if not mask.any():
+                return self._observe()
+            self.rng.reseed(mask=mask) if self._started else None
+        elif self._started:
+            self.rng.reseed()
+        self._started = True
+        m = torch.ones(E, dtype=torch.bool, device=self.device) if mask is None else mask
+        dt = self.sim_dtype
+        rng = self.rng
+
+        self.seabed.reset(rng, m)
+        self.ocean.reset(rng, m, water_depth_m=self.seabed.mean_depth)
+        # Sensor nodes on the seabed
+        u = rng.uniform(N, 3, dtype=dt)
+        lo, span = cfg.sensor_margin_m, cfg.area_m - 2 * cfg.sensor_margin_m
+        sx, sy = lo + span * u[..., 0], lo + span * u[..., 1]
+        spos = torch.stack((sx, sy, self.seabed.depth(sx, sy)), -1)
+        rate = self._rates[(u[..., 2] * len(self._rates)).long().clamp_max(len(self._rates) - 1)]
+        buf = torch.floor(rng.uniform(N, dtype=dt) * (cfg.buffer_init_max + 1))
+        self.sensor_pos = torch.where(m[:, None, None], spos, self.sensor_pos)
+        self.sensor_rate = torch.where(m[:, None], rate, self.sensor_rate)
+        self.buffers = torch.where(m[:, None], buf, self.buffers)
+        lam = (self.sensor_rate * cfg.rl_dt_s).unsqueeze(-1)
+        k = self._poisson_k
+        logpmf = k * torch.log(lam) - lam - torch.lgamma(k + 1)
+        self.poisson_cdf = torch.cumsum(torch.exp(logpmf), -1)
+
+        # AUVs on a line, start_separation_m apart, start_altitude_m above the seabed
+        u = rng.uniform(4, dtype=dt)
+        ang = 2 * math.pi * u[:, 0]
+        span_line = (A - 1) * cfg.start_separation_m
+        d = torch.stack((ang.cos(), ang.sin()), -1)
+        room = cfg.area_m - 20.0 - span_line * d.abs()  # [E, 2]
+        start = 10.0 + room * u[:, 1:3] + span_line * torch.relu(-d)
+        offs = torch.arange(A, device=self.device, dtype=dt) * cfg.start_separation_m
+        xy = start[:, None, :] + offs[None, :, None] * d[:, None, :]
+        z = self.seabed.depth(xy[..., 0], xy[..., 1]) - cfg.start_altitude_m
+        heading = wrap_angle(2 * math.pi * u[:, 3:4] + 0 * offs)
+        eta = torch.cat((xy, z.unsqueeze(-1), torch.zeros(E, A, 2, device=self.device, dtype=dt),
+                         heading.unsqueeze(-1)), -1)
+        fresh = self.loop.vehicle.initial_state((E, A))
+        fresh.eta = eta
+        self.vehicles = self.vehicles.where(m[:, None], fresh)
+        mid_rpm = 3.0 * cfg.rpm_per_unit
+        mA = m[:, None]
+        self.yaw_ref = torch.where(mA, heading, self.yaw_ref)
+        self.depth_ref = torch.where(mA, z, self.depth_ref)
+        self.rpm_ref = torch.where(mA, torch.full_like(z, mid_rpm), self.rpm_ref)
+        self.loop.autopilot.reset(mA.expand(E, A).clone())
+
+        zero = lambda x: torch.where(m.reshape(-1, *[1] * (x.dim() - 1)), torch.zeros_like(x), x)  # noqa: E731
+        self.t_s, self.steps = zero(self.t_s), zero(self.steps)
+        self.hover_left, self.energy_j, self.violations = zero(self.hover_left), zero(self.energy_j), zero(self.violations)
+        self.sat_count = zero(self.sat_count)
+        self.tracking.reset(mA.expand(E, A))
+        self.close_pairs = zero(self.close_pairs)
+        self.metrics = {k: zero(v) for k, v in self.metrics.items()}
+        # Targets: all AUVs of reset envs choose afresh
+        self.target = torch.where(mA, torch.full_like(self.target, -1), self.target)
+        self._assign_targets(mA.expand(E, A))
+        self.target_dist = self._target_distance()
+        return self._observe()
+
+    _started = False
+
+    # ------------------------------------------------------------------ task mechanics
+    def _target_distance(self) -> torch.Tensor:
+        tgt = self.sensor_pos.gather(1, self.target.clamp_min(0).unsqueeze(-1).expand(-1, -1, 3))
+        return (self.vehicles.eta[..., :3] - tgt).norm(dim=-1)
+
+    def _assign_targets(self, need: torch.Tensor) -> None:
+        """Give each AUV in ``need [E, A]`` the free SN of highest priority.
+
+        Conflicts (two AUVs wanting one SN) are settled greedily, best score first: at most
+        ``n_auv`` rounds, each batched over all envs and AUVs; skipped when nobody needs a target.
+        """
+        if not bool(need.any()):
+            return
+        cfg = self.cfg
+        pos = self.vehicles.eta[..., :3]
+        dist = torch.cdist(pos, self.sensor_pos)  # [E, A, N]
+        score = (self.sensor_rate * self.buffers / cfg.buffer_capacity).unsqueeze(1) - cfg.priority_alpha * dist
+        N = cfg.n_sensors
+        taken = torch.zeros(self.n_envs, N + 1, dtype=torch.bool, device=self.device)
+        keep = ~need & (self.target >= 0)
+        taken.scatter_(1, torch.where(keep, self.target, N), True)
+        taken = taken[:, :N]
+        need = need.clone()
+        neg_inf = torch.finfo(score.dtype).min
+        for _ in range(self.n_auv):
+            s = score.masked_fill(taken.unsqueeze(1), neg_inf)
+            best, idx = s.max(-1)  # [E, A]
+            best = best.masked_fill(~need, neg_inf)
+            winner = best.argmax(-1, keepdim=True)  # one AUV per env per round
+            won = torch.zeros_like(need).scatter_(1, winner, True) & need
+            self.target = torch.where(won, idx, self.target)
+            taken = taken | (torch.zeros_like(taken).scatter_(1, idx.gather(1, winner), True)
+                             & won.any(-1, keepdim=True))
+            need = need & ~won
+            if not bool(need.any()):
+                break
+
+    def _observe(self) -> TensorDictBase:
+        cfg, E, A = self.cfg, self.n_envs, self.n_auv
+        eta, nu = self.vehicles.eta, self.vehicles.nu
+        pos = eta[..., :3]
+        if cfg.positioning_noise_m > 0:
+            pos = pos + cfg.positioning_noise_m * self.rng.normal(A, 3, dtype=self.sim_dtype)
+        scale = torch.tensor([cfg.area_m, cfg.area_m, cfg.seabed_depth_m[1]], device=self.device,
+                             dtype=self.sim_dtype)
+        rel = (pos.unsqueeze(1) - pos.unsqueeze(2)) / scale  # [E, A(self), A(other), 3]
+        others = rel[:, ~torch.eye(A, dtype=torch.bool, device=self.device)].reshape(E, A, 3 * (A - 1))
+        tgt = self.sensor_pos.gather(1, self.target.clamp_min(0).unsqueeze(-1).expand(-1, -1, 3))
+        tgt_rel = (tgt - pos) / scale
+        current = self.ocean.current.velocity_n.unsqueeze(1).expand(E, A, 3)
+        altitude = self.seabed.depth(eta[..., 0], eta[..., 1]) - eta[..., 2]
+        heading = eta[..., 5]
+        fill = self.buffers.gather(1, self.target.clamp_min(0)) / cfg.buffer_capacity
+        overflow_ratio = (self.buffers >= cfg.buffer_capacity).to(self.sim_dtype).mean(-1, keepdim=True)
+        feats = torch.cat((
+            others, tgt_rel, pos / scale, current,
+            (altitude / cfg.start_altitude_m).unsqueeze(-1),
+            heading.sin().unsqueeze(-1), heading.cos().unsqueeze(-1),
+            (self.violations / 100.0).unsqueeze(-1), overflow_ratio.unsqueeze(1).expand(E, A, 1),
+            (nu[..., 0] / 2.5).unsqueeze(-1), (self.hover_left > 0).to(self.sim_dtype).unsqueeze(-1),
+            fill.unsqueeze(-1), (self.depth_ref - eta[..., 2]).unsqueeze(-1) / 10.0,
+            wrap_angle(self.yaw_ref - heading).unsqueeze(-1), (self.rpm_ref / 1525.0).unsqueeze(-1),
+            (self.steps.to(self.sim_dtype) / cfg.max_steps).reshape(E, 1, 1).expand(E, A, 1),
+        ), -1)
+        m = self._finalise_metrics()
+        return TensorDict({"agents": TensorDict({"observation": feats}, batch_size=[E, A]),
+                           "episode": TensorDict(m, batch_size=[E])}, batch_size=[E], device=self.device)
+
+    def _finalise_metrics(self) -> dict:
+        m = dict(self.metrics)
+        dur = self.t_s.clamp_min(1e-9)
+        m["energy_j"] = self.energy_j.sum(-1)
+        m["ec_w"] = torch.where(self.t_s > 0, m["energy_j"] / dur, torch.zeros_like(dur))
+        tr = self.tracking.compute()
+        steps = tr["steps"][:, 0]
+        started = (steps > 0).unsqueeze(-1)
+        for ours, theirs in (("yaw_err_mean", "yaw_mean"), ("yaw_err_std", "yaw_std"),
+                             ("depth_err_mean", "depth_mean"), ("depth_err_std", "depth_std")):
+            m[ours] = torch.where(started, tr[theirs], torch.zeros_like(tr[theirs])).mean(-1)
+        m["fin_tv"] = (tr["rudder_tv"] + tr["stern_tv"]).sum(-1)
+        m["fin_saturation_frac"] = self.sat_count / (2 * self.n_auv * steps).clamp_min(1.0)
+        return m
+
+    # ------------------------------------------------------------------ step
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        cfg, E, A = self.cfg, self.n_envs, self.n_auv
+        action = tensordict.get(("agents", "action"))
+        if action.shape != (E, A, 3):
+            raise ValueError(f"('agents', 'action') must have shape [{E}, {A}, 3], got {list(action.shape)}")
+        if torch.isnan(action).any():
+            raise ValueError("('agents', 'action') contains NaN; allowed values are finite numbers in [-1, 1]")
+        action = action.to(self.sim_dtype)
+        clipped = action.clamp(-1.0, 1.0)
+        self.metrics["actions_clipped"] = self.metrics["actions_clipped"] + (clipped != action).sum((-1, -2))
+
+        hovering = self.hover_left > 0
+        moving = ~hovering
+        self.depth_ref = torch.where(moving, (self.depth_ref + cfg.depth_step_m * clipped[..., 0]).clamp(
+            cfg.min_depth_m * 0.5, cfg.seabed_depth_m[1]), self.depth_ref)
+        self.yaw_ref = torch.where(moving, wrap_angle(self.yaw_ref + cfg.yaw_step_rad * clipped[..., 1]), self.yaw_ref)
+        self.rpm_ref = torch.where(moving, (clipped[..., 2] + 3.0) * cfg.rpm_per_unit, torch.zeros_like(self.rpm_ref))
+
+        state, t = self.vehicles, self.t_s
+        speed_sum = torch.zeros(E, A, device=self.device, dtype=self.sim_dtype)
+        dtp = cfg.physics_dt_s
+        for _ in range(cfg.substeps):
+            state, cmd, _ = self.loop.substep(state, t, self.yaw_ref, self.depth_ref, self.rpm_ref)
+            t = t + dtp
+            self.tracking.update(wrap_angle(self.yaw_ref - state.eta[..., 5]), self.depth_ref - state.eta[..., 2],
+                                 cmd[..., :2])
+            lim = self.loop.vehicle.params.fin_limit_rad
+            self.sat_count = self.sat_count + (cmd[..., :2].abs() >= lim * (1 - 1e-6)).sum((-1, -2))
+            speed_sum = speed_sum + state.nu[..., :3].norm(dim=-1)
+        self.vehicles, self.t_s = state, t
+        self.ocean.step(cfg.rl_dt_s, self.rng)
+        self.steps = self.steps + 1
+
+        # Energy over the step
+        power = self.energy_model.power_w(speed_sum / cfg.substeps, hovering)
+        self.energy_j = self.energy_j + power * cfg.rl_dt_s
+
+        # Sensor data: Poisson arrivals, capped buffers
+        u = self.rng.uniform(cfg.n_sensors, dtype=self.sim_dtype)
+        arrivals = (u.unsqueeze(-1) > self.poisson_cdf).sum(-1).to(self.sim_dtype)
+        newbuf = self.buffers + arrivals
+        full_now = newbuf >= cfg.buffer_capacity
+        was_full = self.buffers >= cfg.buffer_capacity
+        self.metrics["overflows"] = self.metrics["overflows"] + (full_now & ~was_full).sum(-1)
+        self.buffers = newbuf.clamp_max(cfg.buffer_capacity)
+
+        # Collection
+        self.hover_left = (self.hover_left - 1).clamp_min(0)
+        dist = self._target_distance()
+        start = moving & (dist < cfg.collect_radius_m)
+        rate_bps = self.channel.rate_bps(dist)
+        fill = self.buffers.gather(1, self.target)
+        bits = cfg.packet_mbit * 1e6 * fill / cfg.buffer_capacity
+        steps_needed = torch.ceil(bits / rate_bps.clamp_min(1e-9) / cfg.rl_dt_s).long().clamp_min(1)
+        self.hover_left = torch.where(start, steps_needed, self.hover_left)
+        startf = start.to(self.sim_dtype)
+        self.metrics["ssn"] = self.metrics["ssn"] + startf.sum(-1)
+        self.metrics["sdr_mbps"] = self.metrics["sdr_mbps"] + (startf * rate_bps / 1e6).sum(-1)
+        self.metrics["data_mbit"] = self.metrics["data_mbit"] + (startf * bits / 1e6).sum(-1)
+        emptied = torch.zeros_like(self.buffers).scatter_add_(1, self.target, startf) > 0
+        self.buffers = self.buffers.masked_fill(emptied, 0.0)
+        # A new target once the hover is over (AUVs that just started collecting keep theirs)
+        finished = hovering & (self.hover_left == 0)
+        self._assign_targets(finished)
+        new_dist = self._target_distance()
+        approach = torch.where(moving & ~start, self.target_dist - dist, torch.zeros_like(dist))
+        self.target_dist = new_dist
+
+        # Safety: border, seabed, surface, AUV-AUV
+        eta = self.vehicles.eta
+        x, y, z = eta[..., 0], eta[..., 1], eta[..., 2]
+        outside = (x < 0) | (x > cfg.area_m) | (y < 0) | (y > cfg.area_m)
+        altitude = self.seabed.depth(x, y) - z
+        seabed_v = altitude < cfg.min_altitude_m
+        surface_v = z < cfg.min_depth_m
+        self.metrics["border_violations"] = self.metrics["border_violations"] + outside.sum(-1)
+        self.metrics["seabed_violations"] = self.metrics["seabed_violations"] + seabed_v.sum(-1)
+        self.metrics["surface_violations"] = self.metrics["surface_violations"] + surface_v.sum(-1)
+        self.violations = self.violations + (outside | seabed_v | surface_v).to(self.sim_dtype)
+        pos = eta[..., :3]
+        pair = (pos.unsqueeze(1) - pos.unsqueeze(2)).norm(dim=-1)
+        eye = torch.eye(A, dtype=torch.bool, device=self.device)
+        close = (pair < cfg.collision_m) & ~eye
+        new_coll = close & ~self.close_pairs
+        self.metrics["collisions"] = self.metrics["collisions"] + new_coll.triu(1).sum((-1, -2))
+        self.close_pairs = close
+        prox = torch.relu(1.0 - pair / max(cfg.proximity_m, 1e-9)).masked_fill(eye, 0.0).sum(-1)
+
+        w = cfg.reward
+        reward = (w.approach * approach + w.collect * startf - w.energy * power * cfg.rl_dt_s / 1000.0
+                  - w.proximity * prox - w.border * outside.to(self.sim_dtype)
+                  - w.clearance * (seabed_v | surface_v).to(self.sim_dtype))
+
+        truncated = (self.steps >= cfg.max_steps).unsqueeze(-1)
+        terminated = (close.any(-1).any(-1, keepdim=True) if cfg.terminate_on_collision
+                      else torch.zeros_like(truncated))
+        out = self._observe()
+        out.set(("agents", "reward"), reward.unsqueeze(-1))
+        out.set("terminated", terminated)
+        out.set("truncated", truncated)
+        out.set("done", terminated | truncated)
+        return out
+
+
+def repeat_snapshot(snap: TensorDictBase, k: int, index: int = 0) -> TensorDictBase:
+    """Tile env ``index`` of a snapshot ``k`` times, for an env with ``batch_size=[k]``."""
+    one = snap[index:index + 1]
+    return one.expand(k).clone()
+
+
+def config_from_dict(d: dict | None) -> DataCollectionConfig:
+    """Build a validated :class:`DataCollectionConfig` from a plain mapping (e.g. Hydra's ``env``).
+
+    Unknown keys raise a ValueError listing the allowed ones."""
+    d = dict(d or {})
+    allowed = {f.name for f in fields(DataCollectionConfig)}
+    unknown = sorted(set(d) - allowed)
+    if unknown:
+        raise ValueError(f"unknown env config key(s) {unknown}; allowed: {sorted(allowed)}")
+    if "reward" in d and d["reward"] is not None:
+        rw = dict(d["reward"])
+        allowed_r = {f.name for f in fields(RewardWeights)}
+        bad = sorted(set(rw) - allowed_r)
+        if bad:
+            raise ValueError(f"unknown env.reward key(s) {bad}; allowed: {sorted(allowed_r)}")
+        d["reward"] = RewardWeights(**rw)
+    for key in ("seabed_depth_m", "data_rates"):
+        if key in d:
+            d[key] = tuple(d[key])
+    return DataCollectionConfig(**d)

@@ -1,0 +1,170 @@
+"""Single-AUV yaw/depth tracking: a small, fast task for testing agents end to end.
+
+A REMUS 100 at constant propeller speed must follow a desired heading and depth that jump to new
+random values every ``segment_s`` seconds. The policy acts at 1 Hz on the *references* of the
+20 Hz autopilot (as in the data-collection task): action in [-1, 1]^2 changes the yaw reference
+by ``yaw_step_rad a0`` and the depth reference by ``depth_step_m a1``. Reward per step:
+``-(|wrap(psi_d - psi)| / pi + |z_d - z| / depth_scale_m)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from oceandiv.control.autopilot import Autopilot, build_controller
+from oceandiv.physics.kinematics import wrap_angle
+from oceandiv.physics.ocean import Ocean, SeaState, get_sea_state
+from oceandiv.physics.remus100 import Remus100
+from oceandiv.rng import BatchRNG
+from oceandiv.envs.specs import done_spec
+from oceandiv.simulation import ClosedLoop
+
+__all__ = ["TrackingConfig", "TrackingEnv"]
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """Configuration of :class:`TrackingEnv` (SI units)."""
+
+    episode_steps: int = 60
+    segment_s: float = 20.0
+    rl_dt_s: float = 1.0
+    physics_dt_s: float = 0.05
+    rpm: float = 1140.0
+    yaw_step_rad: float = 0.15
+    depth_step_m: float = 0.8
+    depth_range_m: tuple[float, float] = (10.0, 40.0)
+    depth_scale_m: float = 20.0
+    water_depth_m: float = 60.0
+
+    def __post_init__(self):
+        for key in ("segment_s", "rl_dt_s", "physics_dt_s", "rpm", "yaw_step_rad", "depth_step_m",
+                    "depth_scale_m", "water_depth_m"):
+            v = getattr(self, key)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"tracking.{key} must be a finite number > 0, got {v!r}")
+        if not (isinstance(self.episode_steps, int) and self.episode_steps >= 1):
+            raise ValueError(f"tracking.episode_steps must be an integer >= 1, got {self.episode_steps!r}")
+        lo, hi = self.depth_range_m
+        if not (0 < lo < hi < self.water_depth_m):
+            raise ValueError(f"tracking.depth_range_m must satisfy 0 < min < max < water_depth_m, got {self.depth_range_m}")
+        steps = self.rl_dt_s / self.physics_dt_s
+        if abs(steps - round(steps)) > 1e-9:
+            raise ValueError(f"tracking.rl_dt_s must be a whole multiple of physics_dt_s, got {self.rl_dt_s}")
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.rl_dt_s / self.physics_dt_s))
+
+
+class TrackingEnv(EnvBase):
+    """Batched single-AUV reference-tracking env with plain ``observation`` / ``action`` keys.
+
+    Observation (8): sin/cos of the heading error to the desired heading, depth error / scale,
+    heading error of the reference, depth error of the reference / scale, yaw rate, heave rate,
+    surge speed / 2.5.
+    """
+
+    obs_dim = 8
+
+    def __init__(self, config: TrackingConfig | None = None, sea_state: SeaState | str = "ideal",
+                 controller: dict | None = None, batch_size=(1,), seed: int = 0, device=None,
+                 dtype: torch.dtype = torch.float32):
+        device = torch.device(device) if device is not None else torch.device("cpu")
+        batch_size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
+        if len(batch_size) != 1:
+            raise ValueError(f"tracking batch_size must be [n_envs], got {list(batch_size)}")
+        super().__init__(device=device, batch_size=batch_size)
+        self.cfg = cfg = config or TrackingConfig()
+        self.sea = get_sea_state(sea_state) if isinstance(sea_state, str) else sea_state
+        E = batch_size[0]
+        self.n_envs = E
+        self.sim_dtype = dtype
+        self.rng = BatchRNG(seed + torch.arange(E), device=device)
+        ocean = Ocean(self.sea, (E,), water_depth_m=cfg.water_depth_m, device=device, dtype=dtype)
+        ctrl = build_controller({**(controller or {"name": "s_surface"}), "dt": cfg.physics_dt_s})
+        vehicle = Remus100(dt=cfg.physics_dt_s, device=device, dtype=dtype)
+        self.loop = ClosedLoop(vehicle, Autopilot(ctrl, dt=cfg.physics_dt_s), ocean)
+        self.vehicles = vehicle.initial_state((E,))
+        z = torch.zeros(E, device=device, dtype=dtype)
+        self.t_s, self.yaw_ref, self.depth_ref, self.yaw_des, self.depth_des = z, z, z, z, z
+        self.steps = torch.zeros(E, dtype=torch.long, device=device)
+        self.observation_spec = Composite(observation=Unbounded((E, self.obs_dim), device=device, dtype=dtype),
+                                          shape=(E,), device=device)
+        self.action_spec = Bounded(-1.0, 1.0, (E, 2), device=device, dtype=dtype)
+        self.reward_spec = Unbounded((E, 1), device=device, dtype=dtype)
+        self.done_spec = done_spec(E, device)
+
+    def _set_seed(self, seed: int | None):
+        seed = 0 if seed is None else int(seed)
+        self.rng.reseed(seed + torch.arange(self.n_envs, device=self.device))
+        return seed + self.n_envs
+
+    def _draw_targets(self, mask: torch.Tensor):
+        u = self.rng.uniform(2, dtype=self.sim_dtype)
+        lo, hi = self.cfg.depth_range_m
+        self.yaw_des = torch.where(mask, wrap_angle(2 * math.pi * u[:, 0]), self.yaw_des)
+        self.depth_des = torch.where(mask, lo + (hi - lo) * u[:, 1], self.depth_des)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        E, cfg, dt = self.n_envs, self.cfg, self.sim_dtype
+        mask = torch.ones(E, dtype=torch.bool, device=self.device)
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict["_reset"].reshape(E)
+        self.loop.ocean.reset(self.rng, mask)
+        u = self.rng.uniform(2, dtype=dt)
+        lo, hi = cfg.depth_range_m
+        heading, depth = wrap_angle(2 * math.pi * u[:, 0]), lo + (hi - lo) * u[:, 1]
+        fresh = self.loop.vehicle.initial_state((E,), u=1.5, rpm=cfg.rpm)
+        fresh.eta = torch.stack((torch.zeros_like(depth), torch.zeros_like(depth), depth,
+                                 torch.zeros_like(depth), torch.zeros_like(depth), heading), -1)
+        self.vehicles = self.vehicles.where(mask, fresh)
+        self.yaw_ref = torch.where(mask, heading, self.yaw_ref)
+        self.depth_ref = torch.where(mask, depth, self.depth_ref)
+        self.t_s = torch.where(mask, torch.zeros_like(self.t_s), self.t_s)
+        self.steps = torch.where(mask, torch.zeros_like(self.steps), self.steps)
+        self._draw_targets(mask)
+        self.loop.autopilot.reset(mask if self.loop.autopilot._rpm is not None else None)
+        return TensorDict({"observation": self._obs()}, batch_size=[E], device=self.device)
+
+    def _obs(self) -> torch.Tensor:
+        eta, nu, s = self.vehicles.eta, self.vehicles.nu, self.cfg.depth_scale_m
+        e_yaw = wrap_angle(self.yaw_des - eta[:, 5])
+        return torch.stack((e_yaw.sin(), e_yaw.cos(), (self.depth_des - eta[:, 2]) / s,
+                            wrap_angle(self.yaw_ref - eta[:, 5]), (self.depth_ref - eta[:, 2]) / s,
+                            nu[:, 5], nu[:, 2], nu[:, 0] / 2.5), -1)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        E, cfg = self.n_envs, self.cfg
+        action = tensordict.get("action")
+        if action.shape != (E, 2):
+            raise ValueError(f"tracking 'action' must have shape [{E}, 2], got {list(action.shape)}")
+        if torch.isnan(action).any():
+            raise ValueError("tracking 'action' contains NaN; allowed values are finite numbers in [-1, 1]")
+        a = action.to(self.sim_dtype).clamp(-1.0, 1.0)
+        self.yaw_ref = wrap_angle(self.yaw_ref + cfg.yaw_step_rad * a[:, 0])
+        lo, hi = cfg.depth_range_m
+        self.depth_ref = (self.depth_ref + cfg.depth_step_m * a[:, 1]).clamp(lo - 5.0, hi + 5.0)
+        rpm = torch.full_like(self.yaw_ref, cfg.rpm)
+        state, t = self.vehicles, self.t_s
+        for _ in range(cfg.substeps):
+            state, _, _ = self.loop.substep(state, t, self.yaw_ref, self.depth_ref, rpm)
+            t = t + cfg.physics_dt_s
+        self.vehicles, self.t_s = state, t
+        self.loop.ocean.step(cfg.rl_dt_s, self.rng)
+        self.steps = self.steps + 1
+        seg = int(round(cfg.segment_s / cfg.rl_dt_s))
+        self._draw_targets((self.steps % seg) == 0)
+        eta = state.eta
+        reward = -(wrap_angle(self.yaw_des - eta[:, 5]).abs() / math.pi
+                   + (self.depth_des - eta[:, 2]).abs() / cfg.depth_scale_m)
+        truncated = (self.steps >= cfg.episode_steps).unsqueeze(-1)
+        return TensorDict({"observation": self._obs(), "reward": reward.unsqueeze(-1),
+                           "done": truncated.clone(), "terminated": torch.zeros_like(truncated),
+                           "truncated": truncated}, batch_size=[E], device=self.device)

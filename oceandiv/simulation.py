@@ -1,0 +1,110 @@
+"""Closed-loop fleet simulation: REMUS 100 dynamics + ocean + low-level autopilot at 20 Hz.
+
+This is the shared inner loop of every environment, demo and benchmark: one call advances all
+vehicles of all envs by one control period in a single batched tensor program.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from oceandiv.control.autopilot import Autopilot
+from oceandiv.physics.ocean import Ocean
+from oceandiv.physics.remus100 import Remus100, VehicleState
+from oceandiv.rng import BatchRNG
+
+__all__ = ["ClosedLoop"]
+
+
+class ClosedLoop:
+    """Vehicles ``[*E, A]`` tracking (yaw, depth, rpm) references through an autopilot in a sea.
+
+    Args:
+        vehicle: the dynamics model (its ``dt`` is the control period).
+        autopilot: low-level controller; its ``dt`` must equal the vehicle's.
+        ocean: water motion over ``[*E]`` envs, or None for still water.
+    """
+
+    def __init__(self, vehicle: Remus100, autopilot: Autopilot, ocean: Ocean | None = None):
+        if abs(vehicle.dt - autopilot.dt) > 1e-12:
+            raise ValueError(f"autopilot.dt ({autopilot.dt}) must equal the vehicle dt ({vehicle.dt})")
+        self.vehicle = vehicle
+        self.autopilot = autopilot
+        self.ocean = ocean
+        self.still_water = ocean is None or not (ocean.sea.has_waves or ocean.sea.has_current)
+
+    @property
+    def dt(self) -> float:
+        return self.vehicle.dt
+
+    def water(self, state: VehicleState, t_s: torch.Tensor):
+        """Water velocity and acceleration at the vehicles, or (None, None) in still water."""
+        if self.still_water:
+            return None, None
+        return self.ocean.water(state.eta[..., :3], t_s)
+
+    def substep(self, state: VehicleState, t_s: torch.Tensor, yaw_ref: torch.Tensor,
+                depth_ref: torch.Tensor, rpm_ref: torch.Tensor):
+        """One control period: returns (next state, actuator command ``[*E, A, 3]``, saturated mask)."""
+        vel, acc = self.water(state, t_s)
+        cmd = self.autopilot(state, yaw_ref, depth_ref, rpm_ref)
+        nxt, saturated = self.vehicle.step(state, cmd, vel, acc)
+        return nxt, cmd, saturated
+
+    def rollout(self, state: VehicleState, references: torch.Tensor, t0_s: torch.Tensor | float = 0.0,
+                rng: BatchRNG | None = None) -> dict:
+        """Run ``T`` control periods against a reference schedule; record the trajectory.
+
+        Args:
+            state: initial state ``[*E, A]``.
+            references: ``[T, *E, A, 3]`` (yaw rad, depth m, rpm) per control period.
+            t0_s: start time (s), scalar or ``[*E]``.
+            rng: the envs' random streams; when given, the mean current evolves every period
+                (without, it stays as sampled at the ocean's last reset).
+
+        Returns a dict of time-major tensors: ``t_s [T]``, ``eta [T, *E, A, 6]``, ``nu``,
+        ``command [T, *E, A, 3]``, ``actuators``, ``saturated``, ``references``, and the final
+        ``state``.
+        """
+        n = references.shape[0]
+        batch = state.eta.shape[:-2]
+        t = torch.as_tensor(t0_s, dtype=state.eta.dtype, device=state.eta.device).expand(batch).clone()
+        rec = {k: [] for k in ("eta", "nu", "command", "actuators", "saturated")}
+        for k in range(n):
+            ref = references[k]
+            state, cmd, sat = self.substep(state, t, ref[..., 0], ref[..., 1], ref[..., 2])
+            t = t + self.dt
+            if rng is not None and not self.still_water:
+                self.ocean.step(self.dt, rng)
+            for key, val in (("eta", state.eta), ("nu", state.nu), ("command", cmd),
+                             ("actuators", state.actuators), ("saturated", sat)):
+                rec[key].append(val)
+        out = {k: torch.stack(v) for k, v in rec.items()}
+        out["t_s"] = torch.arange(1, n + 1, dtype=state.eta.dtype, device=state.eta.device) * self.dt
+        out["references"] = references
+        out["state"] = state
+        return out
+
+
+def reference_schedule(steps: int, dt: float, batch_shape, start_depth_m: float = 20.0, rpm: float = 1200.0,
+                       step_at_s: float = 10.0, second_at_s: float = 70.0, yaw_step_rad: float = math.radians(30.0),
+                       depth_step_m: float = 10.0, start_yaw_rad: float | torch.Tensor = 0.0,
+                       device=None, dtype=torch.float32) -> torch.Tensor:
+    """A two-step yaw/depth reference schedule ``[steps, *batch_shape, 3]`` (yaw rad, depth m, rpm).
+
+    Heading ``start_yaw`` and depth ``start_depth_m`` until ``step_at_s``; then a ``yaw_step_rad``
+    heading step and a ``depth_step_m`` dive; from ``second_at_s`` a step back through half of each
+    (to -yaw/2 and +depth/2), which shows the response to a reversal.
+    """
+    t = torch.arange(1, steps + 1, device=device, dtype=dtype) * dt
+    first = (t >= step_at_s).to(dtype)
+    second = (t >= second_at_s).to(dtype)
+    yaw = yaw_step_rad * (first - 1.5 * second)
+    depth = start_depth_m + depth_step_m * (first - 0.5 * second)
+    shape = (steps,) + (1,) * len(tuple(batch_shape))
+    yaw = yaw.reshape(shape) + torch.as_tensor(start_yaw_rad, device=device, dtype=dtype)
+    refs = torch.stack(torch.broadcast_tensors(yaw, depth.reshape(shape), torch.full(shape, rpm, device=device,
+                                                                                       dtype=dtype)), -1)
+    return refs.expand(steps, *batch_shape, 3).clone()

@@ -1,0 +1,92 @@
+"""Closed-loop simulation demo: REMUS 100s tracking a yaw/depth reference schedule in a rough sea.
+
+    python recipes/simulate.py                         # es sea, S-surface, 2 vehicles, 120 s
+    python recipes/simulate.py sea_state=ves controller=pid duration_s=200
+
+Prints the tracking-metrics table and writes ``<out_dir>/tracking.png`` and ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig
+
+from oceandiv.config import CONF_DIR, controller_from_cfg, resolve_device, sea_state_from_cfg
+from oceandiv.control.autopilot import Autopilot, build_controller
+from oceandiv.control.metrics import step_response_metrics, total_variation
+from oceandiv.physics.kinematics import wrap_angle
+from oceandiv.physics.ocean import Ocean
+from oceandiv.physics.remus100 import Remus100
+from oceandiv.rng import BatchRNG
+from oceandiv.simulation import ClosedLoop, reference_schedule
+from oceandiv.viz.plots import plot_tracking
+
+
+@hydra.main(config_path=str(CONF_DIR), config_name="simulate", version_base="1.3")
+def main(cfg: DictConfig) -> dict:
+    device = resolve_device(cfg.device)
+    dt = float(cfg.physics_dt_s)
+    n_auv, steps = int(cfg.n_auv), int(round(cfg.duration_s / dt))
+    sea = sea_state_from_cfg(cfg.sea_state)
+    rng = BatchRNG([int(cfg.seed)], device=device)
+    ocean = Ocean(sea, (1,), water_depth_m=float(cfg.water_depth_m), device=device)
+    ocean.reset(rng)
+    ctrl = build_controller(controller_from_cfg(cfg.controller, dt=dt))
+    vehicle = Remus100(dt=dt, device=device)
+    loop = ClosedLoop(vehicle, Autopilot(ctrl, dt=dt), ocean)
+
+    spacing = torch.arange(n_auv, device=device, dtype=torch.float32) * 30.0
+    eta0 = torch.zeros(1, n_auv, 6, device=device)
+    eta0[..., 1], eta0[..., 2] = spacing, float(cfg.start_depth_m)
+    state = vehicle.initial_state((1, n_auv), u=1.5, rpm=float(cfg.rpm))
+    state.eta = eta0
+    refs = reference_schedule(steps, dt, (1, n_auv), start_depth_m=float(cfg.start_depth_m), rpm=float(cfg.rpm),
+                              step_at_s=float(cfg.step_at_s), second_at_s=float(cfg.second_at_s),
+                              device=device)
+    run = loop.rollout(state, refs, rng=rng)
+
+    yaw_err = wrap_angle(refs[..., 0] - run["eta"][..., 5])
+    depth_err = refs[..., 1] - run["eta"][..., 2]
+    # reference sample k holds at t = (k + 1) dt
+    first_step = int(round(float(cfg.step_at_s) / dt)) - 1
+    second_step = int(round(float(cfg.second_at_s) / dt)) - 1
+    yaw_m = step_response_metrics(yaw_err[first_step:second_step], dt=dt, tol=math.radians(2.0))
+    depth_m = step_response_metrics(depth_err[first_step:second_step], dt=dt, tol=0.5)
+    tv = total_variation(run["command"][..., :2])
+    rows = {}
+    for a in range(n_auv):
+        rows[f"auv{a}"] = {
+            "yaw_err_mean_deg": math.degrees(yaw_err[:, 0, a].abs().mean().item()),
+            "yaw_err_std_deg": math.degrees(yaw_err[:, 0, a].abs().std(unbiased=False).item()),
+            "yaw_overshoot_pct": yaw_m["overshoot_pct"][0, a].item(),
+            "yaw_settling_s": yaw_m["settling_time_s"][0, a].item(),
+            "depth_err_mean_m": depth_err[:, 0, a].abs().mean().item(),
+            "depth_err_std_m": depth_err[:, 0, a].abs().std(unbiased=False).item(),
+            "depth_overshoot_pct": depth_m["overshoot_pct"][0, a].item(),
+            "depth_settling_s": depth_m["settling_time_s"][0, a].item(),
+            "rudder_tv_rad": tv[0, a, 0].item(),
+            "stern_tv_rad": tv[0, a, 1].item(),
+            "fin_saturated_frac": run["saturated"][..., :2].float().mean().item(),
+        }
+    cols = list(next(iter(rows.values())))
+    print(f"closed loop: sea_state={sea.name} controller={cfg.controller.name} {cfg.duration_s:.0f} s, {n_auv} AUVs")
+    print("| metric | " + " | ".join(rows) + " |")
+    print("|---|" + "---|" * len(rows))
+    for c in cols:
+        print(f"| {c} | " + " | ".join(f"{rows[r][c]:.3f}" for r in rows) + " |")
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    png = plot_tracking({cfg.controller.name: run}, out / "tracking.png",
+                        title=f"REMUS 100, {sea.name} sea, {cfg.controller.name}")
+    (out / "metrics.json").write_text(json.dumps(rows, indent=2))
+    print(f"wrote {png} and {out / 'metrics.json'}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
