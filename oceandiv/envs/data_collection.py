@@ -156,8 +156,27 @@ class DataCollectionConfig:
         return int(math.ceil(self.episode_s / self.rl_dt_s))
 
     @property
+    def obs_layout(self) -> dict[str, slice]:
+        """Name -> slice of each feature in the per-AUV observation vector (normalised units):
+        ``others`` relative positions of the other AUVs / (area, area, max depth); ``target``
+        relative target position / same; ``position``; ``current`` (m/s); ``altitude`` /
+        start altitude; ``heading_sin``, ``heading_cos``; ``violations`` / 100; ``overflow`` ratio
+        of full SN buffers; ``speed`` u / 2.5 m/s; ``hovering`` flag; ``target_fill`` buffer
+        ratio; ``depth_ref_err`` (ref - z) / 10 m; ``yaw_ref_err`` wrap(ref - psi) rad; ``rpm_ref``
+        / 1525; ``time`` fraction of the episode."""
+        sizes = [("others", 3 * (self.n_auv - 1)), ("target", 3), ("position", 3), ("current", 3),
+                 ("altitude", 1), ("heading_sin", 1), ("heading_cos", 1), ("violations", 1), ("overflow", 1),
+                 ("speed", 1), ("hovering", 1), ("target_fill", 1), ("depth_ref_err", 1), ("yaw_ref_err", 1),
+                 ("rpm_ref", 1), ("time", 1)]
+        out, i = {}, 0
+        for name, n in sizes:
+            out[name] = slice(i, i + n)
+            i += n
+        return out
+
+    @property
     def obs_dim(self) -> int:
-        return 3 * (self.n_auv - 1) + 20
+        return self.obs_layout["time"].stop
 
 
 class DataCollectionEnv(EnvBase):
@@ -277,8 +296,20 @@ class DataCollectionEnv(EnvBase):
                     "buffers", "target", "target_dist", "hover_left", "energy_j", "violations", "sat_count",
                     "close_pairs")
 
+    # Per-env state tensors of the components, named explicitly: constants (gains, spectra
+    # tables) are not state and must not be tiled by repeat_snapshot. tests/test_data_collection.py
+    # checks that a restored env continues exactly, which catches a missing entry.
+    _COMPONENT_STATE = {
+        "rng": ("seed", "counter"),
+        "seabed": ("_kx", "_ky", "_phase", "_amp", "_offset"),
+        "current": ("_state", "velocity_n"),
+        "waves": ("_omega", "_k", "_theta", "_amp", "_phase", "_depth"),
+        "autopilot": ("_rpm",),
+        "controller": ("_du", "_integral"),
+        "tracking": ("_n", "_sum_abs", "_sum_sq", "_tv", "_prev"),
+    }
+
     def _components(self):
-        """Stateful sub-objects whose tensor attributes with a leading env dim are part of the state."""
         return {"rng": self.rng, "seabed": self.seabed, "current": self.ocean.current,
                 "waves": self.ocean.waves, "autopilot": self.loop.autopilot,
                 "controller": self.loop.autopilot.controller, "tracking": self.tracking}
@@ -294,8 +325,8 @@ class DataCollectionEnv(EnvBase):
         out["vehicles"] = {"eta": self.vehicles.eta, "nu": self.vehicles.nu, "actuators": self.vehicles.actuators}
         out["metrics"] = dict(self.metrics)
         for name, obj in self._components().items():
-            out[name] = {k: v for k, v in vars(obj).items()
-                         if isinstance(v, torch.Tensor) and v.dim() > 0 and v.shape[0] == E}
+            out[name] = {k: getattr(obj, k) for k in self._COMPONENT_STATE[name]
+                         if isinstance(getattr(obj, k, None), torch.Tensor)}
         return TensorDict(out, batch_size=[E], device=self.device).clone()
 
     def restore(self, snap: TensorDictBase) -> None:
@@ -312,6 +343,8 @@ class DataCollectionEnv(EnvBase):
         for name, obj in self._components().items():
             for k, val in snap[name].items():
                 setattr(obj, k, val)
+        if self.sea.has_waves:
+            self.ocean.waves._pack()  # the orbital-velocity constants derive from the components
 
     # ------------------------------------------------------------------ seeding
     def _set_seed(self, seed: int | None):

@@ -91,7 +91,7 @@ class TrackingEnv(EnvBase):
         ctrl = build_controller({**(controller or {"name": "s_surface"}), "dt": cfg.physics_dt_s})
         vehicle = Remus100(dt=cfg.physics_dt_s, device=device, dtype=dtype)
         self.loop = ClosedLoop(vehicle, Autopilot(ctrl, dt=cfg.physics_dt_s), ocean)
-        self.vehicles = vehicle.initial_state((E,))
+        self.vehicles = vehicle.initial_state((E, 1))  # one AUV per env: [E, A=1]
         z = torch.zeros(E, device=device, dtype=dtype)
         self.t_s, self.yaw_ref, self.depth_ref, self.yaw_des, self.depth_des = z, z, z, z, z
         self.steps = torch.zeros(E, dtype=torch.long, device=device)
@@ -121,20 +121,20 @@ class TrackingEnv(EnvBase):
         u = self.rng.uniform(2, dtype=dt)
         lo, hi = cfg.depth_range_m
         heading, depth = wrap_angle(2 * math.pi * u[:, 0]), lo + (hi - lo) * u[:, 1]
-        fresh = self.loop.vehicle.initial_state((E,), u=1.5, rpm=cfg.rpm)
-        fresh.eta = torch.stack((torch.zeros_like(depth), torch.zeros_like(depth), depth,
-                                 torch.zeros_like(depth), torch.zeros_like(depth), heading), -1)
-        self.vehicles = self.vehicles.where(mask, fresh)
+        fresh = self.loop.vehicle.initial_state((E, 1), u=1.5, rpm=cfg.rpm)
+        zero = torch.zeros_like(depth)
+        fresh.eta = torch.stack((zero, zero, depth, zero, zero, heading), -1).unsqueeze(1)
+        self.vehicles = self.vehicles.where(mask.unsqueeze(-1), fresh)
         self.yaw_ref = torch.where(mask, heading, self.yaw_ref)
         self.depth_ref = torch.where(mask, depth, self.depth_ref)
         self.t_s = torch.where(mask, torch.zeros_like(self.t_s), self.t_s)
         self.steps = torch.where(mask, torch.zeros_like(self.steps), self.steps)
         self._draw_targets(mask)
-        self.loop.autopilot.reset(mask if self.loop.autopilot._rpm is not None else None)
+        self.loop.autopilot.reset(mask.unsqueeze(-1) if self.loop.autopilot._rpm is not None else None)
         return TensorDict({"observation": self._obs()}, batch_size=[E], device=self.device)
 
     def _obs(self) -> torch.Tensor:
-        eta, nu, s = self.vehicles.eta, self.vehicles.nu, self.cfg.depth_scale_m
+        eta, nu, s = self.vehicles.eta[:, 0], self.vehicles.nu[:, 0], self.cfg.depth_scale_m
         e_yaw = wrap_angle(self.yaw_des - eta[:, 5])
         return torch.stack((e_yaw.sin(), e_yaw.cos(), (self.depth_des - eta[:, 2]) / s,
                             wrap_angle(self.yaw_ref - eta[:, 5]), (self.depth_ref - eta[:, 2]) / s,
@@ -151,17 +151,18 @@ class TrackingEnv(EnvBase):
         self.yaw_ref = wrap_angle(self.yaw_ref + cfg.yaw_step_rad * a[:, 0])
         lo, hi = cfg.depth_range_m
         self.depth_ref = (self.depth_ref + cfg.depth_step_m * a[:, 1]).clamp(lo - 5.0, hi + 5.0)
-        rpm = torch.full_like(self.yaw_ref, cfg.rpm)
+        rpm = torch.full_like(self.yaw_ref, cfg.rpm).unsqueeze(-1)
+        yaw_ref, depth_ref = self.yaw_ref.unsqueeze(-1), self.depth_ref.unsqueeze(-1)
         state, t = self.vehicles, self.t_s
         for _ in range(cfg.substeps):
-            state, _, _ = self.loop.substep(state, t, self.yaw_ref, self.depth_ref, rpm)
+            state, _, _ = self.loop.substep(state, t, yaw_ref, depth_ref, rpm)
             t = t + cfg.physics_dt_s
         self.vehicles, self.t_s = state, t
         self.loop.ocean.step(cfg.rl_dt_s, self.rng)
         self.steps = self.steps + 1
         seg = int(round(cfg.segment_s / cfg.rl_dt_s))
         self._draw_targets((self.steps % seg) == 0)
-        eta = state.eta
+        eta = state.eta[:, 0]
         reward = -(wrap_angle(self.yaw_des - eta[:, 5]).abs() / math.pi
                    + (self.depth_des - eta[:, 2]).abs() / cfg.depth_scale_m)
         truncated = (self.steps >= cfg.episode_steps).unsqueeze(-1)

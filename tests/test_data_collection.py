@@ -1,0 +1,204 @@
+"""The IoUT data-collection env: specs, determinism, batching, mechanics, snapshots, bad input."""
+
+import math
+
+import gymnasium
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+from tensordict import TensorDict
+from torchrl.envs import GymEnv, check_env_specs
+
+import oceandiv  # noqa: F401  (registers the gymnasium ids)
+from oceandiv.envs.baselines import GreedyPolicy, RandomPolicy, make_baseline
+from oceandiv.envs.data_collection import (EPISODE_METRICS, DataCollectionConfig, DataCollectionEnv,
+                                           repeat_snapshot)
+from oceandiv.envs.tracking import TrackingEnv
+
+SHORT = DataCollectionConfig(episode_s=200.0)
+
+
+def make(n=2, sea="ideal", seed=0, cfg=SHORT, **kw):
+    return DataCollectionEnv(cfg, sea_state=sea, batch_size=(n,), seed=seed, **kw)
+
+
+@pytest.mark.parametrize("sea", ["ideal", "es", "ves"])
+@pytest.mark.parametrize("n", [1, 8])
+def test_check_env_specs(sea, n):
+    check_env_specs(make(n, sea), seed=3)
+
+
+def test_tracking_env_specs():
+    check_env_specs(TrackingEnv(batch_size=3, sea_state="es"), seed=1)
+
+
+@pytest.mark.parametrize("env_id", ["oceandiv/DataCollection-v0", "oceandiv/Tracking-v0"])
+def test_gymnasium_env_checker_and_torchrl_gymenv(env_id):
+    env = gymnasium.make(env_id)
+    check_env(env.unwrapped, skip_render_check=True)
+    td = GymEnv(env_id).rollout(3)
+    assert td["next", "reward"].shape == (3, 1)
+
+
+def test_gymnasium_make_forwards_options():
+    env = gymnasium.make("oceandiv/DataCollection-v0", sea_state="es", controller={"name": "pid"})
+    obs, info = env.reset(seed=4)
+    assert obs.shape == (2, SHORT.obs_dim)
+    assert env.unwrapped.env.sea.name == "es"
+    assert set(info["episode"]) == set(EPISODE_METRICS)
+
+
+def test_seeded_episodes_are_identical():
+    runs = []
+    for _ in range(2):
+        env = make(2, "es", seed=11)
+        runs.append(env.rollout(15, RandomPolicy(seed=5)))
+    assert torch.equal(runs[0]["next", "agents", "observation"], runs[1]["next", "agents", "observation"])
+    assert torch.equal(runs[0]["next", "agents", "reward"], runs[1]["next", "agents", "reward"])
+    other = make(2, "es", seed=12).rollout(15, RandomPolicy(seed=5))
+    assert not torch.equal(other["next", "agents", "observation"], runs[0]["next", "agents", "observation"])
+
+
+def test_batch_of_eight_equals_eight_single_envs():
+    kw = dict(sea="es", dtype=torch.float64)
+    policy = GreedyPolicy(SHORT)
+    batched = make(8, seed=100, **kw).rollout(8, policy)
+    for i in range(8):
+        single = make(1, seed=100 + i, **kw).rollout(8, policy)
+        torch.testing.assert_close(batched["next", "agents", "observation"][i],
+                                   single["next", "agents", "observation"][0], rtol=1e-9, atol=1e-9)
+        torch.testing.assert_close(batched["next", "agents", "reward"][i], single["next", "agents", "reward"][0],
+                                   rtol=1e-9, atol=1e-9)
+
+
+def test_greedy_collects_and_random_collects_clearly_less():
+    cfg = DataCollectionConfig(episode_s=150.0)
+    out = {}
+    for name in ("greedy", "random"):
+        env = make(2, "ideal", seed=7, cfg=cfg)
+        td = env.rollout(150, make_baseline(name, cfg, seed=3))
+        ep = td["next", "episode"][:, -1]
+        assert td["next", "done"][:, -1].all()
+        out[name] = (ep["ssn"].sum().item(), ep["sdr_mbps"].sum().item())
+    assert out["greedy"][0] > 0 and out["greedy"][1] > 0
+    assert out["greedy"][0] >= 2 * out["random"][0] + 2, out
+
+
+def test_collision_is_counted_when_two_auvs_are_driven_together():
+    env = make(1, "ideal")
+    env.reset()
+    eta = env.vehicles.eta.clone()
+    depth = (env.seabed.depth(torch.tensor([[100.0, 125.0]]), torch.tensor([[100.0, 100.0]])) - 10.0).min()
+    eta[0, 0, :] = torch.tensor([100.0, 100.0, depth, 0, 0, 0.0])  # heading north, towards the other
+    eta[0, 1, :] = torch.tensor([125.0, 100.0, depth, 0, 0, math.pi])  # heading south
+    env.vehicles.eta = eta
+    env.yaw_ref = eta[..., 5].clone()
+    env.depth_ref = eta[..., 2].clone()
+    env.target_dist = env._target_distance()
+    td = env._observe()
+    td.set(("agents", "action"), torch.tensor([[[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]]))
+    collisions = 0.0
+    for _ in range(15):
+        td = env.step(td)["next"].clone()
+        td.set(("agents", "action"), torch.tensor([[[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]]))
+        collisions = td["episode", "collisions"].item()
+    assert collisions >= 1
+    assert (td["agents", "observation"].shape[-1]) == SHORT.obs_dim
+
+
+def test_snapshot_restore_reproduces_the_continuation_exactly():
+    env = make(2, "es", seed=21)
+    policy = RandomPolicy(seed=1)
+    td = env.reset()
+    for _ in range(5):
+        td = env.step(policy(td))["next"].clone()
+    snap = env.snapshot()
+    gen_state = policy.gen.get_state()
+
+    def continue_(env, td):
+        obs = []
+        for _ in range(10):
+            td = env.step(policy(td))["next"].clone()
+            obs.append(td["agents", "observation"])
+        return torch.stack(obs)
+
+    first = continue_(env, td.clone())
+    env.restore(snap)
+    policy.gen.set_state(gen_state)
+    second = continue_(env, td.clone())
+    assert torch.equal(first, second)
+
+    # one env's state cloned K times: every clone continues like the original under one action
+    k_env = make(3, "es", seed=999)
+    k_env.reset()
+    k_env.restore(repeat_snapshot(snap, 3, index=1))
+    action = torch.tensor([0.2, -0.3, 0.5]).expand(3, 2, 3)
+    env.restore(snap)
+    ref_td = env._observe()
+    k_td = k_env._observe()
+    torch.testing.assert_close(k_td["agents", "observation"], ref_td["agents", "observation"][1:2].expand(3, -1, -1))
+    for _ in range(5):
+        ref_td.set(("agents", "action"), action[:2])
+        ref_td = env.step(ref_td)["next"].clone()
+        k_td.set(("agents", "action"), action)
+        k_td = k_env.step(k_td)["next"].clone()
+    for j in range(3):
+        torch.testing.assert_close(k_td["agents", "observation"][j], ref_td["agents", "observation"][1])
+
+
+def test_partial_reset_only_touches_masked_envs():
+    env = make(2, "es", seed=3)
+    td = env.reset()
+    policy = RandomPolicy(seed=2)
+    for _ in range(3):
+        td = env.step(policy(td))["next"].clone()
+    before = env.vehicles.eta.clone()
+    out = env.reset(TensorDict({"_reset": torch.tensor([[False], [True]])}, batch_size=[2]))
+    assert torch.equal(env.vehicles.eta[0], before[0])
+    assert not torch.equal(env.vehicles.eta[1], before[1])
+    assert env.steps.tolist() == [3, 0]
+    assert out["episode", "ssn"].shape == (2,)
+
+
+def test_nan_action_raises_and_out_of_range_is_clipped_and_counted():
+    env = make(1, "ideal")
+    td = env.reset()
+    td.set(("agents", "action"), torch.full((1, 2, 3), float("nan")))
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(td)
+    td = env.reset()
+    td.set(("agents", "action"), torch.tensor([[[2.0, 0.0, -3.0], [0.5, 0.0, 0.0]]]))
+    out = env.step(td)["next"]
+    assert out["episode", "actions_clipped"].item() == 2
+    assert env.rpm_ref[0, 0].item() == pytest.approx(2 * 380.0)  # a2 = -3 clipped to -1
+
+
+def test_wrong_action_shape_raises():
+    env = make(1, "ideal")
+    with pytest.raises(ValueError, match="shape"):
+        env._step(TensorDict({"agents": TensorDict({"action": torch.zeros(1, 3, 3)}, batch_size=[1, 3])},
+                             batch_size=[1]))
+
+
+@pytest.mark.parametrize("kwargs, key", [
+    (dict(n_auv=12), "n_auv"),
+    (dict(collect_radius_m=0.0), "collect_radius_m"),
+    (dict(rl_dt_s=1.01), "rl_dt_s"),
+    (dict(seabed_depth_m=(60.0, 40.0)), "seabed_depth_m"),
+    (dict(data_rates=()), "data_rates"),
+    (dict(reward=dict(collect=-1.0)), "reward.collect"),
+])
+def test_bad_config_values_fail_at_construction_naming_the_key(kwargs, key):
+    with pytest.raises(ValueError, match=key):
+        DataCollectionConfig(**kwargs)
+
+
+def test_metrics_are_present_every_step_and_final_at_done():
+    env = make(2, "ideal", cfg=DataCollectionConfig(episode_s=20.0))
+    td = env.rollout(20, GreedyPolicy())
+    assert td["next", "done"][:, -1].all() and not td["next", "done"][:, :-1].any()
+    ep = td["next", "episode"]
+    assert set(ep.keys()) == set(EPISODE_METRICS)
+    assert (ep["energy_j"][:, -1] > 0).all()
+    # mean power (EC) is energy over elapsed time
+    torch.testing.assert_close(ep["ec_w"][:, -1], ep["energy_j"][:, -1] / 20.0)
