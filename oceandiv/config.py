@@ -43,9 +43,10 @@ def check_against(schema: type, cfg: Mapping[str, Any], group: str) -> dict:
         merged = OmegaConf.merge(OmegaConf.structured(schema), to_dict(cfg))
     except OmegaConfBaseException as e:
         key = getattr(e, "full_key", None) or "?"
-        allowed = sorted(f.name for f in dataclasses.fields(schema))
+        allowed = sorted(f.name for f in dataclasses.fields(schema) if f.init)
         raise ValueError(f"{group}.{key}: {str(e).splitlines()[0]} (allowed keys: {allowed})") from None
-    return OmegaConf.to_container(merged, resolve=True)  # type: ignore[return-value]
+    init = {f.name for f in dataclasses.fields(schema) if f.init}
+    return {k: v for k, v in OmegaConf.to_container(merged, resolve=True).items() if k in init}
 
 
 def sea_state_from_cfg(cfg: Mapping[str, Any]) -> SeaState:

@@ -25,15 +25,20 @@ class ClosedLoop:
         vehicle: the dynamics model (its ``dt`` is the control period).
         autopilot: low-level controller; its ``dt`` must equal the vehicle's.
         ocean: water motion over ``[*E]`` envs, or None for still water.
+        compile: run :meth:`substep` through ``torch.compile`` (inductor). It fuses the ~300 small
+            ops of a step into a few kernels: about 3x faster on CPU (see BENCHMARKS.md), at the
+            cost of 10-20 s of compilation per batch shape on first use.
     """
 
-    def __init__(self, vehicle: Remus100, autopilot: Autopilot, ocean: Ocean | None = None):
+    def __init__(self, vehicle: Remus100, autopilot: Autopilot, ocean: Ocean | None = None,
+                 compile: bool = False):
         if abs(vehicle.dt - autopilot.dt) > 1e-12:
             raise ValueError(f"autopilot.dt ({autopilot.dt}) must equal the vehicle dt ({vehicle.dt})")
         self.vehicle = vehicle
         self.autopilot = autopilot
         self.ocean = ocean
         self.still_water = ocean is None or not (ocean.sea.has_waves or ocean.sea.has_current)
+        self._substep = torch.compile(self._substep_eager, dynamic=False) if compile else self._substep_eager
 
     @property
     def dt(self) -> float:
@@ -48,6 +53,9 @@ class ClosedLoop:
     def substep(self, state: VehicleState, t_s: torch.Tensor, yaw_ref: torch.Tensor,
                 depth_ref: torch.Tensor, rpm_ref: torch.Tensor):
         """One control period: returns (next state, actuator command ``[*E, A, 3]``, saturated mask)."""
+        return self._substep(state, t_s, yaw_ref, depth_ref, rpm_ref)
+
+    def _substep_eager(self, state, t_s, yaw_ref, depth_ref, rpm_ref):
         vel, acc = self.water(state, t_s)
         cmd = self.autopilot(state, yaw_ref, depth_ref, rpm_ref)
         nxt, saturated = self.vehicle.step(state, cmd, vel, acc)

@@ -47,6 +47,7 @@ def test_negative_speed_costs_its_magnitude():
     m = PropulsionEnergy()
     v = torch.tensor([0.7, 1.5], dtype=torch.float64)
     assert torch.equal(m.moving_power_w(-v), m.moving_power_w(v))
+    assert torch.equal(m.propulsion_efficiency(-v), m.propulsion_efficiency(v))
 
 
 def test_power_w_selects_hover_where_mask_true():

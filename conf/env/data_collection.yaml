@@ -3,6 +3,7 @@
 # Sea state and low-level controller come from the sea_state and controller groups.
 n_envs: 1            # batched envs per process (TorchRL batch_size=[n_envs])
 dtype: float32       # float32 | float64
+compile_physics: false  # torch.compile the 20 Hz closed-loop step (about 3x faster after 10-20 s of compiling)
 n_auv: 2
 n_sensors: 60
 area_m: 200.0

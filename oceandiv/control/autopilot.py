@@ -107,7 +107,7 @@ class Autopilot(nn.Module):
         rpm_limits: tuple[float, float] = (0.0, 1525.0),
         rpm_rate_limit: float = 500.0,
         dt: float = 0.05,
-        pitch_gain: float = 1.0,
+        pitch_gain: float = 1.5,
         pitch_rate_gain: float = 1.0,
     ) -> None:
         super().__init__()
@@ -128,6 +128,16 @@ class Autopilot(nn.Module):
         self._rpm: torch.Tensor | None = None
 
     def _allocate(self, ref: torch.Tensor) -> None:
+        # Constants in the input's dtype/device, as non-persistent buffers: only per-row state
+        # (the rpm below) lives in the instance dict, which is what env snapshots collect.
+        for name, value in {
+            # Inner pitch term as a matrix on (theta, q): it lands on the stern-plane column only.
+            "_inner": [[0.0, self.pitch_gain], [0.0, self.pitch_rate_gain]],
+            "_one": 1.0, "_neg_one": -1.0, "_fin": self.fin_limit_rad,
+            "_rpm_lo": self.rpm_limits[0], "_rpm_hi": self.rpm_limits[1],
+            "_dn_max": self._rpm_step, "_dn_min": -self._rpm_step,
+        }.items():
+            self.register_buffer(name, torch.tensor(value, dtype=ref.dtype, device=ref.device), persistent=False)
         # Previous rpm command; NaN marks "take the vehicle's actual rpm" (first call, after reset).
         self._rpm = torch.full(ref.shape, math.nan, dtype=ref.dtype, device=ref.device)
         self._key = (ref.shape, ref.dtype, ref.device)
@@ -142,21 +152,23 @@ class Autopilot(nn.Module):
         """
         if self._key != (rpm_ref.shape, rpm_ref.dtype, rpm_ref.device):
             self._allocate(rpm_ref)
-        eta, nu = state.eta, state.nu
-        phi, theta = eta[..., 3], eta[..., 4]
-        u, v, w, q, r = nu[..., 0], nu[..., 1], nu[..., 2], nu[..., 4], nu[..., 5]
-        cth = torch.cos(theta)
-        z_dot = cth * (v * torch.sin(phi) + w * torch.cos(phi)) - u * torch.sin(theta)
-        error = torch.stack((wrap_angle(yaw_ref - eta[..., 5]), depth_ref - eta[..., 2]), -1)
-        error_rate = torch.stack((-r, -z_dot), -1)
+        _, _, z, _, theta, psi = state.eta.unbind(-1)
+        u, v, w, _, q, r = state.nu.unbind(-1)
+        ang = state.eta[..., 3:5].contiguous()  # strided sin/cos are ~10x slower on CPU
+        sphi, sth = torch.sin(ang).unbind(-1)
+        cphi, cth = torch.cos(ang).unbind(-1)
+        # -z_dot = u sin(theta) - cos(theta) (v sin(phi) + w cos(phi))
+        neg_z_dot = torch.addcmul(u * sth, cth, torch.addcmul(v * sphi, w, cphi), value=-1.0)
+        error = torch.stack((wrap_angle(yaw_ref - psi), depth_ref - z), -1)
+        error_rate = torch.stack((torch.neg(r), neg_z_dot), -1)
         cmd = self.controller(error, error_rate)
-        inner = self.pitch_gain * theta + self.pitch_rate_gain * q
-        fins = torch.stack((cmd[..., 0], cmd[..., 1] + inner), -1).clamp(-1.0, 1.0) * self.fin_limit_rad
+        cmd = cmd + torch.stack((theta, q), -1) @ self._inner
+        fins = torch.clamp(cmd, self._neg_one, self._one) * self._fin
 
         prev = self._rpm
         prev = torch.where(torch.isnan(prev), state.actuators[..., 2], prev)
-        target = rpm_ref.clamp(*self.rpm_limits)
-        rpm = prev + (target - prev).clamp(-self._rpm_step, self._rpm_step)
+        target = torch.clamp(rpm_ref, self._rpm_lo, self._rpm_hi)
+        rpm = prev + torch.clamp(target - prev, self._dn_min, self._dn_max)
         self._rpm = rpm
         return torch.cat((fins, rpm.unsqueeze(-1)), -1)
 

@@ -54,10 +54,10 @@ class PIDConfig:
     dt: control period (s).
     """
 
-    kp: tuple[float, float] = (1.0, 0.3)
-    ki: tuple[float, float] = (0.05, 0.01)
-    kd: tuple[float, float] = (1.0, 0.5)
-    integral_limit: tuple[float, float] = (0.2, 0.2)
+    kp: tuple[float, float] = (1.0, 0.5)
+    ki: tuple[float, float] = (0.02, 0.02)
+    kd: tuple[float, float] = (0.5, 0.5)
+    integral_limit: tuple[float, float] = (0.1, 0.1)
     dt: float = 0.05
 
     def __post_init__(self) -> None:
@@ -92,11 +92,14 @@ class PIDController(nn.Module):
         self._integral: torch.Tensor | None = None
 
     def _allocate(self, e: torch.Tensor) -> None:
-        kw = {"dtype": e.dtype, "device": e.device}
-        self._kp = torch.tensor(self.config.kp, **kw)
-        self._ki = torch.tensor(self.config.ki, **kw)
-        self._kd = torch.tensor(self.config.kd, **kw)
-        self._i_max = torch.tensor(self._i_max_cpu, **kw)
+        # Constants in the input's dtype/device, as non-persistent buffers: only per-row state
+        # (below) lives in the instance dict, which is what env snapshots collect.
+        cfg = self.config
+        for name, value in {
+            "_kp": cfg.kp, "_ki": cfg.ki, "_kd": cfg.kd, "_i_max": self._i_max_cpu,
+            "_neg_i_max": [-v for v in self._i_max_cpu], "_one": 1.0, "_neg_one": -1.0,
+        }.items():
+            self.register_buffer(name, torch.tensor(value, dtype=e.dtype, device=e.device), persistent=False)
         self._integral = torch.zeros_like(e)
         self._key = (e.shape, e.dtype, e.device)
 
@@ -111,14 +114,13 @@ class PIDController(nn.Module):
             self._allocate(error)
         i_old = self._integral
         pd = torch.addcmul(self._kp * error, self._kd, error_rate)
-        i_new = i_old + error * self.dt
+        i_new = torch.add(i_old, error, alpha=self.dt)
         u_raw = torch.addcmul(pd, self._ki, i_new)
         # Saturated in the direction of e: integrating would only wind the integrator up.
-        frozen = u_raw * torch.sign(error) > 1.0
-        i_new = torch.where(frozen, i_old, i_new)
-        i_new = torch.clamp(i_new, -self._i_max, self._i_max)
+        frozen = u_raw * torch.sign(error) > self._one
+        i_new = torch.clamp(torch.where(frozen, i_old, i_new), self._neg_i_max, self._i_max)
         self._integral = i_new
-        return torch.addcmul(pd, self._ki, i_new).clamp(-1.0, 1.0)
+        return torch.clamp(torch.addcmul(pd, self._ki, i_new), self._neg_one, self._one)
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
         """Zero the integrator of the rows where ``mask [*B]`` is True (all rows if None)."""

@@ -56,12 +56,14 @@ class SSurfaceConfig:
     zeta1: error slope, 1/rad (yaw) and 1/m (depth). Paper Table I: (2, 1).
     zeta2: error-rate slope, s/rad and s/m. Paper Table I: (1, 1).
     disturbance: how ``du`` is estimated: ``"none"`` (du = 0, the bare eq. 8) or ``"integral"``, a
-        leaky, bounded integral of the error, du_k = clip(a du_{k-1} + du_gain dt e_k, +-du_limit)
-        with a = exp(-dt / du_tau_s): the offset that a constant disturbance (a current pushing
-        the heading, a buoyancy or pitch-moment imbalance) leaves in the bare law is integrated
-        away, while the bound keeps it from winding up during large manoeuvres, and the leak
-        forgets disturbances that have passed.
+        leaky, bounded integral of the error near the reference,
+        du_k = clip(a du_{k-1} + du_gain dt e_k [|e_k| <= du_band], +-du_limit), a = exp(-dt / du_tau_s).
+        The offset that a slowly varying disturbance (a buoyancy or pitch-moment imbalance, a
+        current's moment) leaves in the bare law is integrated away; integrating only inside the
+        band (integral separation) keeps large reference steps from winding it up, the bound caps
+        what it can add, and the leak forgets disturbances that have passed.
     du_gain: integral gain, 1/(rad s) and 1/(m s).
+    du_band: error band (rad, m) inside which the estimate integrates.
     du_limit: bound on |du| (normalised command units).
     du_tau_s: leak time constant (s); ``inf`` gives a pure (bounded) integral.
     dt: control period (s).
@@ -70,13 +72,14 @@ class SSurfaceConfig:
     zeta1: tuple[float, float] = (2.0, 1.0)
     zeta2: tuple[float, float] = (1.0, 1.0)
     disturbance: str = "integral"
-    du_gain: tuple[float, float] = (0.05, 0.02)
+    du_gain: tuple[float, float] = (0.05, 0.05)
+    du_band: tuple[float, float] = (0.0873, 1.0)
     du_limit: tuple[float, float] = (0.2, 0.2)
     du_tau_s: float = 60.0
     dt: float = 0.05
 
     def __post_init__(self) -> None:
-        for key in ("zeta1", "zeta2", "du_gain", "du_limit"):
+        for key in ("zeta1", "zeta2", "du_gain", "du_band", "du_limit"):
             _pair(self, key)
         if self.disturbance not in DISTURBANCE_MODES:
             raise ValueError(f"controller.disturbance must be one of {DISTURBANCE_MODES}, got {self.disturbance!r}")
@@ -111,11 +114,15 @@ class SSurfaceController(nn.Module):
         self._du: torch.Tensor | None = None
 
     def _allocate(self, e: torch.Tensor) -> None:
-        kw = {"dtype": e.dtype, "device": e.device}
-        self._h1 = torch.tensor(self._h1_cpu, **kw)
-        self._h2 = torch.tensor(self._h2_cpu, **kw)
-        self._gdt = torch.tensor([g * self.dt for g in self.config.du_gain], **kw)
-        self._lim = torch.tensor(self.config.du_limit, **kw)
+        # Constants in the input's dtype/device, as non-persistent buffers: only per-row state
+        # (below) lives in the instance dict, which is what env snapshots collect.
+        cfg = self.config
+        for name, value in {
+            "_h1": self._h1_cpu, "_h2": self._h2_cpu, "_gdt": [g * self.dt for g in cfg.du_gain],
+            "_lim": cfg.du_limit, "_neg_lim": [-v for v in cfg.du_limit], "_band": cfg.du_band,
+            "_leak_t": self._leak, "_zero": 0.0, "_one": 1.0, "_neg_one": -1.0,
+        }.items():
+            self.register_buffer(name, torch.tensor(value, dtype=e.dtype, device=e.device), persistent=False)
         self._du = torch.zeros_like(e)
         self._key = (e.shape, e.dtype, e.device)
 
@@ -130,10 +137,12 @@ class SSurfaceController(nn.Module):
             self._allocate(error)
         u = torch.tanh(torch.addcmul(self._h1 * error, self._h2, error_rate))
         if self._integrate:
-            du = torch.clamp(torch.addcmul(self._du * self._leak, self._gdt, error), -self._lim, self._lim)
+            near = torch.where(error.abs() <= self._band, error, self._zero)
+            du = torch.addcmul(self._du * self._leak_t, self._gdt, near)
+            du = torch.clamp(du, self._neg_lim, self._lim)
             self._du = du
             u = u + du
-        return u.clamp(-1.0, 1.0)
+        return torch.clamp(u, self._neg_one, self._one)
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
         """Zero the disturbance estimate of the rows where ``mask [*B]`` is True (all if None)."""
@@ -143,5 +152,7 @@ class SSurfaceController(nn.Module):
             self._du = torch.zeros_like(self._du)
             return
         if mask.shape != self._du.shape[:-1]:
-            raise ValueError(f"reset mask must have the batch shape {tuple(self._du.shape[:-1])}, got {tuple(mask.shape)}")
+            raise ValueError(
+                f"reset mask must have the batch shape {tuple(self._du.shape[:-1])}, got {tuple(mask.shape)}"
+            )
         self._du = self._du.masked_fill(mask.unsqueeze(-1), 0.0)

@@ -68,8 +68,8 @@ class SMCConfig:
     dt: control period (s).
     """
 
-    lam: tuple[float, float] = (0.5, 0.2)
-    k_eq: tuple[float, float] = (1.0, 1.0)
+    lam: tuple[float, float] = (2.0, 1.0)
+    k_eq: tuple[float, float] = (0.5, 0.5)
     k_sw: tuple[float, float] = (0.1, 0.1)
     lam_i: tuple[float, float] = (0.0, 0.0)
     integral_limit: tuple[float, float] = (0.05, 0.05)
@@ -91,9 +91,9 @@ class SMCController(nn.Module):
     """Batched two-channel sliding-mode law: ``(e, e_dot) [*B, 2] -> u [*B, 2]`` in [-1, 1].
 
     u = clip(k_eq s + k_sw switch(s), -1, 1) with s = e_dot + lam e + lam_i I, I the integral of e
-    (forward Euler, clamped to |lam_i I| <= integral_limit). With lam_i = 0 (default) the law is
-    stateless; otherwise ``I [*B, 2]`` is allocated on the first call with the input's shape, dtype
-    and device, and :meth:`reset` zeroes rows.
+    (forward Euler, clamped to |lam_i I| <= integral_limit). ``I [*B, 2]`` is allocated on the first
+    call with the input's shape, dtype and device (re-allocated at zero if those change) and stays
+    zero while lam_i = 0 (the default); :meth:`reset` zeroes rows.
     """
 
     def __init__(self, config: SMCConfig | None = None, **overrides: Any) -> None:
@@ -110,13 +110,15 @@ class SMCController(nn.Module):
         self._integral: torch.Tensor | None = None
 
     def _allocate(self, e: torch.Tensor) -> None:
-        kw = {"dtype": e.dtype, "device": e.device}
-        self._lam = torch.tensor(self.config.lam, **kw)
-        self._k_eq = torch.tensor(self.config.k_eq, **kw)
-        self._k_sw = torch.tensor(self.config.k_sw, **kw)
-        self._lam_i = torch.tensor(self.config.lam_i, **kw)
-        self._inv_phi = torch.tensor([1.0 / p for p in self.config.phi], **kw)
-        self._i_max = torch.tensor(self._i_max_cpu, **kw)
+        # Constants in the input's dtype/device, as non-persistent buffers: only per-row state
+        # (below) lives in the instance dict, which is what env snapshots collect.
+        cfg = self.config
+        for name, value in {
+            "_lam": cfg.lam, "_k_eq": cfg.k_eq, "_k_sw": cfg.k_sw, "_lam_i": cfg.lam_i,
+            "_inv_phi": [1.0 / p for p in cfg.phi], "_i_max": self._i_max_cpu,
+            "_neg_i_max": [-v for v in self._i_max_cpu], "_one": 1.0, "_neg_one": -1.0,
+        }.items():
+            self.register_buffer(name, torch.tensor(value, dtype=e.dtype, device=e.device), persistent=False)
         self._integral = torch.zeros_like(e)
         self._key = (e.shape, e.dtype, e.device)
 
@@ -140,10 +142,10 @@ class SMCController(nn.Module):
             self._allocate(error)
         s = torch.addcmul(error_rate, self._lam, error)
         if self._use_integral:
-            self._integral = torch.clamp(self._integral + error * self.dt, -self._i_max, self._i_max)
+            self._integral = torch.clamp(torch.add(self._integral, error, alpha=self.dt), self._neg_i_max, self._i_max)
             s = torch.addcmul(s, self._lam_i, self._integral)
-        switch = torch.clamp(s * self._inv_phi, -1.0, 1.0) if self._sat else torch.sign(s)
-        return torch.addcmul(self._k_sw * switch, self._k_eq, s).clamp(-1.0, 1.0)
+        switch = torch.clamp(s * self._inv_phi, self._neg_one, self._one) if self._sat else torch.sign(s)
+        return torch.clamp(torch.addcmul(self._k_sw * switch, self._k_eq, s), self._neg_one, self._one)
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
         """Zero the error integral of the rows where ``mask [*B]`` is True (all rows if None)."""

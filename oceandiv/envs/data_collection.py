@@ -199,13 +199,16 @@ class DataCollectionEnv(EnvBase):
         seed: first env's seed; env ``i`` gets ``seed + i``.
         device: torch device of all state.
         dtype: floating dtype of the simulation.
+        autopilot: extra :class:`~oceandiv.control.autopilot.Autopilot` settings (rate limits, pitch gains).
+        compile_physics: compile the 20 Hz closed-loop step with ``torch.compile`` (see
+            :class:`oceandiv.simulation.ClosedLoop`).
     """
 
     def __init__(self, config: DataCollectionConfig | None = None, sea_state: SeaState | str = "ideal",
                  controller: dict | None = None, channel: AcousticChannel | None = None,
                  energy: PropulsionEnergy | None = None, vehicle: Remus100Params | None = None,
                  batch_size=(1,), seed: int = 0, device=None, dtype: torch.dtype = torch.float32,
-                 autopilot: dict | None = None):
+                 autopilot: dict | None = None, compile_physics: bool = False):
         device = torch.device(device) if device is not None else torch.device("cpu")
         batch_size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
         if len(batch_size) != 1 or batch_size[0] < 1:
@@ -231,7 +234,7 @@ class DataCollectionEnv(EnvBase):
         pilot = Autopilot(ctrl, fin_limit_rad=vehicle_model.params.fin_limit_rad,
                           rpm_limits=(0.0, vehicle_model.params.rpm_max), dt=cfg.physics_dt_s,
                           **(autopilot or {}))
-        self.loop = ClosedLoop(vehicle_model, pilot, self.ocean)
+        self.loop = ClosedLoop(vehicle_model, pilot, self.ocean, compile=compile_physics)
 
         rates = torch.tensor(cfg.data_rates, **kw)
         self._rates = rates

@@ -43,7 +43,8 @@ DenoiserFn = Callable[[torch.Tensor, int], torch.Tensor]
 class DDPMSchedule(nn.Module):
     """Linear-beta DDPM schedule with q-sampling and strided DDPM / DDIM samplers.
 
-    Buffers (float32 by default; they follow ``.to(dtype)``), each of length ``num_train_steps``:
+    Buffers (float64: ``1 - abar_t`` is ~1e-4 near ``t = 0`` and loses digits in float32; consumers cast
+    to their own dtype), each of length ``num_train_steps``:
     ``betas``, ``alphas``, ``alphas_cumprod`` (abar_t), ``alphas_cumprod_prev`` (abar_{t-1}, with
     abar_{-1} = 1), ``posterior_variance`` (beta_tilde_t), ``posterior_mean_coef1`` (multiplies x_0)
     and ``posterior_mean_coef2`` (multiplies x_t). All are computed in float64 first (Ho et al.
@@ -74,7 +75,7 @@ class DDPMSchedule(nn.Module):
             "posterior_mean_coef2": (1.0 - abar_prev) * alphas.sqrt() / (1.0 - abar),
         }
         for name, value in buffers.items():
-            self.register_buffer(name, value.to(torch.get_default_dtype()))
+            self.register_buffer(name, value)
         # Float64 host copy: sampler coefficients must not depend on the buffers' dtype or device.
         self._abar64: list[float] = abar.tolist()
         self._coef_cache: dict[tuple, tuple[list[float], ...]] = {}
@@ -89,7 +90,7 @@ class DDPMSchedule(nn.Module):
                 f"q_sample expects t [N] and noise shaped like x0 [N, ...], got x0 {tuple(x0.shape)}, "
                 f"t {tuple(t.shape)}, noise {tuple(noise.shape)}"
             )
-        abar = self.alphas_cumprod.to(x0.dtype)[t].view(-1, *([1] * (x0.dim() - 1)))
+        abar = self.alphas_cumprod[t].to(x0.dtype).view(-1, *([1] * (x0.dim() - 1)))
         return abar.sqrt() * x0 + (1.0 - abar).sqrt() * noise
 
     def sampling_timesteps(self, n_steps: int) -> torch.Tensor:
@@ -97,9 +98,10 @@ class DDPMSchedule(nn.Module):
 
         Returns a long tensor on the buffers' device. ``n_steps = 1`` gives ``[T - 1]``.
         """
-        return torch.tensor(self._timesteps(n_steps), dtype=torch.long, device=self.betas.device)
+        return torch.tensor(self.timestep_list(n_steps), dtype=torch.long, device=self.betas.device)
 
-    def _timesteps(self, n_steps: int) -> list[int]:
+    def timestep_list(self, n_steps: int) -> list[int]:
+        """``sampling_timesteps`` as Python ints (no device round trip)."""
         if int(n_steps) != n_steps or not 1 <= n_steps <= self.num_train_steps:
             raise ValueError(f"n_steps must be an integer in [1, {self.num_train_steps}], got {n_steps!r}")
         n = int(n_steps)
@@ -128,7 +130,7 @@ class DDPMSchedule(nn.Module):
             raise ValueError(f"eta must be >= 0, got {eta!r}")
         key = (int(n_steps), method, float(eta))
         if key not in self._coef_cache:
-            ts = self._timesteps(n_steps)
+            ts = self.timestep_list(n_steps)
             c_x, c_eps, coef_x0, coef_xt, sigma = [], [], [], [], []
             for i, t in enumerate(ts):
                 a_t = self._abar64[t]
@@ -175,7 +177,7 @@ class DDPMSchedule(nn.Module):
             noise: optional pre-drawn standard normal noise ``[1 + n_sigma, *shape]`` (index 0 is
                 ``x_T``, index ``i`` the ancestral noise of step ``i - 1``), where ``n_sigma`` is
                 ``n_steps - 1`` for a stochastic sampler and 0 for ``eta = 0``; replaces ``generator``.
-            dtype, device: of the samples; default the buffers'.
+            dtype, device: of the samples; default ``torch.get_default_dtype()`` and the buffers' device.
 
         Returns:
             ``x_0 [*shape]``, or ``(x_0, stages)`` when ``return_stages`` is truthy, where ``stages``
@@ -188,7 +190,7 @@ class DDPMSchedule(nn.Module):
             raise ValueError(f"noise_scale must be >= 0, got {noise_scale!r}")
         if clip is not None and not clip > 0.0:
             raise ValueError(f"clip must be > 0 or None, got {clip!r}")
-        dtype = self.betas.dtype if dtype is None else dtype
+        dtype = torch.get_default_dtype() if dtype is None else dtype
         device = self.betas.device if device is None else torch.device(device)
         shape = tuple(shape)
         n = len(ts)
@@ -200,7 +202,7 @@ class DDPMSchedule(nn.Module):
             raise ValueError(f"noise must have shape {(n_noise, *shape)} for this sampler, got {tuple(noise.shape)}")
         if noise_scale != 1.0:
             noise = noise * noise_scale
-        keep = self._stage_steps(return_stages, n)
+        keep = self.stage_indices(return_stages, n)
         xs, x0s = [], []
         z = noise.unbind(0)
         x = z[0]
@@ -228,7 +230,8 @@ class DDPMSchedule(nn.Module):
         return x, stages
 
     @staticmethod
-    def _stage_steps(return_stages: bool | Sequence[int], n: int) -> frozenset[int]:
+    def stage_indices(return_stages: bool | Sequence[int] | None, n: int) -> frozenset[int]:
+        """The 0-based steps ``return_stages`` selects out of ``n`` (True: all; False/None: none)."""
         if return_stages is True:
             return frozenset(range(n))
         if return_stages is False or return_stages is None:

@@ -59,7 +59,7 @@ class PropulsionEnergy:
     hotel_power_w: float = 15.0
     hover_thruster_power_w: float = 90.0
 
-    _drag_factor: float = field(init=False, repr=False, compare=False)
+    _eta_over_drag: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         checks = (
@@ -87,22 +87,23 @@ class PropulsionEnergy:
                 f"[0, efficiency_max_speed_mps={self.efficiency_max_speed_mps}] m/s, got eta in "
                 f"[{lo:.4g}, {hi:.4g}] for {coeffs}"
             )
-        object.__setattr__(self, "_drag_factor", 0.5 * self.drag_coefficient * self.reference_area)
+        drag_factor = 0.5 * self.drag_coefficient * self.reference_area
+        object.__setattr__(self, "_eta_over_drag", tuple(c / drag_factor for c in coeffs))
 
     def propulsion_efficiency(self, speed_mps: torch.Tensor) -> torch.Tensor:
         """eta(min(|V|, efficiency_max_speed_mps)), dimensionless, any shape; dtype/device of V."""
-        return self._efficiency_of_magnitude(speed_mps.abs())
+        return self._cubic_of_magnitude(speed_mps.abs(), self.efficiency_coeffs)
 
-    def _efficiency_of_magnitude(self, v: torch.Tensor) -> torch.Tensor:
-        c3, c2, c1, c0 = self.efficiency_coeffs
+    def _cubic_of_magnitude(self, v: torch.Tensor, coeffs: tuple[float, ...]) -> torch.Tensor:
+        c3, c2, c1, c0 = coeffs
         v = v.clamp_max(self.efficiency_max_speed_mps)
         return (v * c3).add_(c2).mul_(v).add_(c1).mul_(v).add_(c0)
 
     def moving_power_w(self, speed_mps: torch.Tensor) -> torch.Tensor:
         """P = 0.5 Cd S |V|^3 / eta(V) + P_hotel in W, V in m/s (any shape; dtype/device of V)."""
         v = speed_mps.abs()
-        eta = self._efficiency_of_magnitude(v)
-        return (v * v * v).mul_(self._drag_factor).div_(eta).add_(self.hotel_power_w)
+        # |V|^3 / (eta / (0.5 Cd S)): the drag factor is folded into the cubic, one multiply fewer.
+        return v.pow(3).div_(self._cubic_of_magnitude(v, self._eta_over_drag)).add_(self.hotel_power_w)
 
     def hover_power_w(self) -> float:
         """Power while hovering to collect, P_hover + P_hotel in W (105 W by default)."""
@@ -173,7 +174,9 @@ class EnergyMeter:
     def update(self, power_w: torch.Tensor, dt_s: float | torch.Tensor) -> None:
         """Add power_w * dt_s to the energy and dt_s to the duration; power_w has the meter's shape."""
         if power_w.shape != self.shape:
-            raise ValueError(f"EnergyMeter.update power_w must have shape {tuple(self.shape)}, got {tuple(power_w.shape)}")
+            raise ValueError(
+                f"EnergyMeter.update power_w must have shape {tuple(self.shape)}, got {tuple(power_w.shape)}"
+            )
         if isinstance(dt_s, torch.Tensor):
             if torch.broadcast_shapes(dt_s.shape, self.shape) != self.shape:
                 raise ValueError(

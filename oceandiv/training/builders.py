@@ -36,10 +36,12 @@ def make_env(cfg: Mapping[str, Any], n_envs: int | None = None, seed: int | None
     if n < 1:
         raise ValueError(f"env.n_envs must be >= 1, got {n}")
     dtype = resolve_dtype(env_cfg.pop("dtype", "float32"))
+    compile_ = bool(env_cfg.pop("compile_physics", False))
     channel = AcousticChannel(**check_against(AcousticChannel, env_cfg.pop("channel", {}) or {}, "env.channel"))
     task = config_from_dict(env_cfg)
     return DataCollectionEnv(
         task, sea_state=sea_state_from_cfg(cfg["sea_state"]),
         controller=controller_from_cfg(cfg["controller"], dt=task.physics_dt_s), channel=channel,
         batch_size=(n,), seed=int(cfg.get("seed", 0) if seed is None else seed),
-        device=resolve_device(cfg.get("device", "auto") if device is None else device), dtype=dtype)
+        device=resolve_device(cfg.get("device", "auto") if device is None else device), dtype=dtype,
+        compile_physics=compile_)

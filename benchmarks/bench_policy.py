@@ -1,0 +1,123 @@
+"""Decision latency of the diffusion proposal actor (K candidates per AUV, one batched pass).
+
+One decision = ``DiffusionActor(td)``: state MLP + time MLP once, then ``n_steps`` U-Net passes over
+``envs x n_auv x K`` rows. Prints the median over ``--repeats`` (after warm-up) for the default
+U-Net and, measured in the same run and interleaved round-robin (machines here are shared and
+noisy), a naive baseline built with the same class: 256/512 channels, k = 5, and a sampler that
+re-runs the full ``denoiser(x_t, t, state)`` (state MLP, time MLP, FiLM) at every step.
+
+    python benchmarks/bench_policy.py                 # one thread, 1 env x 2 AUVs x K=5
+    python benchmarks/bench_policy.py --horizon 4 --profile
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+from tensordict import TensorDict
+
+from oceandiv.modules.diffusion_actor import DiffusionActor
+from oceandiv.modules.unet1d import ConditionalUnet1D
+
+
+class NaiveActor(DiffusionActor):
+    """The same sampler with the straightforward per-step denoiser call (no cached conditioning)."""
+
+    def propose(self, state, *, noise=None, return_stages=None):
+        net, k = self.denoiser, self.n_candidates
+        lead = state.shape[:-1]
+        rows = state.reshape(-1, state.shape[-1]).repeat_interleave(k, dim=0)
+
+        def denoise(x_t, t):
+            return net(x_t, torch.full((x_t.shape[0],), t, dtype=torch.long), rows)
+
+        x = self.schedule.sample(
+            denoise, (rows.shape[0], net.horizon, net.action_dim), self.n_steps, self.method,
+            generator=self.generator(rows.device), noise_scale=self.noise_scale, eta=self.eta, clip=self.clip,
+        )
+        return x.view(*lead, k, net.horizon, net.action_dim)
+
+
+def make_td(n_envs: int, n_auv: int, obs_dim: int) -> TensorDict:
+    batch = [] if n_envs == 1 else [n_envs]
+    obs = torch.randn(*batch, n_auv, obs_dim, generator=torch.Generator().manual_seed(0))
+    return TensorDict({"agents": TensorDict({"observation": obs}, [*batch, n_auv])}, batch)
+
+
+def time_cases(cases: dict, repeats: int, warmup: int) -> dict[str, float]:
+    """Median wall time (ms) per case; cases are run round-robin so load drift hits all alike."""
+    for fn in cases.values():
+        for _ in range(warmup):
+            fn()
+    samples: dict[str, list[float]] = {name: [] for name in cases}
+    for _ in range(repeats):
+        for name, fn in cases.items():
+            t0 = time.perf_counter()
+            fn()
+            samples[name].append((time.perf_counter() - t0) * 1e3)
+    return {name: statistics.median(v) for name, v in samples.items()}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--obs-dim", type=int, default=360, help="state dim: 30 obs x (1 + 10 history) + 10 x 3 actions")
+    p.add_argument("--action-dim", type=int, default=3)
+    p.add_argument("--horizon", type=int, default=1)
+    p.add_argument("--n-auv", type=int, default=2)
+    p.add_argument("--candidates", type=int, default=5)
+    p.add_argument("--channels", type=int, nargs=2, default=(64, 128))
+    p.add_argument("--batch-envs", type=int, default=64)
+    p.add_argument("--repeats", type=int, default=30)
+    p.add_argument("--warmup", type=int, default=3)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--no-naive", action="store_true", help="skip the 256/512 baseline")
+    p.add_argument("--profile", action="store_true", help="torch.profiler op table of one 50-step decision")
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+
+    def actor(cls, channels, kernel, n_steps, method):
+        net = ConditionalUnet1D(args.action_dim, args.horizon, args.obs_dim, channels=channels, kernel_size=kernel)
+        return cls(net, n_candidates=args.candidates, n_steps=n_steps, method=method, seed=0).eval()
+
+    one = make_td(1, args.n_auv, args.obs_dim)
+    many = make_td(args.batch_envs, args.n_auv, args.obs_dim)
+    settings = [(50, "ddpm"), (50, "ddim"), (10, "ddim")]
+    cases = {}
+    for n_steps, method in settings:
+        a = actor(DiffusionActor, tuple(args.channels), 3, n_steps, method)
+        cases[f"default {method}-{n_steps} 1 env"] = lambda a=a: a(one.clone(False))
+        cases[f"default {method}-{n_steps} {args.batch_envs} envs"] = lambda a=a: a(many.clone(False))
+        if not args.no_naive:
+            for name, cls in (("naive-width", DiffusionActor), ("naive", NaiveActor)):
+                b = actor(cls, (256, 512), 5, n_steps, method)
+                cases[f"{name} {method}-{n_steps} 1 env"] = lambda b=b: b(one.clone(False))
+
+    ms = time_cases(cases, args.repeats, args.warmup)
+    rows = args.n_auv * args.candidates
+    print(f"# threads={torch.get_num_threads()} obs_dim={args.obs_dim} A={args.action_dim} H={args.horizon} "
+          f"K={args.candidates} n_auv={args.n_auv} channels={tuple(args.channels)}; median of {args.repeats}")
+    print(f"{'case':40s} {'rows':>6s} {'ms/decision':>12s} {'us/step':>9s} {'x vs default':>12s}")
+    for name, value in ms.items():
+        n_envs = args.batch_envs if name.endswith(f"{args.batch_envs} envs") else 1
+        n_steps = int(name.split()[1].split("-")[1])
+        ref = ms["default " + " ".join(name.split()[1:2]) + " 1 env"]
+        print(f"{name:40s} {rows * n_envs:6d} {value:12.2f} {value / n_steps * 1e3:9.0f} {value / ref:12.2f}")
+
+    if args.profile:
+        from torch.profiler import ProfilerActivity, profile
+
+        a = actor(DiffusionActor, tuple(args.channels), 3, 50, "ddpm")
+        a(one.clone(False))
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(5):
+                a(one.clone(False))
+        print("\n# torch.profiler, 5 decisions of default ddpm-50, 1 env (op self time)")
+        print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=20))
+
+
+if __name__ == "__main__":
+    main()

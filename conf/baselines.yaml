@@ -1,0 +1,14 @@
+# Scripted baselines on the data-collection task (recipes/baselines.py).
+#   python recipes/baselines.py policies=[greedy,random] episodes=2 seeds=4 sea_state=ves
+defaults:
+  - sea_state: es
+  - controller: s_surface
+  - env: data_collection
+  - _self_
+
+seed: 0          # env i of the batch runs seed + i
+seeds: 2         # number of seeds, run as one batched env
+episodes: 1      # episodes per seed
+policies: [greedy, random]
+device: cpu
+out_dir: results/baselines

@@ -1,0 +1,169 @@
+"""Tracking metrics for the low-level controllers: error statistics, step-response figures, chattering.
+
+Two forms, on the same definitions:
+
+- functions on recorded trajectories, time first: ``[T, *B]`` (errors) or ``[T, *B, ...]``
+  (commands), sample k at time k dt;
+- :class:`TrackingStats`, a streaming accumulator the environment updates once per control step
+  (no trajectory kept), reset by mask when episodes end.
+
+Definitions. ``error = reference - measured`` (yaw wrapped to (-pi, pi], rad; depth in m).
+Error statistics are those of the error magnitude |e|, as Ocean Diviner reports (its "mean" and
+"std" of yaw and depth error are positive magnitudes): ``mean`` = mean |e|, ``std`` = population
+standard deviation of |e|, ``mse`` = mean e^2. Step-response figures follow Ogata (2010), "Modern
+Control Engineering", 5th ed., §5-3, measured on the error after a reference step of size
+``e_0 = error[0]``: overshoot is the largest excursion past the reference, in % of |e_0|; settling
+time is the first time after which |e| stays within a band (2 % of |e_0| by default, or an
+absolute tolerance) to the end of the record, ``inf`` if the last sample is outside it. Fin total
+variation sum_k |u_k - u_{k-1}| measures chattering (rad).
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+__all__ = [
+    "error_stats",
+    "overshoot_pct",
+    "settling_time",
+    "total_variation",
+    "step_response_metrics",
+    "TrackingStats",
+]
+
+
+def _check_time_major(x: torch.Tensor, name: str) -> None:
+    if x.ndim < 1 or x.shape[0] < 1:
+        raise ValueError(f"{name} must be time-major [T, *B] with T >= 1, got shape {tuple(x.shape)}")
+
+
+def error_stats(error: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Mean and (population) std of |e| and the MSE over time of ``error [T, *B]``; each ``[*B]``."""
+    _check_time_major(error, "error")
+    mag = error.abs()
+    return {"mean": mag.mean(0), "std": mag.std(0, correction=0), "mse": (error * error).mean(0)}
+
+
+def overshoot_pct(error: torch.Tensor, step: torch.Tensor | float | None = None) -> torch.Tensor:
+    """Overshoot ``[*B]`` in % of |step| from ``error [T, *B]`` after a reference step.
+
+    ``step`` (``[*B]`` or a number, same units as the error) is the error right after the step,
+    ``error[0]`` by default. The output passes the reference when the error changes sign, so the
+    overshoot is ``max(0, max_k(-e_k sign(step))) / |step| * 100``.
+    """
+    _check_time_major(error, "error")
+    step = error[0] if step is None else torch.as_tensor(step, dtype=error.dtype, device=error.device)
+    past = (-error * torch.sign(step)).amax(0).clamp_min(0.0)
+    return past / step.abs() * 100.0
+
+
+def settling_time(error: torch.Tensor, tol: torch.Tensor | float, dt: float) -> torch.Tensor:
+    """Settling time ``[*B]`` (s): first k dt after which |e| <= tol for every later sample.
+
+    ``error [T, *B]`` sampled every ``dt`` s; ``tol`` an absolute band (``[*B]`` or a number).
+    0 if the record starts and stays inside; ``inf`` if the last sample is outside the band.
+    """
+    _check_time_major(error, "error")
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a finite number > 0, got {dt}")
+    inside = error.abs() <= tol
+    # Length of the final run of in-band samples: cumulative product from the end.
+    tail = inside.flip(0).to(torch.int64).cumprod(0).sum(0)
+    t = (error.shape[0] - tail).to(error.dtype) * dt
+    return torch.where(tail > 0, t, torch.full_like(t, math.inf))
+
+
+def total_variation(u: torch.Tensor) -> torch.Tensor:
+    """Total variation sum_k |u_k - u_{k-1}| over time of ``u [T, *B, ...]``; shape ``[*B, ...]``."""
+    _check_time_major(u, "u")
+    return (u[1:] - u[:-1]).abs().sum(0)
+
+
+def step_response_metrics(
+    error: torch.Tensor, dt: float, band: float = 0.02, tol: torch.Tensor | float | None = None
+) -> dict[str, torch.Tensor]:
+    """Overshoot (%), settling time (s) and error statistics of a step response ``error [T, *B]``.
+
+    The step is ``error[0]``; the settling band is ``band * |error[0]|`` unless an absolute ``tol``
+    is given. Returns ``overshoot_pct``, ``settling_time_s``, ``mean``, ``std``, ``mse`` (each ``[*B]``).
+    """
+    _check_time_major(error, "error")
+    if not (math.isfinite(band) and band > 0):
+        raise ValueError(f"band must be a finite number > 0, got {band}")
+    step = error[0]
+    out = {
+        "overshoot_pct": overshoot_pct(error, step),
+        "settling_time_s": settling_time(error, band * step.abs() if tol is None else tol, dt),
+    }
+    out.update(error_stats(error))
+    return out
+
+
+class TrackingStats:
+    """Streaming yaw/depth tracking statistics and fin total variation for a batch ``[*B]``.
+
+    Call :meth:`update` once per control step with the yaw error (rad), depth error (m) and the
+    fin command ``[*B, 2]`` (rudder, stern plane; rad). :meth:`compute` returns, per row, the
+    statistics of :func:`error_stats` since the row's last reset (``yaw_mean``, ``yaw_std``,
+    ``yaw_mse``, ``depth_mean``, ``depth_std``, ``depth_mse``), the fin total variations
+    ``rudder_tv`` and ``stern_tv`` (rad) and ``steps``; the error statistics of a row with no
+    update since its reset are NaN.
+    Accumulators are sums in the dtype of the inputs (std from E[e^2] - E[|e|]^2, clamped at 0),
+    allocated on the first update.
+    """
+
+    def __init__(self) -> None:
+        self._n: torch.Tensor | None = None
+
+    def _allocate(self, e: torch.Tensor) -> None:
+        self._n = torch.zeros(e.shape[:-1], dtype=e.dtype, device=e.device)
+        self._sum_abs = torch.zeros_like(e)
+        self._sum_sq = torch.zeros_like(e)
+        self._tv = torch.zeros_like(e)
+        # NaN previous command: the next update adds no variation for that row.
+        self._prev = torch.full_like(e, math.nan)
+        self._key = (e.shape, e.dtype, e.device)
+
+    def update(self, yaw_err: torch.Tensor, depth_err: torch.Tensor, fin_cmd: torch.Tensor) -> None:
+        """Accumulate one step: ``yaw_err [*B]`` (rad), ``depth_err [*B]`` (m), ``fin_cmd [*B, 2]`` (rad)."""
+        e = torch.stack((yaw_err, depth_err), -1)
+        if fin_cmd.shape != e.shape:
+            raise ValueError(f"fin_cmd must have shape {tuple(e.shape)} ([*B, 2]), got {tuple(fin_cmd.shape)}")
+        if self._n is None or self._key != (e.shape, e.dtype, e.device):
+            self._allocate(e)
+        self._n = self._n + 1.0
+        self._sum_abs = self._sum_abs + e.abs()
+        self._sum_sq = torch.addcmul(self._sum_sq, e, e)
+        self._tv = self._tv + torch.nan_to_num((fin_cmd - self._prev).abs(), nan=0.0)
+        self._prev = fin_cmd
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        """Clear the rows where ``mask [*B]`` is True (all rows if None)."""
+        if self._n is None:
+            return
+        if mask is None:
+            mask = torch.ones(self._n.shape, dtype=torch.bool, device=self._n.device)
+        if mask.shape != self._n.shape:
+            raise ValueError(f"reset mask must have the batch shape {tuple(self._n.shape)}, got {tuple(mask.shape)}")
+        m = mask.unsqueeze(-1)
+        self._n = self._n.masked_fill(mask, 0.0)
+        self._sum_abs = self._sum_abs.masked_fill(m, 0.0)
+        self._sum_sq = self._sum_sq.masked_fill(m, 0.0)
+        self._tv = self._tv.masked_fill(m, 0.0)
+        self._prev = self._prev.masked_fill(m, math.nan)
+
+    def compute(self) -> dict[str, torch.Tensor]:
+        """Per-row statistics since the last reset (see the class docstring); ``{}`` before any update."""
+        if self._n is None:
+            return {}
+        n = self._n.unsqueeze(-1)
+        mean = self._sum_abs / n
+        mse = self._sum_sq / n
+        std = (mse - mean * mean).clamp_min(0.0).sqrt()
+        return {
+            "yaw_mean": mean[..., 0], "yaw_std": std[..., 0], "yaw_mse": mse[..., 0],
+            "depth_mean": mean[..., 1], "depth_std": std[..., 1], "depth_mse": mse[..., 1],
+            "rudder_tv": self._tv[..., 0], "stern_tv": self._tv[..., 1],
+            "steps": self._n,
+        }

@@ -1,0 +1,107 @@
+"""Episode evaluation: run a policy on a batched env, collect the episode metrics, summarise.
+
+The env's batch holds the seeds (env ``i`` runs seed ``seed + i``), so N episodes x S seeds cost N
+batched episodes. Metrics are those of :data:`oceandiv.envs.data_collection.EPISODE_METRICS`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+__all__ = ["run_episodes", "summarize", "format_table", "write_table", "TABLE_METRICS"]
+
+TABLE_METRICS = ("sdr_mbps", "data_mbit", "ec_w", "ssn", "collisions", "border_violations",
+                 "seabed_violations", "surface_violations", "overflows", "yaw_err_mean", "yaw_err_std",
+                 "depth_err_mean", "depth_err_std", "fin_tv")
+"""Columns of the evaluation table, in order."""
+
+
+@torch.no_grad()
+def run_episodes(env, policy: Callable[[TensorDictBase], TensorDictBase], n_episodes: int = 1,
+                 seed: int | None = None, metrics_key: str = "episode",
+                 on_step: Callable[[TensorDictBase], None] | None = None) -> list[dict[str, float]]:
+    """Run ``n_episodes`` full episodes on every env of the batch; one metrics row per env-episode.
+
+    The policy runs in deterministic exploration mode. ``seed`` reseeds the env first; episode
+    ``e`` of env ``i`` is then the same for every policy. ``on_step`` sees each step's output
+    (e.g. for recording).
+    """
+    if n_episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {n_episodes}")
+    if seed is not None:
+        env.set_seed(int(seed))
+    rows = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for ep in range(n_episodes):
+            td = env.reset()
+            while True:
+                td = env.step(policy(td))
+                nxt = td["next"]
+                if on_step is not None:
+                    on_step(td)
+                done = nxt["done"].reshape(-1)
+                if bool(done.all()):
+                    break
+                if bool(done.any()):
+                    raise RuntimeError("envs of one batch ended at different steps; evaluation expects "
+                                       "lock-step episodes (terminate_on_collision=false)")
+                td = nxt.clone(False)
+            final = nxt[metrics_key]
+            for i in range(env.batch_size[0]):
+                rows.append({"episode": ep, "env": i, **{k: float(v[i]) for k, v in final.items()}})
+    return rows
+
+
+def summarize(rows: Sequence[Mapping[str, float]], metrics: Sequence[str] = TABLE_METRICS) -> dict:
+    """metric -> {"mean", "std", "n"} over rows (population std)."""
+    out = {}
+    for m in metrics:
+        vals = [r[m] for r in rows if m in r]
+        if not vals:
+            continue
+        mean = sum(vals) / len(vals)
+        std = math.sqrt(sum((v - mean) ** 2 for v in vals) / len(vals))
+        out[m] = {"mean": mean, "std": std, "n": len(vals)}
+    return out
+
+
+def format_table(summaries: Mapping[str, Mapping], metrics: Sequence[str] = TABLE_METRICS) -> str:
+    """A Markdown table: one row per label, ``mean +- std`` per metric."""
+    cols = [m for m in metrics if any(m in s for s in summaries.values())]
+    lines = ["| policy | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    for label, s in summaries.items():
+        cells = [f"{s[m]['mean']:.3g} ± {s[m]['std']:.2g}" if m in s else "" for m in cols]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def write_table(summaries: Mapping[str, Mapping], rows: Mapping[str, Sequence[Mapping]], out_dir: str | Path,
+                name: str = "evaluation") -> dict[str, Path]:
+    """Write ``<name>.csv`` (summary: label, metric, mean, std, n), ``<name>_episodes.csv`` (every
+    row) and ``<name>.json`` (both) under ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"csv": out / f"{name}.csv", "episodes": out / f"{name}_episodes.csv", "json": out / f"{name}.json"}
+    with paths["csv"].open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["policy", "metric", "mean", "std", "n"])
+        for label, s in summaries.items():
+            for m, v in s.items():
+                w.writerow([label, m, v["mean"], v["std"], v["n"]])
+    with paths["episodes"].open("w", newline="") as f:
+        keys = sorted({k for rs in rows.values() for r in rs for k in r})
+        w = csv.DictWriter(f, fieldnames=["policy", *keys])
+        w.writeheader()
+        for label, rs in rows.items():
+            for r in rs:
+                w.writerow({"policy": label, **r})
+    paths["json"].write_text(json.dumps({"summary": summaries, "episodes": rows}, indent=2))
+    return paths

@@ -1,0 +1,37 @@
+"""Evaluate the scripted baseline policies (greedy steer-to-target, random) on the IoUT task.
+
+    python recipes/baselines.py                                  # es sea, 2 seeds x 1 episode
+    python recipes/baselines.py sea_state=ideal seeds=4 episodes=2 env.episode_s=300
+
+Prints the metrics table (mean +- std over seeds x episodes) and writes CSV + JSON to ``out_dir``.
+"""
+
+from __future__ import annotations
+
+import hydra
+from omegaconf import DictConfig
+
+from oceandiv.config import CONF_DIR
+from oceandiv.envs.baselines import make_baseline
+from oceandiv.training.builders import make_env
+from oceandiv.training.evaluation import format_table, run_episodes, summarize, write_table
+
+
+@hydra.main(config_path=str(CONF_DIR), config_name="baselines", version_base="1.3")
+def main(cfg: DictConfig) -> dict:
+    env = make_env(cfg, n_envs=int(cfg.seeds))
+    rows, summaries = {}, {}
+    for name in cfg.policies:
+        policy = make_baseline(str(name), env.cfg, seed=int(cfg.seed))
+        rows[name] = run_episodes(env, policy, int(cfg.episodes), seed=int(cfg.seed))
+        summaries[name] = summarize(rows[name])
+    print(f"sea_state={env.sea.name} controller={cfg.controller.name} seeds={cfg.seeds} episodes={cfg.episodes} "
+          f"episode_s={env.cfg.episode_s:g}")
+    print(format_table(summaries))
+    paths = write_table(summaries, rows, cfg.out_dir, name="baselines")
+    print(f"wrote {paths['csv']} and {paths['json']}")
+    return summaries
+
+
+if __name__ == "__main__":
+    main()
