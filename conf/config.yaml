@@ -1,10 +1,38 @@
-# oceandiv top-level config. Pick groups on the command line, e.g.
+# oceandiv top-level config (recipes/train.py, recipes/evaluate.py). Pick groups on the command line:
 #   python recipes/train.py sea_state=ves controller=pid agent=td3
+#   python recipes/train.py -m agent=diffusion_td3,td3 sea_state=es,ves seed=0,1
 defaults:
   - sea_state: es
   - controller: s_surface
   - env: data_collection
+  - agent: diffusion_td3
+  - logger: csv
+  - experiment: null
   - _self_
 
 seed: 0
-device: auto   # auto | cpu | cuda
+device: auto        # auto | cpu | cuda
+resume: null        # path to a checkpoint (<run_dir>/checkpoints/last.pt) to continue that run
+run_dir: ${hydra:runtime.output_dir}
+
+train:
+  episodes: 300           # the paper's protocol: 300 episodes of 1000 s
+  steps_per_batch: 10     # env steps per collector batch (frames = env.n_envs x this)
+  warmup_frames: 1000     # frames collected before learning starts (replay seeding, Algorithm 1)
+  updates_per_step: 1.0   # gradient updates per collected frame
+  buffer_size: 300000
+  checkpoint_every: 10    # episodes
+  checkpoint_buffer: true
+  progress: true
+
+eval:
+  episodes: 1             # evaluation episodes per seed after training (0: skip)
+  seeds: 2
+  record: true            # write a rerun .rrd of the last evaluation episode
+
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${agent.name}_${sea_state.name}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}_${agent.name}_${sea_state.name}_s${seed}

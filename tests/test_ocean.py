@@ -170,7 +170,8 @@ def test_surface_amplitude_and_depth_decay_single_component():
     k = k_bisect(om, h)
     period = 2 * math.pi / om
     depths = torch.linspace(0.0, h, 41, dtype=F64)
-    pos = torch.stack([torch.full_like(depths, 12.0), torch.full_like(depths, -7.0), depths], -1)[None]
+    pos = torch.stack([torch.full_like(depths, 12.0), torch.full_like(depths, -7.0), depths], -1)
+    pos = pos[None]
     # Two instants a quarter period apart: |u_h|^2 + |u_h'|^2 is the squared amplitude.
     v0, _ = wf.orbital(pos, torch.tensor([3.0], dtype=F64))
     v1, _ = wf.orbital(pos, torch.tensor([3.0 + period / 4], dtype=F64))
@@ -202,7 +203,8 @@ def test_phase_speed_from_zero_crossing():
     om = wf.omega.item()
     c_expected = om / k_bisect(om, h)
     s = torch.linspace(0.0, 400.0, 400_001, dtype=F64)  # distance along the wave direction
-    pos = torch.stack([s * math.cos(direction), s * math.sin(direction), torch.full_like(s, 10.0)], -1)[None]
+    pos = torch.stack([s * math.cos(direction), s * math.sin(direction),
+                       torch.full_like(s, 10.0)], -1)[None]
 
     def crossings(t):
         u = wf.orbital(pos, torch.tensor([t], dtype=F64))[0][0, :, 0]
@@ -222,8 +224,8 @@ def test_vertical_velocity_sign_is_ned(gen):
     t = torch.tensor([4.0, 60.0], dtype=F64)
 
     def eta(tt):
-        psi = k[:, None] * (xy[..., :1] * torch.cos(th)[:, None] + xy[..., 1:] * torch.sin(th)[:, None]) \
-            - om[:, None] * tt[:, None, None] + ph[:, None]
+        along = xy[..., :1] * torch.cos(th)[:, None] + xy[..., 1:] * torch.sin(th)[:, None]
+        psi = k[:, None] * along - om[:, None] * tt[:, None, None] + ph[:, None]
         return (a[:, None] * torch.cos(psi)).sum(-1)
 
     deta_dt = (eta(t + 1e-5) - eta(t - 1e-5)) / 2e-5

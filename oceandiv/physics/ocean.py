@@ -51,7 +51,8 @@ def _batch_shape(batch_shape: Sequence[int] | int) -> torch.Size:
     return shape
 
 
-def _per_env(value: float | torch.Tensor, name: str, shape: torch.Size, device, dtype) -> torch.Tensor:
+def _per_env(value: float | torch.Tensor, name: str, shape: torch.Size, device,
+             dtype: torch.dtype) -> torch.Tensor:
     """A positive, finite per-env quantity broadcast to ``shape`` (flattened to ``[E]``)."""
     t = torch.as_tensor(value, dtype=dtype, device=device)
     try:
@@ -221,14 +222,15 @@ def get_sea_state(name: str) -> SeaState:
 # --------------------------------------------------------------------------------------------------
 
 
-def jonswap_spectrum(omega: torch.Tensor, hs_m: float, tp_s: float, gamma: float = 3.3) -> torch.Tensor:
+def jonswap_spectrum(omega: torch.Tensor, hs_m: float, tp_s: float,
+                     gamma: float = 3.3) -> torch.Tensor:
     """JONSWAP wave-elevation spectrum S(omega) in m^2 s / rad.
 
     S(omega) = beta_J Hs^2 omega_p^4 omega^-5 exp(-1.25 (omega_p/omega)^4) gamma^r,
-    r = exp(-(omega - omega_p)^2 / (2 sigma^2 omega_p^2)), sigma = 0.07 (omega <= omega_p) else 0.09,
-    omega_p = 2 pi / Tp (Hasselmann et al. 1973). The normalisation is Goda's closed form
-    (Goda 1988, "Statistical variability of sea state parameters as a function of wave spectrum",
-    Coastal Eng. in Japan 31(1); Goda 2000, Random Seas and Design of Maritime Structures, §2.3)
+    r = exp(-(omega - omega_p)^2 / (2 sigma^2 omega_p^2)), sigma = 0.07 for omega <= omega_p and
+    0.09 above, omega_p = 2 pi / Tp (Hasselmann et al. 1973). The normalisation is Goda's closed
+    form (Goda 1988, "Statistical variability of sea state parameters as a function of wave spectrum",
+    Coastal Eng. in Japan 31(1); Goda 2000, Random Seas and Design of Maritime Structures, ch. 2)
     beta_J = 0.0624 / (0.230 + 0.0336 gamma - 0.185 / (1.9 + gamma)), which makes
     integral S d omega = Hs^2 / 16 (Hs = Hm0) within 0.5 % for 1 <= gamma <= 10. Goda's extra
     factor (1.094 - 0.01915 ln gamma) converts to the zero-crossing height H_1/3 (6-9 % more
@@ -254,9 +256,9 @@ def wave_number(omega: torch.Tensor, depth_m: float | torch.Tensor, g: float = G
 
     Newton's method on x = k h, F(x) = x tanh x - omega^2 h / g, started from the explicit
     approximation of Fenton & McKee (1990, "On calculating the lengths of water waves", Coastal
-    Eng. 14) x0 = a coth(a^(3/4))^(2/3), a = omega^2 h / g, which is within 1.5 % everywhere;
-    three fixed iterations bring the relative residual to float64 round-off (no data-dependent
-    branching, so it vectorises).
+    Eng. 14) x0 = a coth(a^(3/4))^(2/3), a = omega^2 h / g, which is within 1.7 % everywhere;
+    three fixed iterations bring the relative residual to float64 round-off (residuals after 1,
+    2, 3 iterations: 2e-4, 5e-9, 1e-15), with no data-dependent branching.
 
     Args:
         omega: angular frequencies (rad/s), > 0.
@@ -273,7 +275,8 @@ def wave_number(omega: torch.Tensor, depth_m: float | torch.Tensor, g: float = G
     return x / h
 
 
-def _spreading_table(s: float, dtype: torch.dtype, device, n: int = 4097) -> tuple[torch.Tensor, torch.Tensor]:
+def _spreading_table(s: float, dtype: torch.dtype, device,
+                     n: int = 4097) -> tuple[torch.Tensor, torch.Tensor]:
     """Tabulated CDF of the cos^(2s) spreading density on [-pi/2, pi/2] (grid, cdf)."""
     theta = torch.linspace(-math.pi / 2, math.pi / 2, n, dtype=torch.float64)
     pdf = torch.cos(theta).clamp_min(0.0).pow(2.0 * s)
@@ -343,7 +346,8 @@ class WaveField:
         else:
             self._spread = _spreading_table(sea.spreading_s, dtype, self.device)
         zeros = torch.zeros(n_env, n, device=self.device, dtype=dtype)
-        self._omega, self._k, self._theta, self._amp, self._phase = (zeros.clone() for _ in range(5))
+        self._omega, self._k, self._theta = zeros.clone(), zeros.clone(), zeros.clone()
+        self._amp, self._phase = zeros.clone(), zeros.clone()
         self._packed = False
         self._basis: dict[int, torch.Tensor] = {}
 
@@ -455,16 +459,20 @@ class WaveField:
     def orbital(self, pos_n: torch.Tensor, t_s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Wave orbital velocity and acceleration at vehicle positions.
 
+        About ten tensor ops whatever the batch; nothing is evaluated on a grid. In float32 the
+        phase omega t loses ~1e-4 rad by t = 1000 s (episode times are meant, not wall-clock).
+
         Args:
-            pos_n: NED positions ``[*E, A, 3]`` (m).
-            t_s: time ``[*E]`` (s) since the components were drawn.
+            pos_n: NED positions ``[*E, A, 3]`` (m), in the field's dtype.
+            t_s: time ``[*E]`` (or a scalar) in s since the components were drawn.
 
         Returns:
             ``(vel_n, acc_n)``, each ``[*E, A, 3]`` (m/s, m/s^2), NED. Zeros for a wave-free sea.
         """
-        if pos_n.shape[:-2] != self.batch_shape or pos_n.shape[-1] != 3 or pos_n.dtype != self.dtype:
+        shape = pos_n.shape
+        if shape[:-2] != self.batch_shape or shape[-1] != 3 or pos_n.dtype != self.dtype:
             raise ValueError(f"pos_n must be a {self.dtype} tensor shaped "
-                             f"[*{tuple(self.batch_shape)}, A, 3], got {pos_n.dtype} {tuple(pos_n.shape)}")
+                             f"[*{tuple(self.batch_shape)}, A, 3], got {pos_n.dtype} {tuple(shape)}")
         if not self.active:
             return torch.zeros_like(pos_n), torch.zeros_like(pos_n)
         if not self._packed:
@@ -503,7 +511,7 @@ class GaussMarkovCurrent:
 
     Speed, direction and vertical component are first-order Gauss-Markov (Ornstein-Uhlenbeck)
     processes x' = -mu (x - x_mean) + w (Fossen 2011, Handbook of Marine Craft Hydrodynamics and
-    Motion Control, ch. 8.1; Fossen 2021, §10.3), discretised exactly,
+    Motion Control, §8.3; Fossen 2021, §10.3), discretised exactly,
     x_{k+1} = x_mean + e^{-mu dt} (x_k - x_mean) + sigma sqrt(1 - e^{-2 mu dt}) n_k,
     with sigma the stationary standard deviation, then saturated: speed V in [0, current_max_mps]
     around ``current_mean_mps``, direction beta around ``current_direction_rad`` (a mean-reverting

@@ -7,10 +7,10 @@ few low-wavenumber plane cosine modes,
 
 with wavelengths log-uniform in ``wavelength_range_m``, uniform directions and phases, and raw
 amplitudes proportional to the squared wavelength (times a uniform factor in [0.5, 1]), a red
-spectrum in which long undulations carry most of the relief. Each env's modes are then rescaled so that its depth spans
-``depth_range_m`` over the area: the raw field's extremes are taken on a grid, widened by the
-bilinear-interpolation error bound (dx^2 max|h_xx| + dy^2 max|h_yy|) / 8 (with
-max|h_xx| <= sum |A_j| kx_j^2), and that interval is mapped onto the depth range. The range
+spectrum in which long undulations carry most of the relief. Each env's modes are then rescaled
+so that its depth spans ``depth_range_m`` over the area: the raw field's extremes are taken on a
+grid, widened by the bilinear-interpolation error bound (dx^2 max|h_xx| + dy^2 max|h_yy|) / 8
+(with max|h_xx| <= sum |A_j| kx_j^2), and that interval is mapped onto the depth range. The range
 therefore holds everywhere in the area, not just on the grid; outside it the depth is clamped.
 """
 
@@ -62,7 +62,8 @@ class Seabed:
             batch_shape = (batch_shape,)
         self.batch_shape = torch.Size(batch_shape)
         if any(n < 0 for n in self.batch_shape):
-            raise ValueError(f"batch_shape must contain non-negative sizes, got {tuple(batch_shape)}")
+            raise ValueError(f"batch_shape must contain non-negative sizes, "
+                             f"got {tuple(batch_shape)}")
         self.size_m = _pair(size_m, "size_m", ordered=False)
         self.depth_range_m = _pair(depth_range_m, "depth_range_m", ordered=True)
         lam = _pair(wavelength_range_m, "wavelength_range_m", ordered=False)
@@ -95,7 +96,8 @@ class Seabed:
                 raise ValueError(f"mask must be a bool tensor of shape {tuple(self.batch_shape)}, "
                                  f"got {mask.dtype} {tuple(mask.shape)}")
             mask = mask.reshape(-1)
-        u = rng.uniform(4, self.n_modes, dtype=self.dtype).to(self.device).reshape(-1, 4, self.n_modes)
+        u = rng.uniform(4, self.n_modes, dtype=self.dtype).to(self.device)
+        u = u.reshape(-1, 4, self.n_modes)
         lam_lo, lam_hi = self.wavelength_range_m
         lam = lam_lo * (lam_hi / lam_lo) ** u[:, 0]
         k = 2.0 * math.pi / lam
@@ -154,7 +156,8 @@ class Seabed:
             raise ValueError(f"x and y must share a shape starting with {tuple(self.batch_shape)}, "
                              f"got {tuple(x.shape)} and {tuple(y.shape)}")
         if x.dtype != self.dtype or y.dtype != self.dtype:
-            raise ValueError(f"x and y must have the seabed dtype {self.dtype}, got {x.dtype}, {y.dtype}")
+            raise ValueError(f"x and y must have the seabed dtype {self.dtype}, "
+                             f"got {x.dtype}, {y.dtype}")
         n_env = self._offset.shape[0]
         xf = x.reshape(n_env, -1, 1)
         yf = y.reshape(n_env, -1, 1)
@@ -173,7 +176,8 @@ class Seabed:
             raise RuntimeError("Seabed.reset(rng) must be called before mean_depth")
         lx, ly = self.size_m
         hx, hy = 0.5 * lx * self._kx, 0.5 * ly * self._ky
-        mean_mode = torch.cos(self._phase + hx + hy) * torch.sinc(hx / math.pi) * torch.sinc(hy / math.pi)
+        mean_mode = (torch.cos(self._phase + hx + hy) * torch.sinc(hx / math.pi)
+                     * torch.sinc(hy / math.pi))
         return torch.baddbmm(self._offset, mean_mode, self._amp).view(self.batch_shape)
 
     def mesh(self, env_index: int | Sequence[int] = 0, resolution: int | Sequence[int] = 65
@@ -193,7 +197,8 @@ class Seabed:
         try:
             nx, ny = (int(r) for r in resolution)
         except (TypeError, ValueError):
-            raise ValueError(f"resolution must be an int or a pair of ints, got {resolution!r}") from None
+            raise ValueError(f"resolution must be an int or a pair of ints, "
+                             f"got {resolution!r}") from None
         if nx < 2 or ny < 2:
             raise ValueError(f"resolution must be >= 2 per side, got {resolution!r}")
         idx = (env_index,) if isinstance(env_index, int) else tuple(env_index)
@@ -205,11 +210,13 @@ class Seabed:
                              f"got {env_index!r}") from None
         lx, ly = self.size_m
         kw = dict(device=self.device, dtype=self.dtype)
-        gx, gy = torch.meshgrid(torch.linspace(0.0, lx, nx, **kw), torch.linspace(0.0, ly, ny, **kw),
-                                indexing="ij")
-        arg = torch.cos(self._phase[e] + gx.reshape(-1, 1) * self._kx[e] + gy.reshape(-1, 1) * self._ky[e])
+        gx, gy = torch.meshgrid(torch.linspace(0.0, lx, nx, **kw),
+                                torch.linspace(0.0, ly, ny, **kw), indexing="ij")
+        gx, gy = gx.reshape(-1, 1), gy.reshape(-1, 1)
+        arg = torch.cos(self._phase[e] + gx * self._kx[e] + gy * self._ky[e])
         h = (arg @ self._amp[e] + self._offset[e, 0]).clamp(*self.depth_range_m).squeeze(-1)
-        vertices = torch.stack([gx.reshape(-1), gy.reshape(-1), h], -1).cpu().numpy().astype(np.float32)
+        vertices = torch.stack([gx.squeeze(-1), gy.squeeze(-1), h], -1)
+        vertices = vertices.cpu().numpy().astype(np.float32)
         i, j = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1), indexing="ij")
         v00 = (i * ny + j).reshape(-1)
         v10, v01, v11 = v00 + ny, v00 + 1, v00 + ny + 1

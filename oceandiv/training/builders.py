@@ -6,15 +6,54 @@ Recipes call these; every piece is also usable by hand (see the README and noteb
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
+from tensordict.nn import TensorDictSequential
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+from torchrl.envs import TransformedEnv
+from torchrl.modules import AdditiveGaussianModule
+from torchrl.record.loggers import get_logger
 
 from oceandiv.config import check_against, controller_from_cfg, resolve_device, sea_state_from_cfg, to_dict
 from oceandiv.envs.data_collection import DataCollectionEnv, config_from_dict
+from oceandiv.envs.transforms import HistoryEncoding
+from oceandiv.modules.diffusion_actor import DiffusionActor, NoiseScaleSchedule
+from oceandiv.modules.networks import make_td3_actor, make_td3_loss, make_twin_critic
+from oceandiv.modules.schedule import DDPMSchedule
+from oceandiv.modules.selection import CriticSelector, DiffusionPolicy, TwinQ
+from oceandiv.modules.unet1d import ConditionalUnet1D
+from oceandiv.objectives.diffusion import DiffusionLoss
 from oceandiv.physics.acoustics import AcousticChannel
 
-__all__ = ["resolve_dtype", "make_env"]
+__all__ = ["Keys", "Agent", "AGENTS", "resolve_dtype", "make_env", "make_transformed_env", "make_agent",
+           "make_collector", "make_replay_buffer", "make_logger"]
+
+
+@dataclass(frozen=True)
+class Keys:
+    """TensorDict keys the agent pieces use; the defaults are the multi-agent ``("agents", ...)`` ones.
+
+    For a plain single-agent env use ``Keys.single_agent()``."""
+
+    observation: Any = ("agents", "observation")
+    state: Any = ("agents", "state")
+    action: Any = ("agents", "action")
+    reward: Any = ("agents", "reward")
+    done: Any = ("agents", "done")
+    terminated: Any = ("agents", "terminated")
+    value: Any = ("agents", "state_action_value")
+    candidates: Any = ("agents", "candidates")
+    candidate_actions: Any = ("agents", "candidate_actions")
+    group: Any = "agents"
+
+    @classmethod
+    def single_agent(cls) -> "Keys":
+        return cls("observation", "state", "action", "reward", "done", "terminated", "state_action_value",
+                   "candidates", "candidate_actions", None)
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
@@ -45,3 +84,133 @@ def make_env(cfg: Mapping[str, Any], n_envs: int | None = None, seed: int | None
         batch_size=(n,), seed=int(cfg.get("seed", 0) if seed is None else seed),
         device=resolve_device(cfg.get("device", "auto") if device is None else device), dtype=dtype,
         compile_physics=compile_)
+
+
+# ----------------------------------------------------------------------------------------- agent
+@dataclass
+class Agent:
+    """Everything an algorithm needs, built from ``cfg.agent`` for one env.
+
+    policy: acts during collection (diffusion proposal + critic selection, or TD3 actor + noise).
+    eval_policy: deterministic version used by evaluation (same modules).
+    td3_loss / target_updater: ``TD3Loss`` and its ``SoftUpdate``.
+    diffusion_loss: the diffusion ``LossModule`` (None for plain TD3).
+    optimizers: name -> optimizer (``critic``, ``actor``, ``diffusion``).
+    diffusion_actor: the proposal module (None for TD3); exploration: the Gaussian noise module (TD3).
+    """
+
+    name: str
+    policy: nn.Module
+    eval_policy: nn.Module
+    td3_loss: nn.Module
+    target_updater: object
+    optimizers: dict
+    diffusion_actor: nn.Module | None = None
+    diffusion_loss: nn.Module | None = None
+    exploration: nn.Module | None = None
+    noise_schedule: NoiseScaleSchedule | None = None
+    cfg: dict = field(default_factory=dict)
+
+    def modules(self) -> dict[str, nn.Module]:
+        """The trainable modules, by name (what a checkpoint stores)."""
+        out = {"td3_loss": self.td3_loss}
+        if self.diffusion_actor is not None:
+            out["diffusion_actor"] = self.diffusion_actor
+        return out
+
+
+AGENTS = ("diffusion_td3", "td3")
+
+
+def make_transformed_env(env, history_length: int, keys: Keys | None = None):
+    """Wrap ``env`` with the paper's history encoding (eq. 3) writing ``keys.state``."""
+    keys = keys or Keys()
+    if history_length < 1:
+        raise ValueError(f"agent.history_length must be >= 1, got {history_length}")
+    return TransformedEnv(env, HistoryEncoding(history_length, observation_key=keys.observation,
+                                               action_key=keys.action, out_key=keys.state))
+
+
+def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int = 0) -> Agent:
+    """Build the agent ``cfg["name"]`` (one of :data:`AGENTS`) for a (history-encoded) env.
+
+    The networks read ``keys.state``; actions are ``keys.action`` in [-1, 1]."""
+    a = to_dict(cfg)
+    name = a.get("name")
+    if name not in AGENTS:
+        raise ValueError(f"agent.name must be one of {list(AGENTS)}, got {name!r}")
+    keys = keys or Keys()
+    device = env.device
+    state_dim = env.observation_spec[keys.state].shape[-1]
+    action_spec = env.full_action_spec[keys.action]
+    action_dim = action_spec.shape[-1]
+    actor = make_td3_actor(state_dim, action_dim, hidden=tuple(a["actor_hidden"]), in_key=keys.state,
+                           out_key=keys.action, device=device)
+    critic = make_twin_critic(state_dim, action_dim, hidden=tuple(a["critic_hidden"]), observation_key=keys.state,
+                              action_key=keys.action, out_key=keys.value, device=device)
+    td3_loss, updater = make_td3_loss(
+        actor, critic, action_spec=action_spec, gamma=float(a["gamma"]), policy_noise=float(a["policy_noise"]),
+        noise_clip=float(a["noise_clip"]), tau=float(a["tau"]), action_key=keys.action, reward_key=keys.reward,
+        done_key=keys.done, terminated_key=keys.terminated, state_action_value_key=keys.value)
+    optim = {
+        "critic": torch.optim.Adam(td3_loss.qvalue_network_params.values(True, True), lr=float(a["lr_critic"])),
+        "actor": torch.optim.Adam(td3_loss.actor_network_params.values(True, True), lr=float(a["lr_actor"])),
+    }
+    twin = TwinQ.from_loss(td3_loss)
+    if name == "td3":
+        noise = AdditiveGaussianModule(spec=action_spec, sigma_init=float(a["exploration_sigma"]),
+                                       sigma_end=float(a["exploration_sigma_end"]),
+                                       annealing_num_steps=int(a["exploration_anneal_frames"]),
+                                       action_key=keys.action, device=device)
+        policy = TensorDictSequential(actor, noise)
+        return Agent(name, policy, actor, td3_loss, updater, optim, exploration=noise, cfg=a)
+
+    d = a["diffusion"]
+    denoiser = ConditionalUnet1D(action_dim, int(d["horizon"]), state_dim, channels=tuple(d["channels"]),
+                                 embed_dim=int(d["embed_dim"])).to(device)
+    schedule = DDPMSchedule(int(d["train_steps"]), float(d["beta_start"]), float(d["beta_end"])).to(device)
+    dactor = DiffusionActor(denoiser, schedule, n_candidates=int(d["n_candidates"]), n_steps=int(d["n_steps"]),
+                            method=str(d["method"]), noise_scale=float(d["noise_scale_start"]),
+                            observation_key=keys.state, candidates_key=keys.candidates,
+                            candidate_actions_key=keys.candidate_actions, seed=seed)
+    selector = CriticSelector(twin, candidates_key=keys.candidate_actions, action_key=keys.action,
+                              reduce=str(d["select_reduce"]), mode=str(d["select_mode"]),
+                              temperature=float(d["select_temperature"]),
+                              include_actor=actor if bool(d["include_actor"]) else None,
+                              generator=torch.Generator(device=device).manual_seed(seed + 1))
+    policy = DiffusionPolicy(dactor, selector)
+    dloss = DiffusionLoss(dactor, target=str(d["target"]), critic=twin if d["target"] != "replay" else None,
+                          observation_key=keys.state, action_key=keys.action, eta=float(d["q_eta"]),
+                          baseline_actor=actor if d["target"] == "q_weighted" else None,
+                          generator=torch.Generator(device=device).manual_seed(seed + 2))
+    optim["diffusion"] = torch.optim.Adam(denoiser.parameters(), lr=float(d["lr"]))
+    sched = NoiseScaleSchedule(float(d["noise_scale_start"]), float(d["noise_scale_end"]),
+                               int(d["noise_decay_frames"]))
+    return Agent(name, policy, policy, td3_loss, updater, optim, diffusion_actor=dactor, diffusion_loss=dloss,
+                 noise_schedule=sched, cfg=a)
+
+
+def make_collector(env, policy, frames_per_batch: int, total_frames: int, init_random_frames: int = 0,
+                   device=None) -> Collector:
+    """A single-process TorchRL ``Collector`` over the batched env."""
+    return Collector(env, policy, frames_per_batch=frames_per_batch, total_frames=total_frames,
+                     init_random_frames=init_random_frames, device=device, storing_device=device,
+                     auto_register_policy_transforms=False)
+
+
+def make_replay_buffer(size: int, device=None) -> TensorDictReplayBuffer:
+    """Uniform replay over ``LazyTensorStorage(size)`` on ``device``; sample with an explicit size
+    (the RL and diffusion updates use different batch sizes, 64 and 32)."""
+    if size < 1:
+        raise ValueError(f"train.buffer_size must be >= 1, got {size}")
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(size, device=device), sampler=RandomSampler())
+
+
+def make_logger(cfg: Mapping[str, Any], run_dir: str, name: str):
+    """A TorchRL logger: ``csv`` (default), ``tensorboard`` or ``wandb``."""
+    c = to_dict(cfg)
+    backend = c.get("backend", "csv")
+    if backend not in ("csv", "tensorboard", "wandb"):
+        raise ValueError(f"logger.backend must be one of ['csv', 'tensorboard', 'wandb'], got {backend!r}")
+    kwargs = {k: v for k, v in c.items() if k not in ("backend",)}
+    return get_logger(backend, logger_name=run_dir, experiment_name=name, **kwargs)

@@ -1,0 +1,28 @@
+# Diffusion-augmented TD3 (the paper's method, Algorithm 1): K diffusion candidates ranked by the TD3 critic.
+defaults:
+  - td3
+  - _self_
+
+name: diffusion_td3
+warmup: policy            # replay seeded with diffusion-generated transitions (Algorithm 1, line 1)
+diffusion:
+  n_candidates: 5         # K
+  horizon: 1              # action chunk length H (1: one action per decision)
+  n_steps: 50             # denoising steps at decision time
+  method: ddpm            # ddpm (strided ancestral) | ddim
+  train_steps: 1000       # T
+  beta_start: 1.0e-4
+  beta_end: 0.02
+  channels: [64, 128]     # U-Net widths of the two levels
+  embed_dim: 256          # state / time embedding
+  lr: 1.0e-4
+  batch_size: 32
+  target: replay          # replay (paper) | q_improved (DIPO) | q_weighted (QVPO)
+  q_eta: 0.05             # step size of the Q-improved targets
+  noise_scale_start: 1.0  # sigma_t of the proposal: decays over training (paper eq. 5)
+  noise_scale_end: 0.2
+  noise_decay_frames: 200000
+  select_reduce: min      # min | mean | first over the twin critics
+  select_mode: argmax     # argmax (paper eq. 7) | softmax over Q
+  select_temperature: 1.0
+  include_actor: false    # also offer the TD3 actor's action as candidate K+1

@@ -1,0 +1,2 @@
+# TorchRL CSVLogger: scalars under <run_dir>/<experiment>/scalars/*.csv
+backend: csv

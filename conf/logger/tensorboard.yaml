@@ -1,0 +1,2 @@
+# TorchRL TensorboardLogger (needs `pip install tensorboard`)
+backend: tensorboard

@@ -1,0 +1,292 @@
+"""The training loop of diffusion-augmented TD3 and plain TD3 (paper Algorithm 1), top to bottom.
+
+    collector (batched env + policy) --> replay buffer --> TD3 critic / delayed actor + target updates
+                                                      \\-> diffusion denoising loss (diffusion_td3)
+
+One ``train(cfg)`` call: build env, agent, collector, buffer and logger from the composed config;
+seed the buffer (diffusion-generated transitions for ``diffusion_td3``, uniform random actions for
+``td3``); then for every collected batch add it to the buffer, take ``updates_per_step`` gradient
+updates per collected frame, decay the exploration noise, log, and checkpoint every
+``checkpoint_every`` episodes. A non-finite loss stops the run with a :class:`NonFiniteError`
+naming the tensor; the last good checkpoint stays on disk. ``resume=<checkpoint>`` continues a run
+exactly where the checkpoint left it (networks, optimisers, replay buffer, env and RNG states).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from tqdm import tqdm
+
+from oceandiv.config import resolve_device, to_dict
+from oceandiv.modules.networks import expand_done_to_group
+from oceandiv.training.builders import (Agent, Keys, make_agent, make_collector, make_env, make_logger,
+                                        make_replay_buffer, make_transformed_env)
+from oceandiv.training.checkpoint import load_checkpoint, save_checkpoint
+
+__all__ = ["TrainSettings", "NonFiniteError", "Trainer", "train"]
+
+
+class NonFiniteError(RuntimeError):
+    """A loss or gradient became NaN/Inf; the message names it and the last good checkpoint."""
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """``cfg.train``: budget and schedule of one run (validated)."""
+
+    episodes: int = 300  # total episodes, counted over all envs of the batch
+    steps_per_batch: int = 10  # env steps per collector batch (frames = n_envs x this)
+    warmup_frames: int = 1000  # frames collected before the first update (replay seeding)
+    updates_per_step: float = 1.0  # gradient updates per collected frame
+    buffer_size: int = 300_000
+    checkpoint_every: int = 10  # episodes; 0 disables periodic checkpoints (a final one is written)
+    checkpoint_buffer: bool = True  # store the replay buffer in checkpoints (exact resume)
+    progress: bool = True
+
+    def __post_init__(self):
+        for key in ("episodes", "steps_per_batch", "buffer_size"):
+            v = getattr(self, key)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"train.{key} must be an integer >= 1, got {v!r}")
+        for key in ("warmup_frames", "checkpoint_every"):
+            v = getattr(self, key)
+            if not (isinstance(v, int) and v >= 0):
+                raise ValueError(f"train.{key} must be an integer >= 0, got {v!r}")
+        if not (math.isfinite(self.updates_per_step) and self.updates_per_step >= 0):
+            raise ValueError(f"train.updates_per_step must be a finite number >= 0, got {self.updates_per_step!r}")
+
+
+# Keys stored in the replay buffer: what the losses read (everything else is dropped to save memory).
+def _buffer_keys(keys: Keys) -> list:
+    return [keys.state, keys.action, ("next", keys.state), ("next", keys.reward), ("next", keys.done),
+            ("next", keys.terminated)]
+
+
+def _finite(name: str, value: torch.Tensor, where: str) -> None:
+    if not bool(torch.isfinite(value).all()):
+        raise NonFiniteError(f"non-finite {name} ({value.detach().flatten()[:4].tolist()}) {where}")
+
+
+@dataclass
+class Progress:
+    frames: int = 0
+    episodes: int = 0
+    updates: int = 0
+    critic_updates: int = 0
+    episode_rows: list = field(default_factory=list)  # per finished episode: metrics + episode index
+
+
+class Trainer:
+    """Holds the pieces of one run; :meth:`run` trains, :meth:`checkpoint` / :meth:`load` persist it.
+
+    Args:
+        cfg: the composed config (groups env, sea_state, controller, agent, logger; ``train``;
+            ``seed``, ``device``).
+        run_dir: where logs and checkpoints go.
+    """
+
+    def __init__(self, cfg: Mapping[str, Any], run_dir: str | Path):
+        self.cfg = to_dict(cfg)
+        self.run_dir = Path(run_dir)
+        self.settings = TrainSettings(**self.cfg.get("train", {}))
+        self.seed = int(self.cfg.get("seed", 0))
+        torch.manual_seed(self.seed)
+        self.device = resolve_device(self.cfg.get("device", "auto"))
+        self.keys = Keys()
+        self.base_env = make_env(self.cfg, device=self.device)
+        agent_cfg = self.cfg["agent"]
+        self.env = make_transformed_env(self.base_env, int(agent_cfg["history_length"]), self.keys)
+        self.agent: Agent = make_agent(agent_cfg, self.env, self.keys, seed=self.seed)
+        self.buffer = make_replay_buffer(self.settings.buffer_size, self.device)
+        self.progress = Progress()
+        self.steps_per_episode = self.base_env.cfg.max_steps
+        self.total_frames = self.settings.episodes * self.steps_per_episode
+        self.frames_per_batch = self.base_env.n_envs * self.settings.steps_per_batch
+        self.logger = None
+        self.last_checkpoint: Path | None = None
+        self._carrier: TensorDict | None = None
+        self._runtime: dict | None = None
+
+    # ------------------------------------------------------------------ persistence
+    def _rng_state(self) -> dict:
+        a = self.agent
+        out = {"torch": torch.get_rng_state()}
+        if a.diffusion_actor is not None:
+            out["diffusion_actor"] = a.diffusion_actor.generator(self.device).get_state()
+            out["selector"] = a.policy.selector.generator.get_state()
+            out["diffusion_loss"] = a.diffusion_loss.generator.get_state()
+        return out
+
+    def checkpoint(self, name: str = "last.pt") -> Path:
+        """Write the full run state to ``<run_dir>/checkpoints/<name>`` (atomic)."""
+        a = self.agent
+        for mod_name, m in a.modules().items():
+            for k, v in m.state_dict().items():
+                if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all()):
+                    raise NonFiniteError(f"non-finite parameter {mod_name}.{k}; not overwriting the last good "
+                                         f"checkpoint {self.last_checkpoint}")
+        modules = {k: m.state_dict() for k, m in a.modules().items()}
+        if a.exploration is not None:
+            modules["exploration"] = a.exploration.state_dict()
+        payload = {
+            "config": self.cfg,
+            "modules": modules,
+            "optimizers": {k: o.state_dict() for k, o in a.optimizers.items()},
+            "rng": self._rng_state(),
+            "progress": vars(self.progress).copy(),
+            "env": self.base_env.snapshot(),
+            "carrier": self._carrier,
+            "buffer": self.buffer.state_dict() if self.settings.checkpoint_buffer else None,
+            "noise_scale": None if a.diffusion_actor is None else a.diffusion_actor.noise_scale,
+        }
+        path = save_checkpoint(self.run_dir / "checkpoints" / name, payload)
+        self.last_checkpoint = path
+        return path
+
+    def load(self, path: str | Path) -> None:
+        """Restore a checkpoint written by :meth:`checkpoint` into this (identically configured) run."""
+        data = load_checkpoint(path, map_location=self.device)
+        a = self.agent
+        if data["config"].get("agent", {}).get("name") != a.name:
+            raise ValueError(f"resume: checkpoint agent {data['config'].get('agent', {}).get('name')!r} "
+                             f"differs from agent.name={a.name!r}")
+        for k, m in a.modules().items():
+            if k not in data["modules"]:
+                raise ValueError(f"resume: checkpoint lacks module {k!r}")
+            m.load_state_dict(data["modules"][k])
+        if a.exploration is not None and "exploration" in data["modules"]:
+            a.exploration.load_state_dict(data["modules"]["exploration"])
+        for k, o in a.optimizers.items():
+            o.load_state_dict(data["optimizers"][k])
+        if a.diffusion_actor is not None:
+            a.diffusion_actor.set_noise_scale(data["noise_scale"])
+        self.progress = Progress(**data["progress"])
+        if data.get("buffer") is not None:
+            self.buffer.load_state_dict(data["buffer"])
+        # RNG streams, env state and the collector's in-flight step are applied by run() once the
+        # new collector exists: building a collector resets the env and runs the policy once.
+        self._runtime = {"rng": data["rng"], "env": data.get("env"), "carrier": data.get("carrier")}
+        self.last_checkpoint = Path(path)
+
+    def _restore_runtime(self, collector) -> None:
+        rt, a = self._runtime, self.agent
+        rng = rt["rng"]
+        torch.set_rng_state(rng["torch"].cpu())
+        if a.diffusion_actor is not None:
+            a.diffusion_actor.generator(self.device).set_state(rng["diffusion_actor"])
+            a.policy.selector.generator.set_state(rng["selector"])
+            a.diffusion_loss.generator.set_state(rng["diffusion_loss"])
+        if rt["env"] is not None:
+            self.base_env.restore(rt["env"].to(self.device))
+        if rt["carrier"] is not None:
+            collector._carrier = rt["carrier"].to(self.device).clone()
+        self._runtime = None
+
+    # ------------------------------------------------------------------ updates
+    def _update(self) -> dict[str, float]:
+        """One gradient update: critic; actor + targets every ``policy_delay``; diffusion."""
+        a, p = self.agent, self.progress
+        where = f"at update {p.updates}; last good checkpoint: {self.last_checkpoint}"
+        sample = self.buffer.sample(int(a.cfg["batch_size"]))
+        q_loss, _ = a.td3_loss.value_loss(sample)
+        _finite("loss_qvalue", q_loss, where)
+        a.optimizers["critic"].zero_grad(set_to_none=True)
+        q_loss.backward()
+        a.optimizers["critic"].step()
+        out = {"loss_qvalue": q_loss.item()}
+        p.critic_updates += 1
+        if p.critic_updates % int(a.cfg["policy_delay"]) == 0:
+            actor_loss, _ = a.td3_loss.actor_loss(sample)
+            _finite("loss_actor", actor_loss, where)
+            a.optimizers["actor"].zero_grad(set_to_none=True)
+            actor_loss.backward()
+            a.optimizers["actor"].step()
+            a.target_updater.step()
+            out["loss_actor"] = actor_loss.item()
+        if a.diffusion_loss is not None:
+            dsample = self.buffer.sample(int(a.cfg["diffusion"]["batch_size"]))
+            d_loss = a.diffusion_loss(dsample)["loss_diffusion"]
+            _finite("loss_diffusion", d_loss, where)
+            a.optimizers["diffusion"].zero_grad(set_to_none=True)
+            d_loss.backward()
+            a.optimizers["diffusion"].step()
+            out["loss_diffusion"] = d_loss.item()
+        p.updates += 1
+        return out
+
+    # ------------------------------------------------------------------ main loop
+    def run(self, on_episode=None) -> Progress:
+        """Train until ``train.episodes`` episodes are done (continuing after :meth:`load`)."""
+        s, a, p = self.settings, self.agent, self.progress
+        if self.logger is None:
+            self.logger = make_logger(self.cfg.get("logger", {}), str(self.run_dir), "train")
+        remaining = self.total_frames - p.frames
+        if remaining <= 0:
+            return p
+        warm = s.warmup_frames if a.cfg.get("warmup") == "random" else 0
+        collector = make_collector(self.env, a.policy, self.frames_per_batch, remaining,
+                                   init_random_frames=max(0, warm - p.frames), device=self.device)
+        if self._runtime is not None:
+            self._restore_runtime(collector)
+        bar = tqdm(total=self.total_frames, initial=p.frames, disable=not s.progress, unit="frame",
+                   dynamic_ncols=True, desc=f"{a.name}")
+        next_ckpt = (p.episodes // s.checkpoint_every + 1) * s.checkpoint_every if s.checkpoint_every else None
+        losses: dict[str, float] = {}
+        t0 = time.perf_counter()
+        for batch in collector:
+            self._carrier = collector._carrier.clone()
+            batch = batch.reshape(-1)
+            expand_done_to_group(batch, group=self.keys.group)
+            self.buffer.extend(batch.select(*_buffer_keys(self.keys)))
+            n = batch.numel()
+            p.frames += n
+            if a.diffusion_actor is not None:
+                a.diffusion_actor.set_noise_scale(a.noise_schedule.value(p.frames))
+            if a.exploration is not None:
+                a.exploration.step(n)
+            if p.frames >= s.warmup_frames and len(self.buffer) >= int(a.cfg["batch_size"]):
+                for _ in range(int(round(n * s.updates_per_step))):
+                    losses = self._update()
+            done = batch["next", "done"].reshape(-1)
+            if bool(done.any()):
+                ends = batch["next", "episode"][done]
+                for i in range(ends.batch_size[0]):
+                    row = {k: float(v[i]) for k, v in ends.items()}
+                    row["episode"] = p.episodes
+                    p.episode_rows.append(row)
+                    for k, v in row.items():
+                        self.logger.log_scalar(f"episode/{k}", v, step=p.episodes)
+                    p.episodes += 1
+                    if on_episode is not None:
+                        on_episode(row)
+                last = p.episode_rows[-1]
+                bar.set_postfix(ep=p.episodes, sdr=f"{last['sdr_mbps']:.3f}", ssn=f"{last['ssn']:.0f}",
+                                ec=f"{last['ec_w']:.0f}", q=f"{losses.get('loss_qvalue', float('nan')):.3g}")
+            for k, v in losses.items():
+                self.logger.log_scalar(f"train/{k}", v, step=p.frames)
+            self.logger.log_scalar("train/fps", p.frames / max(time.perf_counter() - t0, 1e-9), step=p.frames)
+            bar.update(n)
+            if next_ckpt is not None and p.episodes >= next_ckpt:
+                self.checkpoint()
+                next_ckpt += s.checkpoint_every
+        bar.close()
+        collector.shutdown()
+        self.checkpoint()
+        return p
+
+
+def train(cfg: Mapping[str, Any], run_dir: str | Path, resume: str | Path | None = None) -> Trainer:
+    """Build a :class:`Trainer` for ``cfg``, optionally restore ``resume``, run it, return it."""
+    trainer = Trainer(cfg, run_dir)
+    if resume is not None:
+        trainer.load(resume)
+    trainer.run()
+    return trainer

@@ -1,0 +1,123 @@
+"""Training loop: one tiny run of each agent, checkpoints, exact resume, NaN guard, bad checkpoints."""
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from oceandiv.config import CONF_DIR
+from oceandiv.training.checkpoint import CheckpointError, load_checkpoint
+from oceandiv.training.loop import NonFiniteError, Trainer
+
+TINY = ["sea_state=ideal", "env.episode_s=20", "env.n_envs=2", "train.warmup_frames=20",
+        "train.steps_per_batch=10", "train.checkpoint_every=2", "train.buffer_size=2000", "train.progress=false",
+        "device=cpu", "eval.episodes=0"]
+TINY_DIFFUSION = ["agent.diffusion.n_steps=3", "agent.diffusion.channels=[16,32]", "agent.diffusion.embed_dim=32"]
+
+
+def tiny_cfg(agent="diffusion_td3", episodes=4, extra=()):
+    over = [f"agent={agent}", f"train.episodes={episodes}", *TINY, *extra]
+    if agent == "diffusion_td3":
+        over += TINY_DIFFUSION
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("config", overrides=over)
+    c = OmegaConf.to_container(cfg, resolve=False)
+    c.pop("run_dir")
+    c.pop("hydra", None)
+    return c
+
+
+def params(trainer):
+    out = {f"td3.{k}": v.clone() for k, v in trainer.agent.td3_loss.state_dict().items()}
+    if trainer.agent.diffusion_actor is not None:
+        out.update({f"diff.{k}": v.clone() for k, v in trainer.agent.diffusion_actor.state_dict().items()})
+    return out
+
+
+@pytest.mark.parametrize("agent", ["diffusion_td3", "td3"])
+def test_one_training_run_of_each_agent(agent, tmp_path):
+    tr = Trainer(tiny_cfg(agent), tmp_path)
+    before = params(tr)
+    p = tr.run()
+    assert p.frames == 80 and p.episodes == 4 and len(p.episode_rows) == 4
+    assert p.updates > 0
+    after = params(tr)
+    changed = [k for k in before if not torch.equal(before[k], after[k])]
+    assert any(k.startswith("td3.qvalue") for k in changed)
+    if agent == "diffusion_td3":
+        assert any(k.startswith("diff.") for k in changed)
+    ck = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    assert ck["progress"]["episodes"] == 4
+    scalars = list((tmp_path).rglob("*.csv"))
+    assert scalars, "the CSV logger wrote nothing"
+
+
+@pytest.mark.parametrize("agent", ["diffusion_td3", "td3"])
+def test_resume_gives_the_same_parameters_as_an_uninterrupted_run(agent, tmp_path):
+    full = Trainer(tiny_cfg(agent, episodes=6), tmp_path / "full")
+    full.run()
+    half = Trainer(tiny_cfg(agent, episodes=4), tmp_path / "half")
+    half.run()
+    resumed = Trainer(tiny_cfg(agent, episodes=6), tmp_path / "half")
+    resumed.load(tmp_path / "half" / "checkpoints" / "last.pt")
+    resumed.run()
+    a, b = params(full), params(resumed)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert full.progress.frames == resumed.progress.frames
+    rows_a = [r["sdr_mbps"] for r in full.progress.episode_rows]
+    rows_b = [r["sdr_mbps"] for r in resumed.progress.episode_rows]
+    assert rows_a == rows_b
+
+
+def test_non_finite_loss_stops_with_the_tensor_named_and_keeps_the_checkpoint(tmp_path):
+    tr = Trainer(tiny_cfg("td3", episodes=4, extra=["agent.batch_size=16"]), tmp_path)
+    tr.checkpoint()
+    good = tmp_path / "checkpoints" / "last.pt"
+    stamp = good.stat().st_mtime_ns
+    with torch.no_grad():
+        for p in tr.agent.td3_loss.qvalue_network_params.values(True, True):
+            p.fill_(float("nan"))
+    with pytest.raises(NonFiniteError, match="loss_qvalue"):
+        tr.run()
+    assert good.stat().st_mtime_ns == stamp  # the last good checkpoint was not overwritten
+    load_checkpoint(good)
+
+
+def test_bad_checkpoint_files_are_rejected_clearly(tmp_path):
+    with pytest.raises(CheckpointError, match="no checkpoint file"):
+        load_checkpoint(tmp_path / "missing.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_checkpoint(junk)
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, other)
+    with pytest.raises(CheckpointError, match="not an oceandiv checkpoint"):
+        load_checkpoint(other)
+
+
+def test_resume_with_another_agent_is_rejected(tmp_path):
+    tr = Trainer(tiny_cfg("td3", episodes=2), tmp_path)
+    tr.run()
+    other = Trainer(tiny_cfg("diffusion_td3", episodes=2), tmp_path / "b")
+    with pytest.raises(ValueError, match="agent"):
+        other.load(tmp_path / "checkpoints" / "last.pt")
+
+
+@pytest.mark.parametrize("key, value", [("episodes", 0), ("updates_per_step", -1.0), ("steps_per_batch", 0)])
+def test_bad_train_settings_name_the_key(key, value, tmp_path):
+    cfg = tiny_cfg("td3")
+    cfg["train"][key] = value
+    with pytest.raises(ValueError, match=f"train.{key}"):
+        Trainer(cfg, tmp_path)
+
+
+def test_checkpoint_refuses_non_finite_parameters(tmp_path):
+    tr = Trainer(tiny_cfg("td3", episodes=2), tmp_path)
+    with torch.no_grad():
+        next(iter(tr.agent.td3_loss.actor_network_params.values(True, True))).fill_(float("inf"))
+    with pytest.raises(NonFiniteError, match="actor_network_params"):
+        tr.checkpoint()
+    assert not (tmp_path / "checkpoints" / "last.pt").exists()
