@@ -6,6 +6,7 @@ defaults:
   - env: data_collection
   - _self_
 
+threads: 1          # torch intra-op threads (0: torch default); 1 is fastest for these small ops
 seed: 0          # env i of the batch runs seed + i
 seeds: 2         # number of seeds, run as one batched env
 episodes: 1      # episodes per seed

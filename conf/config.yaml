@@ -2,14 +2,15 @@
 #   python recipes/train.py sea_state=ves controller=pid agent=td3
 #   python recipes/train.py -m agent=diffusion_td3,td3 sea_state=es,ves seed=0,1
 defaults:
+  - _self_            # first, so that the groups and experiment presets below override these values
   - sea_state: es
   - controller: s_surface
   - env: data_collection
   - agent: diffusion_td3
   - logger: csv
   - experiment: null
-  - _self_
 
+threads: 1          # torch intra-op threads (0: torch default); 1 is fastest for these small ops
 seed: 0
 device: auto        # auto | cpu | cuda
 resume: null        # path to a checkpoint (<run_dir>/checkpoints/last.pt) to continue that run

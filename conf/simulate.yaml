@@ -4,6 +4,7 @@ defaults:
   - controller: s_surface
   - _self_
 
+threads: 1          # torch intra-op threads (0: torch default); 1 is fastest for these small ops
 seed: 0
 device: cpu
 n_auv: 2

@@ -20,7 +20,7 @@ from omegaconf.errors import OmegaConfBaseException
 from oceandiv.control.autopilot import CONTROLLERS
 from oceandiv.physics.ocean import SeaState
 
-__all__ = ["CONF_DIR", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against"]
+__all__ = ["CONF_DIR", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against"]
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 """The repository's ``conf/`` directory (for ``hydra.initialize_config_dir``)."""
@@ -87,3 +87,15 @@ def resolve_device(name: str | torch.device | None) -> torch.device:
             raise ValueError(f"device={name!r} requested but CUDA is not available; allowed here: auto, cpu")
         return torch.device(name)
     raise ValueError(f"device must be one of auto, cpu, cuda[:N], got {name!r}")
+
+
+def set_threads(n: int | None) -> None:
+    """Set torch's intra-op threads (``threads`` in the configs; None or 0 keeps torch's default).
+
+    One thread is the default: these workloads are many small tensor ops, where extra threads
+    add synchronisation and, on a loaded 2-core machine, made a run 20x slower (BENCHMARKS.md)."""
+    if n is None or int(n) == 0:
+        return
+    if int(n) < 0:
+        raise ValueError(f"threads must be >= 0 (0 keeps torch's default), got {n}")
+    torch.set_num_threads(int(n))

@@ -11,7 +11,7 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
-from oceandiv.config import CONF_DIR
+from oceandiv.config import CONF_DIR, set_threads
 from oceandiv.envs.baselines import make_baseline
 from oceandiv.training.builders import make_env
 from oceandiv.training.evaluation import format_table, run_episodes, summarize, write_table
@@ -19,6 +19,7 @@ from oceandiv.training.evaluation import format_table, run_episodes, summarize, 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="baselines", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
+    set_threads(cfg.threads)
     env = make_env(cfg, n_envs=int(cfg.seeds))
     rows, summaries = {}, {}
     for name in cfg.policies:

@@ -16,7 +16,7 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
-from oceandiv.config import CONF_DIR, controller_from_cfg, resolve_device, sea_state_from_cfg
+from oceandiv.config import CONF_DIR, controller_from_cfg, resolve_device, sea_state_from_cfg, set_threads
 from oceandiv.control.autopilot import Autopilot, build_controller
 from oceandiv.control.metrics import step_response_metrics, total_variation
 from oceandiv.physics.kinematics import wrap_angle
@@ -29,6 +29,7 @@ from oceandiv.viz.plots import plot_tracking
 
 @hydra.main(config_path=str(CONF_DIR), config_name="simulate", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
+    set_threads(cfg.threads)
     device = resolve_device(cfg.device)
     dt = float(cfg.physics_dt_s)
     n_auv, steps = int(cfg.n_auv), int(round(cfg.duration_s / dt))

@@ -170,3 +170,7 @@ def test_bad_constructor_values():
         DiffusionActor(net, method="euler")
     with pytest.raises(ValueError, match="n_steps"):
         DiffusionActor(net, n_steps=0)
+    with pytest.raises(ValueError, match="eta"):
+        DiffusionActor(net, method="ddim", eta=-1.0)
+    with pytest.raises(ValueError, match="clip"):
+        DiffusionActor(net, clip=0.0)

@@ -50,7 +50,8 @@ def test_posterior_closed_forms(sched):
     torch.testing.assert_close(sched.posterior_variance, beta * (1 - ab_prev) / (1 - ab), rtol=1e-9, atol=1e-15)
     assert sched.posterior_variance[0].item() == 0.0
     torch.testing.assert_close(sched.posterior_mean_coef1, beta * ab_prev.sqrt() / (1 - ab), rtol=1e-9, atol=0)
-    torch.testing.assert_close(sched.posterior_mean_coef2, (1 - ab_prev) * (1 - beta).sqrt() / (1 - ab), rtol=1e-9, atol=0)
+    coef2 = (1 - ab_prev) * (1 - beta).sqrt() / (1 - ab)
+    torch.testing.assert_close(sched.posterior_mean_coef2, coef2, rtol=1e-9, atol=0)
 
 
 def test_buffers_float64_and_q_sample_follows_input_dtype(gen):
@@ -172,7 +173,9 @@ def test_ddpm_stage_marginals(sched, gen):
     n = 20000
     a_star = torch.full((n, 1, 1), 0.6, dtype=torch.float64)
     stages = [0, 12, 25, 40, 48]
-    _, st = sched.sample(perfect_predictor(a_star), (n, 1, 1), 50, "ddpm", generator=gen, return_stages=stages, dtype=torch.float64)
+    _, st = sched.sample(
+        perfect_predictor(a_star), (n, 1, 1), 50, "ddpm", generator=gen, return_stages=stages, dtype=torch.float64
+    )
     ts = sched.sampling_timesteps(50).tolist()
     for j, i in enumerate(stages):
         a_s = ab[ts[i + 1]].item()
@@ -216,10 +219,10 @@ def test_clipping_of_x0(sched, gen):
 
 def test_generator_reproducible_and_stage_validation(sched):
     fn = perfect_predictor(torch.zeros(4, 1, 1, dtype=torch.float64))
-    outs = [
-        sched.sample(fn, (4, 1, 1), 10, "ddpm", generator=torch.Generator().manual_seed(s), return_stages=[0], dtype=torch.float64)[1]["x"]
-        for s in (7, 7, 8)
-    ]
+    outs = []
+    for seed in (7, 7, 8):
+        g = torch.Generator().manual_seed(seed)
+        outs.append(sched.sample(fn, (4, 1, 1), 10, "ddpm", generator=g, return_stages=[0], dtype=torch.float64)[1]["x"])
     torch.testing.assert_close(outs[0], outs[1])
     assert not torch.allclose(outs[0], outs[2])
     with pytest.raises(ValueError, match="return_stages"):

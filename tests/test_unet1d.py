@@ -17,7 +17,9 @@ from oceandiv.modules.unet1d import (
 SMALL = dict(channels=(16, 32), embed_dim=32)
 
 
-@pytest.mark.parametrize("k,stride,length", [(1, 1, 5), (3, 1, 1), (3, 1, 2), (3, 1, 8), (5, 1, 4), (3, 2, 8), (3, 2, 5), (3, 2, 2)])
+@pytest.mark.parametrize(
+    "k,stride,length", [(1, 1, 5), (3, 1, 1), (3, 1, 2), (3, 1, 8), (5, 1, 4), (3, 2, 8), (3, 2, 5), (3, 2, 2)]
+)
 def test_conv1d_cl_matches_conv1d(gen, k, stride, length):
     n, cin, cout = 4, 6, 5
     w = torch.randn(cout, cin, k, generator=gen, dtype=torch.float64)
@@ -159,7 +161,8 @@ def test_rows_are_independent(gen, horizon):
 
 def test_float64_and_default_size(gen):
     net = ConditionalUnet1D(3, 1, 360).double()
-    eps = net(torch.randn(10, 1, 3, generator=gen, dtype=torch.float64), torch.arange(10), torch.zeros(10, 360, dtype=torch.float64))
+    x = torch.randn(10, 1, 3, generator=gen, dtype=torch.float64)
+    eps = net(x, torch.arange(10), torch.zeros(10, 360, dtype=torch.float64))
     assert eps.dtype == torch.float64 and eps.shape == (10, 1, 3)
     assert net.embed_dim == 256
 

@@ -20,7 +20,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
-from oceandiv.modules.schedule import SAMPLING_METHODS, DDPMSchedule
+from oceandiv.modules.schedule import DDPMSchedule
 from oceandiv.modules.unet1d import ConditionalUnet1D
 
 __all__ = ["DiffusionActor", "NoiseScaleSchedule"]
@@ -95,11 +95,11 @@ class DiffusionActor(TensorDictModuleBase):
         super().__init__()
         if int(n_candidates) != n_candidates or n_candidates < 1:
             raise ValueError(f"n_candidates must be an integer >= 1, got {n_candidates!r}")
-        if method not in SAMPLING_METHODS:
-            raise ValueError(f"method must be one of {SAMPLING_METHODS}, got {method!r}")
+        if clip is not None and not clip > 0.0:
+            raise ValueError(f"clip must be > 0 or None, got {clip!r}")
         self.denoiser = denoiser
         self.schedule = DDPMSchedule() if schedule is None else schedule
-        self.schedule.timestep_list(n_steps)  # validates n_steps against T
+        self.schedule.step_coefficients(n_steps, method, eta)  # validates n_steps, method and eta
         self.n_candidates, self.n_steps, self.method = int(n_candidates), int(n_steps), method
         self.eta, self.clip = float(eta), clip
         self.set_noise_scale(noise_scale)

@@ -177,7 +177,8 @@ class DDPMSchedule(nn.Module):
             noise: optional pre-drawn standard normal noise ``[1 + n_sigma, *shape]`` (index 0 is
                 ``x_T``, index ``i`` the ancestral noise of step ``i - 1``), where ``n_sigma`` is
                 ``n_steps - 1`` for a stochastic sampler and 0 for ``eta = 0``; replaces ``generator``.
-            dtype, device: of the samples; default ``torch.get_default_dtype()`` and the buffers' device.
+            dtype, device: of the drawn noise; default ``torch.get_default_dtype()`` and the buffers'
+                device (a given ``noise`` keeps its own).
 
         Returns:
             ``x_0 [*shape]``, or ``(x_0, stages)`` when ``return_stages`` is truthy, where ``stages``
@@ -200,6 +201,8 @@ class DDPMSchedule(nn.Module):
             noise = torch.randn((n_noise, *shape), generator=generator, dtype=dtype, device=device)
         elif tuple(noise.shape) != (n_noise, *shape):
             raise ValueError(f"noise must have shape {(n_noise, *shape)} for this sampler, got {tuple(noise.shape)}")
+        else:
+            device = noise.device
         if noise_scale != 1.0:
             noise = noise * noise_scale
         keep = self.stage_indices(return_stages, n)

@@ -105,3 +105,41 @@ def write_table(summaries: Mapping[str, Mapping], rows: Mapping[str, Sequence[Ma
                 w.writerow({"policy": label, **r})
     paths["json"].write_text(json.dumps({"summary": summaries, "episodes": rows}, indent=2))
     return paths
+
+
+def evaluate_agent(agent, cfg: Mapping, episodes: int, seeds: int, seed: int, baseline: bool = True,
+                   device=None) -> tuple[dict, dict]:
+    """Evaluate a trained agent (and the greedy baseline on the very same episodes).
+
+    Builds a fresh env from ``cfg`` with ``seeds`` envs seeded ``seed .. seed + seeds - 1``, runs
+    ``episodes`` deterministic episodes each. Returns ``(summaries, rows)`` keyed by policy label.
+    """
+    from oceandiv.envs.baselines import GreedyPolicy
+    from oceandiv.training.builders import make_env, make_transformed_env
+
+    base = make_env(cfg, n_envs=seeds, seed=seed, device=device)
+    env = make_transformed_env(base, int(cfg["agent"]["history_length"]))
+    rows = {agent.name: run_episodes(env, agent.eval_policy, episodes, seed=seed)}
+    if baseline:
+        rows["greedy"] = run_episodes(base, GreedyPolicy(base.cfg), episodes, seed=seed)
+    return {k: summarize(v) for k, v in rows.items()}, rows
+
+
+def load_trained_agent(path, device=None, overrides: Mapping | None = None):
+    """Rebuild the agent of a training checkpoint and load its weights.
+
+    ``overrides`` replaces top-level config groups (e.g. ``{"sea_state": {...}}``) for evaluation
+    in other conditions. Returns ``(agent, cfg)`` with the (overridden) config."""
+    from oceandiv.training.builders import make_agent, make_env, make_transformed_env
+    from oceandiv.training.checkpoint import load_checkpoint
+
+    data = load_checkpoint(path, map_location=device or "cpu")
+    cfg = dict(data["config"])
+    cfg.update(overrides or {})
+    env = make_transformed_env(make_env(cfg, n_envs=1, device=device), int(cfg["agent"]["history_length"]))
+    agent = make_agent(cfg["agent"], env, seed=int(cfg.get("seed", 0)))
+    for name, module in agent.modules().items():
+        if name not in data["modules"]:
+            raise ValueError(f"checkpoint {str(path)!r} lacks module {name!r} needed by agent {agent.name!r}")
+        module.load_state_dict(data["modules"][name])
+    return agent, cfg

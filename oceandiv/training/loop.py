@@ -25,7 +25,7 @@ import torch
 from tensordict import TensorDict
 from tqdm import tqdm
 
-from oceandiv.config import resolve_device, to_dict
+from oceandiv.config import resolve_device, set_threads, to_dict
 from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.training.builders import (Agent, Keys, make_agent, make_collector, make_env, make_logger,
                                         make_replay_buffer, make_transformed_env)
@@ -98,6 +98,7 @@ class Trainer:
         self.run_dir = Path(run_dir)
         self.settings = TrainSettings(**self.cfg.get("train", {}))
         self.seed = int(self.cfg.get("seed", 0))
+        set_threads(self.cfg.get("threads", 1))
         torch.manual_seed(self.seed)
         self.device = resolve_device(self.cfg.get("device", "auto"))
         self.keys = Keys()

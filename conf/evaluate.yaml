@@ -1,0 +1,18 @@
+# Evaluate a trained checkpoint (recipes/evaluate.py) against the greedy baseline.
+#   python recipes/evaluate.py checkpoint=outputs/<run>/checkpoints/last.pt episodes=2 seeds=3
+#   python recipes/evaluate.py checkpoint=... sea_state=ves controller=pid   # other conditions
+defaults:
+  - _self_
+  - optional sea_state: null
+  - optional controller: null
+
+checkpoint: ???        # required: <run_dir>/checkpoints/last.pt
+episodes: 1            # per seed
+seeds: 2               # evaluated as one batched env, seeds seed .. seed+seeds-1
+seed: 10000            # evaluation seeds differ from the training seeds
+episode_s: null        # override the episode length (s); null keeps the trained one
+baseline: true         # also run the greedy policy on the same episodes
+record: true           # rerun .rrd of one episode
+threads: 1
+device: cpu
+out_dir: null          # default: <run_dir>/eval

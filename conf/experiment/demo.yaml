@@ -1,0 +1,23 @@
+# @package _global_
+# The README's main job (make demo): a few minutes of diffusion-TD3 on this CPU, then evaluation
+# against the greedy baseline, a training-curve PNG and a rerun recording of one episode.
+defaults:
+  - override /sea_state: es
+  - override /agent: diffusion_td3
+
+device: cpu
+env:
+  n_envs: 4
+  episode_s: 200.0
+  compile_physics: false
+train:
+  episodes: 24
+  warmup_frames: 400
+  checkpoint_every: 8
+eval:
+  episodes: 1
+  seeds: 2
+  record: true
+hydra:
+  run:
+    dir: demo_out/train

@@ -1,0 +1,50 @@
+"""Evaluate a trained checkpoint: N episodes x seeds, deterministic, beside the greedy baseline.
+
+    python recipes/evaluate.py checkpoint=outputs/<run>/checkpoints/last.pt
+    python recipes/evaluate.py checkpoint=... seeds=5 episodes=2 sea_state=ves   # other sea state
+
+Prints the metrics table (mean +- std) and writes evaluation.csv / evaluation_episodes.csv /
+evaluation.json (and episode.rrd) to ``out_dir``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from oceandiv.config import CONF_DIR, resolve_device, set_threads
+from oceandiv.training.builders import make_env, make_transformed_env
+from oceandiv.training.evaluation import evaluate_agent, format_table, load_trained_agent, write_table
+
+
+@hydra.main(config_path=str(CONF_DIR), config_name="evaluate", version_base="1.3")
+def main(cfg: DictConfig) -> dict:
+    set_threads(cfg.threads)
+    device = resolve_device(cfg.device)
+    overrides = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("sea_state", "controller")
+                 if cfg.get(k) is not None}
+    agent, train_cfg = load_trained_agent(cfg.checkpoint, device=device, overrides=overrides)
+    if cfg.episode_s is not None:
+        train_cfg["env"] = {**train_cfg["env"], "episode_s": float(cfg.episode_s)}
+    summaries, rows = evaluate_agent(agent, train_cfg, int(cfg.episodes), int(cfg.seeds), seed=int(cfg.seed),
+                                     baseline=bool(cfg.baseline), device=device)
+    print(f"checkpoint {cfg.checkpoint}: agent={agent.name} sea_state={train_cfg['sea_state']['name']} "
+          f"controller={train_cfg['controller']['name']} seeds={cfg.seeds} episodes={cfg.episodes}")
+    print(format_table(summaries))
+    out = Path(cfg.out_dir) if cfg.out_dir else Path(cfg.checkpoint).resolve().parent.parent / "eval"
+    paths = write_table(summaries, rows, out, name="evaluation")
+    print(f"wrote {paths['csv']} and {paths['json']}")
+    if cfg.record:
+        from oceandiv.viz.rerun_log import record_episode
+
+        env = make_transformed_env(make_env(train_cfg, n_envs=1, seed=int(cfg.seed), device=device),
+                                   int(train_cfg["agent"]["history_length"]))
+        rrd = record_episode(env, agent.eval_policy, out / "episode.rrd")
+        print(f"recording: {rrd}  (open with: rerun {rrd})")
+    return summaries
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,68 @@
+"""Train diffusion-augmented TD3 (or plain TD3) on the IoUT data-collection task.
+
+    python recipes/train.py                                   # diffusion_td3, es sea, S-surface
+    python recipes/train.py agent=td3 sea_state=ves controller=pid
+    python recipes/train.py experiment=demo                   # the few-minute demo (make demo)
+    python recipes/train.py resume=outputs/<run>/checkpoints/last.pt   # continue that run
+    python recipes/train.py -m agent=diffusion_td3,td3 sea_state=es,ves seed=0,1
+
+Writes under the Hydra run dir: CSV logs, checkpoints/last.pt, training_curves.png/.csv, and after
+training an evaluation table (CSV + JSON, compared with the greedy baseline) and a rerun recording
+of the last evaluation episode (episode.rrd).
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from oceandiv.config import CONF_DIR
+from oceandiv.training.evaluation import evaluate_agent, format_table, write_table
+from oceandiv.training.loop import Trainer
+from oceandiv.viz.plots import plot_training_curves
+
+
+@hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> float:
+    # resume=<run>/checkpoints/last.pt continues that run in its own directory
+    run_dir = Path(cfg.resume).resolve().parent.parent if cfg.resume else Path(cfg.run_dir)
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    plain.pop("hydra", None)
+    trainer = Trainer(plain, run_dir)
+    if cfg.resume:
+        trainer.load(cfg.resume)
+    progress = trainer.run()
+    rows = progress.episode_rows
+    with (run_dir / "training_curves.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    curves = {trainer.agent.name: {m: [[r[m] for r in rows]] for m in ("sdr_mbps", "ssn", "ec_w")}}
+    png = plot_training_curves(curves, run_dir / "training_curves.png",
+                               title=f"{trainer.agent.name}, {cfg.sea_state.name} sea, {cfg.controller.name}")
+    print(f"trained {progress.episodes} episodes ({progress.frames} frames, {progress.updates} updates); "
+          f"curves: {png}")
+    score = rows[-1]["sdr_mbps"]
+    if cfg.eval.episodes > 0:
+        summaries, ev_rows = evaluate_agent(trainer.agent, plain, int(cfg.eval.episodes), int(cfg.eval.seeds),
+                                            seed=int(cfg.seed) + 10_000, device=trainer.device)
+        print(format_table(summaries))
+        paths = write_table(summaries, ev_rows, run_dir, name="evaluation")
+        print(f"evaluation: {paths['csv']}")
+        score = summaries[trainer.agent.name]["sdr_mbps"]["mean"]
+    if cfg.eval.record:
+        from oceandiv.training.builders import make_env, make_transformed_env
+        from oceandiv.viz.rerun_log import record_episode
+
+        env = make_transformed_env(make_env(plain, n_envs=1, seed=int(cfg.seed) + 10_000, device=trainer.device),
+                                   int(cfg.agent.history_length))
+        rrd = record_episode(env, trainer.agent.eval_policy, run_dir / "episode.rrd")
+        print(f"recording: {rrd}  (open with: rerun {rrd})")
+    return float(score)
+
+
+if __name__ == "__main__":
+    main()
