@@ -1,6 +1,7 @@
 # The multi-AUV IoUT data-collection task (paper III-A; DESIGN.md 4.3-5).
 # Validated by oceandiv.envs.data_collection.DataCollectionConfig. SI units.
 # Sea state and low-level controller come from the sea_state and controller groups.
+name: data_collection
 n_envs: 1            # batched envs per process (TorchRL batch_size=[n_envs])
 dtype: float32       # float32 | float64
 compile_physics: false  # torch.compile the 20 Hz closed-loop step (about 3x faster after 10-20 s of compiling)

@@ -2,7 +2,7 @@
 
 - ``oceandiv/DataCollection-v0``: observation ``Box(n_auv, obs_dim)``, action ``Box(-1, 1, (n_auv, 3))``,
   reward = sum of the AUVs' rewards (team reward); ``info["episode"]`` holds the episode metrics.
-- ``oceandiv/Tracking-v0``: observation ``Box(8)``, action ``Box(-1, 1, (2,))``.
+- ``oceandiv/Tracking-v0``: observation ``Box(10)``, action ``Box(-1, 1, (2,))``.
 
 Keyword arguments of ``gymnasium.make`` go to the env constructor (``sea_state="es"``,
 ``controller={"name": "pid"}``, ``config=...``). Both work with ``torchrl.envs.GymEnv`` too.

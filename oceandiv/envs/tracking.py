@@ -33,17 +33,18 @@ class TrackingConfig:
     """Configuration of :class:`TrackingEnv` (SI units)."""
 
     episode_steps: int = 60
-    segment_s: float = 20.0
+    segment_s: float = 30.0
     rl_dt_s: float = 1.0
     physics_dt_s: float = 0.05
     rpm: float = 1140.0
-    yaw_step_rad: float = 0.15
-    depth_step_m: float = 0.8
+    yaw_step_rad: float = 0.3
+    depth_step_m: float = 2.0
     depth_range_m: tuple[float, float] = (10.0, 40.0)
     depth_scale_m: float = 20.0
     water_depth_m: float = 60.0
 
     def __post_init__(self):
+        object.__setattr__(self, "depth_range_m", tuple(float(v) for v in self.depth_range_m))
         for key in ("segment_s", "rl_dt_s", "physics_dt_s", "rpm", "yaw_step_rad", "depth_step_m",
                     "depth_scale_m", "water_depth_m"):
             v = getattr(self, key)
@@ -66,12 +67,13 @@ class TrackingConfig:
 class TrackingEnv(EnvBase):
     """Batched single-AUV reference-tracking env with plain ``observation`` / ``action`` keys.
 
-    Observation (8): sin/cos of the heading error to the desired heading, depth error / scale,
-    heading error of the reference, depth error of the reference / scale, yaw rate, heave rate,
-    surge speed / 2.5.
+    Observation (10): sin/cos of the heading error to the desired heading, depth error / scale,
+    heading error of the reference, depth error of the reference / scale, desired minus reference
+    heading / pi and depth / scale (what the action has to close), yaw rate, heave rate, surge
+    speed / 2.5.
     """
 
-    obs_dim = 8
+    obs_dim = 10
 
     def __init__(self, config: TrackingConfig | None = None, sea_state: SeaState | str = "ideal",
                  controller: dict | None = None, batch_size=(1,), seed: int = 0, device=None,
@@ -138,6 +140,7 @@ class TrackingEnv(EnvBase):
         e_yaw = wrap_angle(self.yaw_des - eta[:, 5])
         return torch.stack((e_yaw.sin(), e_yaw.cos(), (self.depth_des - eta[:, 2]) / s,
                             wrap_angle(self.yaw_ref - eta[:, 5]), (self.depth_ref - eta[:, 2]) / s,
+                            wrap_angle(self.yaw_des - self.yaw_ref) / math.pi, (self.depth_des - self.depth_ref) / s,
                             nu[:, 5], nu[:, 2], nu[:, 0] / 2.5), -1)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -20,6 +20,7 @@ from torchrl.record.loggers import get_logger
 
 from oceandiv.config import check_against, controller_from_cfg, resolve_device, sea_state_from_cfg, to_dict
 from oceandiv.envs.data_collection import DataCollectionEnv, config_from_dict
+from oceandiv.envs.tracking import TrackingConfig, TrackingEnv
 from oceandiv.envs.transforms import HistoryEncoding
 from oceandiv.modules.diffusion_actor import DiffusionActor, NoiseScaleSchedule
 from oceandiv.modules.networks import make_td3_actor, make_td3_loss, make_twin_critic
@@ -29,7 +30,7 @@ from oceandiv.modules.unet1d import ConditionalUnet1D
 from oceandiv.objectives.diffusion import DiffusionLoss
 from oceandiv.physics.acoustics import AcousticChannel
 
-__all__ = ["Keys", "Agent", "AGENTS", "resolve_dtype", "make_env", "make_transformed_env", "make_agent",
+__all__ = ["Keys", "Agent", "AGENTS", "ENVS", "keys_for", "resolve_dtype", "make_env", "make_transformed_env", "make_agent",
            "make_collector", "make_replay_buffer", "make_logger"]
 
 
@@ -64,26 +65,37 @@ def resolve_dtype(name: str) -> torch.dtype:
     return _DTYPES[name]
 
 
+ENVS = ("data_collection", "tracking")
+
+
 def make_env(cfg: Mapping[str, Any], n_envs: int | None = None, seed: int | None = None,
-             device: str | torch.device | None = None) -> DataCollectionEnv:
-    """The data-collection env of a composed config (groups ``env``, ``sea_state``, ``controller``).
+             device: str | torch.device | None = None):
+    """The env of a composed config: ``env.name`` = ``data_collection`` (the paper's task) or
+    ``tracking`` (single-AUV reference tracking), with the ``sea_state`` and ``controller`` groups.
 
     ``n_envs``, ``seed`` and ``device`` override ``env.n_envs``, ``seed`` and ``device``."""
     env_cfg = to_dict(cfg["env"])
+    name = env_cfg.pop("name", "data_collection")
+    if name not in ENVS:
+        raise ValueError(f"env.name must be one of {list(ENVS)}, got {name!r}")
     n = int(env_cfg.pop("n_envs", 1) if n_envs is None else n_envs)
     env_cfg.pop("n_envs", None)
     if n < 1:
         raise ValueError(f"env.n_envs must be >= 1, got {n}")
     dtype = resolve_dtype(env_cfg.pop("dtype", "float32"))
     compile_ = bool(env_cfg.pop("compile_physics", False))
+    if name == "tracking" and compile_:
+        raise ValueError("env.compile_physics is only available for env.name=data_collection")
+    common = dict(sea_state=sea_state_from_cfg(cfg["sea_state"]), batch_size=(n,),
+                  seed=int(cfg.get("seed", 0) if seed is None else seed),
+                  device=resolve_device(cfg.get("device", "auto") if device is None else device), dtype=dtype)
+    if name == "tracking":
+        tcfg = TrackingConfig(**check_against(TrackingConfig, env_cfg, "env"))
+        return TrackingEnv(tcfg, controller=controller_from_cfg(cfg["controller"], dt=tcfg.physics_dt_s), **common)
     channel = AcousticChannel(**check_against(AcousticChannel, env_cfg.pop("channel", {}) or {}, "env.channel"))
     task = config_from_dict(env_cfg)
-    return DataCollectionEnv(
-        task, sea_state=sea_state_from_cfg(cfg["sea_state"]),
-        controller=controller_from_cfg(cfg["controller"], dt=task.physics_dt_s), channel=channel,
-        batch_size=(n,), seed=int(cfg.get("seed", 0) if seed is None else seed),
-        device=resolve_device(cfg.get("device", "auto") if device is None else device), dtype=dtype,
-        compile_physics=compile_)
+    return DataCollectionEnv(task, controller=controller_from_cfg(cfg["controller"], dt=task.physics_dt_s),
+                             channel=channel, compile_physics=compile_, **common)
 
 
 # ----------------------------------------------------------------------------------------- agent
@@ -120,6 +132,11 @@ class Agent:
 
 
 AGENTS = ("diffusion_td3", "td3")
+
+
+def keys_for(env) -> Keys:
+    """Multi-agent keys for envs with an ``"agents"`` group, plain keys otherwise."""
+    return Keys() if ("agents", "observation") in env.observation_spec.keys(True) else Keys.single_agent()
 
 
 def make_transformed_env(env, history_length: int, keys: Keys | None = None):

@@ -27,8 +27,8 @@ from tqdm import tqdm
 
 from oceandiv.config import resolve_device, set_threads, to_dict
 from oceandiv.modules.networks import expand_done_to_group
-from oceandiv.training.builders import (Agent, Keys, make_agent, make_collector, make_env, make_logger,
-                                        make_replay_buffer, make_transformed_env)
+from oceandiv.training.builders import (Agent, Keys, keys_for, make_agent, make_collector, make_env,
+                                        make_logger, make_replay_buffer, make_transformed_env)
 from oceandiv.training.checkpoint import load_checkpoint, save_checkpoint
 
 __all__ = ["TrainSettings", "NonFiniteError", "Trainer", "train"]
@@ -82,6 +82,7 @@ class Progress:
     updates: int = 0
     critic_updates: int = 0
     episode_rows: list = field(default_factory=list)  # per finished episode: metrics + episode index
+    returns: list = field(default_factory=list)  # running return of each env's current episode
 
 
 class Trainer:
@@ -101,14 +102,15 @@ class Trainer:
         set_threads(self.cfg.get("threads", 1))
         torch.manual_seed(self.seed)
         self.device = resolve_device(self.cfg.get("device", "auto"))
-        self.keys = Keys()
         self.base_env = make_env(self.cfg, device=self.device)
+        self.keys = keys_for(self.base_env)
         agent_cfg = self.cfg["agent"]
         self.env = make_transformed_env(self.base_env, int(agent_cfg["history_length"]), self.keys)
         self.agent: Agent = make_agent(agent_cfg, self.env, self.keys, seed=self.seed)
         self.buffer = make_replay_buffer(self.settings.buffer_size, self.device)
         self.progress = Progress()
-        self.steps_per_episode = self.base_env.cfg.max_steps
+        cfg_env = self.base_env.cfg
+        self.steps_per_episode = getattr(cfg_env, "max_steps", None) or cfg_env.episode_steps
         self.total_frames = self.settings.episodes * self.steps_per_episode
         self.frames_per_batch = self.base_env.n_envs * self.settings.steps_per_batch
         self.logger = None
@@ -143,7 +145,8 @@ class Trainer:
             "optimizers": {k: o.state_dict() for k, o in a.optimizers.items()},
             "rng": self._rng_state(),
             "progress": vars(self.progress).copy(),
-            "env": self.base_env.snapshot(),
+            # envs without snapshot() (the tracking task) resume from a fresh reset instead
+            "env": self.base_env.snapshot() if hasattr(type(self.base_env), "snapshot") else None,
             "carrier": self._carrier,
             "buffer": self.buffer.state_dict() if self.settings.checkpoint_buffer else None,
             "noise_scale": None if a.diffusion_actor is None else a.diffusion_actor.noise_scale,
@@ -223,6 +226,25 @@ class Trainer:
         p.updates += 1
         return out
 
+    def _episode_returns(self, batch) -> list[float]:
+        """Accumulate rewards per env over the batch ``[n_envs, steps]``; returns finished returns
+        in the order the flattened batch lists their ends."""
+        reward = batch["next", self.keys.reward]
+        reward = reward.reshape(*batch.batch_size, -1).sum(-1)  # team reward over AUVs
+        done = batch["next", "done"].reshape(*batch.batch_size)
+        n_envs, steps = batch.batch_size
+        running = self.progress.returns or [0.0] * n_envs
+        ends = []
+        r, d = reward.tolist(), done.tolist()
+        for e in range(n_envs):
+            for t in range(steps):
+                running[e] += r[e][t]
+                if d[e][t]:
+                    ends.append((e, t, running[e]))
+                    running[e] = 0.0
+        self.progress.returns = running
+        return [ret for _, _, ret in sorted(ends)]
+
     # ------------------------------------------------------------------ main loop
     def run(self, on_episode=None) -> Progress:
         """Train until ``train.episodes`` episodes are done (continuing after :meth:`load`)."""
@@ -244,8 +266,10 @@ class Trainer:
         t0 = time.perf_counter()
         for batch in collector:
             self._carrier = collector._carrier.clone()
+            finished = self._episode_returns(batch)
             batch = batch.reshape(-1)
-            expand_done_to_group(batch, group=self.keys.group)
+            if self.keys.group is not None:
+                expand_done_to_group(batch, group=self.keys.group)
             self.buffer.extend(batch.select(*_buffer_keys(self.keys)))
             n = batch.numel()
             p.frames += n
@@ -258,9 +282,11 @@ class Trainer:
                     losses = self._update()
             done = batch["next", "done"].reshape(-1)
             if bool(done.any()):
-                ends = batch["next", "episode"][done]
-                for i in range(ends.batch_size[0]):
-                    row = {k: float(v[i]) for k, v in ends.items()}
+                has_metrics = "episode" in batch["next"].keys()
+                ends = batch["next", "episode"][done] if has_metrics else None
+                for i, ret in enumerate(finished):
+                    row = {k: float(v[i]) for k, v in ends.items()} if has_metrics else {}
+                    row["return"] = ret
                     row["episode"] = p.episodes
                     p.episode_rows.append(row)
                     for k, v in row.items():
@@ -269,8 +295,8 @@ class Trainer:
                     if on_episode is not None:
                         on_episode(row)
                 last = p.episode_rows[-1]
-                bar.set_postfix(ep=p.episodes, sdr=f"{last['sdr_mbps']:.3f}", ssn=f"{last['ssn']:.0f}",
-                                ec=f"{last['ec_w']:.0f}", q=f"{losses.get('loss_qvalue', float('nan')):.3g}")
+                shown = {k: f"{last[k]:.3g}" for k in ("return", "sdr_mbps", "ssn", "ec_w") if k in last}
+                bar.set_postfix(ep=p.episodes, q=f"{losses.get('loss_qvalue', float('nan')):.3g}", **shown)
             for k, v in losses.items():
                 self.logger.log_scalar(f"train/{k}", v, step=p.frames)
             self.logger.log_scalar("train/fps", p.frames / max(time.perf_counter() - t0, 1e-9), step=p.frames)

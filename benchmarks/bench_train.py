@@ -1,0 +1,91 @@
+"""Training throughput: collection (env + policy) frames/s, gradient updates/s, and the projected
+wall-clock of the paper's protocol (300 episodes x 1000 steps, one update per frame).
+
+    python benchmarks/bench_train.py [--agent diffusion_td3] [--n-envs 1 8] [--batches 5] [--updates 200]
+           [--override agent.diffusion.method=ddim agent.diffusion.n_steps=10] [--compile]
+
+Each configuration is measured in the same run: ``--batches`` collector batches (10 env steps each,
+no learning) and ``--updates`` gradient updates from a filled buffer. One intra-op thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from oceandiv.config import CONF_DIR
+from oceandiv.modules.networks import expand_done_to_group
+from oceandiv.training.builders import make_collector
+from oceandiv.training.loop import Trainer, _buffer_keys
+
+PAPER_FRAMES = 300 * 1000
+
+
+def build(agent: str, n_envs: int, overrides: list[str], compile_physics: bool) -> Trainer:
+    over = [f"agent={agent}", f"env.n_envs={n_envs}", "device=cpu", "train.progress=false",
+            f"env.compile_physics={str(compile_physics).lower()}", *overrides]
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("config", overrides=over)
+    c = OmegaConf.to_container(cfg, resolve=False)
+    c.pop("run_dir")
+    c.pop("hydra", None)
+    return Trainer(c, "/tmp/oceandiv_bench_train")
+
+
+def measure(tr: Trainer, batches: int, updates: int) -> tuple[float, float]:
+    collector = make_collector(tr.env, tr.agent.policy, tr.frames_per_batch, tr.frames_per_batch * (batches + 1),
+                               device=tr.device)
+    it = iter(collector)
+    first = next(it)  # warm-up (and compilation when enabled)
+    t0 = time.perf_counter()
+    frames = 0
+    for batch in it:
+        batch = batch.reshape(-1)
+        expand_done_to_group(batch, group=tr.keys.group)
+        tr.buffer.extend(batch.select(*_buffer_keys(tr.keys)))
+        frames += batch.numel()
+    collect_fps = frames / (time.perf_counter() - t0)
+    collector.shutdown()
+    first = first.reshape(-1)
+    expand_done_to_group(first, group=tr.keys.group)
+    while len(tr.buffer) < 256:
+        tr.buffer.extend(first.select(*_buffer_keys(tr.keys)))
+    for _ in range(5):
+        tr._update()
+    t0 = time.perf_counter()
+    for _ in range(updates):
+        tr._update()
+    ups = updates / (time.perf_counter() - t0)
+    return collect_fps, ups
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--agent", default="diffusion_td3")
+    ap.add_argument("--n-envs", type=int, nargs="+", default=[1, 8])
+    ap.add_argument("--batches", type=int, default=5)
+    ap.add_argument("--updates", type=int, default=200)
+    ap.add_argument("--override", nargs="*", default=[])
+    ap.add_argument("--compile", action="store_true", help="env.compile_physics=true")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    print(f"torch {torch.__version__}, threads 1, agent {args.agent}, overrides {args.override}, "
+          f"compile_physics {args.compile}")
+    for n in args.n_envs:
+        tr = build(args.agent, n, args.override, args.compile)
+        fps, ups = measure(tr, args.batches, args.updates)
+        per_frame = 1 / fps + tr.settings.updates_per_step / ups
+        hours = PAPER_FRAMES * per_frame / 3600
+        print(f"n_envs {n:3d}: collection {fps:8.1f} frames/s, updates {ups:7.1f}/s, "
+              f"training iteration {1 / per_frame:7.1f} frames/s -> paper protocol (300k frames, "
+              f"{tr.settings.updates_per_step:g} update/frame) {hours:5.2f} h "
+              f"(collection {PAPER_FRAMES / fps / 3600:.2f} h + updates "
+              f"{PAPER_FRAMES * tr.settings.updates_per_step / ups / 3600:.2f} h)")
+
+
+if __name__ == "__main__":
+    main()

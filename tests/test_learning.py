@@ -1,0 +1,49 @@
+"""Learning check (slow): diffusion-TD3 beats a random policy on oceandiv/Tracking-v0's task."""
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from oceandiv.config import CONF_DIR
+from oceandiv.training.builders import make_env, make_transformed_env
+from oceandiv.training.loop import Trainer
+
+
+class RandomAction(torch.nn.Module):
+    def __init__(self, seed):
+        super().__init__()
+        self.gen = torch.Generator().manual_seed(seed)
+
+    def forward(self, td):
+        td["action"] = torch.rand(td["observation"].shape[0], 2, generator=self.gen) * 2 - 1
+        return td
+
+
+def mean_return(env, policy, steps):
+    with torch.no_grad():
+        td = env.rollout(steps, policy)
+    return td["next", "reward"].sum(1).mean().item()
+
+
+@pytest.mark.slow
+def test_diffusion_td3_beats_random_on_tracking(tmp_path):
+    over = ["agent=diffusion_td3", "env=tracking", "sea_state=ideal", "train.episodes=60", "train.warmup_frames=240",
+            "train.progress=false", "train.checkpoint_every=0", "device=cpu", "agent.history_length=1",
+            "agent.diffusion.n_steps=10", "agent.diffusion.method=ddim", "agent.diffusion.include_actor=true"]
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = OmegaConf.to_container(compose("config", overrides=over), resolve=False)
+    cfg.pop("run_dir")
+    cfg.pop("hydra", None)
+    trainer = Trainer(cfg, tmp_path)
+    trainer.run()
+    steps = trainer.base_env.cfg.episode_steps
+    eval_env = make_transformed_env(make_env(cfg, n_envs=16, seed=777, device="cpu"), 1,
+                                    keys=trainer.keys)
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        learned = mean_return(eval_env, trainer.agent.eval_policy, steps)
+    random_env = make_env(cfg, n_envs=16, seed=777, device="cpu")
+    random = mean_return(random_env, RandomAction(0), steps)
+    # random is about -69 per episode, a proportional controller about -24 (both measured)
+    assert learned > random + 15.0, (learned, random)
