@@ -83,3 +83,61 @@ def test_unknown_group_option_lists_the_allowed_ones():
 def test_simulate_config_composes():
     cfg = _compose(["sea_state=ves", "controller=smc"], name="simulate")
     assert cfg.sea_state.name == "ves" and cfg.controller.name == "smc"
+
+
+AGENTS = sorted(p.stem for p in (CONF_DIR / "agent").glob("*.yaml"))
+EXPERIMENTS = sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))
+ENVS = sorted(p.stem for p in (CONF_DIR / "env").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("agent", AGENTS)
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_every_agent_and_experiment_composes_and_builds(agent, experiment):
+    from omegaconf import OmegaConf
+
+    from oceandiv.training.builders import make_agent, make_env, make_transformed_env
+
+    cfg = OmegaConf.to_container(_compose([f"agent={agent}", f"experiment={experiment}", "device=cpu"]),
+                                 resolve=False)
+    assert cfg["agent"]["name"] == agent
+    env = make_transformed_env(make_env(cfg, n_envs=1), int(cfg["agent"]["history_length"]))
+    built = make_agent(cfg["agent"], env)
+    assert built.name == agent and (built.diffusion_actor is not None) == (agent == "diffusion_td3")
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_every_env_config_builds(env):
+    from omegaconf import OmegaConf
+
+    from oceandiv.training.builders import make_env
+
+    cfg = OmegaConf.to_container(_compose([f"env={env}", "device=cpu"]), resolve=False)
+    built = make_env(cfg, n_envs=2)
+    assert tuple(built.batch_size) == (2,)
+
+
+def test_agent_defaults_are_the_papers_table_one():
+    cfg = _compose(["agent=diffusion_td3"])
+    a, d = cfg.agent, cfg.agent.diffusion
+    assert (d.train_steps, d.n_steps, d.beta_start, d.beta_end) == (1000, 50, 1e-4, 0.02)
+    assert (a.history_length, d.n_candidates, d.embed_dim) == (10, 5, 256)
+    assert (a.batch_size, d.batch_size, a.lr_critic, d.lr, a.gamma) == (64, 32, 1e-3, 1e-4, 0.97)
+    assert list(a.critic_hidden) == [128, 128] and list(a.actor_hidden) == [128, 128, 128]
+    assert a.noise_clip == 0.5
+
+
+def test_hydra_multirun_runs_as_a_subprocess_into_a_sweep_dir(tmp_path):
+    import subprocess
+    import sys
+
+    root = CONF_DIR.parent
+    cmd = [sys.executable, str(root / "recipes" / "train.py"), "-m", "experiment=quick", "agent=td3,diffusion_td3",
+           "++agent.diffusion.n_steps=2", "++agent.diffusion.channels=[16,32]", "++agent.diffusion.embed_dim=32",
+           "train.episodes=2", "eval.episodes=0", "eval.record=false", f"hydra.sweep.dir={tmp_path}"]
+    out = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    runs = sorted(p.parent.parent for p in tmp_path.rglob("checkpoints/last.pt"))
+    assert len(runs) == 2, runs
+    assert {p.name.split("_")[1] for p in runs} == {"td3", "diffusion"}
+    for run in runs:
+        assert (run / "training_curves.png").stat().st_size > 0

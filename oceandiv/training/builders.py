@@ -49,12 +49,14 @@ class Keys:
     value: Any = ("agents", "state_action_value")
     candidates: Any = ("agents", "candidates")
     candidate_actions: Any = ("agents", "candidate_actions")
+    candidate_index: Any = ("agents", "candidate_index")
+    candidate_q: Any = ("agents", "candidate_q")
     group: Any = "agents"
 
     @classmethod
     def single_agent(cls) -> "Keys":
         return cls("observation", "state", "action", "reward", "done", "terminated", "state_action_value",
-                   "candidates", "candidate_actions", None)
+                   "candidates", "candidate_actions", "candidate_index", "candidate_q", None)
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
@@ -191,6 +193,7 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
                             observation_key=keys.state, candidates_key=keys.candidates,
                             candidate_actions_key=keys.candidate_actions, seed=seed)
     selector = CriticSelector(twin, candidates_key=keys.candidate_actions, action_key=keys.action,
+                              index_key=keys.candidate_index, q_key=keys.candidate_q,
                               reduce=str(d["select_reduce"]), mode=str(d["select_mode"]),
                               temperature=float(d["select_temperature"]),
                               include_actor=actor if bool(d["include_actor"]) else None,

@@ -18,7 +18,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 __all__ = ["run_episodes", "summarize", "format_table", "write_table", "TABLE_METRICS"]
 
-TABLE_METRICS = ("sdr_mbps", "data_mbit", "ec_w", "ssn", "collisions", "border_violations",
+TABLE_METRICS = ("return", "sdr_mbps", "data_mbit", "ec_w", "ssn", "collisions", "border_violations",
                  "seabed_violations", "surface_violations", "overflows", "yaw_err_mean", "yaw_err_std",
                  "depth_err_mean", "depth_err_std", "fin_tv")
 """Columns of the evaluation table, in order."""
@@ -26,14 +26,17 @@ TABLE_METRICS = ("sdr_mbps", "data_mbit", "ec_w", "ssn", "collisions", "border_v
 
 @torch.no_grad()
 def run_episodes(env, policy: Callable[[TensorDictBase], TensorDictBase], n_episodes: int = 1,
-                 seed: int | None = None, metrics_key: str = "episode",
+                 seed: int | None = None, metrics_key: str = "episode", reward_key=None,
                  on_step: Callable[[TensorDictBase], None] | None = None) -> list[dict[str, float]]:
     """Run ``n_episodes`` full episodes on every env of the batch; one metrics row per env-episode.
 
     The policy runs in deterministic exploration mode. ``seed`` reseeds the env first; episode
     ``e`` of env ``i`` is then the same for every policy. ``on_step`` sees each step's output
-    (e.g. for recording).
+    (e.g. for recording). Each row holds the episode ``return`` (reward summed over steps and AUVs)
+    and, when the env writes them, the ``metrics_key`` entries.
     """
+    if reward_key is None:
+        reward_key = env.reward_keys[0]
     if n_episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {n_episodes}")
     if seed is not None:
@@ -42,9 +45,12 @@ def run_episodes(env, policy: Callable[[TensorDictBase], TensorDictBase], n_epis
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for ep in range(n_episodes):
             td = env.reset()
+            ret = None
             while True:
                 td = env.step(policy(td))
                 nxt = td["next"]
+                r = nxt[reward_key].reshape(env.batch_size[0], -1).sum(-1)  # team reward
+                ret = r if ret is None else ret + r
                 if on_step is not None:
                     on_step(td)
                 done = nxt["done"].reshape(-1)
@@ -54,9 +60,10 @@ def run_episodes(env, policy: Callable[[TensorDictBase], TensorDictBase], n_epis
                     raise RuntimeError("envs of one batch ended at different steps; evaluation expects "
                                        "lock-step episodes (terminate_on_collision=false)")
                 td = nxt.clone(False)
-            final = nxt[metrics_key]
+            final = nxt[metrics_key] if metrics_key in nxt.keys() else {}
             for i in range(env.batch_size[0]):
-                rows.append({"episode": ep, "env": i, **{k: float(v[i]) for k, v in final.items()}})
+                rows.append({"episode": ep, "env": i, "return": float(ret[i]),
+                             **{k: float(v[i]) for k, v in final.items()}})
     return rows
 
 
@@ -115,12 +122,12 @@ def evaluate_agent(agent, cfg: Mapping, episodes: int, seeds: int, seed: int, ba
     ``episodes`` deterministic episodes each. Returns ``(summaries, rows)`` keyed by policy label.
     """
     from oceandiv.envs.baselines import GreedyPolicy
-    from oceandiv.training.builders import make_env, make_transformed_env
+    from oceandiv.training.builders import keys_for, make_env, make_transformed_env
 
     base = make_env(cfg, n_envs=seeds, seed=seed, device=device)
-    env = make_transformed_env(base, int(cfg["agent"]["history_length"]))
+    env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys_for(base))
     rows = {agent.name: run_episodes(env, agent.eval_policy, episodes, seed=seed)}
-    if baseline:
+    if baseline and "episode" in base.observation_spec.keys():
         rows["greedy"] = run_episodes(base, GreedyPolicy(base.cfg), episodes, seed=seed)
     return {k: summarize(v) for k, v in rows.items()}, rows
 
@@ -130,14 +137,16 @@ def load_trained_agent(path, device=None, overrides: Mapping | None = None):
 
     ``overrides`` replaces top-level config groups (e.g. ``{"sea_state": {...}}``) for evaluation
     in other conditions. Returns ``(agent, cfg)`` with the (overridden) config."""
-    from oceandiv.training.builders import make_agent, make_env, make_transformed_env
+    from oceandiv.training.builders import keys_for, make_agent, make_env, make_transformed_env
     from oceandiv.training.checkpoint import load_checkpoint
 
     data = load_checkpoint(path, map_location=device or "cpu")
     cfg = dict(data["config"])
     cfg.update(overrides or {})
-    env = make_transformed_env(make_env(cfg, n_envs=1, device=device), int(cfg["agent"]["history_length"]))
-    agent = make_agent(cfg["agent"], env, seed=int(cfg.get("seed", 0)))
+    base = make_env(cfg, n_envs=1, device=device)
+    keys = keys_for(base)
+    env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys)
+    agent = make_agent(cfg["agent"], env, keys, seed=int(cfg.get("seed", 0)))
     for name, module in agent.modules().items():
         if name not in data["modules"]:
             raise ValueError(f"checkpoint {str(path)!r} lacks module {name!r} needed by agent {agent.name!r}")
