@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml constraints.txt
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python recipes/simulate.py
+	$(BIN)/python recipes/train.py experiment=demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -m "not slow" -q $(PYTEST_ARGS)
@@ -27,7 +27,10 @@ test-slow: $(STAMP)
 	$(BIN)/python -m pytest -m slow -q $(PYTEST_ARGS)
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/bench_physics.py
+	$(BIN)/python benchmarks/bench_physics.py --compile
+	$(BIN)/python benchmarks/bench_env.py --compile
+	$(BIN)/python benchmarks/bench_policy.py
+	$(BIN)/python benchmarks/bench_train.py
 
 clean:
 	rm -rf $(VENV) outputs multirun demo_out .pytest_cache
