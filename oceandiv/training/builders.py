@@ -223,7 +223,8 @@ def make_replay_buffer(size: int, device=None) -> TensorDictReplayBuffer:
     (the RL and diffusion updates use different batch sizes, 64 and 32)."""
     if size < 1:
         raise ValueError(f"train.buffer_size must be >= 1, got {size}")
-    return TensorDictReplayBuffer(storage=LazyTensorStorage(size, device=device), sampler=RandomSampler())
+    storage = LazyTensorStorage(size) if device is None else LazyTensorStorage(size, device=device)
+    return TensorDictReplayBuffer(storage=storage, sampler=RandomSampler())
 
 
 def make_logger(cfg: Mapping[str, Any], run_dir: str, name: str):

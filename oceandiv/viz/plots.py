@@ -1,16 +1,16 @@
-"""Matplotlib figures shared by the recipes (headless: the Agg backend, PNG and PDF)."""
+"""Matplotlib figures shared by the recipes, PNG and PDF.
+
+Figures are built with ``matplotlib.figure.Figure`` (no pyplot), so writing them needs no display
+and never changes the backend of the caller (a notebook keeps its inline figures)."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
+import numpy as np
+import torch
+from matplotlib.figure import Figure
 
 __all__ = ["plot_tracking", "plot_training_curves", "save"]
 
@@ -22,7 +22,6 @@ def save(fig, path: str | Path, pdf: bool = False) -> Path:
     fig.savefig(path, dpi=130, bbox_inches="tight")
     if pdf:
         fig.savefig(path.with_suffix(".pdf"), bbox_inches="tight")
-    plt.close(fig)
     return path
 
 
@@ -38,7 +37,8 @@ def plot_tracking(runs: Mapping[str, Mapping], path: str | Path, env_index: int 
         runs: label -> :meth:`oceandiv.simulation.ClosedLoop.rollout` output (tensors ``[T, E, A, ...]``).
         path: PNG path.
     """
-    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    fig = Figure(figsize=(9, 8))
+    axes = fig.subplots(3, 1, sharex=True)
     for i, (label, r) in enumerate(runs.items()):
         t = _np(r["t_s"])
         eta = _np(r["eta"])[:, env_index, auv_index]
@@ -73,7 +73,8 @@ def plot_training_curves(curves: Mapping[str, Mapping[str, Sequence[Sequence[flo
     Args:
         curves: label -> metric -> list over seeds of per-episode values.
     """
-    fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.4), squeeze=False)
+    fig = Figure(figsize=(4.2 * len(metrics), 3.4))
+    axes = fig.subplots(1, len(metrics), squeeze=False)
     for i, (label, per_metric) in enumerate(curves.items()):
         for ax, m in zip(axes[0], metrics):
             seeds = [np.asarray(s, dtype=float) for s in per_metric.get(m, []) if len(s)]
