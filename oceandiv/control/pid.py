@@ -20,27 +20,10 @@ from typing import Any
 import torch
 from torch import nn
 
+from oceandiv.control.gains import gain_pair
+
 __all__ = ["PIDConfig", "PIDController"]
 
-_CHANNELS = ("yaw", "depth")
-
-
-def _pair(owner: Any, key: str) -> tuple[float, float]:
-    """Validate the non-negative (yaw, depth) pair ``owner.<key>`` and store it back as floats."""
-    value = getattr(owner, key)
-    try:
-        pair = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"controller.{key} must be a (yaw, depth) pair of numbers, got {value!r}") from None
-    if len(pair) != 2:
-        raise ValueError(f"controller.{key} must have 2 entries (yaw, depth), got {len(pair)}: {value!r}")
-    for channel, v in zip(_CHANNELS, pair):
-        if not math.isfinite(v):
-            raise ValueError(f"controller.{channel}.{key} must be finite, got {v}")
-        if v < 0:
-            raise ValueError(f"controller.{channel}.{key} must be >= 0, got {v}")
-    object.__setattr__(owner, key, pair)
-    return pair
 
 
 @dataclass(frozen=True)
@@ -62,7 +45,7 @@ class PIDConfig:
 
     def __post_init__(self) -> None:
         for key in ("kp", "ki", "kd", "integral_limit"):
-            _pair(self, key)
+            gain_pair(self, key)
         if not (math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"controller.dt must be a finite number > 0, got {self.dt}")
 

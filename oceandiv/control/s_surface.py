@@ -25,28 +25,11 @@ from typing import Any
 import torch
 from torch import nn
 
+from oceandiv.control.gains import gain_pair
+
 __all__ = ["DISTURBANCE_MODES", "SSurfaceConfig", "SSurfaceController"]
 
 DISTURBANCE_MODES = ("none", "integral")
-_CHANNELS = ("yaw", "depth")
-
-
-def _pair(owner: Any, key: str) -> tuple[float, float]:
-    """Validate the (yaw, depth) pair ``owner.<key>`` and store it back as a tuple of floats."""
-    value = getattr(owner, key)
-    try:
-        pair = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"controller.{key} must be a (yaw, depth) pair of numbers, got {value!r}") from None
-    if len(pair) != 2:
-        raise ValueError(f"controller.{key} must have 2 entries (yaw, depth), got {len(pair)}: {value!r}")
-    for channel, v in zip(_CHANNELS, pair):
-        if not math.isfinite(v):
-            raise ValueError(f"controller.{channel}.{key} must be finite, got {v}")
-        if v < 0:
-            raise ValueError(f"controller.{channel}.{key} must be >= 0, got {v}")
-    object.__setattr__(owner, key, pair)
-    return pair
 
 
 @dataclass(frozen=True)
@@ -80,7 +63,7 @@ class SSurfaceConfig:
 
     def __post_init__(self) -> None:
         for key in ("zeta1", "zeta2", "du_gain", "du_band", "du_limit"):
-            _pair(self, key)
+            gain_pair(self, key)
         if self.disturbance not in DISTURBANCE_MODES:
             raise ValueError(f"controller.disturbance must be one of {DISTURBANCE_MODES}, got {self.disturbance!r}")
         if not (self.du_tau_s > 0):  # inf allowed, nan rejected

@@ -28,30 +28,11 @@ from typing import Any
 import torch
 from torch import nn
 
+from oceandiv.control.gains import gain_pair
+
 __all__ = ["SWITCHING_MODES", "SMCConfig", "SMCController"]
 
 SWITCHING_MODES = ("sign", "sat")
-_CHANNELS = ("yaw", "depth")
-
-
-def _pair(owner: Any, key: str, *, positive: bool = False) -> tuple[float, float]:
-    """Validate the (yaw, depth) pair ``owner.<key>`` (>= 0, or > 0) and store it back as floats."""
-    value = getattr(owner, key)
-    try:
-        pair = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"controller.{key} must be a (yaw, depth) pair of numbers, got {value!r}") from None
-    if len(pair) != 2:
-        raise ValueError(f"controller.{key} must have 2 entries (yaw, depth), got {len(pair)}: {value!r}")
-    for channel, v in zip(_CHANNELS, pair):
-        if not math.isfinite(v):
-            raise ValueError(f"controller.{channel}.{key} must be finite, got {v}")
-        if positive and v <= 0:
-            raise ValueError(f"controller.{channel}.{key} must be > 0, got {v}")
-        if v < 0:
-            raise ValueError(f"controller.{channel}.{key} must be >= 0, got {v}")
-    object.__setattr__(owner, key, pair)
-    return pair
 
 
 @dataclass(frozen=True)
@@ -79,8 +60,8 @@ class SMCConfig:
 
     def __post_init__(self) -> None:
         for key in ("lam", "k_eq", "k_sw", "lam_i", "integral_limit"):
-            _pair(self, key)
-        _pair(self, "phi", positive=True)
+            gain_pair(self, key)
+        gain_pair(self, "phi", positive=True)
         if self.switching not in SWITCHING_MODES:
             raise ValueError(f"controller.switching must be one of {SWITCHING_MODES}, got {self.switching!r}")
         if not (math.isfinite(self.dt) and self.dt > 0):
