@@ -15,7 +15,19 @@ from oceandiv.physics.ocean import Ocean
 from oceandiv.physics.remus100 import Remus100, VehicleState
 from oceandiv.rng import BatchRNG
 
-__all__ = ["ClosedLoop"]
+__all__ = ["ClosedLoop", "compile_step"]
+
+
+def compile_step(fn):
+    """``torch.compile`` for the small fixed-shape tensor programs of a simulation step.
+
+    These programs are hundreds of tiny ops, so at small batch sizes their cost is per-call
+    overhead, not arithmetic. ``dynamic=False`` gives each batch shape its own fully specialised
+    graph (no symbolic-shape guards). ``cpp_wrapper`` makes inductor launch the fused kernels from
+    generated C++ instead of a Python wrapper, which removes ~2 us of Python per kernel argument
+    (~30 % of a call at batch 1) for a few extra seconds of compilation.
+    """
+    return torch.compile(fn, dynamic=False, options={"cpp_wrapper": True, **__import__("json").loads(__import__("os").environ.get("XOPTS", "{}"))})
 
 
 class ClosedLoop:
@@ -25,9 +37,10 @@ class ClosedLoop:
         vehicle: the dynamics model (its ``dt`` is the control period).
         autopilot: low-level controller; its ``dt`` must equal the vehicle's.
         ocean: water motion over ``[*E]`` envs, or None for still water.
-        compile: run :meth:`substep` through ``torch.compile`` (inductor). It fuses the ~300 small
-            ops of a step into a few kernels: about 3x faster on CPU (see BENCHMARKS.md), at the
-            cost of 10-20 s of compilation per batch shape on first use.
+        compile: run :meth:`substep` through :func:`compile_step` (inductor). It fuses the ~300
+            small ops of a step into a few kernels: about 3x faster on CPU (see
+            benchmarks/bench_physics.py), at the cost of 10-30 s of compilation per batch shape on
+            first use.
     """
 
     def __init__(self, vehicle: Remus100, autopilot: Autopilot, ocean: Ocean | None = None,
@@ -38,7 +51,7 @@ class ClosedLoop:
         self.autopilot = autopilot
         self.ocean = ocean
         self.still_water = ocean is None or not (ocean.sea.has_waves or ocean.sea.has_current)
-        self._substep = torch.compile(self._substep_eager, dynamic=False) if compile else self._substep_eager
+        self._substep = compile_step(self._substep_eager) if compile else self._substep_eager
 
     @property
     def dt(self) -> float:

@@ -41,9 +41,20 @@ from oceandiv.physics.ocean import Ocean, SeaState, get_sea_state
 from oceandiv.physics.remus100 import Remus100, Remus100Params, VehicleState
 from oceandiv.physics.terrain import Seabed
 from oceandiv.rng import BatchRNG
-from oceandiv.simulation import ClosedLoop
+from oceandiv.simulation import ClosedLoop, compile_step
 
 __all__ = ["RewardWeights", "DataCollectionConfig", "DataCollectionEnv", "EPISODE_METRICS"]
+
+#: Below this many vehicles (``n_envs * n_auv``) a compiled step is dominated by per-call
+#: overhead (~100 us per compiled call, whatever it contains), not arithmetic: the compiled physics
+#: then unrolls :data:`SMALL_BATCH_PERIODS` control periods per graph.
+SMALL_BATCH_VEHICLES = 32
+
+#: Control periods per compiled graph at small batch sizes (a divisor of the step's periods is
+#: used). Each period adds ~25 us to a call but many seconds to the compilation of the graph
+#: (all 20 periods of a step took 141 s).
+SMALL_BATCH_PERIODS = 2
+
 
 EPISODE_METRICS = (
     "sdr_mbps", "data_mbit", "ec_w", "energy_j", "ssn", "collisions", "border_violations",
@@ -200,8 +211,11 @@ class DataCollectionEnv(EnvBase):
         device: torch device of all state.
         dtype: floating dtype of the simulation.
         autopilot: extra :class:`~oceandiv.control.autopilot.Autopilot` settings (rate limits, pitch gains).
-        compile_physics: compile the 20 Hz closed-loop step with ``torch.compile`` (see
-            :class:`oceandiv.simulation.ClosedLoop`).
+        compile_physics: run the step's tensor programs through ``torch.compile``
+            (:func:`oceandiv.simulation.compile_step`): the 20 Hz physics with its per-period
+            statistics (several periods per graph for small batches, see
+            :data:`SMALL_BATCH_VEHICLES`), and the 1 Hz task update; the random draws stay eager.
+            Compiles on the first step: 10-30 s per batch shape, a few seconds once cached.
     """
 
     def __init__(self, config: DataCollectionConfig | None = None, sea_state: SeaState | str = "ideal",
@@ -234,12 +248,25 @@ class DataCollectionEnv(EnvBase):
         pilot = Autopilot(ctrl, fin_limit_rad=vehicle_model.params.fin_limit_rad,
                           rpm_limits=(0.0, vehicle_model.params.rpm_max), dt=cfg.physics_dt_s,
                           **(autopilot or {}))
-        self.loop = ClosedLoop(vehicle_model, pilot, self.ocean, compile=compile_physics)
+        self.loop = ClosedLoop(vehicle_model, pilot, self.ocean)
+        # A fin command at its limit counts as saturated (the autopilot clips to exactly the limit).
+        self._fin_saturated_rad = vehicle_model.params.fin_limit_rad * (1 - 1e-6)
+        self._chunk = cfg.substeps
+        self._advance_fn, self._task_fn = self._advance, self._task_update
+        if compile_physics:
+            periods = SMALL_BATCH_PERIODS if E * A < SMALL_BATCH_VEHICLES else 1
+            self._chunk = max(d for d in range(1, periods + 1) if cfg.substeps % d == 0)
+            self._advance_fn = compile_step(self._advance)
+            self._task_fn = compile_step(self._task_update)
 
         rates = torch.tensor(cfg.data_rates, **kw)
         self._rates = rates
         lam_max = float(rates.max()) * cfg.rl_dt_s
         self._poisson_k = torch.arange(int(math.ceil(lam_max + 10 * math.sqrt(lam_max) + 10)), **kw)
+        # Flat (self, other) pair indices i * A + j, j != i, in row-major order: an index_select
+        # instead of boolean-mask indexing, whose data-dependent shape would break a compiled graph.
+        self._others_index = torch.tensor([i * A + j for i in range(A) for j in range(A) if j != i],
+                                          dtype=torch.long, device=device)
         self._alloc_state()
         self._make_specs()
         # Allocate the controller's internal state now (it is lazy) so snapshots always hold it.
@@ -435,9 +462,12 @@ class DataCollectionEnv(EnvBase):
         """Give each AUV in ``need [E, A]`` the free SN of highest priority.
 
         Conflicts (two AUVs wanting one SN) are settled greedily, best score first: at most
-        ``n_auv`` rounds, each batched over all envs and AUVs; skipped when nobody needs a target.
+        ``n_auv`` rounds, each batched over all envs and AUVs. Eager, the rounds stop as soon as
+        nobody needs a target (on most steps nobody does); compiled, all rounds always run (they
+        are no-ops then) so that the graph has no data-dependent branch.
         """
-        if not bool(need.any()):
+        eager = not torch.compiler.is_compiling()
+        if eager and not bool(need.any()):
             return
         cfg = self.cfg
         pos = self.vehicles.eta[..., :3]
@@ -460,19 +490,36 @@ class DataCollectionEnv(EnvBase):
             taken = taken | (torch.zeros_like(taken).scatter_(1, idx.gather(1, winner), True)
                              & won.any(-1, keepdim=True))
             need = need & ~won
-            if not bool(need.any()):
+            if eager and not bool(need.any()):
                 break
 
     def _observe(self) -> TensorDictBase:
+        """Observation and running episode metrics of the current state, as the env's output TensorDict."""
+        return self._output(*self._features(self._position_noise()))
+
+    def _position_noise(self) -> torch.Tensor | None:
+        """Positioning noise ``[E, A, 3]`` (m) for the next observation, None without noise.
+
+        Drawn apart from :meth:`_features` because BatchRNG's 64-bit hashing cannot be compiled."""
+        if self.cfg.positioning_noise_m > 0:
+            return self.cfg.positioning_noise_m * self.rng.normal(self.n_auv, 3, dtype=self.sim_dtype)
+        return None
+
+    def _output(self, feats: torch.Tensor, metrics: dict) -> TensorDictBase:
+        E, A = self.n_envs, self.n_auv
+        return TensorDict({"agents": TensorDict({"observation": feats}, batch_size=[E, A]),
+                           "episode": TensorDict(metrics, batch_size=[E])}, batch_size=[E], device=self.device)
+
+    def _features(self, noise: torch.Tensor | None) -> tuple[torch.Tensor, dict]:
+        """Per-AUV observation vectors ``[E, A, obs_dim]`` (layout: ``cfg.obs_layout``) and the
+        running episode metrics, with ``noise`` (m) added to the observed positions."""
         cfg, E, A = self.cfg, self.n_envs, self.n_auv
         eta, nu = self.vehicles.eta, self.vehicles.nu
-        pos = eta[..., :3]
-        if cfg.positioning_noise_m > 0:
-            pos = pos + cfg.positioning_noise_m * self.rng.normal(A, 3, dtype=self.sim_dtype)
+        pos = eta[..., :3] if noise is None else eta[..., :3] + noise
         scale = torch.tensor([cfg.area_m, cfg.area_m, cfg.seabed_depth_m[1]], device=self.device,
                              dtype=self.sim_dtype)
         rel = (pos.unsqueeze(1) - pos.unsqueeze(2)) / scale  # [E, A(self), A(other), 3]
-        others = rel[:, ~torch.eye(A, dtype=torch.bool, device=self.device)].reshape(E, A, 3 * (A - 1))
+        others = rel.flatten(1, 2).index_select(1, self._others_index).reshape(E, A, 3 * (A - 1))
         tgt = self.sensor_pos.gather(1, self.target.clamp_min(0).unsqueeze(-1).expand(-1, -1, 3))
         tgt_rel = (tgt - pos) / scale
         current = self.ocean.current.velocity_n.unsqueeze(1).expand(E, A, 3)
@@ -490,9 +537,7 @@ class DataCollectionEnv(EnvBase):
             wrap_angle(self.yaw_ref - heading).unsqueeze(-1), (self.rpm_ref / 1525.0).unsqueeze(-1),
             (self.steps.to(self.sim_dtype) / cfg.max_steps).reshape(E, 1, 1).expand(E, A, 1),
         ), -1)
-        m = self._finalise_metrics()
-        return TensorDict({"agents": TensorDict({"observation": feats}, batch_size=[E, A]),
-                           "episode": TensorDict(m, batch_size=[E])}, batch_size=[E], device=self.device)
+        return feats, self._finalise_metrics()
 
     def _finalise_metrics(self) -> dict:
         m = dict(self.metrics)
@@ -511,45 +556,92 @@ class DataCollectionEnv(EnvBase):
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        cfg, E, A = self.cfg, self.n_envs, self.n_auv
-        action = tensordict.get(("agents", "action"))
+        cfg = self.cfg
+        action = self._checked_action(tensordict.get(("agents", "action")))
+        hovering = self.hover_left > 0
+        self._steer(action, hovering)
+
+        state, t, sat_count = self.vehicles, self.t_s, self.sat_count
+        speed_sum = torch.zeros_like(self.yaw_ref)
+        for _ in range(cfg.substeps // self._chunk):
+            state, t, sat_count, speed_sum = self._advance_fn(state, t, self.yaw_ref, self.depth_ref, self.rpm_ref,
+                                                              sat_count, speed_sum)
+        self.vehicles, self.t_s, self.sat_count = state, t, sat_count
+
+        # The random draws of the step, eager and in this order (see _position_noise).
+        self.ocean.step(cfg.rl_dt_s, self.rng)
+        arrival_u = self.rng.uniform(cfg.n_sensors, dtype=self.sim_dtype)
+        noise = self._position_noise()
+        feats, metrics, reward, terminated, truncated = self._task_fn(hovering, speed_sum, arrival_u, noise)
+        out = self._output(feats, metrics)
+        out.set(("agents", "reward"), reward)
+        out.set("terminated", terminated)
+        out.set("truncated", truncated)
+        out.set("done", terminated | truncated)
+        return out
+
+    def _checked_action(self, action: torch.Tensor) -> torch.Tensor:
+        E, A = self.n_envs, self.n_auv
         if action.shape != (E, A, 3):
             raise ValueError(f"('agents', 'action') must have shape [{E}, {A}, 3], got {list(action.shape)}")
         if torch.isnan(action).any():
             raise ValueError("('agents', 'action') contains NaN; allowed values are finite numbers in [-1, 1]")
-        action = action.to(self.sim_dtype)
+        return action.to(self.sim_dtype)
+
+    def _steer(self, action: torch.Tensor, hovering: torch.Tensor) -> None:
+        """New depth, yaw and rpm references from the (clipped) action; hovering AUVs hold still."""
+        cfg = self.cfg
         clipped = action.clamp(-1.0, 1.0)
         self.metrics["actions_clipped"] = self.metrics["actions_clipped"] + (clipped != action).sum((-1, -2))
-
-        hovering = self.hover_left > 0
         moving = ~hovering
         self.depth_ref = torch.where(moving, (self.depth_ref + cfg.depth_step_m * clipped[..., 0]).clamp(
             cfg.min_depth_m * 0.5, cfg.seabed_depth_m[1]), self.depth_ref)
         self.yaw_ref = torch.where(moving, wrap_angle(self.yaw_ref + cfg.yaw_step_rad * clipped[..., 1]), self.yaw_ref)
         self.rpm_ref = torch.where(moving, (clipped[..., 2] + 3.0) * cfg.rpm_per_unit, torch.zeros_like(self.rpm_ref))
 
-        state, t = self.vehicles, self.t_s
-        speed_sum = torch.zeros(E, A, device=self.device, dtype=self.sim_dtype)
-        dtp = cfg.physics_dt_s
-        for _ in range(cfg.substeps):
-            state, cmd, _ = self.loop.substep(state, t, self.yaw_ref, self.depth_ref, self.rpm_ref)
-            t = t + dtp
-            self.tracking.update(wrap_angle(self.yaw_ref - state.eta[..., 5]), self.depth_ref - state.eta[..., 2],
-                                 cmd[..., :2])
-            lim = self.loop.vehicle.params.fin_limit_rad
-            self.sat_count = self.sat_count + (cmd[..., :2].abs() >= lim * (1 - 1e-6)).sum((-1, -2))
+    def _advance(self, state: VehicleState, t: torch.Tensor, yaw_ref: torch.Tensor, depth_ref: torch.Tensor,
+                 rpm_ref: torch.Tensor, sat_count: torch.Tensor, speed_sum: torch.Tensor):
+        """``self._chunk`` control periods at fixed references, with the per-period statistics.
+
+        Updates the tracking statistics and returns (state, time ``[E]``, fin saturation count
+        ``[E]``, sum of the speeds through the water ``[E, A]``). One function so that, compiled, the
+        bookkeeping fuses with the physics instead of costing ~20 eager ops per period.
+        """
+        dt = self.cfg.physics_dt_s
+        for _ in range(self._chunk):
+            state, cmd, _ = self.loop.substep(state, t, yaw_ref, depth_ref, rpm_ref)
+            t = t + dt
+            fins = cmd[..., :2]
+            # contiguous: a strided copy would change the tracker's strides and recompile the graph
+            self.tracking.update(wrap_angle(yaw_ref - state.eta[..., 5]), depth_ref - state.eta[..., 2],
+                                 fins.contiguous())
+            sat_count = sat_count + (fins.abs() >= self._fin_saturated_rad).sum((-1, -2))
             speed_sum = speed_sum + state.nu[..., :3].norm(dim=-1)
-        self.vehicles, self.t_s = state, t
-        self.ocean.step(cfg.rl_dt_s, self.rng)
+        return state, t, sat_count, speed_sum
+
+    def _task_update(self, hovering: torch.Tensor, speed_sum: torch.Tensor, arrival_u: torch.Tensor,
+                     noise: torch.Tensor | None):
+        """The 1 Hz task mechanics after the physics of a step: energy, SN data, collection,
+        targets, safety and reward.
+
+        Args:
+            hovering: AUVs that were collecting at the start of the step ``[E, A]``.
+            speed_sum: sum of the per-period speeds through the water ``[E, A]`` (m/s).
+            arrival_u: uniform draws ``[E, n_sensors]`` for the Poisson data arrivals.
+            noise: positioning noise for the observation (see :meth:`_position_noise`).
+
+        Returns (observation, metrics, reward ``[E, A, 1]``, terminated, truncated ``[E, 1]``).
+        """
+        cfg, A = self.cfg, self.n_auv
+        moving = ~hovering
         self.steps = self.steps + 1
 
         # Energy over the step
         power = self.energy_model.power_w(speed_sum / cfg.substeps, hovering)
         self.energy_j = self.energy_j + power * cfg.rl_dt_s
 
-        # Sensor data: Poisson arrivals, capped buffers
-        u = self.rng.uniform(cfg.n_sensors, dtype=self.sim_dtype)
-        arrivals = (u.unsqueeze(-1) > self.poisson_cdf).sum(-1).to(self.sim_dtype)
+        # Sensor data: Poisson arrivals (inverse CDF), capped buffers
+        arrivals = (arrival_u.unsqueeze(-1) > self.poisson_cdf).sum(-1).to(self.sim_dtype)
         newbuf = self.buffers + arrivals
         full_now = newbuf >= cfg.buffer_capacity
         was_full = self.buffers >= cfg.buffer_capacity
@@ -606,12 +698,8 @@ class DataCollectionEnv(EnvBase):
         truncated = (self.steps >= cfg.max_steps).unsqueeze(-1)
         terminated = (close.any(-1).any(-1, keepdim=True) if cfg.terminate_on_collision
                       else torch.zeros_like(truncated))
-        out = self._observe()
-        out.set(("agents", "reward"), reward.unsqueeze(-1))
-        out.set("terminated", terminated)
-        out.set("truncated", truncated)
-        out.set("done", terminated | truncated)
-        return out
+        feats, metrics = self._features(noise)
+        return feats, metrics, reward.unsqueeze(-1), terminated, truncated
 
 
 def repeat_snapshot(snap: TensorDictBase, k: int, index: int = 0) -> TensorDictBase:
