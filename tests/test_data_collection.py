@@ -202,3 +202,60 @@ def test_metrics_are_present_every_step_and_final_at_done():
     assert (ep["energy_j"][:, -1] > 0).all()
     # mean power (EC) is energy over elapsed time
     torch.testing.assert_close(ep["ec_w"][:, -1], ep["energy_j"][:, -1] / 20.0)
+
+
+def test_nearly_empty_sensors_are_neither_collected_nor_targeted():
+    env = make(1, "ideal")
+    td = env.reset()
+    n = env.target[0, 0].item()
+    sn = env.sensor_pos[0, n]
+    eta = env.vehicles.eta.clone()
+    eta[0, 0, :3] = sn + torch.tensor([0.0, 0.0, -8.0])  # 8 m above its target SN
+    env.vehicles.eta = eta
+    env.buffers[0, n] = 10.0  # far below min_collect_fill (5 % of 5000)
+    td = env._observe()
+    td.set(("agents", "action"), torch.zeros(1, 2, 3))
+    out = env.step(td)["next"]
+    assert env.hover_left[0, 0].item() == 0  # AUV 0 did not start collecting
+    env._assign_targets(torch.tensor([[True, False]]))
+    assert env.target[0, 0].item() != n  # an emptied SN is not picked again while others hold data
+    env.target[0, 0] = n
+    env.buffers[0, n] = 1000.0
+    td = env._observe()
+    td.set(("agents", "action"), torch.zeros(1, 2, 3))
+    env.step(td)
+    assert env.hover_left[0, 0].item() > 0 and env.buffers[0, n].item() < 50.0  # collected, emptied
+
+
+@pytest.mark.slow
+def test_compiled_step_matches_eager():
+    """compile_physics=True steps like eager, to float32 round-off: waves and current, a collection
+    and the target re-assignment after it (branch-free in the compiled task graph)."""
+    gen = torch.Generator().manual_seed(8)
+    actions = torch.rand(6, 2, 2, 3, generator=gen) * 2 - 1
+    runs = []
+    for compiled in (False, True):
+        env = make(2, "es", seed=31, compile_physics=compiled)
+        env.reset()
+        # AUV 0 of env 0 5 m above its target SN, whose almost empty buffer takes one step to collect
+        tgt = int(env.target[0, 0])
+        eta = env.vehicles.eta.clone()
+        eta[0, 0, :3] = env.sensor_pos[0, tgt] - torch.tensor([0.0, 0.0, 5.0])
+        env.vehicles.eta = eta
+        env.depth_ref = eta[..., 2].clone()
+        env.buffers[0, tgt] = 10.0
+        env.target_dist = env._target_distance()
+        td = env._observe()
+        out = []
+        for a in actions:
+            td.set(("agents", "action"), a)
+            td = env.step(td)["next"].clone()
+            out.append(td.select(("agents", "observation"), ("agents", "reward"), "episode"))
+        runs.append((torch.stack(out), env.target.clone()))
+    (eager, eager_target), (comp, comp_target) = runs
+    assert eager["episode", "ssn"][-1, 0] >= 1  # the collection happened
+    assert torch.equal(comp_target, eager_target)
+    torch.testing.assert_close(comp["agents", "observation"], eager["agents", "observation"], rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(comp["agents", "reward"], eager["agents", "reward"], rtol=1e-4, atol=1e-4)
+    for key in EPISODE_METRICS:
+        torch.testing.assert_close(comp["episode", key], eager["episode", key], rtol=1e-4, atol=1e-4)

@@ -21,6 +21,7 @@ buffer_capacity: 5000.0
 priority_alpha: 0.05
 collect_radius_m: 18.0
 packet_mbit: 2.0     # Q: Mbit in a full buffer
+min_collect_fill: 0.05  # targets/collections need this buffer fraction (no re-collecting an emptied SN)
 depth_step_m: 0.8    # action a0 scale
 yaw_step_rad: 0.15   # action a1 scale
 rpm_per_unit: 380.0  # rpm = (a2 + 3) * rpm_per_unit

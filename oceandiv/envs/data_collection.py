@@ -11,7 +11,9 @@ Model (DESIGN.md §4.3-§5; the predecessor task of Xu et al., see the paper's r
   U{0..buffer_init_max} and are capped at ``buffer_capacity`` (a full buffer counts an overflow).
 - Target choice: priority ``lambda_i b_i / capacity - alpha d`` (d in m, 3-D), never another AUV's
   target.
-- Collection: within ``collect_radius_m`` (3-D) of its target an AUV hovers for
+- Collection: within ``collect_radius_m`` (3-D) of its target, if the buffer holds at least
+  ``min_collect_fill`` of the capacity (our addition: without it an AUV re-collects the SN it has
+  just emptied every step and inflates SSN and SDR, which sum per collection), an AUV hovers for
   ``ceil(Q b_i / capacity / R)`` RL steps, with ``R`` the acoustic link rate at that distance; the
   buffer empties. SDR sums the per-collection rates R (Mbit/s), as the paper's tables do.
 - Action per AUV in [-1, 1]^3: depth reference += ``depth_step_m a0``; yaw reference +=
@@ -105,6 +107,7 @@ class DataCollectionConfig:
     priority_alpha: float = 0.05
     collect_radius_m: float = 18.0
     packet_mbit: float = 2.0  # Q: data of a full buffer (Mbit)
+    min_collect_fill: float = 0.05  # an SN is targeted and collected only above this buffer fraction
     depth_step_m: float = 0.8
     yaw_step_rad: float = 0.15
     rpm_per_unit: float = 380.0
@@ -135,6 +138,8 @@ class DataCollectionConfig:
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 _fail(key, "a finite number >= 0", v)
+        if not (isinstance(self.min_collect_fill, (int, float)) and 0 <= self.min_collect_fill <= 1):
+            _fail("min_collect_fill", "a fraction in [0, 1]", self.min_collect_fill)
         lo, hi = self.seabed_depth_m
         if not (0 < lo < hi):
             _fail("seabed_depth_m", "(min, max) with 0 < min < max", self.seabed_depth_m)
@@ -473,6 +478,10 @@ class DataCollectionEnv(EnvBase):
         pos = self.vehicles.eta[..., :3]
         dist = torch.cdist(pos, self.sensor_pos)  # [E, A, N]
         score = (self.sensor_rate * self.buffers / cfg.buffer_capacity).unsqueeze(1) - cfg.priority_alpha * dist
+        # SNs with less than min_collect_fill rank below all others: an AUV that just emptied an SN
+        # does not pick it again straight away (which would farm SSN/SDR from near-empty buffers).
+        low = (self.buffers < cfg.min_collect_fill * cfg.buffer_capacity).unsqueeze(1)
+        score = score - low.to(score.dtype) * 1e6
         N = cfg.n_sensors
         taken = torch.zeros(self.n_envs, N + 1, dtype=torch.bool, device=self.device)
         keep = ~need & (self.target >= 0)
@@ -651,9 +660,9 @@ class DataCollectionEnv(EnvBase):
         # Collection
         self.hover_left = (self.hover_left - 1).clamp_min(0)
         dist = self._target_distance()
-        start = moving & (dist < cfg.collect_radius_m)
-        rate_bps = self.channel.rate_bps(dist)
         fill = self.buffers.gather(1, self.target)
+        start = moving & (dist < cfg.collect_radius_m) & (fill >= cfg.min_collect_fill * cfg.buffer_capacity)
+        rate_bps = self.channel.rate_bps(dist)
         bits = cfg.packet_mbit * 1e6 * fill / cfg.buffer_capacity
         steps_needed = torch.ceil(bits / rate_bps.clamp_min(1e-9) / cfg.rl_dt_s).long().clamp_min(1)
         self.hover_left = torch.where(start, steps_needed, self.hover_left)
