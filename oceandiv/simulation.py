@@ -27,7 +27,7 @@ def compile_step(fn):
     generated C++ instead of a Python wrapper, which removes ~2 us of Python per kernel argument
     (~30 % of a call at batch 1) for a few extra seconds of compilation.
     """
-    return torch.compile(fn, dynamic=False, options={"cpp_wrapper": True, **__import__("json").loads(__import__("os").environ.get("XOPTS", "{}"))})
+    return torch.compile(fn, dynamic=False, options={"cpp_wrapper": True})
 
 
 class ClosedLoop:

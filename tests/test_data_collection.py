@@ -232,18 +232,19 @@ def test_compiled_step_matches_eager():
     """compile_physics=True steps like eager, to float32 round-off: waves and current, a collection
     and the target re-assignment after it (branch-free in the compiled task graph)."""
     gen = torch.Generator().manual_seed(8)
-    actions = torch.rand(6, 2, 2, 3, generator=gen) * 2 - 1
+    actions = torch.rand(8, 2, 2, 3, generator=gen) * 2 - 1
     runs = []
     for compiled in (False, True):
         env = make(2, "es", seed=31, compile_physics=compiled)
         env.reset()
-        # AUV 0 of env 0 5 m above its target SN, whose almost empty buffer takes one step to collect
+        # AUV 0 of env 0 5 m above its target SN, whose buffer (just above min_collect_fill) takes
+        # a few steps to collect; then it needs a new target
         tgt = int(env.target[0, 0])
         eta = env.vehicles.eta.clone()
         eta[0, 0, :3] = env.sensor_pos[0, tgt] - torch.tensor([0.0, 0.0, 5.0])
         env.vehicles.eta = eta
         env.depth_ref = eta[..., 2].clone()
-        env.buffers[0, tgt] = 10.0
+        env.buffers[0, tgt] = 300.0
         env.target_dist = env._target_distance()
         td = env._observe()
         out = []
@@ -253,7 +254,7 @@ def test_compiled_step_matches_eager():
             out.append(td.select(("agents", "observation"), ("agents", "reward"), "episode"))
         runs.append((torch.stack(out), env.target.clone()))
     (eager, eager_target), (comp, comp_target) = runs
-    assert eager["episode", "ssn"][-1, 0] >= 1  # the collection happened
+    assert eager["episode", "ssn"][-1, 0] >= 2 and eager_target[0, 0] != tgt  # collected, re-assigned
     assert torch.equal(comp_target, eager_target)
     torch.testing.assert_close(comp["agents", "observation"], eager["agents", "observation"], rtol=1e-4, atol=1e-4)
     torch.testing.assert_close(comp["agents", "reward"], eager["agents", "reward"], rtol=1e-4, atol=1e-4)

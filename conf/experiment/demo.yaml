@@ -11,7 +11,7 @@ env:
   episode_s: 200.0
   compile_physics: false
 train:
-  episodes: 24
+  episodes: 16
   warmup_frames: 400
   checkpoint_every: 8
 eval:
