@@ -40,16 +40,16 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> dict[str, Any]:
     """Read and validate a checkpoint; raises :class:`CheckpointError` naming what is wrong."""
     path = Path(path)
     if not path.is_file():
-        raise CheckpointError(f"resume: no checkpoint file at {str(path)!r}")
+        raise CheckpointError(f"checkpoint: no checkpoint file at {str(path)!r}")
     try:
         data = torch.load(path, map_location=map_location, weights_only=False)
     except Exception as e:  # noqa: BLE001 - any unpickling failure means "not a checkpoint"
-        raise CheckpointError(f"resume: {str(path)!r} is not a readable checkpoint ({type(e).__name__}: {e})") from None
+        raise CheckpointError(f"checkpoint: {str(path)!r} is not a readable checkpoint ({type(e).__name__}: {e})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         fmt = data.get("format") if isinstance(data, dict) else type(data).__name__
-        raise CheckpointError(f"resume: {str(path)!r} is not an oceandiv checkpoint (format {fmt!r}, "
+        raise CheckpointError(f"checkpoint: {str(path)!r} is not an oceandiv checkpoint (format {fmt!r}, "
                               f"expected {FORMAT!r})")
     missing = [k for k in REQUIRED if k not in data]
     if missing:
-        raise CheckpointError(f"resume: checkpoint {str(path)!r} lacks entries {missing}")
+        raise CheckpointError(f"checkpoint: {str(path)!r} lacks entries {missing}")
     return data

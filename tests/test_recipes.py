@@ -1,0 +1,40 @@
+"""The command-line recipes run end to end on tiny budgets (as subprocesses, like a user would)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run(recipe, *overrides, cwd):
+    extra = [] if any(o.startswith("hydra.run.dir=") for o in overrides) else [f"hydra.run.dir={cwd}/hydra"]
+    cmd = [sys.executable, str(ROOT / "recipes" / recipe), *overrides, *extra]
+    out = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out.stdout
+
+
+def test_simulate_prints_the_metrics_table_and_writes_the_plot(tmp_path):
+    out = run("simulate.py", "duration_s=15", "step_at_s=5", "second_at_s=10", f"out_dir={tmp_path}", cwd=tmp_path)
+    assert "| yaw_err_mean_deg |" in out
+    assert (tmp_path / "tracking.png").stat().st_size > 0
+    rows = json.loads((tmp_path / "metrics.json").read_text())
+    assert set(rows) == {"auv0", "auv1"}
+
+
+def test_baselines_print_the_table_for_each_policy(tmp_path):
+    out = run("baselines.py", "sea_state=ideal", "env.episode_s=10", "seeds=2", f"out_dir={tmp_path}", cwd=tmp_path)
+    assert "| greedy |" in out and "| random |" in out
+    summary = json.loads((tmp_path / "baselines.json").read_text())["summary"]
+    assert summary["greedy"]["ssn"]["n"] == 2
+
+
+def test_train_then_evaluate_a_checkpoint(tmp_path):
+    run("train.py", "experiment=quick", "agent=td3", "train.episodes=2", "eval.episodes=0", "eval.record=false",
+        f"hydra.run.dir={tmp_path}/run", cwd=tmp_path)
+    ckpt = tmp_path / "run" / "checkpoints" / "last.pt"
+    out = run("evaluate.py", f"checkpoint={ckpt}", "seeds=1", "record=false", f"out_dir={tmp_path}/eval", cwd=tmp_path)
+    assert "| td3 |" in out and "| greedy |" in out
+    assert (tmp_path / "eval" / "evaluation.csv").read_text().startswith("policy,metric,mean,std,n")
