@@ -1,8 +1,11 @@
 """Data-collection env throughput: env-steps per second (1 env-step = 1 s simulated, all AUVs).
 
-    python benchmarks/bench_env.py [--batches 1 256] [--seas ideal es] [--steps 20] [--compile]
+    python benchmarks/bench_env.py [--batches 1 256] [--seas ideal es] [--steps 20] [--repeats 3] [--compile]
 
 One intra-op thread; a fixed random action; the ratio batch-max / batch-min measured in the same run.
+Each figure is the best of ``--repeats`` timed runs of ``--steps`` steps: on a shared machine the
+least disturbed run is the one that measures the env. With ``--compile`` the first step, which
+compiles (or loads the compiled graphs from inductor's on-disk cache), is timed on its own.
 """
 
 from __future__ import annotations
@@ -15,21 +18,22 @@ import torch
 from oceandiv.envs.data_collection import DataCollectionEnv
 
 
-def measure(batch: int, sea: str, steps: int, compile: bool, device: str) -> float:
+def measure(batch: int, sea: str, steps: int, repeats: int, compile: bool, device: str) -> tuple[float, float]:
+    """(seconds per env-step, seconds of the first step) for one env configuration."""
     env = DataCollectionEnv(sea_state=sea, batch_size=(batch,), seed=0, compile_physics=compile, device=device)
     td = env.reset()
     gen = torch.Generator().manual_seed(0)
     td.set(("agents", "action"), (torch.rand(batch, env.n_auv, 3, generator=gen) * 2 - 1).to(device))
     t0 = time.perf_counter()
-    env.step(td)  # warm-up (and compilation)
-    warm = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        env.step(td)
-    sec = (time.perf_counter() - t0) / steps
-    if compile:
-        print(f"    (first step incl. compilation: {warm:.1f} s)")
-    return sec
+    env.step(td)
+    first = time.perf_counter() - t0
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            env.step(td)
+        best = min(best, (time.perf_counter() - t0) / steps)
+    return best, first
 
 
 def main():
@@ -37,6 +41,7 @@ def main():
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 256])
     ap.add_argument("--seas", nargs="+", default=["ideal", "es"])
     ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--compile", action="store_true")
     args = ap.parse_args()
@@ -47,9 +52,11 @@ def main():
         for sea in args.seas:
             res = {}
             for b in args.batches:
-                sec = measure(b, sea, args.steps, compile, args.device)
+                sec, first = measure(b, sea, args.steps, args.repeats, compile, args.device)
                 res[b] = b / sec
-                print(f"{mode:8s} sea {sea:5s} batch {b:4d}: {sec * 1e3:8.2f} ms/step {b / sec:10,.0f} env-steps/s")
+                extra = f"   (first step incl. compilation {first:.1f} s)" if compile else ""
+                print(f"{mode:8s} sea {sea:5s} batch {b:4d}: {sec * 1e3:8.2f} ms/step {b / sec:10,.0f} env-steps/s"
+                      + extra)
             lo, hi = min(args.batches), max(args.batches)
             print(f"{mode:8s} sea {sea:5s} throughput ratio batch {hi} / batch {lo}: {res[hi] / res[lo]:.1f}x")
 

@@ -47,14 +47,15 @@ from oceandiv.simulation import ClosedLoop, compile_step
 
 __all__ = ["RewardWeights", "DataCollectionConfig", "DataCollectionEnv", "EPISODE_METRICS"]
 
-#: Below this many vehicles (``n_envs * n_auv``) a compiled step is dominated by per-call
-#: overhead (~100 us per compiled call, whatever it contains), not arithmetic: the compiled physics
-#: then unrolls :data:`SMALL_BATCH_PERIODS` control periods per graph.
+#: Below this many vehicles (``n_envs * n_auv``) a compiled step is dominated by the fixed cost of
+#: each compiled call (~100 us of guards and dispatch at batch 1), not by arithmetic, so the
+#: compiled physics unrolls :data:`SMALL_BATCH_PERIODS` control periods per graph; from it on, one.
 SMALL_BATCH_VEHICLES = 32
 
-#: Control periods per compiled graph at small batch sizes (a divisor of the step's periods is
-#: used). Each period adds ~25 us to a call but many seconds to the compilation of the graph
-#: (all 20 periods of a step took 141 s).
+#: Control periods per compiled graph at small batch sizes (the largest divisor of the step's
+#: periods up to this). Measured at batch 1 on the 2-core CPU: 2 periods make the env step ~35 %
+#: faster than 1 for ~1.5x the compilation time; 5 gain another ~7 % for ~1.7x more (all 20
+#: periods of a step compiled in 141 s).
 SMALL_BATCH_PERIODS = 2
 
 
@@ -256,11 +257,11 @@ class DataCollectionEnv(EnvBase):
         self.loop = ClosedLoop(vehicle_model, pilot, self.ocean)
         # A fin command at its limit counts as saturated (the autopilot clips to exactly the limit).
         self._fin_saturated_rad = vehicle_model.params.fin_limit_rad * (1 - 1e-6)
-        self._chunk = cfg.substeps
+        self._periods_per_call = cfg.substeps
         self._advance_fn, self._task_fn = self._advance, self._task_update
         if compile_physics:
             periods = SMALL_BATCH_PERIODS if E * A < SMALL_BATCH_VEHICLES else 1
-            self._chunk = max(d for d in range(1, periods + 1) if cfg.substeps % d == 0)
+            self._periods_per_call = max(d for d in range(1, periods + 1) if cfg.substeps % d == 0)
             self._advance_fn = compile_step(self._advance)
             self._task_fn = compile_step(self._task_update)
 
@@ -272,6 +273,8 @@ class DataCollectionEnv(EnvBase):
         # instead of boolean-mask indexing, whose data-dependent shape would break a compiled graph.
         self._others_index = torch.tensor([i * A + j for i in range(A) for j in range(A) if j != i],
                                           dtype=torch.long, device=device)
+        self._eye = torch.eye(A, dtype=torch.bool, device=device)
+        self._obs_scale = torch.tensor([cfg.area_m, cfg.area_m, cfg.seabed_depth_m[1]], **kw)
         self._alloc_state()
         self._make_specs()
         # Allocate the controller's internal state now (it is lazy) so snapshots always hold it.
@@ -514,10 +517,16 @@ class DataCollectionEnv(EnvBase):
             return self.cfg.positioning_noise_m * self.rng.normal(self.n_auv, 3, dtype=self.sim_dtype)
         return None
 
-    def _output(self, feats: torch.Tensor, metrics: dict) -> TensorDictBase:
-        E, A = self.n_envs, self.n_auv
-        return TensorDict({"agents": TensorDict({"observation": feats}, batch_size=[E, A]),
-                           "episode": TensorDict(metrics, batch_size=[E])}, batch_size=[E], device=self.device)
+    def _output(self, feats: torch.Tensor, metrics: dict, reward: torch.Tensor | None = None,
+                **flags: torch.Tensor) -> TensorDictBase:
+        """The env's output TensorDict; ``flags`` are root entries (``done`` etc.)."""
+        E, A, dev = self.n_envs, self.n_auv, self.device
+        agents = {"observation": feats} if reward is None else {"observation": feats, "reward": reward}
+        # Every level gets the device: a device-less sub-TensorDict would be re-validated and
+        # moved by its parent, which costs ~3x the construction itself.
+        return TensorDict({"agents": TensorDict(agents, batch_size=[E, A], device=dev),
+                           "episode": TensorDict(metrics, batch_size=[E], device=dev), **flags},
+                          batch_size=[E], device=dev)
 
     def _features(self, noise: torch.Tensor | None) -> tuple[torch.Tensor, dict]:
         """Per-AUV observation vectors ``[E, A, obs_dim]`` (layout: ``cfg.obs_layout``) and the
@@ -525,8 +534,7 @@ class DataCollectionEnv(EnvBase):
         cfg, E, A = self.cfg, self.n_envs, self.n_auv
         eta, nu = self.vehicles.eta, self.vehicles.nu
         pos = eta[..., :3] if noise is None else eta[..., :3] + noise
-        scale = torch.tensor([cfg.area_m, cfg.area_m, cfg.seabed_depth_m[1]], device=self.device,
-                             dtype=self.sim_dtype)
+        scale = self._obs_scale
         rel = (pos.unsqueeze(1) - pos.unsqueeze(2)) / scale  # [E, A(self), A(other), 3]
         others = rel.flatten(1, 2).index_select(1, self._others_index).reshape(E, A, 3 * (A - 1))
         tgt = self.sensor_pos.gather(1, self.target.clamp_min(0).unsqueeze(-1).expand(-1, -1, 3))
@@ -572,7 +580,7 @@ class DataCollectionEnv(EnvBase):
 
         state, t, sat_count = self.vehicles, self.t_s, self.sat_count
         speed_sum = torch.zeros_like(self.yaw_ref)
-        for _ in range(cfg.substeps // self._chunk):
+        for _ in range(cfg.substeps // self._periods_per_call):
             state, t, sat_count, speed_sum = self._advance_fn(state, t, self.yaw_ref, self.depth_ref, self.rpm_ref,
                                                               sat_count, speed_sum)
         self.vehicles, self.t_s, self.sat_count = state, t, sat_count
@@ -581,15 +589,11 @@ class DataCollectionEnv(EnvBase):
         self.ocean.step(cfg.rl_dt_s, self.rng)
         arrival_u = self.rng.uniform(cfg.n_sensors, dtype=self.sim_dtype)
         noise = self._position_noise()
-        feats, metrics, reward, terminated, truncated = self._task_fn(hovering, speed_sum, arrival_u, noise)
-        out = self._output(feats, metrics)
-        out.set(("agents", "reward"), reward)
-        out.set("terminated", terminated)
-        out.set("truncated", truncated)
-        out.set("done", terminated | truncated)
-        return out
+        feats, metrics, reward, flags = self._task_fn(hovering, speed_sum, arrival_u, noise)
+        return self._output(feats, metrics, reward, **flags)
 
     def _checked_action(self, action: torch.Tensor) -> torch.Tensor:
+        """The action in the simulation dtype; ValueError on a wrong shape or NaN (clipping comes later)."""
         E, A = self.n_envs, self.n_auv
         if action.shape != (E, A, 3):
             raise ValueError(f"('agents', 'action') must have shape [{E}, {A}, 3], got {list(action.shape)}")
@@ -610,18 +614,19 @@ class DataCollectionEnv(EnvBase):
 
     def _advance(self, state: VehicleState, t: torch.Tensor, yaw_ref: torch.Tensor, depth_ref: torch.Tensor,
                  rpm_ref: torch.Tensor, sat_count: torch.Tensor, speed_sum: torch.Tensor):
-        """``self._chunk`` control periods at fixed references, with the per-period statistics.
+        """``self._periods_per_call`` control periods at fixed references, with their statistics.
 
         Updates the tracking statistics and returns (state, time ``[E]``, fin saturation count
         ``[E]``, sum of the speeds through the water ``[E, A]``). One function so that, compiled, the
         bookkeeping fuses with the physics instead of costing ~20 eager ops per period.
         """
         dt = self.cfg.physics_dt_s
-        for _ in range(self._chunk):
+        for _ in range(self._periods_per_call):
             state, cmd, _ = self.loop.substep(state, t, yaw_ref, depth_ref, rpm_ref)
             t = t + dt
             fins = cmd[..., :2]
-            # contiguous: a strided copy would change the tracker's strides and recompile the graph
+            # contiguous: the tracker keeps this as its previous command, and a strided view would
+            # flip that tensor's strides between steps and resets, recompiling the graph
             self.tracking.update(wrap_angle(yaw_ref - state.eta[..., 5]), depth_ref - state.eta[..., 2],
                                  fins.contiguous())
             sat_count = sat_count + (fins.abs() >= self._fin_saturated_rad).sum((-1, -2))
@@ -639,9 +644,10 @@ class DataCollectionEnv(EnvBase):
             arrival_u: uniform draws ``[E, n_sensors]`` for the Poisson data arrivals.
             noise: positioning noise for the observation (see :meth:`_position_noise`).
 
-        Returns (observation, metrics, reward ``[E, A, 1]``, terminated, truncated ``[E, 1]``).
+        Returns (observation, metrics, reward ``[E, A, 1]``, the ``terminated`` / ``truncated`` /
+        ``done`` flags ``[E, 1]``).
         """
-        cfg, A = self.cfg, self.n_auv
+        cfg = self.cfg
         moving = ~hovering
         self.steps = self.steps + 1
 
@@ -692,12 +698,11 @@ class DataCollectionEnv(EnvBase):
         self.violations = self.violations + (outside | seabed_v | surface_v).to(self.sim_dtype)
         pos = eta[..., :3]
         pair = (pos.unsqueeze(1) - pos.unsqueeze(2)).norm(dim=-1)
-        eye = torch.eye(A, dtype=torch.bool, device=self.device)
-        close = (pair < cfg.collision_m) & ~eye
+        close = (pair < cfg.collision_m) & ~self._eye
         new_coll = close & ~self.close_pairs
         self.metrics["collisions"] = self.metrics["collisions"] + new_coll.triu(1).sum((-1, -2))
         self.close_pairs = close
-        prox = torch.relu(1.0 - pair / max(cfg.proximity_m, 1e-9)).masked_fill(eye, 0.0).sum(-1)
+        prox = torch.relu(1.0 - pair / max(cfg.proximity_m, 1e-9)).masked_fill(self._eye, 0.0).sum(-1)
 
         w = cfg.reward
         reward = (w.approach * approach + w.collect * startf - w.energy * power * cfg.rl_dt_s / 1000.0
@@ -708,7 +713,8 @@ class DataCollectionEnv(EnvBase):
         terminated = (close.any(-1).any(-1, keepdim=True) if cfg.terminate_on_collision
                       else torch.zeros_like(truncated))
         feats, metrics = self._features(noise)
-        return feats, metrics, reward.unsqueeze(-1), terminated, truncated
+        flags = {"terminated": terminated, "truncated": truncated, "done": terminated | truncated}
+        return feats, metrics, reward.unsqueeze(-1), flags
 
 
 def repeat_snapshot(snap: TensorDictBase, k: int, index: int = 0) -> TensorDictBase:
