@@ -53,9 +53,9 @@ __all__ = ["RewardWeights", "DataCollectionConfig", "DataCollectionEnv", "EPISOD
 SMALL_BATCH_VEHICLES = 32
 
 #: Control periods per compiled graph at small batch sizes (the largest divisor of the step's
-#: periods up to this). Measured at batch 1 on the 2-core CPU: 2 periods make the env step ~35 %
-#: faster than 1 for ~1.5x the compilation time; 5 gain another ~7 % for ~1.7x more (all 20
-#: periods of a step compiled in 141 s).
+#: periods up to this). Measured at batch 1 on the 2-core CPU, in one process: 2 periods make the
+#: env step ~1.35x faster than 1 for 10-30 % more compilation; 5 another ~1.35x, but compile in
+#: 45-60 s per batch shape instead of 25-40 s (all 20 periods of a step took 141 s).
 SMALL_BATCH_PERIODS = 2
 
 
@@ -221,7 +221,8 @@ class DataCollectionEnv(EnvBase):
             (:func:`oceandiv.simulation.compile_step`): the 20 Hz physics with its per-period
             statistics (several periods per graph for small batches, see
             :data:`SMALL_BATCH_VEHICLES`), and the 1 Hz task update; the random draws stay eager.
-            Compiles on the first step: 10-30 s per batch shape, a few seconds once cached.
+            Compiles on the first step: 25-40 s per new batch shape on the 2-core CPU, a few
+            seconds when inductor's on-disk cache already holds the graphs.
     """
 
     def __init__(self, config: DataCollectionConfig | None = None, sea_state: SeaState | str = "ideal",
