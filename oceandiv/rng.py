@@ -9,6 +9,12 @@ batch it is part of, on CPU and CUDA alike.
 
 Each draw advances the per-env ``counter`` by one; ``reseed`` restarts the stream of the envs in a
 mask. Integer arithmetic wraps modulo 2**64 in int64 tensors, which SplitMix64 relies on.
+
+Draws can run inside ``torch.compile`` graphs (the data-collection env draws its step's noise in
+its compiled task update): the element offsets ``arange(n) * golden`` come from a per-size table
+built eagerly, because inductor miscompiles that product when it fuses it with the ``arange``
+(wrong bits from 16 elements on, the vectorised kernel, in torch 2.13); every other op compiles
+to the same bits as eager (tests/test_rng.py).
 """
 
 from __future__ import annotations
@@ -45,6 +51,12 @@ def splitmix64(x: torch.Tensor) -> torch.Tensor:
     return z ^ _shr(z, 31)
 
 
+@torch.compiler.disable
+def _golden_offsets(n: int, device: torch.device) -> torch.Tensor:
+    """``arange(n) * golden`` (int64, wrapping), computed eagerly; see the module docstring."""
+    return torch.arange(n, device=device, dtype=torch.int64) * _GOLDEN
+
+
 class BatchRNG:
     """Independent, reproducible random streams for a batch of environments.
 
@@ -60,6 +72,7 @@ class BatchRNG:
         seeds = torch.as_tensor(seeds, dtype=torch.int64, device=device)
         self.seed = seeds.clone()
         self.counter = torch.zeros_like(seeds)
+        self._offsets: dict[tuple, torch.Tensor] = {}  # (n, device) -> arange(n) * golden
 
     @property
     def batch_shape(self) -> torch.Size:
@@ -87,10 +100,12 @@ class BatchRNG:
     def bits(self, *shape: int) -> torch.Tensor:
         """Raw 64-bit draws ``[*E, *shape]`` as int64; advances every env's counter by one."""
         n = math.prod(shape)
-        idx = torch.arange(n, device=self.device, dtype=torch.int64)
+        offsets = self._offsets.get((n, self.device))
+        if offsets is None:
+            offsets = self._offsets[n, self.device] = _golden_offsets(n, self.device)
         key = splitmix64(self.seed * _M2 + self.counter * _STREAM)
         self.counter = self.counter + 1
-        out = splitmix64(key.unsqueeze(-1) + idx * _GOLDEN)
+        out = splitmix64(key.unsqueeze(-1) + offsets)
         return out.reshape(*self.seed.shape, *shape)
 
     def uniform(self, *shape: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:

@@ -1,5 +1,6 @@
 """The IoUT data-collection env: specs, determinism, batching, mechanics, snapshots, bad input."""
 
+import dataclasses
 import math
 
 import gymnasium
@@ -230,12 +231,14 @@ def test_nearly_empty_sensors_are_neither_collected_nor_targeted():
 @pytest.mark.slow
 def test_compiled_step_matches_eager():
     """compile_physics=True steps like eager, to float32 round-off: waves and current, a collection
-    and the target re-assignment after it (branch-free in the compiled task graph)."""
+    and the target re-assignment after it (branch-free in the compiled task graph), and the step's
+    random draws (current, arrivals, positioning noise) made inside the compiled graph."""
     gen = torch.Generator().manual_seed(8)
     actions = torch.rand(8, 2, 2, 3, generator=gen) * 2 - 1
     runs = []
+    noisy = dataclasses.replace(SHORT, positioning_noise_m=2.0)
     for compiled in (False, True):
-        env = make(2, "es", seed=31, compile_physics=compiled)
+        env = make(2, "es", seed=31, cfg=noisy, compile_physics=compiled)
         env.reset()
         # AUV 0 of env 0 5 m above its target SN, whose buffer (just above min_collect_fill) takes
         # a few steps to collect; then it needs a new target

@@ -220,7 +220,8 @@ class DataCollectionEnv(EnvBase):
         compile_physics: run the step's tensor programs through ``torch.compile``
             (:func:`oceandiv.simulation.compile_step`): the 20 Hz physics with its per-period
             statistics (several periods per graph for small batches, see
-            :data:`SMALL_BATCH_VEHICLES`), and the 1 Hz task update; the random draws stay eager.
+            :data:`SMALL_BATCH_VEHICLES`), the action-to-reference update, and the 1 Hz task
+            update with the step's random draws.
             Compiles on the first step: 25-40 s per new batch shape on the 2-core CPU, a few
             seconds when inductor's on-disk cache already holds the graphs.
     """
@@ -259,10 +260,11 @@ class DataCollectionEnv(EnvBase):
         # A fin command at its limit counts as saturated (the autopilot clips to exactly the limit).
         self._fin_saturated_rad = vehicle_model.params.fin_limit_rad * (1 - 1e-6)
         self._periods_per_call = cfg.substeps
-        self._advance_fn, self._task_fn = self._advance, self._task_update
+        self._steer_fn, self._advance_fn, self._task_fn = self._steer, self._advance, self._task_update
         if compile_physics:
             periods = SMALL_BATCH_PERIODS if E * A < SMALL_BATCH_VEHICLES else 1
             self._periods_per_call = max(d for d in range(1, periods + 1) if cfg.substeps % d == 0)
+            self._steer_fn = compile_step(self._steer)
             self._advance_fn = compile_step(self._advance)
             self._task_fn = compile_step(self._task_update)
 
@@ -511,9 +513,7 @@ class DataCollectionEnv(EnvBase):
         return self._output(*self._features(self._position_noise()))
 
     def _position_noise(self) -> torch.Tensor | None:
-        """Positioning noise ``[E, A, 3]`` (m) for the next observation, None without noise.
-
-        Drawn apart from :meth:`_features` because BatchRNG's 64-bit hashing cannot be compiled."""
+        """Positioning noise ``[E, A, 3]`` (m) for the next observation, None without noise."""
         if self.cfg.positioning_noise_m > 0:
             return self.cfg.positioning_noise_m * self.rng.normal(self.n_auv, 3, dtype=self.sim_dtype)
         return None
@@ -576,8 +576,7 @@ class DataCollectionEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         cfg = self.cfg
         action = self._checked_action(tensordict.get(("agents", "action")))
-        hovering = self.hover_left > 0
-        self._steer(action, hovering)
+        hovering = self._steer_fn(action)
 
         state, t, sat_count = self.vehicles, self.t_s, self.sat_count
         speed_sum = torch.zeros_like(self.yaw_ref)
@@ -586,11 +585,7 @@ class DataCollectionEnv(EnvBase):
                                                               sat_count, speed_sum)
         self.vehicles, self.t_s, self.sat_count = state, t, sat_count
 
-        # The random draws of the step, eager and in this order (see _position_noise).
-        self.ocean.step(cfg.rl_dt_s, self.rng)
-        arrival_u = self.rng.uniform(cfg.n_sensors, dtype=self.sim_dtype)
-        noise = self._position_noise()
-        feats, metrics, reward, flags = self._task_fn(hovering, speed_sum, arrival_u, noise)
+        feats, metrics, reward, flags = self._task_fn(hovering, speed_sum)
         return self._output(feats, metrics, reward, **flags)
 
     def _checked_action(self, action: torch.Tensor) -> torch.Tensor:
@@ -602,9 +597,12 @@ class DataCollectionEnv(EnvBase):
             raise ValueError("('agents', 'action') contains NaN; allowed values are finite numbers in [-1, 1]")
         return action.to(self.sim_dtype)
 
-    def _steer(self, action: torch.Tensor, hovering: torch.Tensor) -> None:
-        """New depth, yaw and rpm references from the (clipped) action; hovering AUVs hold still."""
+    def _steer(self, action: torch.Tensor) -> torch.Tensor:
+        """New depth, yaw and rpm references from the (clipped) action; hovering AUVs hold still.
+
+        Returns the AUVs hovering (collecting) at the start of the step ``[E, A]``."""
         cfg = self.cfg
+        hovering = self.hover_left > 0
         clipped = action.clamp(-1.0, 1.0)
         self.metrics["actions_clipped"] = self.metrics["actions_clipped"] + (clipped != action).sum((-1, -2))
         moving = ~hovering
@@ -612,6 +610,7 @@ class DataCollectionEnv(EnvBase):
             cfg.min_depth_m * 0.5, cfg.seabed_depth_m[1]), self.depth_ref)
         self.yaw_ref = torch.where(moving, wrap_angle(self.yaw_ref + cfg.yaw_step_rad * clipped[..., 1]), self.yaw_ref)
         self.rpm_ref = torch.where(moving, (clipped[..., 2] + 3.0) * cfg.rpm_per_unit, torch.zeros_like(self.rpm_ref))
+        return hovering
 
     def _advance(self, state: VehicleState, t: torch.Tensor, yaw_ref: torch.Tensor, depth_ref: torch.Tensor,
                  rpm_ref: torch.Tensor, sat_count: torch.Tensor, speed_sum: torch.Tensor):
@@ -634,21 +633,22 @@ class DataCollectionEnv(EnvBase):
             speed_sum = speed_sum + state.nu[..., :3].norm(dim=-1)
         return state, t, sat_count, speed_sum
 
-    def _task_update(self, hovering: torch.Tensor, speed_sum: torch.Tensor, arrival_u: torch.Tensor,
-                     noise: torch.Tensor | None):
-        """The 1 Hz task mechanics after the physics of a step: energy, SN data, collection,
+    def _task_update(self, hovering: torch.Tensor, speed_sum: torch.Tensor):
+        """The 1 Hz task mechanics after the physics of a step: the step's random draws (current,
+        Poisson data arrivals, positioning noise, in this order), energy, SN data, collection,
         targets, safety and reward.
 
         Args:
             hovering: AUVs that were collecting at the start of the step ``[E, A]``.
             speed_sum: sum of the per-period speeds through the water ``[E, A]`` (m/s).
-            arrival_u: uniform draws ``[E, n_sensors]`` for the Poisson data arrivals.
-            noise: positioning noise for the observation (see :meth:`_position_noise`).
 
         Returns (observation, metrics, reward ``[E, A, 1]``, the ``terminated`` / ``truncated`` /
         ``done`` flags ``[E, 1]``).
         """
         cfg = self.cfg
+        self.ocean.step(cfg.rl_dt_s, self.rng)
+        arrival_u = self.rng.uniform(cfg.n_sensors, dtype=self.sim_dtype)
+        noise = self._position_noise()
         moving = ~hovering
         self.steps = self.steps + 1
 

@@ -1,0 +1,53 @@
+"""BatchRNG: per-env streams independent of the batch, and the same bits inside a compiled graph."""
+
+import torch
+
+from oceandiv.rng import BatchRNG, splitmix64
+from oceandiv.simulation import compile_step
+
+
+def test_batch_equals_single_envs():
+    seeds = [3, 17, -4, 2**40 + 1]
+    batch = BatchRNG(seeds)
+    singles = [BatchRNG([s]) for s in seeds]
+    for shape in ((5,), (2, 3)):
+        b = batch.uniform(*shape)
+        for i, r in enumerate(singles):
+            assert torch.equal(b[i], r.uniform(*shape)[0])
+
+
+def test_uniform_open_interval_and_moments():
+    u = BatchRNG(torch.arange(64)).uniform(4096, dtype=torch.float64)
+    assert bool((u > 0).all() and (u < 1).all())
+    assert abs(u.mean().item() - 0.5) < 0.005 and abs(u.var().item() - 1 / 12) < 0.002
+    n = BatchRNG(torch.arange(64)).normal(4096, dtype=torch.float64)
+    assert abs(n.mean().item()) < 0.01 and abs(n.std().item() - 1.0) < 0.01
+
+
+def test_reseed_mask_restarts_only_masked_streams():
+    r = BatchRNG([1, 2])
+    first = r.uniform(3)
+    r.uniform(3)
+    r.reseed(torch.tensor([1, 2]), mask=torch.tensor([True, False]))
+    again = r.uniform(3)
+    assert torch.equal(again[0], first[0]) and not torch.equal(again[1], first[1])
+
+
+def test_splitmix64_known_value():
+    # SplitMix64 of 0 (Vigna's reference splitmix64.c, first output for seed 0): 0xE220A8397B1DCDAF
+    assert splitmix64(torch.tensor([0]))[0].item() == 0xE220A8397B1DCDAF - (1 << 64)
+
+
+def test_compiled_draws_match_eager_bit_for_bit():
+    """The env draws inside compiled graphs; inductor must produce the eager bits (it once did not,
+    for an ``arange * constant`` fused into the hash: wrong bits from 16 elements on, the
+    vectorised kernel; see oceandiv/rng.py)."""
+
+    def draws(rng):
+        return rng.bits(60), rng.uniform(2, 30), rng.normal(5, dtype=torch.float64), rng.counter
+
+    seeds = [123456789, -5, 2**62 + 7]
+    eager = draws(BatchRNG(seeds))
+    compiled = compile_step(draws)(BatchRNG(seeds))
+    for e, c in zip(eager, compiled):
+        assert torch.equal(e, c)
