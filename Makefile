@@ -1,12 +1,20 @@
 # Two entry points for a fresh machine: `make demo` and `make test`.
 # Both create .venv and install the tested pins from constraints.txt on their own.
+# The optional `distributed` extra (Ray collection, Slurm / Ray sweeps; README "Scaling out") is
+# installed by `make install-distributed`, or by `make test` when DISTRIBUTED=1 or CI=true
+# (.ci/run); without it the `distributed` tests skip. `make demo` never installs it.
 PY      ?= python3
 VENV    ?= .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
+DIST_STAMP := $(VENV)/.installed-distributed
 PYTEST_ARGS ?=
+DISTRIBUTED ?=
+TEST_DEPS := $(STAMP) $(if $(filter 1 true,$(DISTRIBUTED) $(CI)),$(DIST_STAMP))
+PRESET  ?= paper
+REPRODUCE_ARGS ?=
 
-.PHONY: demo test test-slow bench install clean
+.PHONY: demo test test-slow bench bench-ray install install-distributed clean reproduce
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -15,12 +23,19 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
+# Tested pins of the extra: constraints-distributed.txt (it overrides two core pins, see its header).
+$(DIST_STAMP): $(STAMP) constraints-distributed.txt
+	$(BIN)/python -m pip install -q -c constraints-distributed.txt -e '.[distributed]'
+	touch $(DIST_STAMP)
+
 install: $(STAMP)
+
+install-distributed: $(DIST_STAMP)
 
 demo: $(STAMP)
 	$(BIN)/python recipes/train.py experiment=demo
 
-test: $(STAMP)
+test: $(TEST_DEPS)
 	$(BIN)/python -m pytest -m "not slow" -q $(PYTEST_ARGS)
 
 test-slow: $(STAMP)
@@ -31,6 +46,15 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_env.py --compile
 	$(BIN)/python benchmarks/bench_policy.py
 	$(BIN)/python benchmarks/bench_train.py
+
+bench-ray: $(DIST_STAMP)
+	$(BIN)/python benchmarks/bench_ray.py
+
+# The paper's Figs. 3-7 and Table II (recipes/reproduce.py): PRESET=paper (default, the paper's
+# budget), medium (about 60-90 min on one core) or quick (minutes). Finished training runs and
+# up-to-date figures are skipped, so an interrupted run continues. Output: results/$(PRESET)/, RESULTS.md.
+reproduce: $(STAMP)
+	$(BIN)/python recipes/reproduce.py preset=$(PRESET) $(REPRODUCE_ARGS)
 
 clean:
 	rm -rf $(VENV) outputs multirun demo_out .pytest_cache

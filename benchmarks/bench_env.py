@@ -4,8 +4,10 @@
 
 One intra-op thread; a fixed random action; the ratio batch-max / batch-min measured in the same run.
 Each figure is the best of ``--repeats`` timed runs of ``--steps`` steps: on a shared machine the
-least disturbed run is the one that measures the env. With ``--compile`` the first step, which
-compiles (or loads the compiled graphs from inductor's on-disk cache), is timed on its own.
+least disturbed run is the one that measures the env. Beside wall-clock, the process CPU time per
+step is printed: on a loaded machine it excludes the time other processes hold the core (the
+throughput then quoted is 1 / CPU time). With ``--compile`` the first step, which compiles (or loads
+the compiled graphs from inductor's on-disk cache), is timed on its own.
 """
 
 from __future__ import annotations
@@ -18,8 +20,9 @@ import torch
 from oceandiv.envs.data_collection import DataCollectionEnv
 
 
-def measure(batch: int, sea: str, steps: int, repeats: int, compile: bool, device: str) -> tuple[float, float]:
-    """(seconds per env-step, seconds of the first step) for one env configuration."""
+def measure(batch: int, sea: str, steps: int, repeats: int, compile: bool,
+            device: str) -> tuple[float, float, float]:
+    """(wall seconds per env-step, CPU seconds per env-step, seconds of the first step)."""
     env = DataCollectionEnv(sea_state=sea, batch_size=(batch,), seed=0, compile_physics=compile, device=device)
     td = env.reset()
     gen = torch.Generator().manual_seed(0)
@@ -27,13 +30,14 @@ def measure(batch: int, sea: str, steps: int, repeats: int, compile: bool, devic
     t0 = time.perf_counter()
     env.step(td)
     first = time.perf_counter() - t0
-    best = float("inf")
+    best = best_cpu = float("inf")
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(steps):
             env.step(td)
         best = min(best, (time.perf_counter() - t0) / steps)
-    return best, first
+        best_cpu = min(best_cpu, (time.process_time() - c0) / steps)
+    return best, best_cpu, first
 
 
 def main():
@@ -52,11 +56,11 @@ def main():
         for sea in args.seas:
             res = {}
             for b in args.batches:
-                sec, first = measure(b, sea, args.steps, args.repeats, compile, args.device)
+                sec, cpu, first = measure(b, sea, args.steps, args.repeats, compile, args.device)
                 res[b] = b / sec
                 extra = f"   (first step incl. compilation {first:.1f} s)" if compile else ""
                 print(f"{mode:8s} sea {sea:5s} batch {b:4d}: {sec * 1e3:8.2f} ms/step {b / sec:10,.0f} env-steps/s"
-                      + extra)
+                      f" | CPU {cpu * 1e3:8.2f} ms/step {b / cpu:10,.0f} env-steps/s" + extra)
             lo, hi = min(args.batches), max(args.batches)
             print(f"{mode:8s} sea {sea:5s} throughput ratio batch {hi} / batch {lo}: {res[hi] / res[lo]:.1f}x")
 

@@ -8,6 +8,7 @@ defaults:
   - env: data_collection
   - agent: diffusion_td3
   - logger: csv
+  - collector: local   # local (in-process) | ray (Ray workers; needs the distributed extra)
   - experiment: null
 
 threads: 1          # torch intra-op threads (0: torch default); 1 is fastest for these small ops
@@ -30,6 +31,11 @@ eval:
   episodes: 1             # evaluation episodes per seed after training (0: skip)
   seeds: 2
   record: true            # write a rerun .rrd of the last evaluation episode
+
+record:                   # rerun recordings during training (oceandiv.viz.recording.TrainingRecorder)
+  every: 0                # every N training episodes, one deterministic episode -> <run_dir>/recordings/episode_<N>.rrd; 0: off (no hook at all)
+  steps: null             # steps per recording (null: a full episode)
+  seed: 20000             # seed of the recording env
 
 hydra:
   run:

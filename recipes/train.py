@@ -5,6 +5,7 @@
     python recipes/train.py experiment=demo                   # the few-minute demo (make demo)
     python recipes/train.py resume=outputs/<run>/checkpoints/last.pt   # continue that run
     python recipes/train.py -m agent=diffusion_td3,td3 sea_state=es,ves seed=0,1
+    python recipes/train.py record.every=50                   # + a rerun recording every 50 episodes
 
 Writes under the Hydra run dir: CSV logs, checkpoints/last.pt, training_curves.png/.csv, and after
 training an evaluation table (CSV + JSON, compared with the greedy baseline) and a rerun recording
@@ -23,6 +24,7 @@ from oceandiv.config import CONF_DIR
 from oceandiv.training.evaluation import evaluate_agent, format_table, write_table
 from oceandiv.training.loop import Trainer
 from oceandiv.viz.plots import plot_training_curves
+from oceandiv.viz.recording import TrainingRecorder
 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
@@ -34,7 +36,7 @@ def main(cfg: DictConfig) -> float:
     trainer = Trainer(plain, run_dir)
     if cfg.resume:
         trainer.load(cfg.resume)
-    progress = trainer.run()
+    progress = trainer.run(on_episode=TrainingRecorder.from_config(trainer))  # record.every=N: .rrd every N episodes
     rows = progress.episode_rows
     with (run_dir / "training_curves.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))

@@ -1,8 +1,10 @@
 """Learning check (slow): an agent beats a random policy on oceandiv/Tracking-v0's task.
 
-TD3 clears the bar within 60 episodes. diffusion_td3 does not yet within a small budget: measured
--59.7 vs random -68.5 after 150 episodes with include_actor (plain: no gain after 60); see the
-closing notes of issue 4. The test therefore checks TD3 and the shared training machinery.
+TD3 clears the bar within 60 episodes. diffusion_td3 does not yet, reliably, within a small budget
+(measured, 60 episodes, 16 evaluation envs, random -68.5): with the Gaussian-prior denoiser (the
+default) -52.2 for seed 0 but -66.0 for seed 1; q_improved -58.7, q_weighted -61.5, include_actor
+-55.3 (seed 0); with the plain epsilon network no gain. The test therefore checks TD3 and the shared
+training machinery; see the README's Status section for the open item.
 """
 
 import pytest

@@ -176,3 +176,24 @@ def test_float64_loss(gen):
     loss, _ = make_td3_loss(actor, critic)
     out = loss(ma_batch(gen, dtype=torch.float64))
     assert out["loss_qvalue"].dtype == torch.float64
+
+
+def test_make_adam_matches_reference_adam():
+    """The fused Adam of the agents takes the same steps as torch's reference implementation."""
+    from oceandiv.training.builders import make_adam
+
+    torch.manual_seed(0)
+    a = torch.nn.Linear(7, 5)
+    b = torch.nn.Linear(7, 5)
+    b.load_state_dict(a.state_dict())
+    w0 = a.weight.detach().clone()
+    fused, ref = make_adam(a.parameters(), 1e-2), torch.optim.Adam(b.parameters(), lr=1e-2, foreach=False)
+    x = torch.randn(16, 7)
+    for _ in range(5):
+        for net, opt in ((a, fused), (b, ref)):
+            opt.zero_grad()
+            net(x).square().mean().backward()
+            opt.step()
+    assert (a.weight - w0).abs().max() > 1e-3  # the steps moved the weights
+    torch.testing.assert_close(a.weight, b.weight, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(a.bias, b.bias, rtol=1e-5, atol=1e-6)

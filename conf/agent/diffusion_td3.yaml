@@ -15,6 +15,9 @@ diffusion:
   beta_end: 0.02
   channels: [64, 128]     # U-Net widths of the two levels
   embed_dim: 256          # state / time embedding
+  precondition: gaussian_prior  # gaussian_prior: eps = c(t) x_t + U-Net (proposals start as N(0, prior_std^2),
+                          #   not box corners; oceandiv/modules/precondition.py) | none: the paper's plain eps U-Net
+  prior_std: 0.5          # std of that Gaussian action prior
   lr: 1.0e-4
   batch_size: 32
   target: replay          # replay (paper) | q_improved (DIPO) | q_weighted (QVPO)

@@ -24,6 +24,7 @@ from oceandiv.envs.tracking import TrackingConfig, TrackingEnv
 from oceandiv.envs.transforms import HistoryEncoding
 from oceandiv.modules.diffusion_actor import DiffusionActor, NoiseScaleSchedule
 from oceandiv.modules.networks import make_td3_actor, make_td3_loss, make_twin_critic
+from oceandiv.modules.precondition import GaussianPriorDenoiser
 from oceandiv.modules.schedule import DDPMSchedule
 from oceandiv.modules.selection import CriticSelector, DiffusionPolicy, TwinQ
 from oceandiv.modules.unet1d import ConditionalUnet1D
@@ -31,7 +32,7 @@ from oceandiv.objectives.diffusion import DiffusionLoss
 from oceandiv.physics.acoustics import AcousticChannel
 
 __all__ = ["Keys", "Agent", "AGENTS", "ENVS", "keys_for", "resolve_dtype", "make_env", "make_transformed_env", "make_agent",
-           "make_collector", "make_replay_buffer", "make_logger"]
+           "make_adam", "make_collector", "make_replay_buffer", "make_logger"]
 
 
 @dataclass(frozen=True)
@@ -134,6 +135,9 @@ class Agent:
 
 
 AGENTS = ("diffusion_td3", "td3")
+#: ``agent.diffusion.precondition``: ``gaussian_prior`` (default, :mod:`oceandiv.modules.precondition`)
+#: or ``none`` (the paper's plain epsilon network, whose untrained proposals sit on the box corners).
+PRECONDITIONS = ("gaussian_prior", "none")
 
 
 def keys_for(env) -> Keys:
@@ -148,6 +152,13 @@ def make_transformed_env(env, history_length: int, keys: Keys | None = None):
         raise ValueError(f"agent.history_length must be >= 1, got {history_length}")
     return TransformedEnv(env, HistoryEncoding(history_length, observation_key=keys.observation,
                                                action_key=keys.action, out_key=keys.state))
+
+
+def make_adam(params, lr: float) -> torch.optim.Adam:
+    """Adam with the fused kernel (CPU and CUDA): one kernel over all parameters instead of a
+    loop of small per-tensor ops, ~5x faster on the 1.2 M-parameter U-Net on CPU
+    (benchmarks/bench_train.py); the same update as the default implementation."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
 
 
 def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int = 0) -> Agent:
@@ -172,8 +183,8 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
         noise_clip=float(a["noise_clip"]), tau=float(a["tau"]), action_key=keys.action, reward_key=keys.reward,
         done_key=keys.done, terminated_key=keys.terminated, state_action_value_key=keys.value)
     optim = {
-        "critic": torch.optim.Adam(td3_loss.qvalue_network_params.values(True, True), lr=float(a["lr_critic"])),
-        "actor": torch.optim.Adam(td3_loss.actor_network_params.values(True, True), lr=float(a["lr_actor"])),
+        "critic": make_adam(td3_loss.qvalue_network_params.values(True, True), float(a["lr_critic"])),
+        "actor": make_adam(td3_loss.actor_network_params.values(True, True), float(a["lr_actor"])),
     }
     twin = TwinQ.from_loss(td3_loss)
     if name == "td3":
@@ -188,6 +199,11 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
     denoiser = ConditionalUnet1D(action_dim, int(d["horizon"]), state_dim, channels=tuple(d["channels"]),
                                  embed_dim=int(d["embed_dim"])).to(device)
     schedule = DDPMSchedule(int(d["train_steps"]), float(d["beta_start"]), float(d["beta_end"])).to(device)
+    precondition = d.get("precondition", "gaussian_prior")
+    if precondition not in PRECONDITIONS:
+        raise ValueError(f"agent.diffusion.precondition must be one of {list(PRECONDITIONS)}, got {precondition!r}")
+    if precondition == "gaussian_prior":
+        denoiser = GaussianPriorDenoiser(denoiser, schedule, float(d.get("prior_std", 0.5))).to(device)
     dactor = DiffusionActor(denoiser, schedule, n_candidates=int(d["n_candidates"]), n_steps=int(d["n_steps"]),
                             method=str(d["method"]), noise_scale=float(d["noise_scale_start"]),
                             observation_key=keys.state, candidates_key=keys.candidates,
@@ -203,7 +219,7 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
                           observation_key=keys.state, action_key=keys.action, eta=float(d["q_eta"]),
                           baseline_actor=actor if d["target"] == "q_weighted" else None,
                           generator=torch.Generator(device=device).manual_seed(seed + 2))
-    optim["diffusion"] = torch.optim.Adam(denoiser.parameters(), lr=float(d["lr"]))
+    optim["diffusion"] = make_adam(denoiser.parameters(), float(d["lr"]))
     sched = NoiseScaleSchedule(float(d["noise_scale_start"]), float(d["noise_scale_end"]),
                                int(d["noise_decay_frames"]))
     return Agent(name, policy, policy, td3_loss, updater, optim, diffusion_actor=dactor, diffusion_loss=dloss,
@@ -211,8 +227,16 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
 
 
 def make_collector(env, policy, frames_per_batch: int, total_frames: int, init_random_frames: int = 0,
-                   device=None) -> Collector:
-    """A single-process TorchRL ``Collector`` over the batched env."""
+                   device=None, *, cfg: Mapping[str, Any] | None = None, frames_done: int = 0, on_failure=None):
+    """A single-process TorchRL ``Collector`` over the batched env, or, when ``cfg`` has
+    ``collector.backend=ray``, Ray workers that each run a copy of ``env`` (``frames_per_batch`` per
+    worker; :mod:`oceandiv.training.distributed`, which also explains ``frames_done`` and ``on_failure``)."""
+    from oceandiv.training.distributed import collector_settings, make_ray_collector
+
+    settings = collector_settings(cfg)
+    if settings.backend == "ray":
+        return make_ray_collector(cfg, env, policy, frames_per_batch, total_frames, init_random_frames,
+                                  settings=settings, frames_done=frames_done, on_failure=on_failure, device=device)
     return Collector(env, policy, frames_per_batch=frames_per_batch, total_frames=total_frames,
                      init_random_frames=init_random_frames, device=device, storing_device=device,
                      auto_register_policy_transforms=False)

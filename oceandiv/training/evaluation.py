@@ -136,7 +136,8 @@ def load_trained_agent(path, device=None, overrides: Mapping | None = None):
     """Rebuild the agent of a training checkpoint and load its weights.
 
     ``overrides`` replaces top-level config groups (e.g. ``{"sea_state": {...}}``) for evaluation
-    in other conditions. Returns ``(agent, cfg)`` with the (overridden) config."""
+    in other conditions. A diffusion agent gets the proposal noise scale sigma the run had reached
+    (as after training). Returns ``(agent, cfg)`` with the (overridden) config."""
     from oceandiv.training.builders import keys_for, make_agent, make_env, make_transformed_env
     from oceandiv.training.checkpoint import load_checkpoint
 
@@ -151,4 +152,6 @@ def load_trained_agent(path, device=None, overrides: Mapping | None = None):
         if name not in data["modules"]:
             raise ValueError(f"checkpoint {str(path)!r} lacks module {name!r} needed by agent {agent.name!r}")
         module.load_state_dict(data["modules"][name])
+    if agent.diffusion_actor is not None and data.get("noise_scale") is not None:
+        agent.diffusion_actor.set_noise_scale(float(data["noise_scale"]))  # sigma where training stopped
     return agent, cfg

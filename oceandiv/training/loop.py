@@ -256,7 +256,10 @@ class Trainer:
             return p
         warm = s.warmup_frames if a.cfg.get("warmup") == "random" else 0
         collector = make_collector(self.env, a.policy, self.frames_per_batch, remaining,
-                                   init_random_frames=max(0, warm - p.frames), device=self.device)
+                                   init_random_frames=max(0, warm - p.frames), device=self.device,
+                                   cfg=self.cfg, frames_done=p.frames, on_failure=self.checkpoint)
+        if collector._carrier is None:  # collector=ray: the workers start fresh episodes
+            p.returns = []
         if self._runtime is not None:
             self._restore_runtime(collector)
         bar = tqdm(total=self.total_frames, initial=p.frames, disable=not s.progress, unit="frame",
@@ -265,7 +268,7 @@ class Trainer:
         losses: dict[str, float] = {}
         t0 = time.perf_counter()
         for batch in collector:
-            self._carrier = collector._carrier.clone()
+            self._carrier = None if collector._carrier is None else collector._carrier.clone()
             finished = self._episode_returns(batch)
             batch = batch.reshape(-1)
             if self.keys.group is not None:

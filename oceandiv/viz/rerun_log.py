@@ -347,15 +347,19 @@ class EpisodeRecorder:
         the last :meth:`log_step` frame (step 0 before any).
 
         Args:
-            paths: NED positions ``[S, K, T, 3]`` (m), tensor or array.
+            paths: NED positions ``[S, K, T, 3]`` (m), tensor or array, or ``[S, K, T, n_auv, 3]``
+                for a fleet (candidate ``k`` of every AUV: one entity holding one strip per AUV).
             stage_labels: S labels (e.g. ``"t=999"``), shown with each strip.
             q_values: optional critic values ``[K]`` (one state for all stages) or ``[S, K]``.
             env: take the time from this env instead of the last frame.
         """
         self._check_open()
         p = paths.detach().cpu().numpy() if isinstance(paths, torch.Tensor) else np.asarray(paths)
-        if p.ndim != 4 or p.shape[-1] != 3:
-            raise ValueError(f"paths must have shape [S, K, T, 3] (NED positions), got {list(p.shape)}")
+        if p.ndim not in (4, 5) or p.shape[-1] != 3:
+            raise ValueError(f"paths must have shape [S, K, T, 3] or [S, K, T, n_auv, 3] (NED positions), "
+                             f"got {list(p.shape)}")
+        if p.ndim == 4:
+            p = p[:, :, :, None]  # one vehicle
         S, K = p.shape[:2]
         labels = list(stage_labels)
         if len(labels) != S:
@@ -380,9 +384,10 @@ class EpisodeRecorder:
             best = int(np.argmax(q[s])) if q is not None else -1
             for k in range(K):
                 text = f"{labels[s]} k{k}" + (f" Q={q[s, k]:.3g}" if q is not None else "")
+                n = view.shape[3]
                 self.rec.log(f"world/candidates/stage_{s}/k{k}",
-                             rr.LineStrips3D([view[s, k]], radii=0.5 if k == best else 0.2,
-                                             colors=[palette[k]], labels=[text]))
+                             rr.LineStrips3D(list(view[s, k].swapaxes(0, 1)), radii=[0.5 if k == best else 0.2] * n,
+                                             colors=[palette[k]] * n, labels=[text] * n))
 
     # ------------------------------------------------------------------ closing
     def close(self) -> None:

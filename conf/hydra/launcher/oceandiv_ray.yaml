@@ -1,0 +1,18 @@
+# Sweeps on Ray: hydra-ray-launcher's `ray` launcher (optional extra: pip install -e '.[distributed]').
+# Each run of the sweep is one Ray task, on a local instance (address: null) or on a running
+# cluster (hydra.launcher.ray.init.address=auto or ray://host:10001):
+#   python recipes/train.py -m hydra/launcher=oceandiv_ray hydra.launcher.ray.init.address=auto \
+#       controller=s_surface,pid,smc sea_state=es,ves seed=0,1,2
+# A run that itself uses collector=ray joins the same Ray runtime (its workers are actors there,
+# so reserve their CPUs: runs x (1 + collector.num_workers)).
+defaults:
+  - ray
+  - _self_
+
+ray:
+  init:                   # ray.init arguments
+    address: null         # null: start a local instance | auto | ray://host:10001
+    num_cpus: null        # local instance only (null: all cores)
+    include_dashboard: false
+  remote:                 # ray.remote options of each run's task
+    num_cpus: 1

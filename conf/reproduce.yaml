@@ -1,0 +1,25 @@
+# The paper's experiments (Figs. 3-7, Table II) in one command (recipes/reproduce.py, make reproduce):
+#   python recipes/reproduce.py                      # preset=paper: the paper's budget (days on a CPU)
+#   python recipes/reproduce.py preset=medium        # about 60-90 min on one core
+#   python recipes/reproduce.py preset=quick         # minutes: the pipeline's smoke test
+#   python recipes/reproduce.py preset=quick stages=[fig4,table2]     # some stages only
+#   python recipes/reproduce.py preset=paper plan_only=true            # list the runs and their budget
+# Training runs a stage needs are trained first; finished runs and up-to-date stages are skipped,
+# so an interrupted reproduction continues where it stopped. See oceandiv/experiments/pipeline.py.
+defaults:
+  - _self_
+  - preset: paper
+
+out_dir: results/${preset.name}   # runs/, one folder per stage, manifest.json
+stages: [fig3, fig4, fig5, fig6, table2, results]
+train: true            # false: fail on a missing training run instead of training it
+force: false           # retrain and recompute everything under out_dir
+plan_only: false       # true: list the training runs the stages need (and which exist), do nothing
+device: cpu            # of the experiments (training runs take theirs from the run config)
+threads: 1
+
+hydra:
+  run:
+    dir: ${out_dir}/logs/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

@@ -1,0 +1,316 @@
+"""``make reproduce``: every figure and table of the paper's §III-B from one preset.
+
+A preset (``conf/preset/{quick,medium,paper}.yaml``) fixes the budget (Hydra overrides of
+``conf/config.yaml`` for every training run), the seeds and each experiment's settings.
+:func:`reproduce` works out which training runs the requested stages need (:func:`plan_runs`),
+trains the missing ones (:func:`~oceandiv.experiments.runs.ensure_trained`: completed runs are
+skipped, interrupted ones resumed), then runs the stages:
+
+==========  ====================================================  ===============================
+stage       what                                                  runs it needs
+==========  ====================================================  ===============================
+``fig3``    candidates at three denoising stages (Figs. 3 and 7)  diffusion_td3, fig3 sea, seed 0
+``fig4``    training curves, diffusion_td3 vs td3                 agents x sea_states x seeds
+``fig5``    S-surface / PID / SMC under one policy                diffusion_td3, fig5 sea, seed 0
+``fig6``    OA vs CA1..CA4 vs TD3                                 both agents, fig6 sea, seed 0
+``table2``  SDR / EC / SSN per controller, ES and VES             see ``table2.policy``
+``results`` RESULTS.md from the CSVs (:mod:`.results_md`)         none
+==========  ====================================================  ===============================
+
+(``seed 0`` = the preset's first seed; all Fig. 3-6 runs use ``preset.controller``.) A stage whose
+outputs exist with the same settings and the same trained runs is skipped too (``stage.json``),
+so an interrupted reproduction continues where it stopped. Everything lands in ``out_dir``:
+``runs/<run>/``, one folder per stage, and ``manifest.json`` (preset, command, machine, runs,
+stage timings) that RESULTS.md is generated from.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import platform
+import shutil
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+
+from oceandiv.experiments.runs import RunSpec, compose_config, ensure_trained, read_run, run_config
+
+__all__ = ["STAGES", "STAGE_DIRS", "plan_runs", "stage_runs", "reproduce", "machine_info", "PRESET_KEYS"]
+
+STAGES = ("fig3", "fig4", "fig5", "fig6", "table2", "results")
+STAGE_DIRS = {"fig3": "fig3_candidates", "fig4": "fig4_training", "fig5": "fig5_controllers",
+              "fig6": "fig6_selection", "table2": "table2"}
+PRESET_KEYS = ("name", "description", "seeds", "train_overrides", "agent_overrides", "agents", "sea_states",
+               "controller", "eval", "fig3", "fig4", "fig5", "fig6", "table2", "results_md", "docs_dir")
+TABLE2_POLICIES = ("per_controller", "shared")
+
+
+def _check_preset(p: Mapping) -> None:
+    unknown = sorted(set(p) - set(PRESET_KEYS))
+    if unknown:
+        raise ValueError(f"unknown preset key(s) {unknown}; allowed: {sorted(PRESET_KEYS)}")
+    for key in ("name", "seeds", "agents", "sea_states", "controller"):
+        if key not in p:
+            raise ValueError(f"preset.{key} is required")
+    seeds = p["seeds"]
+    if not seeds or not all(isinstance(s, int) for s in seeds) or len(set(seeds)) != len(seeds):
+        raise ValueError(f"preset.seeds must be a non-empty list of distinct integers, got {seeds!r}")
+    if p.get("table2", {}).get("policy", "per_controller") not in TABLE2_POLICIES:
+        raise ValueError(f"preset.table2.policy must be one of {list(TABLE2_POLICIES)}, "
+                         f"got {p['table2']['policy']!r}")
+    for agent in ("diffusion_td3", "td3"):
+        if agent not in p["agents"]:
+            raise ValueError(f"preset.agents must hold diffusion_td3 and td3 (Figs. 4 and 6), got {p['agents']}")
+
+
+def stage_runs(stage: str, preset: Mapping) -> list[RunSpec]:
+    """The training runs ``stage`` reads, in a stable order."""
+    seeds, ctrl = list(preset["seeds"]), preset["controller"]
+    s0 = seeds[0]
+    if stage == "fig3":
+        return [RunSpec("diffusion_td3", preset["fig3"]["sea_state"], ctrl, s0)]
+    if stage == "fig4":
+        return [RunSpec(a, s, ctrl, seed) for s in preset["sea_states"] for a in preset["agents"] for seed in seeds]
+    if stage == "fig5":
+        return [RunSpec("diffusion_td3", preset["fig5"]["sea_state"], ctrl, s0)]
+    if stage == "fig6":
+        sea = preset["fig6"]["sea_state"]
+        return [RunSpec("diffusion_td3", sea, ctrl, s0), RunSpec("td3", sea, ctrl, s0)]
+    if stage == "table2":
+        t = preset["table2"]
+        ctrls = t["controllers"] if t.get("policy", "per_controller") == "per_controller" else [ctrl]
+        return [RunSpec("diffusion_td3", sea, c, seed) for sea in t["sea_states"] for c in ctrls for seed in seeds]
+    if stage == "results":
+        return []
+    raise ValueError(f"unknown stage {stage!r}; stages: {list(STAGES)}")
+
+
+def plan_runs(stages: Sequence[str], preset: Mapping) -> list[RunSpec]:
+    """Union of the runs the stages need (first-needed order, TD3 runs of a condition after diffusion's)."""
+    return list(dict.fromkeys(spec for st in stages for spec in stage_runs(st, preset)))
+
+
+def machine_info(device: str | None = None) -> dict:
+    """What ran it: CPU model and count, OS, Python, torch, threads, accelerator, load average."""
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    info = {"cpu": cpu, "cpu_count": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
+            "device": str(device), "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
+    try:
+        info["load_average_at_start"] = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        pass
+    return info
+
+
+def _group(name: str, choice: str) -> dict:
+    return compose_config([f"{name}={choice}"])[name]
+
+
+class _Manifest:
+    def __init__(self, out: Path):
+        self.path = out / "manifest.json"
+        self.data = json.loads(self.path.read_text()) if self.path.is_file() else {}
+
+    def save(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(self.data, indent=2, default=str))
+        tmp.replace(self.path)
+
+
+def _stage_spec(stage: str, preset: Mapping, runs: Mapping[RunSpec, dict], device) -> dict:
+    used = {spec.name: {"episodes": runs[spec]["episodes"], "frames": runs[spec]["frames"]}
+            for spec in stage_runs(stage, preset)}
+    return {"settings": copy.deepcopy(preset.get(stage, {})), "controller": preset["controller"],
+            "seeds": list(preset["seeds"]), "eval": copy.deepcopy(preset.get("eval", {})), "runs": used,
+            "device": str(device)}
+
+
+def _stage_done(stage_dir: Path, spec: dict) -> bool:
+    path = stage_dir / "stage.json"
+    if not path.is_file():
+        return False
+    rec = json.loads(path.read_text())
+    return rec.get("spec") == json.loads(json.dumps(spec, default=str)) and all(
+        Path(p).is_file() for p in rec.get("outputs", {}).values())
+
+
+def _run_stage(stage: str, preset: Mapping, out: Path, run_dirs: Mapping[RunSpec, Path], device) -> dict[str, Path]:
+    ev = preset.get("eval", {}) or {}
+    eval_seed = int(ev.get("seed", 10_000))
+    episode_s = ev.get("episode_s")
+    stage_dir = out / STAGE_DIRS[stage]
+    ckpt = lambda spec: run_dirs[spec] / "checkpoints" / "last.pt"  # noqa: E731
+    specs = stage_runs(stage, preset)
+    if stage == "fig3":
+        from oceandiv.experiments.fig3_candidates import candidate_stages_experiment
+
+        f = preset["fig3"]
+        return candidate_stages_experiment(ckpt(specs[0]), stage_dir, seed=eval_seed, start_steps=int(f["start_steps"]),
+                                           steps=int(f["steps"]), stages=list(f["stages"]),
+                                           stage_output=str(f.get("stage_output", "x")), device=device)
+    if stage == "fig4":
+        from oceandiv.experiments.fig4_training import training_curves_experiment
+
+        f = preset.get("fig4", {}) or {}
+        runs: dict = {}
+        for spec in specs:
+            runs.setdefault((spec.sea_state, spec.agent), []).append(run_dirs[spec])
+        return training_curves_experiment(runs, stage_dir, window=int(f.get("window", 10)),
+                                          final_frac=float(f.get("final_frac", 0.1)),
+                                          title=f"training curves ({preset['controller']}), mean ± std over "
+                                                f"{len(preset['seeds'])} seed(s)")
+    if stage == "fig5":
+        from oceandiv.experiments.fig5_controllers import controller_experiment
+
+        f = preset["fig5"]
+        ctrls = {c: _group("controller", c) for c in f["controllers"]}
+        return controller_experiment(ckpt(specs[0]), ctrls, stage_dir, seeds=int(f["seeds"]),
+                                     episodes=int(f["episodes"]), seed=eval_seed, episode_s=episode_s, device=device)
+    if stage == "fig6":
+        from oceandiv.experiments.fig6_selection import selection_experiment
+
+        f = preset["fig6"]
+        return selection_experiment(ckpt(specs[0]), ckpt(specs[1]), stage_dir, seed=eval_seed,
+                                    n_starts=int(f["n_starts"]), episode_s=episode_s, device=device)
+    if stage == "table2":
+        from oceandiv.experiments.table2 import Table2Cell, evaluate_table2
+
+        t = preset["table2"]
+        shared = t.get("policy", "per_controller") == "shared"
+        cells = []
+        for sea in t["sea_states"]:
+            for c in t["controllers"]:
+                trained = preset["controller"] if shared else c
+                ck = [ckpt(RunSpec("diffusion_td3", sea, trained, seed)) for seed in preset["seeds"]]
+                cells.append(Table2Cell(c, sea, ck, overrides={"controller": _group("controller", c)},
+                                        trained_with=trained))
+        return evaluate_table2(cells, stage_dir, seeds=int(t["seeds"]), episodes=int(t["episodes"]), seed=eval_seed,
+                               episode_s=episode_s, device=device)
+    raise ValueError(f"unknown stage {stage!r}")
+
+
+def _print_plan(stages: Sequence[str], preset: Mapping, out: Path, log: Callable[[str], None]) -> dict:
+    """Log (and return) the runs the stages need, their budget and whether ``out`` already holds them."""
+    agent_ov = preset.get("agent_overrides") or {}
+    plan = []
+    for spec in plan_runs(stages, preset):
+        rc = run_config(spec, [*preset.get("train_overrides", []), *agent_ov.get(spec.agent, [])])
+        frames = int(rc["train"]["episodes"]) * int(round(float(rc["env"]["episode_s"]) / float(rc["env"]["rl_dt_s"])))
+        rec = read_run(out / "runs" / spec.name)
+        state = "missing" if rec is None else ("complete" if rec.get("complete") else "interrupted")
+        plan.append({"run": spec.name, "episodes": rc["train"]["episodes"], "frames": frames,
+                     "updates_per_step": rc["train"]["updates_per_step"], "state": state})
+        log(f"{spec.name}: {rc['train']['episodes']} episodes, {frames} frames, "
+            f"{rc['train']['updates_per_step']} updates/frame [{state}]")
+    log(f"{len(plan)} runs, {sum(r['frames'] for r in plan)} frames; stages {list(stages)} -> {out}")
+    return {"plan": plan}
+
+
+def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], None] = print) -> dict:
+    """Run the reproduction described by ``cfg`` (the composed ``conf/reproduce.yaml``): keys
+    ``preset``, ``out_dir``, ``stages``, ``train`` (False: fail on a missing run instead of
+    training it), ``force`` (retrain and recompute everything in ``out_dir``), ``plan_only``
+    (only list the runs), ``device``, ``threads``. Returns the manifest (also written to
+    ``<out_dir>/manifest.json``)."""
+    from oceandiv.config import resolve_device, set_threads
+
+    preset = copy.deepcopy(dict(cfg["preset"]))
+    _check_preset(preset)
+    stages = list(cfg.get("stages") or STAGES)
+    bad = [s for s in stages if s not in STAGES]
+    if bad:
+        raise ValueError(f"unknown stage(s) {bad}; stages: {list(STAGES)}")
+    out = Path(cfg["out_dir"])
+    force = bool(cfg.get("force", False))
+    if cfg.get("plan_only", False):
+        return _print_plan(stages, preset, out, log)
+    set_threads(cfg.get("threads", 1))
+    device = resolve_device(cfg.get("device", "cpu"))
+    man = _Manifest(out)
+    if force:
+        man.data = {}
+    now = time.strftime("%Y-%m-%d %H:%M:%S")
+    man.data.setdefault("started", now)
+    man.data.update(preset=preset, command=command, machine=machine_info(str(device)), last_invocation=now)
+    man.data.setdefault("runs", {})
+    man.data.setdefault("stages", {})
+    man.save()
+    t_all = time.perf_counter()
+
+    specs = plan_runs(stages, preset)
+    run_dirs = {spec: out / "runs" / spec.name for spec in specs}
+    records: dict[RunSpec, dict] = {}
+    agent_ov = preset.get("agent_overrides") or {}
+    for i, spec in enumerate(specs):
+        overrides = [*preset.get("train_overrides", []), *agent_ov.get(spec.agent, [])]
+        rc = run_config(spec, overrides)
+        if not cfg.get("train", True):
+            rec = read_run(run_dirs[spec])
+            if not (rec and rec.get("complete")):
+                raise ValueError(f"run {spec.name} is missing in {out / 'runs'} and train=false")
+            records[spec] = {**rec, "status": "skipped"}
+        else:
+            log(f"[run {i + 1}/{len(specs)}]")
+            records[spec] = ensure_trained(rc, run_dirs[spec], force=force, log=log, name=spec.name)
+        r = records[spec]
+        man.data["runs"][spec.name] = {"spec": {"agent": spec.agent, "sea_state": spec.sea_state,
+                                                "controller": spec.controller, "seed": spec.seed},
+                                       "status": r["status"], "episodes": r["episodes"], "frames": r["frames"],
+                                       "updates": r["updates"], "wall_s": r["wall_s"],
+                                       "train": {k: r["config"]["train"][k] for k in ("episodes", "updates_per_step",
+                                                                                     "warmup_frames")},
+                                       "env": {k: r["config"]["env"][k] for k in ("n_envs", "episode_s",
+                                                                                 "compile_physics")},
+                                       "diffusion_steps": r["config"]["agent"].get("diffusion", {}).get("n_steps")}
+        man.save()
+
+    for stage in stages:
+        if stage == "results":
+            continue
+        stage_dir = out / STAGE_DIRS[stage]
+        spec = _stage_spec(stage, preset, records, device)
+        if not force and _stage_done(stage_dir, spec):
+            log(f"[{stage}] up to date, skipped ({stage_dir})")
+            man.data["stages"].setdefault(stage, {})["status"] = "skipped"
+            man.save()
+            continue
+        if force and stage_dir.exists():
+            shutil.rmtree(stage_dir)
+        log(f"[{stage}] running -> {stage_dir}")
+        t0 = time.perf_counter()
+        outputs = _run_stage(stage, preset, out, run_dirs, device)
+        wall = time.perf_counter() - t0
+        outputs = {k: str(v) for k, v in outputs.items()}
+        (stage_dir / "stage.json").write_text(json.dumps({"spec": spec, "outputs": outputs, "wall_s": wall},
+                                                         indent=2, default=str))
+        man.data["stages"][stage] = {"status": "done", "wall_s": wall, "outputs": outputs,
+                                     "finished_at": time.strftime("%Y-%m-%d %H:%M:%S")}
+        man.save()
+        log(f"[{stage}] done in {wall:.0f} s: " + ", ".join(sorted(Path(v).name for v in outputs.values())))
+
+    man.data["last_invocation_wall_s"] = time.perf_counter() - t_all
+    man.data["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")
+    man.save()
+    if "results" in stages:
+        from oceandiv.experiments.results_md import write_results_md
+
+        md = Path(preset.get("results_md") or out / "RESULTS.md")
+        docs = preset.get("docs_dir")
+        path = write_results_md(out, md, docs_dir=Path(docs) if docs else None)
+        man.data["stages"]["results"] = {"status": "done", "outputs": {"md": str(path)}}
+        man.save()
+        log(f"[results] wrote {path}")
+    return man.data

@@ -1,0 +1,387 @@
+"""RESULTS.md, generated from a reproduction's results directory (no number typed by hand).
+
+:func:`write_results_md` reads ``manifest.json`` (preset, command, machine, runs and their
+budgets and wall times) and the stages' CSVs (``table2/table2.csv``, ``fig4_training/fig4_final.csv``,
+``fig5_controllers/fig5_errors.csv``, ``fig6_selection/fig6_metrics.csv``,
+``fig3_candidates/fig3_stages.csv``), and writes one Markdown file with the setup, every table
+beside the paper's values (:mod:`oceandiv.experiments.paper`), the figures, and a section on where
+and why the numbers differ, whose statements are computed from the same files. A missing stage
+becomes a line saying so, not an error. With ``docs_dir`` the figures are copied there (the
+results directory is not under version control) and linked from the Markdown.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from oceandiv.experiments.io import read_csv
+from oceandiv.experiments.paper import PAPER_BUDGET, PAPER_FIG5_S_SURFACE, PAPER_FIG6, PAPER_SOURCE, PAPER_TABLE2
+from oceandiv.experiments.table2 import CONTROLLER_NAMES, SEA_NAMES, format_value, table2_markdown
+
+__all__ = ["write_results_md", "results_markdown", "FIGURES"]
+
+#: stage folder -> figure PNGs it writes (copied to ``docs_dir``).
+FIGURES = {"fig3_candidates": ("fig3_candidates_2d.png", "fig7_candidates_3d.png"),
+           "fig4_training": ("fig4_training_curves.png",),
+           "fig5_controllers": ("fig5_tracking.png",),
+           "fig6_selection": ("fig6_selection.png",)}
+
+_LABELS = {"sdr_mbps": "SDR (Mbit/s)", "ec_w": "EC (W)", "ssn": "SSN", "expected_q": "E[Q]",
+           "yaw_err_mean": "yaw mean abs err (rad)", "yaw_err_std": "yaw std abs err (rad)", "yaw_mse": "yaw MSE (rad²)",
+           "depth_err_mean": "depth mean abs err (m)", "depth_err_std": "depth std abs err (m)",
+           "depth_mse": "depth MSE (m²)", "fin_tv": "fin TV (rad)"}
+
+
+def _pm(mean, std) -> str:
+    return f"{format_value(float(mean))} ± {format_value(float(std))}"
+
+
+def _table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _read(path: Path) -> list[dict] | None:
+    try:
+        rows = read_csv(path)
+    except (FileNotFoundError, OSError):
+        return None
+    return rows or None
+
+
+def _missing(stage: str, path: Path) -> str:
+    return f"*Not in this reproduction: `{path}` is missing (run the `{stage}` stage).*\n"
+
+
+def _by(rows: Sequence[Mapping], *keys: str) -> dict:
+    return {tuple(r[k] for k in keys): r for r in rows}
+
+
+class _Fig:
+    def __init__(self, results: Path, md_path: Path, docs_dir: Path | None):
+        self.results, self.md_dir, self.docs = results, md_path.parent, docs_dir
+
+    def __call__(self, stage_dir: str, name: str, caption: str) -> str:
+        src = self.results / stage_dir / name
+        if not src.is_file():
+            return f"*Figure `{name}` missing.*\n"
+        dst = src
+        if self.docs is not None:
+            self.docs.mkdir(parents=True, exist_ok=True)
+            dst = self.docs / name
+            shutil.copyfile(src, dst)
+        rel = os.path.relpath(dst, self.md_dir)
+        return f"![{caption}]({rel})\n\n*{caption}* (`{name}`, PDF beside it in `{self.results / stage_dir}`)\n"
+
+
+def _hours(s: float) -> str:
+    return f"{s / 3600:.2f} h" if s >= 3600 else f"{s / 60:.1f} min"
+
+
+def _setup(man: Mapping, results: Path) -> str:
+    if not man:
+        return f"*No usable `manifest.json` in `{results}`: setup unknown.*\n"
+    p, m = man.get("preset", {}), man.get("machine", {})
+    runs = man.get("runs", {})
+    stages = man.get("stages", {})
+    train_s = sum(float(r.get("wall_s", 0.0)) for r in runs.values())
+    stage_s = sum(float(s.get("wall_s", 0.0)) for s in stages.values() if "wall_s" in s)
+    out = ["## Setup", ""]
+    cmd = man.get("command")
+    out.append(f"- Command: `{cmd}`" if cmd else "- Command: not recorded")
+    out.append(f"- Preset: `{p.get('name')}`" + (f" — {p['description']}" if p.get("description") else ""))
+    out.append(f"- Machine: {m.get('cpu')} ({m.get('cpu_count')} logical CPUs), {m.get('platform')}, Python "
+               f"{m.get('python')}, torch {m.get('torch')}, {m.get('torch_threads')} torch thread(s), device "
+               f"`{m.get('device')}`" + (f", GPU {m['cuda']}" if m.get("cuda") else "")
+               + (f"; load average at start {m['load_average_at_start']}" if m.get("load_average_at_start") else ""))
+    out.append(f"- Started {man.get('started')}, last finished {man.get('finished')}")
+    out.append(f"- Compute: training {_hours(train_s)} over {len(runs)} run(s) (wall time, summed over sessions), "
+               f"experiments {_hours(stage_s)}")
+    ev = p.get("eval", {}) or {}
+    out.append(f"- Seeds: training {p.get('seeds')}; evaluation envs seeded from {ev.get('seed')} "
+               f"(a batch of n envs uses seeds {ev.get('seed')} .. {ev.get('seed')} + n - 1)")
+    out.append(f"- Training overrides of `conf/config.yaml` for every run: `{' '.join(p.get('train_overrides', []))}`"
+               + "".join(f"; {a}: `{' '.join(o)}`" for a, o in (p.get("agent_overrides") or {}).items() if o))
+    out.append("")
+    groups: dict = {}
+    for name, r in runs.items():
+        key = (r["spec"]["agent"], r["episodes"], r["env"]["episode_s"], r["env"]["n_envs"], r["frames"],
+               r["train"]["updates_per_step"], r.get("diffusion_steps"), r["updates"])
+        groups.setdefault(key, []).append(r)
+    rows = []
+    for (agent, eps, ep_s, n_envs, frames, ups, dsteps, upd), rs in groups.items():
+        walls = [float(r["wall_s"]) for r in rs]
+        rows.append([agent, len(rs), eps, format_value(ep_s), n_envs, frames, ups, upd,
+                     "" if dsteps is None else dsteps, f"{sum(walls) / len(walls) / 60:.1f}"])
+    out.append(_table(["agent", "runs", "episodes", "episode (s)", "envs", "frames", "updates / frame", "updates",
+                       "denoising steps", "wall per run (min)"], rows))
+    pf = int(PAPER_BUDGET["episodes"] * PAPER_BUDGET["episode_s"])
+    out.append("")
+    out.append(f"The paper: {PAPER_BUDGET['episodes']} episodes of {format_value(PAPER_BUDGET['episode_s'])} s "
+               f"({pf} frames, 1 update per frame) per run, about {format_value(PAPER_BUDGET['wall_h'])} h on "
+               f"{PAPER_BUDGET['machine']}.")
+    return "\n".join(out) + "\n"
+
+
+def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
+    path = results / "table2" / "table2.csv"
+    out = ["## Table II — controllers under ES and VES", ""]
+    rows = _read(path)
+    if rows is None:
+        return "\n".join(out) + "\n" + _missing("table2", path), []
+    t = man.get("preset", {}).get("table2", {}) or {}
+    policy = t.get("policy", "per_controller")
+    out.append(("Each controller's own diffusion-TD3 policy (trained with that controller)" if policy == "per_controller"
+                else f"One diffusion-TD3 policy per sea state, trained with {man.get('preset', {}).get('controller')}, "
+                     "its autopilot swapped at evaluation") +
+               f"; mean ± std over training seeds x {t.get('seeds')} evaluation envs x {t.get('episodes')} "
+               f"episode(s) (n). Paper: {PAPER_SOURCE}, Table II.")
+    out.append("")
+    out.append(table2_markdown(path))
+    notes = []
+    by = _by(rows, "controller", "sea_state", "metric")
+    ratio_rows = []
+    for (ctrl, sea), paper in PAPER_TABLE2.items():
+        cells = []
+        for m in ("sdr_mbps", "ec_w", "ssn"):
+            r = by.get((ctrl, sea, m))
+            cells.append("" if r is None or not paper.get(m) else f"{r['mean'] / paper[m][0]:.2f}")
+        if any(cells):
+            ratio_rows.append([CONTROLLER_NAMES.get(ctrl, ctrl), SEA_NAMES.get(sea, sea), *cells])
+    if ratio_rows:
+        out += ["", "Ours / paper, ratio of the means:", "",
+                _table(["controller", "sea", "SDR", "EC", "SSN"], ratio_rows)]
+    for sea in ("es", "ves"):
+        for m, best in (("sdr_mbps", max), ("ssn", max), ("ec_w", min)):
+            ours = {c: r["mean"] for (c, s, mm), r in by.items() if s == sea and mm == m}
+            paper = {c: v[m][0] for (c, s), v in PAPER_TABLE2.items() if s == sea and m in v and c in ours}
+            if len(ours) >= 2 and len(paper) == len(ours):
+                o, p = best(ours, key=ours.get), best(paper, key=paper.get)
+                word = "lowest" if best is min else "highest"
+                notes.append(f"{SEA_NAMES[sea]}, {_LABELS[m]}: {word} ours {CONTROLLER_NAMES.get(o, o)}, paper "
+                             f"{CONTROLLER_NAMES.get(p, p)}" + (" (agrees)." if o == p else " (differs)."))
+    return "\n".join(out) + "\n", notes
+
+
+def _fig4_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
+    path = results / "fig4_training" / "fig4_final.csv"
+    out = ["## Fig. 4 — training curves, diffusion-TD3 vs TD3", ""]
+    rows = _read(path)
+    if rows is None:
+        return "\n".join(out) + "\n" + _missing("fig4", path), []
+    out.append(fig("fig4_training", "fig4_training_curves.png",
+                   "Fig. 4: per-episode SDR, SSN and EC during training (mean ± std over seeds, smoothed)"))
+    metrics = list(dict.fromkeys(r["metric"] for r in rows))
+    by = _by(rows, "sea_state", "agent", "metric")
+    conds = list(dict.fromkeys((r["sea_state"], r["agent"]) for r in rows))
+    tail = rows[0]["last_episodes"]
+    out.append(f"End of training: each seed's mean over its last {tail} of {rows[0]['episodes']} episodes, "
+               "then mean ± std over seeds.\n")
+    out.append(_table(["sea", "agent", *[_LABELS.get(m, m) for m in metrics]],
+                      [[SEA_NAMES.get(s, s), a, *[_pm(by[(s, a, m)]["mean"], by[(s, a, m)]["std"]) for m in metrics]]
+                       for s, a in conds]))
+    notes = []
+    seas = list(dict.fromkeys(s for s, _ in conds))
+    for m, want in (("sdr_mbps", "higher"), ("ssn", "higher"), ("ec_w", "similar")):
+        pairs = [(s, by[(s, "diffusion_td3", m)]["mean"], by[(s, "td3", m)]["mean"]) for s in seas
+                 if (s, "diffusion_td3", m) in by and (s, "td3", m) in by]
+        if not pairs:
+            continue
+        ratios = ", ".join(f"{SEA_NAMES.get(s, s)} {d / t:.2f}" if t else f"{SEA_NAMES.get(s, s)} n/a (TD3 0)"
+                           for s, d, t in pairs)
+        above = sum(d > t for _, d, t in pairs)
+        notes.append(f"Fig. 4, end-of-training {_LABELS[m]}: diffusion-TD3 / TD3 = {ratios} (above TD3 in {above} of "
+                     f"{len(pairs)} sea states); the paper reports {want} for Diffusion+RL.")
+    return "\n".join(out) + "\n", notes
+
+
+def _fig5_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
+    path = results / "fig5_controllers" / "fig5_errors.csv"
+    out = ["## Fig. 5 — S-surface vs PID vs SMC under one policy", ""]
+    rows = _read(path)
+    if rows is None:
+        return "\n".join(out) + "\n" + _missing("fig5", path), []
+    out.append(fig("fig5_controllers", "fig5_tracking.png",
+                   "Fig. 5: yaw and depth tracking of the three autopilots under the same trained policy"))
+    metrics = [m for m in ("yaw_err_mean", "yaw_err_std", "yaw_mse", "depth_err_mean", "depth_err_std", "depth_mse",
+                           "fin_tv") if any(r["metric"] == m for r in rows)]
+    by = _by(rows, "controller", "metric")
+    ctrls = list(dict.fromkeys(r["controller"] for r in rows))
+    out.append("Mean ± std over evaluation episodes; `*_err_mean` / `*_err_std` are the mean and std of |e| within an "
+               "episode (20 Hz, fleet mean), MSE from the 1 Hz samples.\n")
+    table_rows = [[CONTROLLER_NAMES.get(c, c), *[_pm(by[(c, m)]["mean"], by[(c, m)]["std"]) for m in metrics]]
+                  for c in ctrls]
+    table_rows.append(["paper, S-Surface", *[format_value(PAPER_FIG5_S_SURFACE[m.split("_")[0]][0 if m.endswith("mean") else 1])
+                                             if m.endswith(("err_mean", "err_std")) else "" for m in metrics]])
+    out.append(_table(["controller", *[_LABELS.get(m, m) for m in metrics]], table_rows))
+    notes = []
+    for m in ("yaw_err_mean", "depth_err_mean"):
+        if all((c, m) in by for c in ctrls) and ctrls:
+            best = min(ctrls, key=lambda c: by[(c, m)]["mean"])
+            notes.append(f"Fig. 5, {_LABELS[m]}: lowest ours {CONTROLLER_NAMES.get(best, best)}, paper S-Surface"
+                         + (" (agrees)." if best == "s_surface" else " (differs)."))
+    return "\n".join(out) + "\n", notes
+
+
+def _fig6_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
+    path = results / "fig6_selection" / "fig6_metrics.csv"
+    out = ["## Fig. 6 — the critic's choice (OA) vs the other candidates vs TD3", ""]
+    rows = _read(path)
+    if rows is None:
+        return "\n".join(out) + "\n" + _missing("fig6", path), []
+    out.append(fig("fig6_selection", "fig6_selection.png",
+                   "Fig. 6: trajectories, Q of the executed action, expected Q, SDR, EC and SSN per strategy"))
+    metrics = ["expected_q", "sdr_mbps", "ec_w", "ssn"]
+    by = _by(rows, "strategy", "metric")
+    strategies = list(dict.fromkeys(r["strategy"] for r in rows))
+    n = rows[0]["n"]
+    out.append(f"One full episode per strategy from each of {n} shared start state(s), mean ± std over starts. "
+               "TD3's E[Q] is its own critic's.\n")
+    table_rows = [[s, *[_pm(by[(s, m)]["mean"], by[(s, m)]["std"]) if (s, m) in by else "" for m in metrics]]
+                  for s in strategies]
+    for s, v in PAPER_FIG6.items():
+        table_rows.append([f"paper, {s}", *[format_value(v[m]) if m in v else "" for m in metrics]])
+    out.append(_table(["strategy", *[_LABELS[m] for m in metrics]], table_rows))
+    notes = []
+    diff = [s for s in strategies if s != "TD3" and (s, "expected_q") in by]
+    if diff:
+        best = max(diff, key=lambda s: by[(s, "expected_q")]["mean"])
+        worst = min(diff, key=lambda s: by[(s, "expected_q")]["mean"])
+        notes.append(f"Fig. 6, E[Q] among the diffusion candidates: highest ours {best}, paper OA"
+                     + (" (agrees)" if best == "OA" else " (differs)") + f"; lowest ours {worst}, paper CA4"
+                     + (" (agrees)." if worst == "CA4" else " (differs)."))
+    for m in ("sdr_mbps", "ssn"):
+        if ("OA", m) in by and ("TD3", m) in by:
+            notes.append(f"Fig. 6, {_LABELS[m]}: OA {format_value(by[('OA', m)]['mean'])} vs TD3 "
+                         f"{format_value(by[('TD3', m)]['mean'])} (the paper reports OA better than RL alone).")
+    return "\n".join(out) + "\n", notes
+
+
+def _fig3_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
+    path = results / "fig3_candidates" / "fig3_stages.csv"
+    out = ["## Figs. 3 and 7 — candidates at three denoising stages", ""]
+    rows = _read(path)
+    if rows is None:
+        return "\n".join(out) + "\n" + _missing("fig3", path), []
+    out.append(fig("fig3_candidates", "fig3_candidates_2d.png",
+                   "Fig. 3: the K candidates of three denoising stages, each executed from the same state (top view)"))
+    out.append(fig("fig3_candidates", "fig7_candidates_3d.png", "Fig. 7: the same paths in 3-D over the seabed"))
+    r0 = rows[0]
+    out.append(f"{r0['candidates']} candidates x {len(rows)} stages, each executed for {r0['horizon_steps']} decisions "
+               f"(1 s each) from one state; spread = mean pairwise distance between candidates (m), "
+               f"averaged over AUVs. The recording `fig3_candidates.rrd` holds the same paths for the rerun viewer.\n")
+    out.append(_table(["stage", "denoising step", "timestep", "spread at the end (m)", "mean spread (m)",
+                       "mean Q along the paths", "SSN gained (mean)"],
+                      [[r["stage"], f"{r['denoise_step'] + 1}/{r['n_steps']}", r["timestep"],
+                        format_value(r["spread_end_m"]), format_value(r["spread_mean_m"]), format_value(r["mean_q"]),
+                        format_value(r["ssn_gain_mean"])] for r in rows]))
+    notes = []
+    if len(rows) >= 2:
+        a, b = rows[0]["spread_end_m"], rows[-1]["spread_end_m"]
+        notes.append(f"Figs. 3/7: end-point spread {format_value(a)} m at the first stage, {format_value(b)} m at the "
+                     f"last ({'narrower' if b < a else 'not narrower'}; the paper describes scattered candidates that "
+                     "converge).")
+    return "\n".join(out) + "\n", notes
+
+
+def _differences(man: Mapping, results: Path, notes: Sequence[str]) -> str:
+    out = ["## Where and why the numbers differ from the paper", ""]
+    runs = man.get("runs", {})
+    pf = PAPER_BUDGET["episodes"] * PAPER_BUDGET["episode_s"]
+    if runs:
+        frames = sorted({int(r["frames"]) for r in runs.values()})
+        ups = sorted({float(r["train"]["updates_per_step"]) for r in runs.values()})
+        out.append(f"- **Budget.** Our runs collected {', '.join(str(f) for f in frames)} frames "
+                   f"({', '.join(f'{100 * f / pf:.2g} %' for f in frames)} of the paper's {int(pf)}), with "
+                   f"{', '.join(format_value(u) for u in ups)} gradient update(s) per frame (the paper: 1), and "
+                   f"{len({r['spec']['seed'] for r in runs.values()})} training seed(s). Policies this far from "
+                   "convergence are expected to collect far less than the paper's (SDR, SSN) — the comparisons "
+                   "below are between methods at equal budget, not against the paper's converged numbers.")
+    cfg = None
+    for name in runs:
+        rec = results / "runs" / name / "run.json"
+        if rec.is_file():
+            cfg = json.loads(rec.read_text()).get("config")
+            break
+    if cfg is not None:
+        env = cfg.get("env", {})
+        ch = env.get("channel", {})
+        out.append(f"- **Task model.** The paper does not specify the task fully (it cites [30]); ours (DESIGN.md): "
+                   f"{env.get('n_auv')} AUVs, {env.get('n_sensors')} sensor nodes on a "
+                   f"{format_value(env.get('area_m', 0))} m square, Poisson data rates {env.get('data_rates')} "
+                   f"units/s, collection within {format_value(env.get('collect_radius_m', 0))} m while hovering; "
+                   f"SNs holding less than {format_value(100 * env.get('min_collect_fill', 0))} % of a buffer are "
+                   "not collected (no farming of SSN / SDR by re-collecting an emptied node).")
+        out.append(f"- **SDR.** Summed Shannon rate per collection with the SNR in dB (`snr_convention="
+                   f"{ch.get('snr_convention')}`), {format_value(ch.get('bandwidth_hz', 0))} Hz at "
+                   f"{format_value(ch.get('frequency_khz', 0))} kHz, {ch.get('tx_power_w')} W; the predecessor "
+                   "code's `legacy_linear` convention would inflate every rate about ten-fold.")
+        seas = {}
+        for name, r in runs.items():
+            rec = results / "runs" / name / "run.json"
+            if rec.is_file():
+                s = json.loads(rec.read_text())["config"]["sea_state"]
+                seas.setdefault(s["name"], s)
+        desc = "; ".join(f"{SEA_NAMES.get(n, n)}: Hs {format_value(s.get('hs_m', 0))} m, Tp "
+                         f"{format_value(s.get('tp_s', 0))} s, mean current {format_value(s.get('current_mean_mps', 0))} m/s"
+                         for n, s in seas.items() if n != "ideal")
+        if desc:
+            out.append(f"- **Sea states.** The paper names ES and VES without numbers; ours: {desc}.")
+    out.append("- **EC** is the mean fleet propulsion + hotel power (W) over the episode, from our energy model; "
+               "the paper does not define its EC.")
+    out += [f"- {n}" for n in notes]
+    return "\n".join(out) + "\n"
+
+
+def results_markdown(results_dir: str | Path, md_path: str | Path, docs_dir: str | Path | None = None) -> str:
+    """The RESULTS.md text for ``results_dir`` (figures copied to ``docs_dir`` when given)."""
+    results = Path(results_dir)
+    md_path = Path(md_path)
+    man_path = results / "manifest.json"
+    problems = []
+    try:
+        man = json.loads(man_path.read_text()) if man_path.is_file() else {}
+    except (OSError, json.JSONDecodeError) as e:
+        man, problems = {}, [f"*`{man_path}` could not be read ({type(e).__name__}: {e}); setup unknown.*\n"]
+    fig = _Fig(results, md_path, Path(docs_dir) if docs_dir is not None else None)
+
+    def safe(section, *args):
+        # A malformed file spoils its own section only, and says so in the report.
+        try:
+            return section(*args)
+        except (KeyError, ValueError, TypeError, IndexError, ZeroDivisionError) as e:
+            name = section.__name__.strip("_").replace("_", " ")
+            return f"*The {name} could not be generated from {results}: {type(e).__name__}: {e}*\n", []
+
+    preset = man.get("preset", {}).get("name", "?")
+    head = [f"# Results: the paper's experiments, preset `{preset}`", "",
+            f"<!-- Generated by oceandiv.experiments.results_md from {results} (manifest.json and the stage CSVs); "
+            "do not edit by hand: rerun `make reproduce` or `python recipes/results.py`. -->", "",
+            f"Figures 3-7 and Table II of {PAPER_SOURCE}, §III-B, as measured by this repository. Every number below "
+            "is read from the CSVs of the results directory; the paper's values come from "
+            "`oceandiv/experiments/paper.py` (transcribed from the paper) and are labelled as the paper's.", ""]
+    parts, notes = list(problems), []
+    t2, n = safe(_table2_section, results, man)
+    parts.append(t2)
+    notes += n
+    for section in (_fig4_section, _fig5_section, _fig6_section, _fig3_section):
+        text, n = safe(section, results, fig)
+        parts.append(text)
+        notes += n
+    setup, _ = safe(lambda m, r: (_setup(m, r), []), man, results)
+    diff, _ = safe(lambda m, r, n: (_differences(m, r, n), []), man, results, notes)
+    return "\n".join(head) + "\n" + setup + "\n" + "\n".join(parts) + "\n" + diff
+
+
+def write_results_md(results_dir: str | Path, md_path: str | Path, docs_dir: str | Path | None = None) -> Path:
+    """Write :func:`results_markdown` to ``md_path``."""
+    md_path = Path(md_path)
+    text = results_markdown(results_dir, md_path, docs_dir)
+    md_path.parent.mkdir(parents=True, exist_ok=True)
+    md_path.write_text(text)
+    return md_path

@@ -1,0 +1,193 @@
+"""The training runs of a reproduction: composed from ``conf/``, trained once, skipped or resumed after.
+
+A run is named by :class:`RunSpec` (agent, sea state, controller, seed) and lives in
+``<runs_dir>/<spec.name>/`` with what ``recipes/train.py`` writes (``checkpoints/last.pt``, TorchRL
+CSV logs, ``training_curves.csv``) plus ``run.json``: the run's config, whether it completed,
+its episodes / frames / updates and the wall time spent. :func:`ensure_trained`
+
+- skips a completed run with the same config and at least the requested episodes;
+- resumes from ``checkpoints/last.pt`` an interrupted run, or a completed one asked for more
+  episodes (the same config otherwise), continuing exactly (``Trainer.load``);
+- refuses a directory holding a run of another config, naming the keys that differ.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import shutil
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from oceandiv.config import CONF_DIR
+from oceandiv.experiments.io import read_csv, write_csv
+
+__all__ = ["RunSpec", "compose_config", "run_config", "ensure_trained", "read_run", "training_rows",
+           "IGNORED_KEYS"]
+
+#: Config keys that do not change what a run computes (budget length aside): a run that differs
+#: from the requested one only there is reused.
+IGNORED_KEYS = ("train.progress", "train.episodes", "train.checkpoint_every", "eval", "record", "resume", "run_dir",
+                "threads", "logger")
+
+
+@dataclass(frozen=True, order=True)
+class RunSpec:
+    """One training run of the reproduction."""
+
+    agent: str
+    sea_state: str
+    controller: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.agent}_{self.sea_state}_{self.controller}_s{self.seed}"
+
+    def overrides(self) -> list[str]:
+        """Hydra overrides of ``conf/config.yaml`` selecting this run."""
+        return [f"agent={self.agent}", f"sea_state={self.sea_state}", f"controller={self.controller}",
+                f"seed={self.seed}"]
+
+
+def compose_config(overrides: Sequence[str] = (), config_name: str = "config") -> dict:
+    """Compose ``conf/<config_name>.yaml`` with Hydra overrides into a plain, resolved dict.
+
+    Works inside a running Hydra app (it reuses the app's config search path, which is ``conf/``
+    for every recipe) and outside one. ``run_dir`` (a ``${hydra:...}`` interpolation) is dropped."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
+
+    ov = list(overrides)
+    if config_name == "config" and not any(o.startswith("run_dir=") for o in ov):
+        ov.append("run_dir=null")
+    if GlobalHydra.instance().is_initialized():
+        cfg = compose(config_name=config_name, overrides=ov)
+    else:
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+            cfg = compose(config_name=config_name, overrides=ov)
+    out = OmegaConf.to_container(cfg, resolve=True)
+    out.pop("run_dir", None)
+    out.pop("hydra", None)
+    return out
+
+
+def run_config(spec: RunSpec, train_overrides: Sequence[str] = ()) -> dict:
+    """The composed training config of ``spec`` under the preset's ``train_overrides``
+    (e.g. ``["experiment=paper"]``); the spec's own choices win over the overrides."""
+    for o in train_overrides:
+        key = o.split("=", 1)[0].lstrip("+~")
+        if key in ("agent", "sea_state", "controller", "seed"):
+            raise ValueError(f"train_overrides must not set {key!r} (the run spec does): {o!r}")
+    return compose_config([*train_overrides, *spec.overrides()])
+
+
+def _drop(cfg: dict, dotted: str) -> None:
+    *parents, last = dotted.split(".")
+    node = cfg
+    for p in parents:
+        node = node.get(p)
+        if not isinstance(node, dict):
+            return
+    node.pop(last, None)
+
+
+def _comparable(cfg: Mapping) -> dict:
+    out = copy.deepcopy(dict(cfg))
+    for k in IGNORED_KEYS:
+        _drop(out, k)
+    return out
+
+
+def _differences(a: Any, b: Any, prefix: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b), key=str):
+            key = f"{prefix}.{k}" if prefix else str(k)
+            if k not in a or k not in b:
+                out.append(key)
+            else:
+                out += _differences(a[k], b[k], key)
+        return out
+    return [] if a == b else [prefix or "<root>"]
+
+
+def read_run(run_dir: str | Path) -> dict | None:
+    """The ``run.json`` record of a run directory (None when there is none)."""
+    path = Path(run_dir) / "run.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _write_run(run_dir: Path, record: dict) -> None:
+    tmp = run_dir / "run.json.tmp"
+    tmp.write_text(json.dumps(record, indent=2, default=str))
+    tmp.replace(run_dir / "run.json")
+
+
+def training_rows(run_dir: str | Path) -> list[dict]:
+    """Per-episode training metrics of a run (``training_curves.csv``)."""
+    return read_csv(Path(run_dir) / "training_curves.csv")
+
+
+def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
+                   log: Callable[[str], None] = print, name: str | None = None) -> dict:
+    """Train the run of ``cfg`` in ``run_dir`` unless it is already there; returns its ``run.json``
+    record (with ``status`` = ``skipped`` / ``resumed`` / ``trained``).
+
+    ``force`` deletes a previous run in ``run_dir`` (only a directory holding ``run.json``) first.
+    ``cfg["record"]["every"] > 0`` records episodes during training (:mod:`oceandiv.viz.recording`).
+    """
+    from oceandiv.training.loop import Trainer
+    from oceandiv.viz.recording import TrainingRecorder
+
+    run_dir = Path(run_dir)
+    name = name or run_dir.name
+    cfg = copy.deepcopy(dict(cfg))
+    want_episodes = int(cfg["train"]["episodes"])
+    ckpt = run_dir / "checkpoints" / "last.pt"
+    record = read_run(run_dir)
+    if record is not None and force:
+        shutil.rmtree(run_dir)
+        record = None
+    if record is None and ckpt.exists():
+        raise ValueError(f"{run_dir} holds a checkpoint but no run.json (not a run of this pipeline); "
+                         "delete it or choose another out_dir")
+    resume = False
+    if record is not None:
+        diff = _differences(_comparable(record["config"]), _comparable(cfg))
+        if diff:
+            raise ValueError(f"{run_dir} holds a run with another config (differs at {diff}); delete the "
+                             "directory, pass force=true, or choose another out_dir")
+        done = (record.get("complete") and int(record.get("episodes", 0)) >= want_episodes
+                and ckpt.is_file() and (run_dir / "training_curves.csv").is_file())
+        if done:
+            log(f"[train] {name}: done ({record['episodes']} episodes), skipped")
+            return {**record, "status": "skipped"}
+        resume = ckpt.is_file()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    wall_before = float(record.get("wall_s", 0.0)) if record else 0.0
+    record = {"config": cfg, "complete": False, "episodes": 0, "frames": 0, "updates": 0, "wall_s": wall_before}
+    _write_run(run_dir, record)
+    trainer = Trainer(cfg, run_dir)
+    if resume:
+        trainer.load(ckpt)
+        log(f"[train] {name}: resuming from episode {trainer.progress.episodes} of {want_episodes}")
+    else:
+        log(f"[train] {name}: training {want_episodes} episodes ({trainer.total_frames} frames)")
+    hook = TrainingRecorder.from_config(trainer)
+    t0 = time.perf_counter()
+    progress = trainer.run(on_episode=hook)
+    wall = time.perf_counter() - t0
+    rows = progress.episode_rows
+    write_csv(rows, run_dir / "training_curves.csv")
+    record.update(complete=True, episodes=progress.episodes, frames=progress.frames, updates=progress.updates,
+                  wall_s=wall_before + wall, finished_at=time.strftime("%Y-%m-%d %H:%M:%S"))
+    _write_run(run_dir, record)
+    last = rows[-1]
+    shown = ", ".join(f"{k} {last[k]:.3g}" for k in ("sdr_mbps", "ssn", "ec_w") if k in last)
+    log(f"[train] {name}: {progress.episodes} episodes, {progress.frames} frames in {wall:.0f} s; last episode: {shown}")
+    return {**record, "status": "resumed" if resume else "trained"}

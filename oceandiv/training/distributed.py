@@ -1,0 +1,400 @@
+"""Ray-backed data collection (``collector=ray``): TorchRL's ``RayCollector`` over N remote workers.
+
+    learner process (Trainer)                          Ray workers, one actor each (1 CPU by default)
+    replay buffer, losses, optimisers, one logger      worker w: a batched env of env.n_envs envs and
+    and one checkpoint                                 the same policy, both rebuilt from the config
+         ^  batches [W x n_envs, T]: one per worker per iteration (synchronous), stacked
+         |----------------------------------------------------------------------------
+         |  weights after every round of updates ----------------------------------->
+            (every tensor the policy reads: diffusion U-Net, TD3 actor, the critics used for the
+             candidate selection, the exploration noise scale, and a version counter)
+
+Nothing here is a home-made engine: ``Collector(backend="ray", ...)`` (torchrl 0.14) builds the
+``RayCollector``, each worker runs a plain TorchRL ``Collector``, and weights travel with TorchRL's
+default ``RayWeightSyncScheme`` (a torch.distributed gloo group between the learner and the workers).
+The same config runs against a local Ray instance (``collector.address=null``, started with
+``collector.num_cpus`` CPUs) or, unchanged, a cluster (``collector.address=auto`` / ``host:port`` /
+``ray://host:10001``).
+
+Seeds: worker ``w`` builds its env with first seed ``seed + w * n_envs`` (the data-collection env
+gives env ``i`` the seed ``first + i``), so W workers of n envs see the episodes of one in-process
+env of ``W * n`` envs. A resumed run shifts the seeds by ``frames_done * W * n`` so that it does
+not replay the first run's episodes.
+
+Resume: the in-process collector checkpoints its in-flight step (``_carrier``) and the env state, so
+its runs resume bit-for-bit. Remote workers keep their env state to themselves: a ``collector=ray``
+run resumes from the checkpoint's networks, optimisers, replay buffer and counters, and its workers
+start fresh episodes.
+
+A lost worker (its process killed, its node gone) stops the run with :class:`CollectorWorkerError`
+after the learner wrote a checkpoint of the last fully processed batch (``on_failure``); the error
+names the checkpoint to continue from with ``resume=``.
+
+Ray is an optional dependency, from the ``distributed`` extra (:data:`EXTRA_HINT`); importing this
+module works without it, and only building a Ray collector asks for it.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Dict, Optional
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+
+from oceandiv.config import check_against, set_threads, to_dict
+
+__all__ = ["EXTRA_HINT", "BACKENDS", "POLICY_VERSION_KEY", "CollectorSettings", "CollectorWorkerError",
+           "collector_settings", "require_ray", "EnvFactory", "PolicyFactory", "SyncedPolicy", "WorkerCollector",
+           "RayCollection", "make_ray_collector"]
+
+EXTRA_HINT = ("install the optional 'distributed' extra: pip install -e '.[distributed]' "
+              "(tested pins: make install-distributed, constraints-distributed.txt)")
+"""What to install for the Ray / Slurm options."""
+
+BACKENDS = ("local", "ray")
+"""``collector.backend`` options: the in-process TorchRL ``Collector`` or Ray workers."""
+
+POLICY_VERSION_KEY = "policy_version"
+"""Key of the weight version each frame was collected with (``[*batch]``, int64), written by
+:class:`SyncedPolicy`; 1 for the weights sent before the first batch, +1 per sync."""
+
+
+class CollectorWorkerError(RuntimeError):
+    """A Ray collection worker was lost (or failed); the message names the checkpoint to resume from."""
+
+
+def require_ray(what: str = "collector=ray"):
+    """Import and return ``ray``, or raise an ImportError saying which extra to install."""
+    try:
+        import ray
+    except ImportError as e:
+        raise ImportError(f"{what} needs Ray, which is not installed: {EXTRA_HINT}") from e
+    return ray
+
+
+# ----------------------------------------------------------------------------------------- config
+@dataclass(frozen=True)
+class CollectorSettings:
+    """The ``collector`` config group (``conf/collector/{local,ray}.yaml``), validated.
+
+    backend: ``local`` (in-process TorchRL ``Collector``, the default) or ``ray``.
+    num_workers: remote workers (Ray actors); each runs a batched env of ``env.n_envs`` envs, so a
+        batch holds ``num_workers x env.n_envs x train.steps_per_batch`` frames.
+    address: ``None`` starts a local Ray instance; ``auto``, ``host:port`` or ``ray://host:10001``
+        joins that cluster. A Ray runtime already initialised in the process is used as it is.
+    num_cpus: CPUs of the local instance (``None``: ``num_workers x cpus_per_worker``); ignored with
+        ``address``.
+    cpus_per_worker, gpus_per_worker: Ray resources reserved by each worker actor.
+    device: the workers' env and policy device (``cpu`` | ``cuda`` | ``cuda:N``).
+    init_kwargs: further ``ray.init`` keyword arguments (``object_store_memory``, ``runtime_env``,
+        ``namespace``, ...).
+    """
+
+    backend: str = "local"
+    num_workers: int = 2
+    address: Optional[str] = None
+    num_cpus: Optional[int] = None
+    cpus_per_worker: float = 1.0
+    gpus_per_worker: float = 0.0
+    device: str = "cpu"
+    init_kwargs: Dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.backend not in BACKENDS:
+            raise ValueError(f"collector.backend must be one of {list(BACKENDS)}, got {self.backend!r}")
+        if not (isinstance(self.num_workers, int) and self.num_workers >= 1):
+            raise ValueError(f"collector.num_workers must be an integer >= 1, got {self.num_workers!r}")
+        if self.num_cpus is not None and not (isinstance(self.num_cpus, int) and self.num_cpus >= 1):
+            raise ValueError(f"collector.num_cpus must be null or an integer >= 1, got {self.num_cpus!r}")
+        if not (math.isfinite(self.cpus_per_worker) and self.cpus_per_worker > 0):
+            raise ValueError(f"collector.cpus_per_worker must be > 0, got {self.cpus_per_worker!r}")
+        if not (math.isfinite(self.gpus_per_worker) and self.gpus_per_worker >= 0):
+            raise ValueError(f"collector.gpus_per_worker must be >= 0, got {self.gpus_per_worker!r}")
+        if not (self.device == "cpu" or self.device.startswith("cuda")):
+            raise ValueError(f"collector.device must be cpu, cuda or cuda:N, got {self.device!r}")
+        if self.address is not None and not str(self.address).strip():
+            raise ValueError("collector.address must be null (local Ray instance) or an address, got ''")
+        clash = sorted({"address", "num_cpus"} & set(self.init_kwargs))
+        if clash:
+            raise ValueError(f"collector.init_kwargs must not set {clash}: use collector.{clash[0]}")
+
+    def ray_init_config(self) -> dict:
+        """Keyword arguments for ``ray.init`` (used only when no Ray runtime is initialised yet)."""
+        if self.address is not None:
+            return {"address": self.address, **self.init_kwargs}
+        cpus = self.num_cpus if self.num_cpus is not None else math.ceil(self.num_workers * self.cpus_per_worker)
+        out = {"num_cpus": cpus, "include_dashboard": False}  # no dashboard process on a local instance
+        return {**out, **self.init_kwargs}
+
+    def remote_config(self) -> dict:
+        """``ray.remote`` options of each worker actor."""
+        out: dict = {"num_cpus": self.cpus_per_worker}
+        if self.gpus_per_worker > 0:
+            out["num_gpus"] = self.gpus_per_worker
+        return out
+
+
+def collector_settings(cfg: Mapping[str, Any] | None) -> CollectorSettings:
+    """:class:`CollectorSettings` from a composed config's ``collector`` group (absent: ``local``).
+
+    Unknown keys and wrong types fail naming ``collector.<key>``; bad values name the key too."""
+    group = to_dict((cfg or {}).get("collector")) or {"backend": "local"}
+    return CollectorSettings(**check_against(CollectorSettings, group, "collector"))
+
+
+# ----------------------------------------------------------------------------------------- workers
+class EnvFactory:
+    """Picklable env constructor for a remote worker: ``make_env`` + the history encoding.
+
+    Args:
+        cfg: the plain (resolved) config dict of the run.
+        n_envs: envs of the worker's batched env.
+        seed: the first env's seed (env ``i`` gets ``seed + i``).
+        device: the worker's env device.
+    """
+
+    def __init__(self, cfg: Mapping[str, Any], n_envs: int, seed: int, device: str = "cpu"):
+        self.cfg, self.n_envs, self.seed, self.device = to_dict(cfg), int(n_envs), int(seed), str(device)
+
+    def __call__(self):
+        from oceandiv.training.builders import keys_for, make_env, make_transformed_env
+
+        set_threads(self.cfg.get("threads", 1))
+        env = make_env(self.cfg, n_envs=self.n_envs, seed=self.seed, device=self.device)
+        return make_transformed_env(env, int(self.cfg["agent"]["history_length"]), keys_for(env))
+
+
+class PolicyFactory:
+    """Picklable policy constructor for a remote worker: the run's agent rebuilt from the config,
+    its acting policy wrapped in :class:`SyncedPolicy` (weights arrive from the learner).
+
+    ``seed`` seeds the worker's own random streams (diffusion sampling, candidate selection, TD3
+    exploration noise), so workers do not draw the same noise."""
+
+    def __init__(self, cfg: Mapping[str, Any], seed: int, device: str = "cpu"):
+        self.cfg, self.seed, self.device = to_dict(cfg), int(seed), str(device)
+
+    def __call__(self) -> "SyncedPolicy":
+        from oceandiv.training.builders import keys_for, make_agent, make_env, make_transformed_env
+
+        set_threads(self.cfg.get("threads", 1))
+        torch.manual_seed(self.seed)
+        env = make_env(self.cfg, n_envs=1, seed=self.seed, device=self.device)  # for the specs only
+        keys = keys_for(env)
+        env = make_transformed_env(env, int(self.cfg["agent"]["history_length"]), keys)
+        agent = make_agent(self.cfg["agent"], env, keys, seed=self.seed)
+        return SyncedPolicy(agent.policy)
+
+
+class SyncedPolicy(TensorDictModuleBase):
+    """An acting policy plus every tensor it reads that training changes, as one module, so that
+    ``TensorDict.from_module(synced)`` is the complete set of weights to send to a worker.
+
+    The diffusion policy's critic selection reads the TD3 loss's critic parameters and, with
+    ``include_actor``, the TD3 actor; neither is a submodule of the policy (they belong to the loss).
+    Here they are registered as ``critic`` and ``selection_actor``. The diffusion noise scale (a
+    float on the actor) is mirrored in the ``noise_scale`` buffer, and ``version`` counts syncs: the
+    policy writes it to :data:`POLICY_VERSION_KEY` of every frame, so a batch shows which weights
+    collected it. The TD3 exploration noise keeps its annealed sigma in its own buffer.
+    """
+
+    def __init__(self, policy: TensorDictModuleBase, version_key=POLICY_VERSION_KEY):
+        super().__init__()
+        from oceandiv.modules.selection import DiffusionPolicy
+
+        self.policy = policy
+        self.version_key = version_key
+        self.in_keys = list(policy.in_keys)
+        self.out_keys = [*policy.out_keys, version_key]
+        # a reference, not a submodule: it is already in the tree as policy.module.0
+        self.__dict__["_diffusion"] = policy.actor if isinstance(policy, DiffusionPolicy) else None
+        if self._diffusion is not None:
+            selector = policy.selector
+            if selector.critic.params is not None:
+                self.critic = selector.critic.params  # TensorDictParams of the TD3 loss (shared)
+            if selector.actor is not None:
+                self.selection_actor = selector.actor
+        scale = 0.0 if self._diffusion is None else float(self._diffusion.noise_scale)
+        self.register_buffer("noise_scale", torch.tensor(scale, dtype=torch.float64))
+        self.register_buffer("version", torch.zeros((), dtype=torch.int64))
+
+    def advance(self) -> int:
+        """Learner side, before a sync: bump the version and mirror the diffusion noise scale."""
+        self.version += 1
+        if self._diffusion is not None:
+            self.noise_scale.fill_(float(self._diffusion.noise_scale))
+        return int(self.version)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self._diffusion is not None:
+            self._diffusion.set_noise_scale(float(self.noise_scale))
+        tensordict = self.policy(tensordict)
+        tensordict.set(self.version_key, self.version.expand(tensordict.batch_size).clone())
+        return tensordict
+
+
+# ----------------------------------------------------------------------------------------- collection
+class WorkerCollector(Collector):
+    """TorchRL's ``Collector``, run by each Ray worker, with a one-line ``repr``: Ray prefixes every
+    worker log line with the actor's repr, and the stock one prints the whole env and policy."""
+
+    def __repr__(self) -> str:
+        return f"oceandiv-worker-{getattr(self, 'worker_idx', '?')}"
+
+
+class RayCollection:
+    """Iterate Ray-collected batches ``[num_workers x n_envs, steps]`` like the in-process collector.
+
+    Weights are sent before the first batch and again each time the next batch is asked for (the
+    learner has done its updates on the previous one by then), so batch ``i`` (from 0) is
+    collected with weight version ``i + 1`` by every worker.
+
+    Args:
+        cfg: the plain config dict of the run (what the workers rebuild env and policy from).
+        policy: the learner's acting policy (``agent.policy``); its weights are sent, it never runs here.
+        n_envs: envs per worker.
+        steps_per_batch: env steps per worker per batch.
+        total_frames: stop after this many frames (all workers together).
+        init_random_frames: frames with uniform random actions first (all workers together).
+        settings: the validated ``collector`` group.
+        frames_done: frames the run collected before (a resume), shifts the env seeds.
+        on_failure: called when a worker is lost, before raising; returns the checkpoint path.
+        device: the learner's device, where batches are moved (workers store them on CPU).
+    """
+
+    def __init__(self, cfg: Mapping[str, Any], policy: TensorDictModuleBase, n_envs: int, steps_per_batch: int,
+                 total_frames: int, init_random_frames: int = 0, *, settings: CollectorSettings,
+                 frames_done: int = 0, on_failure: Callable[[], Any] | None = None, device=None):
+        self._ray = require_ray()
+        self.device = None if device is None else torch.device(device)
+        cfg = to_dict(cfg)
+        w = settings.num_workers
+        self.settings, self.n_envs, self.on_failure = settings, int(n_envs), on_failure
+        self.num_envs = w * self.n_envs
+        self.synced = SyncedPolicy(policy)
+        self._weights = TensorDict.from_module(self.synced).data  # live views on the trained tensors
+        self._weights_on_cpu = all(t.device.type == "cpu" for t in self._weights.values(True, True))
+        first = int(cfg.get("seed", 0)) + int(frames_done) * self.num_envs
+        seeds = [first + i * self.n_envs for i in range(w)]
+        self.worker_seeds = seeds
+        with warnings.catch_warnings():
+            # policy_factory without a local policy: TorchRL warns that it sees no weights to send;
+            # the weights are sent explicitly (update_policy_weights_ below).
+            warnings.filterwarnings("ignore", message="The policy is not an nn.Module")
+            self.collector = self._build(cfg, seeds, steps_per_batch, total_frames, init_random_frames)
+        self.frames = 0
+
+    def _build(self, cfg, seeds, steps_per_batch, total_frames, init_random_frames):
+        settings = self.settings
+        return Collector(
+            [EnvFactory(cfg, self.n_envs, s, settings.device) for s in seeds],
+            policy_factory=[PolicyFactory(cfg, s, settings.device) for s in seeds],
+            backend="ray", num_collectors=len(seeds), sync=True,
+            frames_per_batch=self.num_envs * int(steps_per_batch), total_frames=int(total_frames),
+            init_random_frames=int(init_random_frames), device=settings.device, storing_device="cpu",
+            backend_options={"collector_class": WorkerCollector,
+                             "ray_init_config": settings.ray_init_config(),
+                             "remote_configs": settings.remote_config(),
+                             "collector_kwargs": {"auto_register_policy_transforms": False}})
+
+    @property
+    def _carrier(self) -> None:
+        """``None``: no in-flight step to checkpoint, the workers keep their env state (see the module
+        docstring); the in-process collector's ``_carrier`` is what makes its resumes exact."""
+        return None
+
+    @_carrier.setter
+    def _carrier(self, value) -> None:
+        """A carrier restored from an in-process run's checkpoint does not apply to remote workers."""
+
+    @property
+    def version(self) -> int:
+        """The weight version last sent to the workers."""
+        return int(self.synced.version)
+
+    def update_policy_weights_(self) -> int:
+        """Send the learner's current weights to every worker; returns the new version."""
+        version = self.synced.advance()
+        weights = self._weights if self._weights_on_cpu else self._weights.to("cpu")
+        self.collector.update_policy_weights_(weights)
+        return version
+
+    def __iter__(self) -> Iterator[TensorDictBase]:
+        ray_error = self._ray.exceptions.RayError
+        try:
+            self.update_policy_weights_()
+            batches = iter(self.collector)
+        except (ray_error, RuntimeError) as e:
+            self._fail(e, "starting the workers")
+        while True:
+            try:
+                batch = next(batches)
+            except StopIteration:
+                return
+            except ray_error as e:
+                self._fail(e, "collecting a batch")
+            self.frames += batch.numel()
+            batch = batch.reshape(self.num_envs, -1)  # [workers, envs, T] -> [workers x envs, T]
+            yield batch if self.device is None or self.device.type == "cpu" else batch.to(self.device)
+            if self.collector.collected_frames >= self.collector.total_frames:
+                continue  # the collector is done: no batch will use new weights
+            try:
+                self.update_policy_weights_()
+            except (ray_error, RuntimeError) as e:
+                self._fail(e, "sending weights")
+
+    def _fail(self, error: BaseException, during: str):
+        """Checkpoint through ``on_failure``, release the workers, raise :class:`CollectorWorkerError`."""
+        note = ""
+        path = None
+        if self.on_failure is not None:
+            try:
+                path = self.on_failure()
+            except Exception as ce:  # the original error matters more; say both
+                note = f" Writing the checkpoint failed too: {type(ce).__name__}: {ce}."
+        self.shutdown(force=True)
+        first = (str(error).strip().splitlines() or [""])[0][:300]
+        where = (f" The learner state after the last full batch is in {path}: continue with resume={path}"
+                 if path is not None else "")
+        raise CollectorWorkerError(
+            f"Ray collection failed while {during} after {self.frames} frames "
+            f"({type(error).__name__}: {first}). The run stopped.{where}{note}") from error
+
+    def shutdown(self, force: bool = False) -> None:
+        """Stop the workers (and the local Ray instance if this collector started it)."""
+        collector = getattr(self, "collector", None)
+        if collector is None:
+            return
+        self.collector = None
+        if force:
+            for actor in list(collector.remote_collectors):
+                try:
+                    self._ray.kill(actor, no_restart=True)
+                except Exception:
+                    pass
+        try:
+            collector.shutdown()
+        except Exception:
+            if not force:
+                raise
+
+
+def make_ray_collector(cfg: Mapping[str, Any], env, policy, frames_per_batch: int, total_frames: int,
+                       init_random_frames: int = 0, *, settings: CollectorSettings | None = None,
+                       frames_done: int = 0, on_failure: Callable[[], Any] | None = None,
+                       device=None) -> RayCollection:
+    """A :class:`RayCollection` for the run of ``cfg``; ``env`` is the learner's (unstepped) env,
+    giving the per-worker env count, and ``frames_per_batch`` is per worker (``n_envs x steps``)."""
+    settings = settings or collector_settings(cfg)
+    n_envs = int(env.batch_size.numel())
+    if frames_per_batch % n_envs:
+        raise ValueError(f"frames_per_batch ({frames_per_batch}) must be a multiple of env.n_envs ({n_envs})")
+    return RayCollection(cfg, policy, n_envs, frames_per_batch // n_envs, total_frames, init_random_frames,
+                         settings=settings, frames_done=frames_done, on_failure=on_failure, device=device)
+

@@ -1,0 +1,152 @@
+"""Recordings switched by config: during training (every N episodes) and of a trained agent.
+
+- :class:`TrainingRecorder` is a ``Trainer.run(on_episode=...)`` hook, built by
+  :meth:`TrainingRecorder.from_config` from the ``record`` group (``record.every``: 0 = off, then
+  no hook exists and training runs exactly as without it). Every ``every`` training episodes it
+  records one deterministic episode of the current policy on a separate env into
+  ``<run_dir>/recordings/episode_<n>.rrd``. The agent's random generators (diffusion proposal,
+  selector, torch's global one) are saved before and restored after, so recording does not change
+  the training run either.
+- :func:`record_agent_episode` records an episode of a policy and, at a chosen step, the K
+  diffusion candidates of every denoising stage executed from that state
+  (:meth:`~oceandiv.viz.rerun_log.EpisodeRecorder.log_candidates`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+
+from oceandiv.viz.rerun_log import EpisodeRecorder, record_episode
+
+__all__ = ["TrainingRecorder", "record_agent_episode", "RecordSettings"]
+
+
+class RecordSettings:
+    """The ``record`` config group: ``every`` (training episodes between recordings, 0 = off),
+    ``steps`` (steps per recording, None = a full episode), ``seed`` (of the recording env)."""
+
+    def __init__(self, every: int = 0, steps: int | None = None, seed: int = 20_000):
+        if not (isinstance(every, int) and every >= 0):
+            raise ValueError(f"record.every must be an integer >= 0, got {every!r}")
+        if steps is not None and not (isinstance(steps, int) and steps >= 1):
+            raise ValueError(f"record.steps must be null or an integer >= 1, got {steps!r}")
+        if not isinstance(seed, int):
+            raise ValueError(f"record.seed must be an integer, got {seed!r}")
+        self.every, self.steps, self.seed = every, steps, seed
+
+    @classmethod
+    def from_config(cls, cfg: Mapping | None) -> "RecordSettings":
+        d = dict(cfg or {})
+        unknown = sorted(set(d) - {"every", "steps", "seed"})
+        if unknown:
+            raise ValueError(f"unknown record key(s) {unknown}; allowed: ['every', 'seed', 'steps']")
+        return cls(**d)
+
+
+def _generators(agent) -> list[torch.Generator]:
+    gens = []
+    if agent.diffusion_actor is not None:
+        gens.append(agent.diffusion_actor.generator(next(agent.diffusion_actor.denoiser.parameters()).device))
+        gens.append(getattr(agent.policy.selector, "generator", None))
+    return [g for g in gens if g is not None]
+
+
+class TrainingRecorder:
+    """Records one deterministic episode of ``trainer.agent`` every ``settings.every`` episodes.
+
+    Args:
+        trainer: a :class:`~oceandiv.training.loop.Trainer` (its agent, config, device and run dir).
+        settings: when and how long to record.
+        out_dir: default ``<run_dir>/recordings``.
+    """
+
+    def __init__(self, trainer, settings: RecordSettings, out_dir: str | Path | None = None):
+        if settings.every < 1:
+            raise ValueError("TrainingRecorder needs record.every >= 1 (0 means off: use from_config)")
+        if not hasattr(type(trainer.base_env), "snapshot"):
+            raise ValueError("record.every > 0 needs env.name=data_collection (the recorder draws that scene)")
+        self.trainer, self.settings = trainer, settings
+        self.out_dir = Path(out_dir) if out_dir is not None else Path(trainer.run_dir) / "recordings"
+        self._env = None
+        self.paths: list[Path] = []
+
+    @classmethod
+    def from_config(cls, trainer) -> "TrainingRecorder | None":
+        """The hook for ``trainer.cfg["record"]``, or None when recording is off (``every: 0``)."""
+        settings = RecordSettings.from_config(trainer.cfg.get("record"))
+        return cls(trainer, settings) if settings.every > 0 else None
+
+    def _make_env(self):
+        from oceandiv.training.builders import make_env, make_transformed_env
+
+        t = self.trainer
+        return make_transformed_env(make_env(t.cfg, n_envs=1, seed=self.settings.seed, device=t.device),
+                                    int(t.cfg["agent"]["history_length"]), t.keys)
+
+    def __call__(self, row: Mapping) -> None:
+        n = int(row["episode"]) + 1
+        if n % self.settings.every == 0:
+            self.record(n)
+
+    def record(self, n: int) -> Path:
+        """Record now, to ``episode_<n>.rrd``; the agent's RNG states are left as they were."""
+        agent = self.trainer.agent
+        if self._env is None:
+            self._env = self._make_env()
+        gens = _generators(agent)
+        saved = [g.get_state() for g in gens]
+        cpu = torch.get_rng_state()
+        try:
+            path = record_episode(self._env, agent.eval_policy, self.out_dir / f"episode_{n:05d}.rrd",
+                                  steps=self.settings.steps)
+        finally:
+            for g, s in zip(gens, saved):
+                g.set_state(s)
+            torch.set_rng_state(cpu)
+        self.paths.append(path)
+        return path
+
+
+@torch.no_grad()
+def record_agent_episode(env, policy: Callable[[TensorDictBase], TensorDictBase], path: str | Path, *,
+                         steps: int | None = None, agent=None, cfg: Mapping | None = None,
+                         candidates_at: int | None = None, candidate_steps: int = 30,
+                         stages: Sequence[float | int] = (0.0, 0.5, 1.0), stage_output: str = "x",
+                         device=None) -> Path:
+    """Record one episode of ``policy`` on a one-env ``env``; with ``candidates_at`` also the K
+    candidates of a diffusion ``agent`` at each of ``stages``, executed for ``candidate_steps``
+    steps from the state of step ``candidates_at`` (``cfg`` is the env's composed config).
+
+    Without ``candidates_at`` this is :func:`~oceandiv.viz.rerun_log.record_episode`."""
+    if candidates_at is None:
+        return record_episode(env, policy, path, steps=steps)
+    from oceandiv.experiments.fig3_candidates import execute_stage_candidates
+    from oceandiv.experiments.rollouts import unwrap
+
+    if agent is None or agent.diffusion_actor is None or cfg is None:
+        raise ValueError("candidates_at needs a diffusion agent (agent=...) and its config (cfg=...)")
+    base = unwrap(env)
+    n = base.cfg.max_steps if steps is None else steps
+    if not (isinstance(candidates_at, int) and 0 <= candidates_at <= n):
+        raise ValueError(f"candidates_at must be an integer step in [0, {n}], got {candidates_at!r}")
+    with set_exploration_type(ExplorationType.DETERMINISTIC), EpisodeRecorder(path, env) as rec:
+        td = env.reset()
+        rec.log_step(env)
+        for i in range(n + 1):
+            if i == candidates_at:
+                run = execute_stage_candidates(agent, cfg, base.snapshot(), td, stages, candidate_steps,
+                                               stage_output=stage_output, device=device)
+                rec.log_candidates(run.paths, run.stage_labels, run.first_q.mean(-1), env=env)
+            if i == n:
+                break
+            out = env.step(policy(td))
+            rec.log_step(env, out)
+            if bool(out["next", "done"].any()):
+                break
+            td = step_mdp(out)
+    return Path(path)

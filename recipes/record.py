@@ -1,0 +1,50 @@
+"""Record one episode of a trained agent (or the greedy baseline) as a rerun .rrd file.
+
+    python recipes/record.py checkpoint=outputs/<run>/checkpoints/last.pt out=runs/episode.rrd
+    python recipes/record.py checkpoint=... candidates_at=60 candidate_steps=30   # + candidates per denoising stage
+    python recipes/record.py checkpoint=... sea_state=ves controller=pid           # other conditions
+    python recipes/record.py sea_state=es out=runs/greedy.rrd                      # greedy baseline
+
+Then: ``rerun runs/episode.rrd``. Recording during training: ``recipes/train.py record.every=N``.
+"""
+
+from __future__ import annotations
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from oceandiv.config import CONF_DIR, resolve_device, set_threads
+from oceandiv.envs.baselines import GreedyPolicy
+from oceandiv.experiments.runs import compose_config
+from oceandiv.training.builders import make_env, make_transformed_env
+from oceandiv.training.evaluation import load_trained_agent
+from oceandiv.viz.recording import record_agent_episode
+
+
+@hydra.main(config_path=str(CONF_DIR), config_name="record", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    set_threads(cfg.threads)
+    device = resolve_device(cfg.device)
+    groups = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("sea_state", "controller")
+              if cfg.get(k) is not None}
+    if cfg.checkpoint:
+        agent, run_cfg = load_trained_agent(cfg.checkpoint, device=device, overrides=groups)
+    else:
+        agent, run_cfg = None, {**compose_config(), **groups}
+        if cfg.candidates_at is not None:
+            raise ValueError("candidates_at needs a diffusion_td3 checkpoint (checkpoint=...)")
+    if cfg.episode_s is not None:
+        run_cfg["env"] = {**run_cfg["env"], "episode_s": float(cfg.episode_s)}
+    base = make_env(run_cfg, n_envs=1, seed=int(cfg.seed), device=device)
+    if agent is None:
+        env, policy = base, GreedyPolicy(base.cfg)
+    else:
+        env, policy = make_transformed_env(base, int(run_cfg["agent"]["history_length"])), agent.eval_policy
+    path = record_agent_episode(env, policy, cfg.out, steps=cfg.steps, agent=agent, cfg=run_cfg,
+                                candidates_at=cfg.candidates_at, candidate_steps=int(cfg.candidate_steps),
+                                stages=list(cfg.stages), stage_output=cfg.stage_output, device=device)
+    print(f"recording: {path}  (open with: rerun {path})")
+
+
+if __name__ == "__main__":
+    main()

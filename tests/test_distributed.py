@@ -1,0 +1,224 @@
+"""Scale-out: collector=ray (TorchRL RayCollector), the Hydra launcher configs, the optional extra.
+
+The tests marked ``distributed`` need the ``distributed`` extra (ray, hydra-ray-launcher,
+hydra-submitit-launcher, submitit) and are skipped without it; ``.ci/run`` installs it. The others
+check what must hold without the extra: config validation and the install hint.
+"""
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+
+from oceandiv.config import CONF_DIR
+from oceandiv.training import distributed
+from oceandiv.training.builders import keys_for, make_agent, make_collector, make_env, make_transformed_env
+from oceandiv.training.checkpoint import load_checkpoint
+from oceandiv.training.distributed import POLICY_VERSION_KEY, CollectorWorkerError, collector_settings
+from oceandiv.training.loop import Trainer
+
+ROOT = CONF_DIR.parent
+TINY = ["sea_state=ideal", "env.episode_s=20", "env.n_envs=2", "train.warmup_frames=20",
+        "train.steps_per_batch=10", "train.checkpoint_every=4", "train.buffer_size=2000", "train.progress=false",
+        "device=cpu", "eval.episodes=0", "++agent.diffusion.n_steps=3", "++agent.diffusion.channels=[16,32]",
+        "++agent.diffusion.embed_dim=32"]
+
+
+def tiny_cfg(agent="diffusion_td3", episodes=8, collector="ray", extra=()):
+    over = [f"agent={agent}", f"train.episodes={episodes}", f"collector={collector}", *TINY, *extra]
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("config", overrides=over)
+    c = OmegaConf.to_container(cfg, resolve=False)
+    c.pop("run_dir")
+    c.pop("hydra", None)
+    return c
+
+
+def _env_and_agent(cfg):
+    env = make_env(cfg)
+    keys = keys_for(env)
+    agent = make_agent(cfg["agent"], make_transformed_env(env, int(cfg["agent"]["history_length"]), keys), keys)
+    return env, agent
+
+
+# ------------------------------------------------------------------ without the extra
+def test_collector_group_defaults_to_local_and_validates_its_keys():
+    assert collector_settings(tiny_cfg(collector="local")).backend == "local"
+    assert collector_settings({}).backend == "local"  # configs without the group (older checkpoints)
+    s = collector_settings(tiny_cfg(extra=["collector.num_workers=3", "collector.address=auto"]))
+    assert (s.backend, s.num_workers, s.address) == ("ray", 3, "auto")
+    assert s.ray_init_config()["address"] == "auto" and "num_cpus" not in s.ray_init_config()
+    assert collector_settings(tiny_cfg()).ray_init_config()["num_cpus"] == 2
+    for over, key in [("collector.num_workers=0", "num_workers"), ("+collector.bogus=1", "bogus"),
+                      ("collector.cpus_per_worker=-1", "cpus_per_worker"), ("collector.backend=mpi", "backend"),
+                      ("collector.device=tpu", "device"), ("collector.num_workers=abc", "num_workers"),
+                      ("+collector.init_kwargs.address=x", "init_kwargs")]:
+        with pytest.raises(ValueError, match=key):
+            collector_settings(tiny_cfg(extra=[over]))
+
+
+def test_collector_ray_without_ray_names_the_extra(monkeypatch):
+    cfg = tiny_cfg()
+    env, agent = _env_and_agent(cfg)
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    with pytest.raises(ImportError, match=r"collector=ray needs Ray.*pip install -e '\.\[distributed\]'"):
+        make_collector(env, agent.policy, 20, 40, cfg=cfg)
+
+
+def test_synced_policy_holds_every_tensor_the_diffusion_policy_reads():
+    cfg = tiny_cfg(extra=["++agent.diffusion.include_actor=true"])
+    _, agent = _env_and_agent(cfg)
+    synced = distributed.SyncedPolicy(agent.policy)
+    names = [n for n, _ in synced.named_parameters()]
+    # the selection critics (TD3 loss parameters) and the TD3 actor are not submodules of the policy
+    critic = agent.td3_loss.qvalue_network_params
+    held = {p.data_ptr() for p in synced.parameters()}
+    assert all(p.data_ptr() in held for p in critic.values(True, True))
+    assert all(p.data_ptr() in held for p in agent.td3_loss.actor_network_params.values(True, True))
+    assert any(n.startswith("policy.") for n in names)
+    sent = [t.data_ptr() for t in TensorDict.from_module(synced).values(True, True)]
+    assert len(sent) == len(set(sent))  # no tensor is sent twice
+    agent.diffusion_actor.set_noise_scale(0.25)
+    assert synced.advance() == 1 and float(synced.noise_scale) == 0.25
+
+
+def test_launcher_configs_extend_the_plugin_configs():
+    for name, base in [("oceandiv_slurm", "submitit_slurm"), ("oceandiv_local", "submitit_local"),
+                       ("oceandiv_ray", "ray")]:
+        text = (CONF_DIR / "hydra" / "launcher" / f"{name}.yaml").read_text()
+        assert OmegaConf.create(text)["defaults"][0] == base
+
+
+# ------------------------------------------------------------------ with the extra (Ray, submitit)
+distributed_mark = pytest.mark.distributed
+
+
+@pytest.fixture(scope="module")
+def ray_cluster():
+    """A local Ray instance of 2 CPUs, shared by the tests of this module."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+@distributed_mark
+def test_launcher_configs_compose_against_the_installed_plugins():
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    pytest.importorskip("hydra_plugins.hydra_ray_launcher")
+    from hydra_plugins.hydra_submitit_launcher.config import LocalQueueConf, SlurmQueueConf
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        slurm = compose("config", overrides=["hydra/launcher=oceandiv_slurm"], return_hydra_config=True).hydra.launcher
+        local = compose("config", overrides=["hydra/launcher=oceandiv_local"], return_hydra_config=True).hydra.launcher
+        ray_l = compose("config", overrides=["hydra/launcher=oceandiv_ray"], return_hydra_config=True).hydra.launcher
+    assert set(slurm) == {f.name for f in dataclasses.fields(SlurmQueueConf)} and slurm.timeout_min == 720
+    assert set(local) == {f.name for f in dataclasses.fields(LocalQueueConf)} and local.cpus_per_task == 1
+    assert ray_l._target_.endswith("RayLauncher") and ray_l.ray.remote.num_cpus == 1
+
+
+@distributed_mark
+def test_two_ray_workers_collect_and_receive_the_weights(ray_cluster):
+    cfg = tiny_cfg()
+    env, agent = _env_and_agent(cfg)
+    collector = make_collector(env, agent.policy, 20, 80, cfg=cfg)  # 2 workers x 2 envs x 10 steps
+    assert collector.worker_seeds == [0, 2]  # worker w: env seeds 2w, 2w + 1 (one 4-env batch's seeds)
+    batches = []
+    for i, batch in enumerate(collector):
+        batches.append(batch)
+        if i == 0:
+            with torch.no_grad():  # learner update: zero the critics (not submodules of the policy)
+                for p in agent.td3_loss.qvalue_network_params.values(True, True):
+                    p.zero_()
+    collector.shutdown()
+    assert len(batches) == 2 and all(tuple(b.batch_size) == (4, 10) for b in batches)
+    # the version each frame was collected with: 1 before any update, 2 after the first sync
+    assert [b[POLICY_VERSION_KEY].unique().tolist() for b in batches] == [[1], [2]]
+    q0, q1 = (b["agents", "candidate_q"] for b in batches)
+    assert q0.abs().sum() > 0 and q1.abs().sum() == 0  # the zeroed critics reached both workers
+    # the two workers ran different envs (different seeds): their observations differ
+    obs = batches[0]["agents", "observation"]
+    assert not torch.equal(obs[0], obs[2])
+
+
+@distributed_mark
+def test_trainer_with_ray_workers_merges_them_into_one_run(ray_cluster, tmp_path):
+    cfg = tiny_cfg(agent="td3", episodes=8)  # random warmup frames on the workers, then the policy
+    tr = Trainer(cfg, tmp_path)
+    p = tr.run()
+    # 2 workers x 2 envs x 20-step episodes: 8 episodes = 160 frames in 4 batches of 40
+    assert p.frames == 160 and p.episodes == 8 and p.updates > 0
+    assert [r["episode"] for r in p.episode_rows] == list(range(8))
+    assert all({"return", "sdr_mbps", "ssn", "ec_w"} <= set(r) for r in p.episode_rows)
+    assert sorted(x.name for x in (tmp_path / "checkpoints").iterdir()) == ["last.pt"]
+    assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["progress"]["episodes"] == 8
+    logged = list(tmp_path.rglob("scalars/episode/return.csv"))
+    assert len(logged) == 1, logged
+    assert len(logged[0].read_text().strip().splitlines()) == 8  # one logger, every worker's episodes
+
+
+@distributed_mark
+def test_a_killed_worker_stops_the_run_with_a_resumable_checkpoint(ray_cluster, tmp_path, monkeypatch):
+    ray = ray_cluster
+    made = []
+
+    class Recording(distributed.RayCollection):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(distributed, "RayCollection", Recording)
+
+    def kill_worker_1(row):
+        if row["episode"] == 3:  # after the first 4 episodes (one per env) of 8
+            actor = made[-1].collector.remote_collectors[1]
+            pid = ray.get(actor.__ray_call__.remote(lambda self: os.getpid()))
+            os.kill(pid, signal.SIGKILL)
+
+    cfg = tiny_cfg(episodes=8)
+    tr = Trainer(cfg, tmp_path)
+    with pytest.raises(CollectorWorkerError, match="resume=") as e:
+        tr.run(on_episode=kill_worker_1)
+    ckpt = tmp_path / "checkpoints" / "last.pt"
+    assert str(ckpt) in str(e.value)
+    data = load_checkpoint(ckpt)
+    assert data["progress"]["episodes"] == 4 and data["progress"]["frames"] == 80
+    resumed = Trainer(cfg, tmp_path)
+    resumed.load(ckpt)
+    p = resumed.run()
+    assert p.episodes == 8 and p.frames == 160
+    assert [r["episode"] for r in p.episode_rows] == list(range(8))
+    assert made[-1].worker_seeds == [0 + 80 * 4, 2 + 80 * 4]  # the resumed workers play new episodes
+
+
+@distributed_mark
+def test_submitit_local_runs_a_two_job_multirun(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "hydra/launcher=oceandiv_local",
+           "experiment=quick", "agent=td3", "seed=0,1", "train.episodes=2", "eval.episodes=0", "eval.record=false",
+           f"hydra.sweep.dir={tmp_path}"]
+    out = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    runs = sorted(p.parent.parent for p in tmp_path.rglob("checkpoints/last.pt"))
+    assert [r.name.split("_")[-1] for r in runs] == ["s0", "s1"], runs
+    assert len(list((tmp_path / ".submitit").glob("*/*_result.pkl"))) == 2  # both ran as submitit jobs
+
+
+@distributed_mark
+def test_ray_launcher_runs_a_two_job_multirun(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_ray_launcher")
+    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "hydra/launcher=oceandiv_ray",
+           "hydra.launcher.ray.init.num_cpus=2", "experiment=quick", "agent=td3", "seed=0,1", "train.episodes=2",
+           "eval.episodes=0", "eval.record=false", f"hydra.sweep.dir={tmp_path}"]
+    out = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    runs = sorted(p.parent.parent for p in tmp_path.rglob("checkpoints/last.pt"))
+    assert [r.name.split("_")[-1] for r in runs] == ["s0", "s1"], runs
+    assert "Ray Launcher is launching 2 jobs" in out.stdout + out.stderr

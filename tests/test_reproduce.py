@@ -1,0 +1,374 @@
+"""The paper's reproduction pipeline: `make reproduce` (quick preset) end to end, and its pieces.
+
+The quick pipeline runs once as a subprocess (like `make reproduce PRESET=quick`); the tests then
+check every stage's files, that Table II's Markdown says what its CSV says, that RESULTS.md is
+built from the CSVs, and that a second invocation reuses the trained runs. The pieces (candidate
+policies, shared starts, run caching, recording during training) are checked in-process on tiny
+configs against independent references.
+"""
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from oceandiv.experiments.candidates import RankedCandidatePolicy, StageCandidatePolicy, stage_steps
+from oceandiv.experiments.io import read_csv, write_csv
+from oceandiv.experiments.rollouts import shared_start, unwrap
+from oceandiv.experiments.runs import compose_config, ensure_trained
+from oceandiv.experiments.table2 import table2_markdown
+from oceandiv.training.builders import keys_for, make_agent, make_env, make_transformed_env
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = ["experiment=quick", "env.episode_s=10.0", "train.episodes=2", "train.warmup_frames=10",
+        "train.checkpoint_every=0", "train.progress=false"]
+TINY_DIFFUSION = ["agent=diffusion_td3", "agent.diffusion.n_steps=5", "agent.diffusion.channels=[16,32]",
+                  "agent.diffusion.embed_dim=32"]
+STAGE_FILES = {
+    "fig3_candidates": ["fig3_candidates_2d.png", "fig3_candidates_2d.pdf", "fig7_candidates_3d.png",
+                        "fig7_candidates_3d.pdf", "fig3_paths.csv", "fig3_candidates.csv", "fig3_stages.csv",
+                        "fig3_candidates.rrd"],
+    "fig4_training": ["fig4_training_curves.png", "fig4_training_curves.pdf", "fig4_training_curves.csv",
+                      "fig4_final.csv"],
+    "fig5_controllers": ["fig5_tracking.png", "fig5_tracking.pdf", "fig5_episodes.csv", "fig5_errors.csv",
+                         "fig5_trajectories.csv"],
+    "fig6_selection": ["fig6_selection.png", "fig6_selection.pdf", "fig6_episodes.csv", "fig6_metrics.csv",
+                       "fig6_trajectories.csv"],
+    "table2": ["table2.csv", "table2.md", "table2_episodes.csv"],
+}
+
+
+def run_recipe(recipe, *overrides, cwd):
+    out = subprocess.run([sys.executable, str(ROOT / "recipes" / recipe), *overrides], cwd=cwd,
+                         capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, (out.stdout[-2000:], out.stderr[-4000:])
+    return out.stdout
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    """One quick reproduction (what `make reproduce PRESET=quick` runs), shared by the tests below."""
+    out = tmp_path_factory.mktemp("reproduce") / "quick"
+    stdout = run_recipe("reproduce.py", "preset=quick", f"out_dir={out}", cwd=out.parent)
+    return out, stdout
+
+
+# ----------------------------------------------------------------------------- the quick pipeline
+def test_quick_pipeline_trains_every_run_it_needs(quick):
+    out, stdout = quick
+    man = json.loads((out / "manifest.json").read_text())
+    runs = man["runs"]
+    # Fig. 4: 2 agents x 3 seas; Table II per controller: + pid and smc under es and ves (1 seed)
+    assert len(runs) == 10, sorted(runs)
+    assert {r["status"] for r in runs.values()} == {"trained"}
+    for name, r in runs.items():
+        run = out / "runs" / name
+        assert (run / "checkpoints" / "last.pt").stat().st_size > 0
+        rows = read_csv(run / "training_curves.csv")
+        assert len(rows) == r["episodes"] == 2
+        assert r["frames"] == 2 * 20  # 2 episodes x 20 steps of 1 s
+    assert man["command"].startswith("python recipes/reproduce.py") and "preset=quick" in man["command"]
+
+
+@pytest.mark.parametrize("stage", sorted(STAGE_FILES))
+def test_each_figure_stage_writes_non_empty_png_pdf_and_csv(quick, stage):
+    out, _ = quick
+    for name in STAGE_FILES[stage]:
+        path = out / stage / name
+        assert path.is_file() and path.stat().st_size > 0, path
+        if name.endswith(".png"):
+            assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        if name.endswith(".pdf"):
+            assert path.read_bytes()[:5] == b"%PDF-"
+        if name.endswith(".csv"):
+            assert len(read_csv(path)) >= 1
+
+
+def test_csvs_hold_the_expected_shapes(quick):
+    out, _ = quick
+    paths = read_csv(out / "fig3_candidates" / "fig3_paths.csv")
+    # 3 stages x 5 candidates x 2 AUVs x (5 decisions + the start)
+    assert len(paths) == 3 * 5 * 2 * 6
+    assert {r["stage"] for r in paths} == {1, 2, 3}
+    stages = read_csv(out / "fig3_candidates" / "fig3_stages.csv")
+    assert [r["denoise_step"] for r in stages] == stage_steps([0.0, 0.5, 1.0], 5) == [0, 2, 4]
+    curves = read_csv(out / "fig4_training" / "fig4_training_curves.csv")
+    assert {(r["sea_state"], r["agent"]) for r in curves} == {(s, a) for s in ("ideal", "es", "ves")
+                                                             for a in ("diffusion_td3", "td3")}
+    # the curve means are those of the runs' own training_curves.csv (1 seed: mean = that run's value)
+    run_rows = read_csv(out / "runs" / "td3_ves_s_surface_s0" / "training_curves.csv")
+    got = [r["mean"] for r in curves if (r["sea_state"], r["agent"], r["metric"]) == ("ves", "td3", "ssn")]
+    assert got == pytest.approx([r["ssn"] for r in run_rows])
+    errors = read_csv(out / "fig5_controllers" / "fig5_errors.csv")
+    assert {r["controller"] for r in errors} == {"s_surface", "pid", "smc"}
+    metrics = read_csv(out / "fig6_selection" / "fig6_metrics.csv")
+    assert {r["strategy"] for r in metrics} == {"OA", "CA1", "CA2", "CA3", "CA4", "TD3"}
+    eq = {r["strategy"]: r["mean"] for r in metrics if r["metric"] == "expected_q"}
+    # rank r executes the r-th best candidate at every decision; at the first decision OA's value is
+    # the largest by construction (later states differ), so OA's E[Q] is not checked against the others.
+    assert all(np.isfinite(v) for v in eq.values())
+    table = read_csv(out / "table2" / "table2.csv")
+    assert {(r["controller"], r["sea_state"]) for r in table} == {(c, s) for c in ("s_surface", "pid", "smc")
+                                                                 for s in ("es", "ves")}
+    episodes = read_csv(out / "table2" / "table2_episodes.csv")
+    for r in table:  # the summary is the mean / population std of the episode rows
+        vals = np.array([e[r["metric"]] for e in episodes
+                         if (e["controller"], e["sea_state"]) == (r["controller"], r["sea_state"])])
+        assert r["n"] == len(vals) == 1
+        assert r["mean"] == pytest.approx(vals.mean()) and r["std"] == pytest.approx(vals.std())
+
+
+_NUM = re.compile(r"^(-?[\d.e+-]+) ± (-?[\d.e+-]+)$")
+
+
+def _decimals_tolerance(text: str) -> float:
+    """Half a unit of the last printed digit of ``text`` (a plain or %g-formatted number)."""
+    mant, _, exp = text.partition("e")
+    dec = len(mant.split(".")[1]) if "." in mant else 0
+    return 0.5 * 10 ** (-dec) * (10 ** int(exp) if exp else 1)
+
+
+def _parse_markdown(md: str) -> tuple[list[str], list[list[str]]]:
+    lines = [ln for ln in md.strip().splitlines() if ln.startswith("|")]
+    head = [c.strip() for c in lines[0].strip("|").split("|")]
+    return head, [[c.strip() for c in ln.strip("|").split("|")] for ln in lines[2:]]
+
+
+def test_table2_markdown_matches_the_csv_it_read(quick):
+    out, _ = quick
+    csv_path = out / "table2" / "table2.csv"
+    md = (out / "table2" / "table2.md").read_text()
+    assert md == table2_markdown(csv_path)
+    rows = read_csv(csv_path)
+    head, body = _parse_markdown(md)
+    assert len(body) == 6
+    names = {"S-Surface": "s_surface", "PID": "pid", "SMC": "smc", "ES": "es", "VES": "ves"}
+    col = {"sdr_mbps": "SDR", "ec_w": "EC", "ssn": "SSN"}
+    for cells in body:
+        ctrl, sea = names[cells[0]], names[cells[1]]
+        for r in (r for r in rows if (r["controller"], r["sea_state"]) == (ctrl, sea)):
+            assert int(cells[2]) == r["n"]
+            for which, mean_key, std_key in (("ours", "mean", "std"), ("paper", "paper_mean", "paper_std")):
+                j = next(i for i, h in enumerate(head) if h.startswith(col[r["metric"]]) and h.endswith(which))
+                m = _NUM.match(cells[j])
+                assert m, cells[j]
+                for text, value in zip(m.groups(), (r[mean_key], r[std_key])):
+                    assert abs(float(text) - value) <= _decimals_tolerance(text) + 1e-12, (cells[j], value)
+
+
+def test_table2_markdown_follows_an_edited_csv(tmp_path):
+    rows = [{"controller": c, "sea_state": s, "metric": m, "mean": v, "std": v / 10, "n": 4, "paper_mean": None,
+             "paper_std": None}
+            for c, s, base in (("pid", "es", 1.0), ("smc", "ves", 2.0))
+            for m, v in (("sdr_mbps", 123.456 * base), ("ec_w", 4.2 * base), ("ssn", 0.5 * base))]
+    path = write_csv(rows, tmp_path / "t.csv")
+    head, body = _parse_markdown(table2_markdown(path))
+    assert [b[:3] for b in body] == [["PID", "ES", "4"], ["SMC", "VES", "4"]]
+    assert body[0][3] == "123.5 ± 12.3" and body[1][3] == "246.9 ± 24.7"
+    assert body[0][5] == "4.2 ± 0.42" and body[1][7] == "1 ± 0.1"
+    assert body[0][4] == ""  # no paper value for this (made-up) cell
+
+
+def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
+    out, _ = quick
+    md = (out / "RESULTS.md").read_text()
+    assert md.startswith("# Results")
+    assert "python recipes/reproduce.py" in md and "preset=quick" in md
+    assert (out / "table2" / "table2.md").read_text() in md
+    for section in ("## Setup", "## Table II", "## Fig. 4", "## Fig. 5", "## Fig. 6", "## Figs. 3 and 7",
+                    "## Where and why"):
+        assert section in md
+    for img in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md):
+        assert (out / img).is_file(), img
+    # regenerate elsewhere with figures copied to a docs folder: links point at the copies
+    run_recipe("results.py", f"results_dir={out}", f"out={tmp_path / 'R.md'}", f"docs_dir={tmp_path / 'docs'}",
+               cwd=tmp_path)
+    md2 = (tmp_path / "R.md").read_text()
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md2)
+    assert len(links) == 5 and all(link.startswith("docs/") and (tmp_path / link).is_file() for link in links)
+    # a value changed in the CSV shows up in the regenerated file (nothing is cached or typed in)
+    rows = read_csv(out / "fig6_selection" / "fig6_metrics.csv")
+    for r in rows:
+        if (r["strategy"], r["metric"]) == ("OA", "expected_q"):
+            r["mean"], r["std"] = 777.25, 0.0
+    edited = tmp_path / "edited"
+    import shutil
+    shutil.copytree(out, edited, ignore=shutil.ignore_patterns("runs", "logs"))
+    write_csv(rows, edited / "fig6_selection" / "fig6_metrics.csv")
+    from oceandiv.experiments.results_md import results_markdown
+    assert "| OA | 777.2 ± 0 |" in results_markdown(edited, edited / "RESULTS.md")
+    # a missing stage is reported, not fatal
+    shutil.rmtree(edited / "fig5_controllers")
+    assert "Not in this reproduction" in results_markdown(edited, edited / "RESULTS.md")
+
+
+def test_a_second_invocation_reuses_the_trained_runs(quick):
+    out, _ = quick
+    ckpt = out / "runs" / "td3_es_s_surface_s0" / "checkpoints" / "last.pt"
+    before = ckpt.stat().st_mtime_ns
+    stdout = run_recipe("figures.py", "figure=fig4", "preset=quick", f"out_dir={out}", cwd=out.parent)
+    assert stdout.count(": done (2 episodes), skipped") == 6  # fig4 needs the 6 s_surface runs
+    assert "[fig4] up to date, skipped" in stdout
+    assert ckpt.stat().st_mtime_ns == before
+
+
+# ----------------------------------------------------------------------------- pieces
+@pytest.fixture(scope="module")
+def tiny_agent():
+    cfg = compose_config([*TINY, *TINY_DIFFUSION, "env.n_envs=1"])
+    base = make_env(cfg, n_envs=3, seed=5)
+    env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys_for(base))
+    agent = make_agent(cfg["agent"], env, keys_for(base), seed=0)
+    return cfg, env, agent
+
+
+def test_stage_policy_executes_the_chosen_candidate_of_the_chosen_stage(tiny_agent):
+    cfg, env, agent = tiny_agent
+    actor = agent.diffusion_actor
+    td = env.reset()
+    steps = [0, 2, 4]
+    actor.manual_seed(3)
+    _, stages = actor.propose(td["agents", "state"], return_stages=steps)  # x: [E, A, K, S, H, act]
+    stage_i, cand_i = torch.tensor([0, 2, 1]), torch.tensor([4, 0, 3])
+    pol = StageCandidatePolicy(actor, steps, stage_i, cand_i, selector=agent.policy.selector)
+    actor.manual_seed(3)
+    out = pol(td.clone())
+    for e in range(3):
+        want = stages["x"][e, :, cand_i[e], stage_i[e], 0].clamp(-1, 1)
+        torch.testing.assert_close(out["agents", "action"][e], want)
+    # the last stage's sample is the actor's own candidate
+    actor.manual_seed(3)
+    cands = actor.propose(td["agents", "state"])
+    torch.testing.assert_close(stages["x"][:, :, :, -1], cands)
+    # and the written Q is the critic's value of that action
+    q = agent.policy.selector.candidate_values(out, out["agents", "action"].unsqueeze(-2)).squeeze(-1)
+    torch.testing.assert_close(out["agents", "executed_q"], q)
+    with pytest.raises(ValueError, match="candidate_index"):
+        StageCandidatePolicy(actor, steps, stage_i, torch.tensor([0, 5, 1]))
+    with pytest.raises(ValueError, match="sorted"):
+        StageCandidatePolicy(actor, [2, 0], stage_i, cand_i)
+
+
+def test_rank_zero_is_the_critics_choice_and_ranks_follow_q(tiny_agent):
+    cfg, env, agent = tiny_agent
+    actor, selector = agent.diffusion_actor, agent.policy.selector
+    td = env.reset()
+    actor.manual_seed(11)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        ref = agent.eval_policy(td.clone())
+    for rank in range(actor.n_candidates):
+        actor.manual_seed(11)
+        out = RankedCandidatePolicy(actor, selector, torch.full((3,), rank))(td.clone())
+        q = ref["agents", "candidate_q"]  # [E, A, K]: same candidates (same seed), same values
+        torch.testing.assert_close(out["agents", "candidate_q"], q)
+        want_q = q.sort(-1, descending=True).values[..., rank]
+        torch.testing.assert_close(out["agents", "executed_q"], want_q)
+        if rank == 0:
+            torch.testing.assert_close(out["agents", "action"], ref["agents", "action"])
+            assert torch.equal(out["agents", "candidate_index"], ref["agents", "candidate_index"])
+
+
+def test_shared_start_copies_one_state_exactly(tiny_agent):
+    cfg, _, _ = tiny_agent
+    st = shared_start(cfg, n_starts=2, copies=3, seed=21)
+    base = unwrap(st.env)
+    assert tuple(base.batch_size) == (6,)
+    a = torch.full((6, 2, 3), 0.3)
+    for _ in range(3):
+        td = st.env.step(st.td.set(("agents", "action"), a))
+        st.td = td["next"]
+    obs = st.td["agents", "observation"]
+    # copies of one start stay identical under identical actions; the two starts differ
+    torch.testing.assert_close(obs[0], obs[2], rtol=0, atol=0)
+    torch.testing.assert_close(obs[3], obs[5], rtol=0, atol=0)
+    assert not torch.allclose(obs[0], obs[3])
+    # and they equal a fresh env of that start's seed stepped with the same actions
+    ref = make_transformed_env(make_env(cfg, n_envs=1, seed=22), int(cfg["agent"]["history_length"]))
+    rtd = ref.reset()
+    for _ in range(3):
+        rtd = ref.step(rtd.set(("agents", "action"), a[:1]))["next"]
+    torch.testing.assert_close(obs[3:4], rtd["agents", "observation"])
+
+
+def test_ensure_trained_skips_resumes_and_refuses_another_config(tmp_path):
+    cfg = compose_config([*TINY, "agent=td3", "seed=3"])
+    logs = []
+    first = ensure_trained(cfg, tmp_path / "run", log=logs.append)
+    assert first["status"] == "trained" and first["episodes"] == 2
+    again = ensure_trained(cfg, tmp_path / "run", log=logs.append)
+    assert again["status"] == "skipped" and "skipped" in logs[-1]
+    longer = compose_config([*TINY, "agent=td3", "seed=3", "train.episodes=4"])
+    more = ensure_trained(longer, tmp_path / "run", log=logs.append)
+    assert more["status"] == "resumed" and more["episodes"] == 4
+    rows = read_csv(tmp_path / "run" / "training_curves.csv")
+    assert [r["episode"] for r in rows] == [0, 1, 2, 3]
+    # the resumed run equals one trained for 4 episodes at once (exact resume)
+    straight = ensure_trained(longer, tmp_path / "straight", log=logs.append)
+    assert straight["status"] == "trained"
+    assert rows == read_csv(tmp_path / "straight" / "training_curves.csv")
+    other = compose_config([*TINY, "agent=td3", "seed=3", "sea_state=ves"])
+    with pytest.raises(ValueError, match="sea_state"):
+        ensure_trained(other, tmp_path / "run", log=logs.append)
+
+
+def test_recording_during_training_writes_rrds_and_leaves_training_unchanged(tmp_path):
+    from rerun.chunk import RrdReader
+
+    from oceandiv.training.loop import Trainer
+    from oceandiv.viz.recording import TrainingRecorder
+
+    rows = {}
+    for every in (0, 1):
+        cfg = compose_config([*TINY, *TINY_DIFFUSION, "seed=4", f"record.every={every}", "record.steps=3"])
+        trainer = Trainer(cfg, tmp_path / f"every{every}")
+        hook = TrainingRecorder.from_config(trainer)
+        assert (hook is None) == (every == 0)
+        rows[every] = trainer.run(on_episode=hook).episode_rows
+    assert rows[0] == rows[1]
+    rec = sorted((tmp_path / "every1" / "recordings").glob("*.rrd"))
+    assert [p.name for p in rec] == ["episode_00001.rrd", "episode_00002.rrd"]
+    entities = {c.entity_path for c in RrdReader(rec[0]).stream()}
+    assert "/world/auv/0" in entities and "/plots/reward" in entities
+    assert not (tmp_path / "every0" / "recordings").exists()
+    with pytest.raises(ValueError, match="record.every"):
+        TrainingRecorder.from_config(type("T", (), {"cfg": {"record": {"every": -1}}})())
+
+
+def test_record_recipe_draws_the_candidates_of_every_stage(quick, tmp_path):
+    from rerun.chunk import RrdReader
+
+    out, _ = quick
+    ckpt = out / "runs" / "diffusion_td3_es_s_surface_s0" / "checkpoints" / "last.pt"
+    rrd = tmp_path / "ep.rrd"
+    run_recipe("record.py", f"checkpoint={ckpt}", f"out={rrd}", "candidates_at=2", "candidate_steps=3", "steps=6",
+               cwd=tmp_path)
+    entities = {c.entity_path for c in RrdReader(rrd).stream()}
+    assert {f"/world/candidates/stage_{s}/k{k}" for s in range(3) for k in range(5)} <= entities
+    assert "/world/paths/auv1" in entities
+
+
+def test_plan_lists_each_needed_run_once_and_presets_are_checked(tmp_path):
+    from oceandiv.experiments.pipeline import reproduce
+
+    cfg = compose_config(["preset=quick", f"out_dir={tmp_path}", "plan_only=true"], config_name="reproduce")
+    logs = []
+    plan = reproduce(cfg, log=logs.append)["plan"]
+    names = [r["run"] for r in plan]
+    assert len(names) == len(set(names)) == 10 and all(r["state"] == "missing" for r in plan)
+    assert {r["frames"] for r in plan} == {40}
+    only = reproduce({**cfg, "stages": ["fig6"]}, log=logs.append)["plan"]
+    assert [r["run"] for r in only] == ["diffusion_td3_es_s_surface_s0", "td3_es_s_surface_s0"]
+    medium = compose_config(["preset=medium", "plan_only=true", f"out_dir={tmp_path}"], config_name="reproduce")
+    assert len(reproduce(medium, log=logs.append)["plan"]) == 12  # table2.policy=shared reuses the Fig. 4 runs
+    with pytest.raises(ValueError, match="preset.table2.policy"):
+        reproduce({**cfg, "preset": {**cfg["preset"], "table2": {**cfg["preset"]["table2"], "policy": "bogus"}}})
+    with pytest.raises(ValueError, match="unknown stage"):
+        reproduce({**cfg, "stages": ["fig9"]})
+    with pytest.raises(ValueError, match="unknown preset key"):
+        reproduce({**cfg, "preset": {**cfg["preset"], "sea_state": "es"}})
