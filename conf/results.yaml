@@ -5,7 +5,7 @@ defaults:
 
 results_dir: ???          # e.g. results/medium (written by recipes/reproduce.py)
 out: RESULTS.md
-docs_dir: docs/results    # figures are copied here and linked; null links them inside results_dir
+docs_dir: docs/figures    # figures are copied here and linked; null links them inside results_dir
 
 hydra:
   output_subdir: null

@@ -1,6 +1,6 @@
 """Generate RESULTS.md from a reproduction's results directory (its manifest.json and CSVs).
 
-    python recipes/results.py results_dir=results/medium                 # -> RESULTS.md, figures -> docs/results
+    python recipes/results.py results_dir=results/medium                 # -> RESULTS.md, figures -> docs/figures
     python recipes/results.py results_dir=results/quick out=/tmp/R.md docs_dir=null
 """
 

@@ -121,3 +121,25 @@ def test_checkpoint_refuses_non_finite_parameters(tmp_path):
     with pytest.raises(NonFiniteError, match="actor_network_params"):
         tr.checkpoint()
     assert not (tmp_path / "checkpoints" / "last.pt").exists()
+
+
+def test_checkpointed_buffer_holds_only_filled_rows_and_round_trips():
+    from tensordict import TensorDict
+
+    from oceandiv.training.builders import make_replay_buffer
+    from oceandiv.training.checkpoint import CheckpointError, buffer_state, load_buffer_state
+
+    rb = make_replay_buffer(100_000)
+    rb.extend(TensorDict({"a": torch.randn(10, 3), ("agents", "b"): torch.randn(10, 2, 4)}, [10]))
+    state = buffer_state(rb)
+    assert all(v.shape[0] == 10 for v in state["_storage"]["_storage"].values())
+    back = make_replay_buffer(100_000)
+    load_buffer_state(back, state)
+    assert len(back) == 10 and back.storage._storage.batch_size == (100_000,)
+    assert torch.equal(back.storage[:10]["agents", "b"], rb.storage[:10]["agents", "b"])
+    new = TensorDict({"a": torch.randn(3, 3), ("agents", "b"): torch.randn(3, 2, 4)}, [3])
+    rb.extend(new)
+    back.extend(new)  # the writer continues at the same cursor
+    assert torch.equal(back.storage[:13]["a"], rb.storage[:13]["a"])
+    with pytest.raises(CheckpointError, match="capacity 100000"):
+        load_buffer_state(make_replay_buffer(500), state)

@@ -2,6 +2,9 @@
 # decisions, 1 update per frame; 3 training seeds. About 10 h per diffusion-TD3 run on this 2-core
 # CPU (BENCHMARKS.md), 20+ runs: days. For a GPU or a cluster, run the training sweep first with
 # recipes/train.py -m (same overrides) or several reproduce processes on disjoint stages.
+# Disk: each checkpoint holds the 300,000-frame replay buffer (about 1.4 GB, 30 runs about 42 GB);
+# adding train.checkpoint_buffer=false to train_overrides keeps them small, but an interrupted run
+# then resumes with an empty buffer instead of exactly.
 name: paper
 description: the paper's budget (300 episodes x 1000 s per run, 3 seeds)
 seeds: [0, 1, 2]
@@ -38,4 +41,4 @@ table2:
   seeds: 5                       # evaluation envs per trained policy
   episodes: 2
 results_md: RESULTS.md           # written by the results stage
-docs_dir: docs/results           # figures copied here (results/ is not version-controlled)
+docs_dir: docs/figures           # figures copied here (results/ is git-ignored, also as docs/results/)

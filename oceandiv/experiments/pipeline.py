@@ -131,7 +131,8 @@ class _Manifest:
 
 
 def _stage_spec(stage: str, preset: Mapping, runs: Mapping[RunSpec, dict], device) -> dict:
-    used = {spec.name: {"episodes": runs[spec]["episodes"], "frames": runs[spec]["frames"]}
+    # finished_at tells a retrained run (same budget) from the one the outputs were made with
+    used = {spec.name: {k: runs[spec].get(k) for k in ("episodes", "frames", "finished_at")}
             for spec in stage_runs(stage, preset)}
     return {"settings": copy.deepcopy(preset.get(stage, {})), "controller": preset["controller"],
             "seeds": list(preset["seeds"]), "eval": copy.deepcopy(preset.get("eval", {})), "runs": used,

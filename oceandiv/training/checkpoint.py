@@ -13,7 +13,8 @@ from typing import Any
 
 import torch
 
-__all__ = ["FORMAT", "REQUIRED", "CheckpointError", "save_checkpoint", "load_checkpoint"]
+__all__ = ["FORMAT", "REQUIRED", "CheckpointError", "save_checkpoint", "load_checkpoint", "buffer_state",
+           "load_buffer_state"]
 
 FORMAT = "oceandiv-checkpoint-v1"
 REQUIRED = ("format", "config", "modules", "optimizers", "rng", "progress")
@@ -53,3 +54,54 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> dict[str, Any]:
     if missing:
         raise CheckpointError(f"checkpoint: {str(path)!r} lacks entries {missing}")
     return data
+
+
+def _resize_rows(data: dict, old: int, new: int) -> dict:
+    """A TensorDict state dict (flat keys, ``_metadata`` with per-level batch sizes) whose leading
+    dimension ``old`` becomes ``new``: cut (``new < old``) or zero-padded (``new > old``)."""
+
+    def resize(v):
+        if not (isinstance(v, torch.Tensor) and v.shape[:1] == (old,)):
+            return v
+        if new <= old:
+            return v[:new].clone()
+        full = v.new_zeros((new, *v.shape[1:]))
+        full[:old] = v
+        return full
+
+    out = type(data)((k, resize(v)) for k, v in data.items())
+    meta = getattr(data, "_metadata", None)
+    if meta is not None:
+        out._metadata = type(meta)(
+            (level, {**m, "batch_size": torch.Size((new, *m["batch_size"][1:]))}
+             if m.get("batch_size") is not None and tuple(m["batch_size"][:1]) == (old,) else m)
+            for level, m in meta.items())
+    return out
+
+
+def buffer_state(buffer) -> dict[str, Any]:
+    """``buffer.state_dict()`` holding only the filled rows of its storage.
+
+    A ``LazyTensorStorage`` allocates its whole capacity on first write and its ``state_dict``
+    holds all of it: 1.4 GB for the default 300 k frames of the data-collection task even when a
+    short run filled 1 % of it. Rows past ``len(buffer)`` were never written, so they are dropped
+    here and re-allocated (zeros) by :func:`load_buffer_state`."""
+    state = buffer.state_dict()
+    storage = state["_storage"]
+    capacity, n, data = buffer.storage.max_size, storage.get("_len", 0), storage.get("_storage")
+    if isinstance(data, dict) and n < capacity:
+        storage["_storage"] = _resize_rows(data, capacity, n)
+        storage["capacity"] = capacity
+    return state
+
+
+def load_buffer_state(buffer, state: dict[str, Any]) -> None:
+    """Load a :func:`buffer_state` (or a plain ``state_dict``) into ``buffer``; its capacity must match."""
+    storage = dict(state["_storage"])
+    capacity = storage.pop("capacity", None)
+    if capacity is not None:
+        if capacity != buffer.storage.max_size:
+            raise CheckpointError(f"checkpoint: replay buffer capacity {capacity} differs from "
+                                  f"train.buffer_size={buffer.storage.max_size}")
+        storage["_storage"] = _resize_rows(storage["_storage"], storage["_len"], capacity)
+    buffer.load_state_dict({**state, "_storage": storage})

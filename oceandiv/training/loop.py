@@ -29,7 +29,7 @@ from oceandiv.config import resolve_device, set_threads, to_dict
 from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.training.builders import (Agent, Keys, keys_for, make_agent, make_collector, make_env,
                                         make_logger, make_replay_buffer, make_transformed_env)
-from oceandiv.training.checkpoint import load_checkpoint, save_checkpoint
+from oceandiv.training.checkpoint import buffer_state, load_buffer_state, load_checkpoint, save_checkpoint
 
 __all__ = ["TrainSettings", "NonFiniteError", "Trainer", "train"]
 
@@ -148,7 +148,7 @@ class Trainer:
             # envs without snapshot() (the tracking task) resume from a fresh reset instead
             "env": self.base_env.snapshot() if hasattr(type(self.base_env), "snapshot") else None,
             "carrier": self._carrier,
-            "buffer": self.buffer.state_dict() if self.settings.checkpoint_buffer else None,
+            "buffer": buffer_state(self.buffer) if self.settings.checkpoint_buffer else None,
             "noise_scale": None if a.diffusion_actor is None else a.diffusion_actor.noise_scale,
         }
         path = save_checkpoint(self.run_dir / "checkpoints" / name, payload)
@@ -174,7 +174,7 @@ class Trainer:
             a.diffusion_actor.set_noise_scale(data["noise_scale"])
         self.progress = Progress(**data["progress"])
         if data.get("buffer") is not None:
-            self.buffer.load_state_dict(data["buffer"])
+            load_buffer_state(self.buffer, data["buffer"])
         # RNG streams, env state and the collector's in-flight step are applied by run() once the
         # new collector exists: building a collector resets the env and runs the policy once.
         self._runtime = {"rng": data["rng"], "env": data.get("env"), "carrier": data.get("carrier")}
