@@ -23,10 +23,8 @@ import os
 import time
 
 import torch
-from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
 
-from oceandiv.config import CONF_DIR
+from oceandiv.config import compose_config
 from oceandiv.training.builders import keys_for, make_agent, make_collector, make_env, make_transformed_env
 from oceandiv.training.distributed import require_ray
 
@@ -35,12 +33,7 @@ def config(agent: str, n_envs: int, overrides: list[str], workers: int | None) -
     over = [f"agent={agent}", f"env.n_envs={n_envs}", "device=cpu", *overrides]
     if workers is not None:
         over += ["collector=ray", f"collector.num_workers={workers}"]
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("config", overrides=over)
-    c = OmegaConf.to_container(cfg, resolve=False)
-    c.pop("run_dir")
-    c.pop("hydra", None)
-    return c
+    return compose_config(over)
 
 
 def measure(cfg: dict, steps: int, batches: int) -> dict:

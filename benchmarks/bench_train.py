@@ -14,10 +14,8 @@ import argparse
 import time
 
 import torch
-from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
 
-from oceandiv.config import CONF_DIR
+from oceandiv.config import compose_config
 from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.training.builders import make_collector
 from oceandiv.training.loop import Trainer, _buffer_keys
@@ -28,12 +26,7 @@ PAPER_FRAMES = 300 * 1000
 def build(agent: str, n_envs: int, overrides: list[str], compile_physics: bool) -> Trainer:
     over = [f"agent={agent}", f"env.n_envs={n_envs}", "device=cpu", "train.progress=false",
             f"env.compile_physics={str(compile_physics).lower()}", *overrides]
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("config", overrides=over)
-    c = OmegaConf.to_container(cfg, resolve=False)
-    c.pop("run_dir")
-    c.pop("hydra", None)
-    return Trainer(c, "/tmp/oceandiv_bench_train")
+    return Trainer(compose_config(over), "/tmp/oceandiv_bench_train")
 
 
 def measure(tr: Trainer, batches: int, updates: int) -> tuple[float, float]:

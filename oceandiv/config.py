@@ -9,7 +9,7 @@ names the offending key, e.g. ``sea_state.hs_m must be >= 0, got -1.0``.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +20,7 @@ from omegaconf.errors import OmegaConfBaseException
 from oceandiv.control.autopilot import CONTROLLERS
 from oceandiv.physics.ocean import SeaState
 
-__all__ = ["CONF_DIR", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against"]
+__all__ = ["CONF_DIR", "compose_config", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against"]
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 """The repository's ``conf/`` directory (for ``hydra.initialize_config_dir``)."""
@@ -99,3 +99,25 @@ def set_threads(n: int | None) -> None:
     if int(n) < 0:
         raise ValueError(f"threads must be >= 0 (0 keeps torch's default), got {n}")
     torch.set_num_threads(int(n))
+
+
+def compose_config(overrides: Sequence[str] = (), config_name: str = "config") -> dict:
+    """Compose ``conf/<config_name>.yaml`` with Hydra overrides into a plain, resolved dict.
+
+    Works inside a running Hydra app (it reuses the app's config search path, which is ``conf/``
+    for every recipe) and outside one. ``run_dir`` (a ``${hydra:...}`` interpolation) is dropped."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    ov = list(overrides)
+    if config_name == "config" and not any(o.startswith("run_dir=") for o in ov):
+        ov.append("run_dir=null")
+    if GlobalHydra.instance().is_initialized():
+        cfg = compose(config_name=config_name, overrides=ov)
+    else:
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+            cfg = compose(config_name=config_name, overrides=ov)
+    out = OmegaConf.to_container(cfg, resolve=True)
+    out.pop("run_dir", None)
+    out.pop("hydra", None)
+    return out

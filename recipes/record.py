@@ -15,7 +15,6 @@ from omegaconf import DictConfig, OmegaConf
 
 from oceandiv.config import CONF_DIR, resolve_device, set_threads
 from oceandiv.envs.baselines import GreedyPolicy
-from oceandiv.experiments.runs import compose_config
 from oceandiv.training.builders import make_env, make_transformed_env
 from oceandiv.training.evaluation import load_trained_agent
 from oceandiv.viz.recording import record_agent_episode

@@ -17,7 +17,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
-from oceandiv.config import CONF_DIR
+from oceandiv.config import CONF_DIR, compose_config
 from oceandiv.training import distributed
 from oceandiv.training.builders import keys_for, make_agent, make_collector, make_env, make_transformed_env
 from oceandiv.training.checkpoint import load_checkpoint
@@ -33,12 +33,7 @@ TINY = ["sea_state=ideal", "env.episode_s=20", "env.n_envs=2", "train.warmup_fra
 
 def tiny_cfg(agent="diffusion_td3", episodes=8, collector="ray", extra=()):
     over = [f"agent={agent}", f"train.episodes={episodes}", f"collector={collector}", *TINY, *extra]
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("config", overrides=over)
-    c = OmegaConf.to_container(cfg, resolve=False)
-    c.pop("run_dir")
-    c.pop("hydra", None)
-    return c
+    return compose_config(over)
 
 
 def _env_and_agent(cfg):

@@ -9,10 +9,8 @@ training machinery; see the README's Status section for the open item.
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
 
-from oceandiv.config import CONF_DIR
+from oceandiv.config import compose_config
 from oceandiv.training.builders import make_env, make_transformed_env
 from oceandiv.training.loop import Trainer
 
@@ -37,10 +35,7 @@ def mean_return(env, policy, steps):
 def test_td3_beats_random_on_tracking(tmp_path):
     over = ["agent=td3", "env=tracking", "sea_state=ideal", "train.episodes=60", "train.warmup_frames=240",
             "train.progress=false", "train.checkpoint_every=0", "device=cpu", "agent.history_length=1"]
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = OmegaConf.to_container(compose("config", overrides=over), resolve=False)
-    cfg.pop("run_dir")
-    cfg.pop("hydra", None)
+    cfg = compose_config(over)
     trainer = Trainer(cfg, tmp_path)
     trainer.run()
     steps = trainer.base_env.cfg.episode_steps

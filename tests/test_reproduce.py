@@ -21,7 +21,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from oceandiv.experiments.candidates import RankedCandidatePolicy, StageCandidatePolicy, stage_steps
 from oceandiv.experiments.io import read_csv, write_csv
 from oceandiv.experiments.rollouts import shared_start, unwrap
-from oceandiv.experiments.runs import compose_config, ensure_trained
+from oceandiv.config import compose_config
+from oceandiv.experiments.runs import ensure_trained
 from oceandiv.experiments.table2 import table2_markdown
 from oceandiv.training.builders import keys_for, make_agent, make_env, make_transformed_env
 

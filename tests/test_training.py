@@ -2,10 +2,8 @@
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
 
-from oceandiv.config import CONF_DIR
+from oceandiv.config import compose_config
 from oceandiv.training.checkpoint import CheckpointError, load_checkpoint
 from oceandiv.training.loop import NonFiniteError, Trainer
 
@@ -19,12 +17,7 @@ def tiny_cfg(agent="diffusion_td3", episodes=4, extra=()):
     over = [f"agent={agent}", f"train.episodes={episodes}", *TINY, *extra]
     if agent == "diffusion_td3":
         over += TINY_DIFFUSION
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("config", overrides=over)
-    c = OmegaConf.to_container(cfg, resolve=False)
-    c.pop("run_dir")
-    c.pop("hydra", None)
-    return c
+    return compose_config(over)
 
 
 def params(trainer):

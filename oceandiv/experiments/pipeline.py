@@ -35,7 +35,8 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
-from oceandiv.experiments.runs import RunSpec, compose_config, ensure_trained, read_run, run_config
+from oceandiv.config import compose_config
+from oceandiv.experiments.runs import RunSpec, ensure_trained, read_run, run_config
 
 __all__ = ["STAGES", "STAGE_DIRS", "plan_runs", "stage_runs", "reproduce", "machine_info", "PRESET_KEYS"]
 

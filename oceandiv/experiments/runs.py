@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from oceandiv.config import CONF_DIR
+from oceandiv.config import compose_config
 from oceandiv.experiments.io import read_csv, write_csv
 
 __all__ = ["RunSpec", "compose_config", "run_config", "ensure_trained", "read_run", "training_rows",
@@ -51,29 +51,6 @@ class RunSpec:
         """Hydra overrides of ``conf/config.yaml`` selecting this run."""
         return [f"agent={self.agent}", f"sea_state={self.sea_state}", f"controller={self.controller}",
                 f"seed={self.seed}"]
-
-
-def compose_config(overrides: Sequence[str] = (), config_name: str = "config") -> dict:
-    """Compose ``conf/<config_name>.yaml`` with Hydra overrides into a plain, resolved dict.
-
-    Works inside a running Hydra app (it reuses the app's config search path, which is ``conf/``
-    for every recipe) and outside one. ``run_dir`` (a ``${hydra:...}`` interpolation) is dropped."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-    from omegaconf import OmegaConf
-
-    ov = list(overrides)
-    if config_name == "config" and not any(o.startswith("run_dir=") for o in ov):
-        ov.append("run_dir=null")
-    if GlobalHydra.instance().is_initialized():
-        cfg = compose(config_name=config_name, overrides=ov)
-    else:
-        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-            cfg = compose(config_name=config_name, overrides=ov)
-    out = OmegaConf.to_container(cfg, resolve=True)
-    out.pop("run_dir", None)
-    out.pop("hydra", None)
-    return out
 
 
 def run_config(spec: RunSpec, train_overrides: Sequence[str] = ()) -> dict:
