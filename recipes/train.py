@@ -15,12 +15,14 @@ of the last evaluation episode (episode.rrd).
 from __future__ import annotations
 
 import csv
+import sys
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from oceandiv.config import CONF_DIR
+from oceandiv.training.distributed import check_launcher
 from oceandiv.training.evaluation import evaluate_agent, format_table, write_table
 from oceandiv.training.loop import Trainer
 from oceandiv.viz.plots import plot_training_curves
@@ -67,4 +69,5 @@ def main(cfg: DictConfig) -> float:
 
 
 if __name__ == "__main__":
+    check_launcher(sys.argv[1:])
     main()

@@ -217,3 +217,18 @@ def test_ray_launcher_runs_a_two_job_multirun(tmp_path):
     runs = sorted(p.parent.parent for p in tmp_path.rglob("checkpoints/last.pt"))
     assert [r.name.split("_")[-1] for r in runs] == ["s0", "s1"], runs
     assert "Ray Launcher is launching 2 jobs" in out.stdout + out.stderr
+
+
+def test_missing_launcher_plugin_names_the_extra(monkeypatch):
+    import importlib.util
+
+    from oceandiv.training import distributed
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name.startswith("hydra_plugins.") else real(name, *a))
+    with pytest.raises(SystemExit, match=r"hydra/launcher=oceandiv_ray needs .*pip install -e '\.\[distributed\]'"):
+        distributed.check_launcher(["-m", "seed=0,1", "hydra/launcher=oceandiv_ray"])
+    with pytest.raises(SystemExit, match="hydra_submitit_launcher"):
+        distributed.check_launcher(["hydra/launcher=submitit_slurm"])
+    distributed.check_launcher(["-m", "seed=0,1", "hydra/launcher=basic", "agent=td3"])  # no plugin needed

@@ -78,6 +78,28 @@ def require_ray(what: str = "collector=ray"):
     return ray
 
 
+#: Hydra launcher options of the ``distributed`` extra -> the plugin module each needs.
+LAUNCHER_PLUGINS = {"oceandiv_slurm": "hydra_plugins.hydra_submitit_launcher",
+                    "oceandiv_local": "hydra_plugins.hydra_submitit_launcher",
+                    "submitit_slurm": "hydra_plugins.hydra_submitit_launcher",
+                    "submitit_local": "hydra_plugins.hydra_submitit_launcher",
+                    "oceandiv_ray": "hydra_plugins.hydra_ray_launcher",
+                    "ray": "hydra_plugins.hydra_ray_launcher"}
+
+
+def check_launcher(argv) -> None:
+    """Fail early, naming the extra, when a ``hydra/launcher=<name>`` override in ``argv`` needs a
+    plugin that is not installed (Hydra's own error only says the config could not be loaded)."""
+    import importlib.util
+
+    for arg in argv:
+        key, _, name = arg.lstrip("+~").partition("=")
+        if key == "hydra/launcher" and name in LAUNCHER_PLUGINS:
+            if importlib.util.find_spec(LAUNCHER_PLUGINS[name]) is None:
+                raise SystemExit(f"hydra/launcher={name} needs {LAUNCHER_PLUGINS[name]}, which is not "
+                                 f"installed: {EXTRA_HINT}")
+
+
 # ----------------------------------------------------------------------------------------- config
 @dataclass(frozen=True)
 class CollectorSettings:
