@@ -298,3 +298,31 @@ def test_single_agent_q_improved_key(gen):
                   eta=0.1)(td)
     a, s = td["action"], a_star(td["observation"])
     torch.testing.assert_close(td["action_improved"], (a - 0.2 * (a - s)).clamp(-1, 1))
+
+
+def test_q_best_takes_the_better_of_replay_and_actor(gen):
+    schedule = DDPMSchedule()
+    holder = Holder(OracleDenoiser(schedule), schedule)
+
+    class Half(nn.Module):  # the actor: half-way to the optimum a*(s)
+        def forward(self, obs):
+            return 0.5 * a_star(obs)
+
+    actor = TensorDictModule(Half(), in_keys=[OBS_KEY], out_keys=[ACT_KEY])
+    q = critic()  # Q = -||a - a*(s)||^2
+    td = ma_batch(gen, action=torch.rand(B, N_AUV, ACT, generator=gen) * 2 - 1)
+    a, s = td["agents", "action"].clone(), a_star(td["agents", "observation"])
+    out = DiffusionLoss(holder, target="q_best", critic=q, baseline_actor=actor,
+                        generator=torch.Generator().manual_seed(5))(td)
+    actor_wins = (0.5 * s - s).norm(dim=-1) < (a - s).norm(dim=-1)
+    assert 0 < int(actor_wins.sum()) < actor_wins.numel()  # the batch mixes both cases
+    expected = torch.where(actor_wins.unsqueeze(-1), 0.5 * s, a)
+    torch.testing.assert_close(td["agents", "action_improved"], expected)
+    torch.testing.assert_close(out["actor_fraction"], actor_wins.float().mean())
+    # the denoising target is a': same draws on a replay batch whose actions are a'
+    ref = DiffusionLoss(holder, generator=torch.Generator().manual_seed(5))(
+        TensorDict({"agents": TensorDict({"observation": td["agents", "observation"], "action": expected},
+                                         [B, N_AUV])}, [B]))
+    torch.testing.assert_close(out["loss_diffusion"], ref["loss_diffusion"])
+    with pytest.raises(ValueError, match="baseline_actor"):
+        DiffusionLoss(holder, target="q_best", critic=q)

@@ -136,3 +136,13 @@ def test_checkpointed_buffer_holds_only_filled_rows_and_round_trips():
     assert torch.equal(back.storage[:13]["a"], rb.storage[:13]["a"])
     with pytest.raises(CheckpointError, match="capacity 100000"):
         load_buffer_state(make_replay_buffer(500), state)
+
+
+@pytest.mark.parametrize("target", ["replay", "q_improved", "q_weighted", "q_best"])
+def test_every_diffusion_target_trains_from_the_config(target, tmp_path):
+    tr = Trainer(tiny_cfg(extra=[f"agent.diffusion.target={target}"]), tmp_path)
+    assert tr.agent.diffusion_loss.target == target
+    before = params(tr)
+    tr.run()
+    after = params(tr)
+    assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith("diff."))

@@ -18,6 +18,14 @@ on replay actions ``a``. Two better-than-paper options:
   exponential advantage weight ``w = min(exp(A / temperature), max_weight)`` (AWR, Peng et al. 2019).
   ``V(s)`` is ``Q(s, mu(s))`` of a ``baseline_actor`` (e.g. the TD3 actor) when given, else the batch
   mean of Q. Weights are normalised to mean 1 over the batch (uniform if they are all zero).
+* ``"q_best"`` (ours): the target is whichever of the replay action and the TD3 actor's action
+  ``mu(s)`` (``baseline_actor``) the frozen critic scores higher, ``a' = a if Q(s, a) >= Q(s, mu(s))
+  else mu(s)``: the binary advantage filter of CRR (Wang et al. 2020, "Critic Regularized
+  Regression", eq. 3, ``1[A(s, a) > 0]``) with the actor's action offered in place of the filtered
+  sample instead of dropping it. The proposals then follow the gradient-trained actor wherever the
+  critic prefers it and keep the data's modes where those score higher; with the paper's plain
+  replay target the proposals only improve through the 1-of-K choice of the behaviour they imitate.
+  The chosen action is written to ``improved_action_key`` as for ``"q_improved"``.
 
 Batches are ``[B, n_auv, ...]`` (multi-agent) or ``[B, ...]``: every leading dimension of the
 conditioning entry is flattened into the denoiser batch ``N``. Actions ``[*lead, A]`` are chunks of
@@ -39,7 +47,7 @@ from oceandiv.modules.selection import REDUCE_MODES, TwinQ, reduce_twins
 
 __all__ = ["DiffusionLoss", "DIFFUSION_TARGETS", "WEIGHTINGS"]
 
-DIFFUSION_TARGETS = ("replay", "q_improved", "q_weighted")
+DIFFUSION_TARGETS = ("replay", "q_improved", "q_weighted", "q_best")
 WEIGHTINGS = ("qadv", "exp")
 REDUCTIONS = ("mean", "sum", "none")
 
@@ -51,12 +59,12 @@ class DiffusionLoss(LossModule):
         actor: the diffusion actor; needs ``actor.denoiser(x_t [N, H, A], t [N] long, state [N, D])
             -> eps [N, H, A]`` and ``actor.schedule`` with an ``alphas_cumprod`` buffer ``[T]`` and
             ``q_sample(x0, t, noise)``. Its parameters are this loss's parameters.
-        target: ``"replay"``, ``"q_improved"`` or ``"q_weighted"``.
+        target: ``"replay"``, ``"q_improved"``, ``"q_weighted"`` or ``"q_best"``.
         critic: a :class:`~oceandiv.modules.selection.TwinQ` (e.g. ``TwinQ.from_loss(td3_loss)``) or
             a critic TensorDictModule; required by the Q-guided targets, never trained here.
         observation_key: conditioning entry ``[*lead, D]`` (e.g. the history-encoded state).
         action_key: replay action ``[*lead, A]`` or chunk ``[*lead, H, A]``.
-        improved_action_key: where ``"q_improved"`` writes ``a'`` ``[*lead, A]`` in the input; default
+        improved_action_key: where ``"q_improved"`` / ``"q_best"`` write ``a'`` ``[*lead, A]`` in the input; default
             ``action_key`` with its last name replaced by ``"action_improved"``.
         critic_action_key: the critic's action input key (plain critic module only).
         eta: DIPO action step size (``"q_improved"``), in action units per unit of dQ/da.
@@ -66,13 +74,15 @@ class DiffusionLoss(LossModule):
         weighting: ``"qadv"`` or ``"exp"`` (``"q_weighted"``).
         temperature: ``"exp"`` weighting temperature, in units of Q.
         max_weight: cap of the ``"exp"`` weights before normalisation.
-        baseline_actor: deterministic actor TensorDictModule for ``V(s) = Q(s, mu(s))``.
+        baseline_actor: deterministic actor TensorDictModule ``mu``: ``V(s) = Q(s, mu(s))`` for
+            ``"q_weighted"`` (optional), the alternative action for ``"q_best"`` (required).
         generator: torch.Generator on the data's device for ``t`` and ``eps``.
         reduction: ``"mean"``, ``"sum"`` or ``"none"`` (per-sample ``[*lead]`` loss).
 
     ``forward`` returns a TensorDict with ``loss_diffusion`` and detached diagnostics:
     ``diffusion_mse`` (unweighted), plus ``action_shift`` and ``q_data`` (``"q_improved"``) or
-    ``weight_max`` and ``weight_ess`` (effective sample size / N, ``"q_weighted"``).
+    ``weight_max`` and ``weight_ess`` (effective sample size / N, ``"q_weighted"``) or
+    ``actor_fraction`` (share of targets that are ``mu(s)``, ``"q_best"``).
     """
 
     @dataclass
@@ -139,6 +149,8 @@ class DiffusionLoss(LossModule):
                 raise ValueError(f"actor must have a .{attr} attribute (got {type(actor).__name__})")
         if target != "replay" and critic is None:
             raise ValueError(f"target={target!r} needs a critic (TwinQ or critic TensorDictModule)")
+        if target == "q_best" and baseline_actor is None:
+            raise ValueError("target='q_best' needs baseline_actor (the deterministic TD3 actor mu(s))")
         if critic is not None and not isinstance(critic, TwinQ):
             critic = TwinQ(critic, None, action_key=critic_action_key or action_key,
                            value_key=critic.out_keys[0])
@@ -193,6 +205,17 @@ class DiffusionLoss(LossModule):
         return a
 
     @torch.no_grad()
+    def _best(self, tensordict: TensorDictBase, action: torch.Tensor, out: dict) -> torch.Tensor:
+        """The better of the replay action and ``mu(s)`` by the frozen critic, ``[*lead, A]``."""
+        own = self.baseline_actor(tensordict.select(*self.baseline_actor.in_keys))
+        own = own.get(self.baseline_actor.out_keys[0]).to(action.dtype)
+        better = (self._q(tensordict, own) > self._q(tensordict, action)).unsqueeze(-1)
+        out["actor_fraction"] = better.to(action.dtype).mean()
+        a = torch.where(better, own, action)
+        tensordict.set(self.tensor_keys.improved_action, a)
+        return a
+
+    @torch.no_grad()
     def _weights(self, tensordict: TensorDictBase, action: torch.Tensor, out: dict) -> torch.Tensor:
         """Normalised (mean-1) per-sample weights ``[*lead]`` from the advantage (QVPO / AWR)."""
         q = self._q(tensordict, action)
@@ -227,8 +250,9 @@ class DiffusionLoss(LossModule):
             )
         out: dict[str, torch.Tensor] = {}
         weights = None
-        if self.target == "q_improved":
-            first = self._improve(tensordict, chunk[..., 0, :], out)
+        if self.target in ("q_improved", "q_best"):
+            improve = self._improve if self.target == "q_improved" else self._best
+            first = improve(tensordict, chunk[..., 0, :], out)
             chunk = torch.cat([first.unsqueeze(-2).to(chunk.dtype), chunk[..., 1:, :]], -2)
         elif self.target == "q_weighted":
             weights = self._weights(tensordict, chunk[..., 0, :], out)

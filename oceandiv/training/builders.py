@@ -217,7 +217,7 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
     policy = DiffusionPolicy(dactor, selector)
     dloss = DiffusionLoss(dactor, target=str(d["target"]), critic=twin if d["target"] != "replay" else None,
                           observation_key=keys.state, action_key=keys.action, eta=float(d["q_eta"]),
-                          baseline_actor=actor if d["target"] == "q_weighted" else None,
+                          baseline_actor=actor if d["target"] in ("q_weighted", "q_best") else None,
                           generator=torch.Generator(device=device).manual_seed(seed + 2))
     optim["diffusion"] = make_adam(denoiser.parameters(), float(d["lr"]))
     sched = NoiseScaleSchedule(float(d["noise_scale_start"]), float(d["noise_scale_end"]),
