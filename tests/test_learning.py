@@ -1,18 +1,26 @@
-"""Learning check (slow): an agent beats a random policy on oceandiv/Tracking-v0's task.
+"""Learning checks (slow): each agent beats a random policy on oceandiv/Tracking-v0's task.
 
-TD3 clears the bar within 60 episodes. diffusion_td3 does not yet, reliably, within a small budget
-(measured, 60 episodes, 16 evaluation envs, random -68.5): with the Gaussian-prior denoiser (the
-default) -52.2 for seed 0 but -66.0 for seed 1; q_improved -58.7, q_weighted -61.5, include_actor
--55.3 (seed 0); with the plain epsilon network no gain. The test therefore checks TD3 and the shared
-training machinery; see the README's Status section for the open item.
+Measured on the 2-core CPU VM (60 episodes of 60 s, 16 evaluation envs seeded 777; random -68.5, a
+proportional controller about -24), deterministic evaluation after training:
+
+- td3: -38.0 / -36.6 / -53.4 (seeds 0 / 1 / 2);
+- diffusion_td3 with the default ``q_best`` diffusion target: -48.1 / -41.8 / -45.9 / -57.9
+  (seeds 0-3); with the paper's ``replay`` target -48.2 / -66.0 / -53.9 / -50.3.
+
+The seeds' spread is large at this budget for both agents, so the bar is a clear margin, not parity
+with TD3; the tests run seed 0.
 """
 
 import pytest
 import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from oceandiv.config import compose_config
 from oceandiv.training.builders import make_env, make_transformed_env
 from oceandiv.training.loop import Trainer
+
+BUDGET = ["env=tracking", "sea_state=ideal", "train.episodes=60", "train.warmup_frames=240", "train.progress=false",
+          "train.checkpoint_every=0", "device=cpu", "agent.history_length=1"]
 
 
 class RandomAction(torch.nn.Module):
@@ -31,20 +39,26 @@ def mean_return(env, policy, steps):
     return td["next", "reward"].sum(1).mean().item()
 
 
-@pytest.mark.slow
-def test_td3_beats_random_on_tracking(tmp_path):
-    over = ["agent=td3", "env=tracking", "sea_state=ideal", "train.episodes=60", "train.warmup_frames=240",
-            "train.progress=false", "train.checkpoint_every=0", "device=cpu", "agent.history_length=1"]
-    cfg = compose_config(over)
+def learned_and_random(agent, tmp_path):
+    """Train ``agent`` on the small budget; mean evaluation return of it and of uniform random actions."""
+    cfg = compose_config([f"agent={agent}", *BUDGET])
     trainer = Trainer(cfg, tmp_path)
     trainer.run()
     steps = trainer.base_env.cfg.episode_steps
-    eval_env = make_transformed_env(make_env(cfg, n_envs=16, seed=777, device="cpu"), 1,
-                                    keys=trainer.keys)
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
+    eval_env = make_transformed_env(make_env(cfg, n_envs=16, seed=777, device="cpu"), 1, keys=trainer.keys)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         learned = mean_return(eval_env, trainer.agent.eval_policy, steps)
-    random_env = make_env(cfg, n_envs=16, seed=777, device="cpu")
-    random = mean_return(random_env, RandomAction(0), steps)
-    # random is about -69 per episode, a proportional controller about -24 (both measured)
+    random = mean_return(make_env(cfg, n_envs=16, seed=777, device="cpu"), RandomAction(0), steps)
+    return learned, random
+
+
+@pytest.mark.slow
+def test_td3_beats_random_on_tracking(tmp_path):
+    learned, random = learned_and_random("td3", tmp_path)
     assert learned > random + 15.0, (learned, random)
+
+
+@pytest.mark.slow
+def test_diffusion_td3_beats_random_on_tracking(tmp_path):
+    learned, random = learned_and_random("diffusion_td3", tmp_path)
+    assert learned > random + 10.0, (learned, random)
