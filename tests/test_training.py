@@ -146,3 +146,20 @@ def test_every_diffusion_target_trains_from_the_config(target, tmp_path):
     tr.run()
     after = params(tr)
     assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith("diff."))
+
+
+def test_resume_without_in_flight_step_restarts_the_running_returns(tmp_path):
+    # A checkpoint from collector=ray holds no in-flight step (carrier); resumed locally, the
+    # collector's episodes start from its own reset and must not inherit the old running returns.
+    from oceandiv.training.checkpoint import save_checkpoint
+    Trainer(tiny_cfg("td3", episodes=4), tmp_path).run()
+    path = tmp_path / "checkpoints" / "last.pt"
+    data = load_checkpoint(path)
+    data["carrier"] = None
+    data["progress"]["returns"] = [1.0e6, 1.0e6]
+    save_checkpoint(path, data)
+    resumed = Trainer(tiny_cfg("td3", episodes=6), tmp_path)
+    resumed.load(path)
+    resumed.run()
+    after = [r["return"] for r in resumed.progress.episode_rows[4:]]
+    assert len(after) == 2 and all(abs(r) < 1.0e5 for r in after), after

@@ -261,6 +261,11 @@ class Trainer:
         if collector._carrier is None:  # collector=ray: the workers start fresh episodes
             p.returns = []
         if self._runtime is not None:
+            if self._runtime["carrier"] is None:
+                # A checkpoint without the in-flight step (from collector=ray, or written before the
+                # first batch): this collector's episodes start from its own reset, so returns
+                # accumulated before it do not belong to them.
+                p.returns = []
             self._restore_runtime(collector)
         bar = tqdm(total=self.total_frames, initial=p.frames, disable=not s.progress, unit="frame",
                    dynamic_ncols=True, desc=f"{a.name}")
