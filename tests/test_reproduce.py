@@ -187,6 +187,10 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
         assert section in md
     for img in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md):
         assert (out / img).is_file(), img
+    # the diffusion settings the runs used are stated, read from their configs
+    run = next(p for p in (out / "runs").iterdir() if p.name.startswith("diffusion_td3"))
+    d = json.loads((run / "run.json").read_text())["config"]["agent"]["diffusion"]
+    assert f"target={d['target']} precondition={d['precondition']} n_candidates={d['n_candidates']}" in md
     # regenerate elsewhere with figures copied to a docs folder: links point at the copies
     run_recipe("results.py", f"results_dir={out}", f"out={tmp_path / 'R.md'}", f"docs_dir={tmp_path / 'docs'}",
                cwd=tmp_path)

@@ -83,6 +83,30 @@ def _hours(s: float) -> str:
     return f"{s / 3600:.2f} h" if s >= 3600 else f"{s / 60:.1f} min"
 
 
+#: agent.diffusion settings RESULTS.md states, read from the runs' configs (defaults change between versions).
+_DIFFUSION_SETTINGS = ("target", "precondition", "n_candidates", "n_steps", "method", "select_mode", "include_actor")
+
+
+def _agent_settings(runs: Mapping, results: Path) -> str:
+    """One line with the diffusion-TD3 settings of the runs, from their ``run.json`` configs."""
+    seen: dict = {}
+    for name in runs:
+        rec = results / "runs" / name / "run.json"
+        if not rec.is_file():
+            continue
+        agent = (json.loads(rec.read_text()).get("config") or {}).get("agent", {})
+        if agent.get("name") != "diffusion_td3":
+            continue
+        d = agent.get("diffusion", {})
+        key = tuple((k, d.get(k)) for k in _DIFFUSION_SETTINGS if k in d)
+        seen.setdefault(key, []).append(name)
+    if not seen:
+        return ""
+    text = "; ".join(" ".join(f"{k}={v}" for k, v in key) + (f" ({len(names)} runs)" if len(seen) > 1 else "")
+                     for key, names in seen.items())
+    return f"- diffusion-TD3 settings (`agent.diffusion`, from the runs' configs): `{text}`"
+
+
 def _setup(man: Mapping, results: Path) -> str:
     if not man:
         return f"*No usable `manifest.json` in `{results}`: setup unknown.*\n"
@@ -107,6 +131,9 @@ def _setup(man: Mapping, results: Path) -> str:
                f"(a batch of n envs uses seeds {ev.get('seed')} .. {ev.get('seed')} + n - 1)")
     out.append(f"- Training overrides of `conf/config.yaml` for every run: `{' '.join(p.get('train_overrides', []))}`"
                + "".join(f"; {a}: `{' '.join(o)}`" for a, o in (p.get("agent_overrides") or {}).items() if o))
+    agent_line = _agent_settings(runs, results)
+    if agent_line:
+        out.append(agent_line)
     out.append("")
     groups: dict = {}
     for name, r in runs.items():
