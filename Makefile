@@ -16,11 +16,14 @@ REPRODUCE_ARGS ?=
 
 .PHONY: demo test test-slow bench bench-ray install install-distributed clean reproduce
 
+# Reinstalling the core pins undoes two pins of the extra (cloudpickle, python-dateutil), so a venv
+# that has the extra gets it again.
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -c constraints.txt torch==2.13.0
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[dev]'
+	if [ -f $(DIST_STAMP) ]; then $(BIN)/python -m pip install -q -c constraints-distributed.txt -e '.[distributed]' && touch $(DIST_STAMP); fi
 	touch $(STAMP)
 
 # Tested pins of the extra: constraints-distributed.txt (it overrides two core pins, see its header).
