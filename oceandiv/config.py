@@ -20,7 +20,8 @@ from omegaconf.errors import OmegaConfBaseException
 from oceandiv.control.autopilot import CONTROLLERS
 from oceandiv.physics.ocean import SeaState
 
-__all__ = ["CONF_DIR", "compose_config", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against"]
+__all__ = ["CONF_DIR", "compose_config", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against",
+           "group_overrides"]
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 """The repository's ``conf/`` directory (for ``hydra.initialize_config_dir``)."""
@@ -33,6 +34,12 @@ def to_dict(cfg: Mapping[str, Any] | DictConfig | None) -> dict:
     if isinstance(cfg, DictConfig):
         return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
     return dict(cfg)
+
+
+def group_overrides(cfg: Mapping[str, Any] | DictConfig, groups: Sequence[str] = ("sea_state", "controller")) -> dict:
+    """The config groups set in ``cfg`` (``group -> resolved dict``), e.g. a recipe's ``sea_state=ves``
+    that replaces a checkpoint's own when loading it (``load_trained_agent(overrides=...)``)."""
+    return {k: to_dict(cfg[k]) for k in groups if cfg.get(k) is not None}
 
 
 def check_against(schema: type, cfg: Mapping[str, Any], group: str) -> dict:

@@ -12,9 +12,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import hydra
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from oceandiv.config import CONF_DIR, resolve_device, set_threads
+from oceandiv.config import CONF_DIR, group_overrides, resolve_device, set_threads
 from oceandiv.training.builders import make_env, make_transformed_env
 from oceandiv.training.evaluation import evaluate_agent, format_table, load_trained_agent, write_table
 
@@ -23,8 +23,7 @@ from oceandiv.training.evaluation import evaluate_agent, format_table, load_trai
 def main(cfg: DictConfig) -> dict:
     set_threads(cfg.threads)
     device = resolve_device(cfg.device)
-    overrides = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("sea_state", "controller")
-                 if cfg.get(k) is not None}
+    overrides = group_overrides(cfg)
     agent, train_cfg = load_trained_agent(cfg.checkpoint, device=device, overrides=overrides)
     if cfg.episode_s is not None:
         train_cfg["env"] = {**train_cfg["env"], "episode_s": float(cfg.episode_s)}

@@ -11,9 +11,9 @@ Then: ``rerun runs/episode.rrd``. Recording during training: ``recipes/train.py 
 from __future__ import annotations
 
 import hydra
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from oceandiv.config import CONF_DIR, resolve_device, set_threads
+from oceandiv.config import CONF_DIR, compose_config, group_overrides, resolve_device, set_threads
 from oceandiv.envs.baselines import GreedyPolicy
 from oceandiv.training.builders import make_env, make_transformed_env
 from oceandiv.training.evaluation import load_trained_agent
@@ -24,8 +24,7 @@ from oceandiv.viz.recording import record_agent_episode
 def main(cfg: DictConfig) -> None:
     set_threads(cfg.threads)
     device = resolve_device(cfg.device)
-    groups = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("sea_state", "controller")
-              if cfg.get(k) is not None}
+    groups = group_overrides(cfg)
     if cfg.checkpoint:
         agent, run_cfg = load_trained_agent(cfg.checkpoint, device=device, overrides=groups)
     else:

@@ -377,3 +377,12 @@ def test_plan_lists_each_needed_run_once_and_presets_are_checked(tmp_path):
         reproduce({**cfg, "stages": ["fig9"]})
     with pytest.raises(ValueError, match="unknown preset key"):
         reproduce({**cfg, "preset": {**cfg["preset"], "sea_state": "es"}})
+
+
+def test_record_recipe_without_checkpoint_records_the_greedy_baseline(tmp_path):
+    from rerun.chunk import RrdReader
+
+    rrd = tmp_path / "greedy.rrd"
+    run_recipe("record.py", "sea_state=es", f"out={rrd}", "steps=4", cwd=tmp_path)
+    entities = {c.entity_path for c in RrdReader(rrd).stream()}
+    assert "/world/auv/0" in entities and "/plots/reward" in entities

@@ -18,7 +18,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from pathlib import Path
 
-import numpy as np
 import torch
 from tensordict.nn import TensorDictSequential
 
@@ -26,6 +25,7 @@ from oceandiv.experiments.candidates import ExecutedQ, RankedCandidatePolicy
 from oceandiv.experiments.fig3_candidates import sibling_key
 from oceandiv.experiments.io import write_csv
 from oceandiv.experiments.rollouts import TrajectoryLog, run_from, shared_start
+from oceandiv.training.evaluation import summarize
 
 __all__ = ["FIG6_METRICS", "ENV_GROUPS", "selection_experiment", "strategy_labels"]
 
@@ -108,13 +108,9 @@ def selection_experiment(diffusion_checkpoint: str | Path, td3_checkpoint: str |
     stats = {}
     summary = []
     for name in plot_traj:
-        rows = [r for r in ep_rows if r["strategy"] == name]
-        stats[name] = {}
-        for m in FIG6_METRICS:
-            v = np.array([r[m] for r in rows], dtype=float)
-            stats[name][m] = (float(v.mean()), float(v.std()))
-            summary.append({"strategy": name, "metric": m, "mean": float(v.mean()), "std": float(v.std()),
-                            "n": len(v)})
+        st = summarize([r for r in ep_rows if r["strategy"] == name], FIG6_METRICS)
+        stats[name] = {m: (v["mean"], v["std"]) for m, v in st.items()}
+        summary += [{"strategy": name, "metric": m, **v} for m, v in st.items()]
     paths = {"episodes_csv": write_csv(ep_rows, out / "fig6_episodes.csv"),
              "metrics_csv": write_csv(summary, out / "fig6_metrics.csv"),
              "trajectories_csv": write_csv(traj_rows, out / "fig6_trajectories.csv")}

@@ -58,6 +58,13 @@ def _missing(stage: str, path: Path) -> str:
     return f"*Not in this reproduction: `{path}` is missing (run the `{stage}` stage).*\n"
 
 
+def _open_section(title: str, stage: str, path: Path) -> tuple[list[str], list | None]:
+    """A section's first lines and its stage CSV's rows; rows None (and the lines saying the stage
+    is missing) when ``path`` has not been written."""
+    rows = _read(path)
+    return ([title, ""] if rows is not None else [title, "", _missing(stage, path)]), rows
+
+
 def _by(rows: Sequence[Mapping], *keys: str) -> dict:
     return {tuple(r[k] for k in keys): r for r in rows}
 
@@ -157,10 +164,9 @@ def _setup(man: Mapping, results: Path) -> str:
 
 def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
     path = results / "table2" / "table2.csv"
-    out = ["## Table II — controllers under ES and VES", ""]
-    rows = _read(path)
+    out, rows = _open_section("## Table II — controllers under ES and VES", "table2", path)
     if rows is None:
-        return "\n".join(out) + "\n" + _missing("table2", path), []
+        return "\n".join(out), []
     t = man.get("preset", {}).get("table2", {}) or {}
     policy = t.get("policy", "per_controller")
     out.append(("Each controller's own diffusion-TD3 policy (trained with that controller)" if policy == "per_controller"
@@ -197,10 +203,9 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
 
 def _fig4_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
     path = results / "fig4_training" / "fig4_final.csv"
-    out = ["## Fig. 4 — training curves, diffusion-TD3 vs TD3", ""]
-    rows = _read(path)
+    out, rows = _open_section("## Fig. 4 — training curves, diffusion-TD3 vs TD3", "fig4", path)
     if rows is None:
-        return "\n".join(out) + "\n" + _missing("fig4", path), []
+        return "\n".join(out), []
     out.append(fig("fig4_training", "fig4_training_curves.png",
                    "Fig. 4: per-episode SDR, SSN and EC during training (mean ± std over seeds, smoothed)"))
     metrics = list(dict.fromkeys(r["metric"] for r in rows))
@@ -229,10 +234,9 @@ def _fig4_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
 
 def _fig5_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
     path = results / "fig5_controllers" / "fig5_errors.csv"
-    out = ["## Fig. 5 — S-surface vs PID vs SMC under one policy", ""]
-    rows = _read(path)
+    out, rows = _open_section("## Fig. 5 — S-surface vs PID vs SMC under one policy", "fig5", path)
     if rows is None:
-        return "\n".join(out) + "\n" + _missing("fig5", path), []
+        return "\n".join(out), []
     out.append(fig("fig5_controllers", "fig5_tracking.png",
                    "Fig. 5: yaw and depth tracking of the three autopilots under the same trained policy"))
     metrics = [m for m in ("yaw_err_mean", "yaw_err_std", "yaw_mse", "depth_err_mean", "depth_err_std", "depth_mse",
@@ -257,10 +261,9 @@ def _fig5_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
 
 def _fig6_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
     path = results / "fig6_selection" / "fig6_metrics.csv"
-    out = ["## Fig. 6 — the critic's choice (OA) vs the other candidates vs TD3", ""]
-    rows = _read(path)
+    out, rows = _open_section("## Fig. 6 — the critic's choice (OA) vs the other candidates vs TD3", "fig6", path)
     if rows is None:
-        return "\n".join(out) + "\n" + _missing("fig6", path), []
+        return "\n".join(out), []
     out.append(fig("fig6_selection", "fig6_selection.png",
                    "Fig. 6: trajectories, Q of the executed action, expected Q, SDR, EC and SSN per strategy"))
     metrics = ["expected_q", "sdr_mbps", "ec_w", "ssn"]
@@ -291,10 +294,9 @@ def _fig6_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
 
 def _fig3_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
     path = results / "fig3_candidates" / "fig3_stages.csv"
-    out = ["## Figs. 3 and 7 — candidates at three denoising stages", ""]
-    rows = _read(path)
+    out, rows = _open_section("## Figs. 3 and 7 — candidates at three denoising stages", "fig3", path)
     if rows is None:
-        return "\n".join(out) + "\n" + _missing("fig3", path), []
+        return "\n".join(out), []
     out.append(fig("fig3_candidates", "fig3_candidates_2d.png",
                    "Fig. 3: the K candidates of three denoising stages, each executed from the same state (top view)"))
     out.append(fig("fig3_candidates", "fig7_candidates_3d.png", "Fig. 7: the same paths in 3-D over the seabed"))

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from oceandiv.experiments.io import read_csv, write_csv
 from oceandiv.experiments.paper import PAPER_TABLE2
+from oceandiv.training.evaluation import summarize
 
 __all__ = ["TABLE2_METRICS", "Table2Cell", "evaluate_table2", "summarize_table2", "table2_markdown",
            "write_table2_markdown", "format_value", "CONTROLLER_NAMES", "SEA_NAMES"]
@@ -80,20 +81,15 @@ def evaluate_table2(cells: Sequence[Table2Cell], out_dir: str | Path, *, seeds: 
 def summarize_table2(rows: Sequence[Mapping]) -> list[dict]:
     """Per (controller, sea state) in first-seen order and metric: mean, std (population), n, and the
     paper's values."""
-    import math
-
     cells = list(dict.fromkeys((r["controller"], r["sea_state"]) for r in rows))
     out = []
     for ctrl, sea in cells:
-        sel = [r for r in rows if r["controller"] == ctrl and r["sea_state"] == sea]
+        sel = [{m: float(r[m]) for m in TABLE2_METRICS} for r in rows
+               if r["controller"] == ctrl and r["sea_state"] == sea]
         paper = PAPER_TABLE2.get((ctrl, sea), {})
-        for m in TABLE2_METRICS:
-            v = [float(r[m]) for r in sel]
-            mean = sum(v) / len(v)
-            std = math.sqrt(sum((x - mean) ** 2 for x in v) / len(v))
+        for m, v in summarize(sel, TABLE2_METRICS).items():
             pm, ps = paper.get(m, (None, None))
-            out.append({"controller": ctrl, "sea_state": sea, "metric": m, "mean": mean, "std": std, "n": len(v),
-                        "paper_mean": pm, "paper_std": ps})
+            out.append({"controller": ctrl, "sea_state": sea, "metric": m, **v, "paper_mean": pm, "paper_std": ps})
     return out
 
 
