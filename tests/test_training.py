@@ -163,3 +163,14 @@ def test_resume_without_in_flight_step_restarts_the_running_returns(tmp_path):
     resumed.run()
     after = [r["return"] for r in resumed.progress.episode_rows[4:]]
     assert len(after) == 2 and all(abs(r) < 1.0e5 for r in after), after
+
+
+def test_time_hidden_comes_from_the_config_and_older_configs_keep_their_width(tmp_path):
+    def width(cfg):
+        return Trainer(cfg, tmp_path / str(len(list(tmp_path.iterdir())))).agent.diffusion_actor.denoiser.net \
+            .time_encoder[1].out_features
+
+    assert width(tiny_cfg(extra=["agent.diffusion.time_hidden=24"])) == 24
+    old = tiny_cfg()
+    del old["agent"]["diffusion"]["time_hidden"]  # a checkpoint's config from before the key existed
+    assert width(old) == 4 * 32  # Diffusion Policy's 4 x embed_dim, the width those runs trained with

@@ -12,6 +12,7 @@ from oceandiv.modules.unet1d import (
     conv1d_cl,
     group_count,
     group_norm_cl,
+    group_norm_mish_rows,
 )
 
 SMALL = dict(channels=(16, 32), embed_dim=32)
@@ -138,13 +139,47 @@ def test_conditioned_fast_path_equals_forward(gen, horizon):
     s = torch.randn(3, 7, generator=gen, dtype=torch.float64)
     x = torch.randn(3 * 4, horizon, 2, generator=gen, dtype=torch.float64)
     timesteps = [999, 500, 17, 0]
-    fn = net.conditioned(net.encode_state(s), timesteps, repeats=4)
+    with torch.no_grad():  # as the sampler runs it: the rows path of ConvNormMish where it applies
+        fn = net.conditioned(net.encode_state(s), timesteps, repeats=4)
     rows = s.repeat_interleave(4, dim=0)  # row n*4 + k belongs to state n
     for tv in timesteps:
-        want = net(x, torch.full((12,), tv), rows)
-        torch.testing.assert_close(fn(x, tv), want, rtol=1e-10, atol=1e-12)
+        want = net(x, torch.full((12,), tv), rows)  # with autograd: the ATen GroupNorm + Mish
+        assert want.requires_grad
+        with torch.no_grad():
+            torch.testing.assert_close(fn(x, tv), want, rtol=1e-10, atol=1e-12)
     emb = net.encode_state(rows)
     torch.testing.assert_close(net(x, torch.full((12,), 17), state_emb=emb), net(x, torch.full((12,), 17), rows))
+
+
+@pytest.mark.parametrize("channels,groups", [(64, 8), (128, 8), (16, 2), (24, 1)])
+def test_group_norm_mish_rows_matches_aten(gen, channels, groups):
+    x = torch.randn(70, channels, generator=gen) * 3.0
+    x[0, :4] = torch.tensor([40.0, -40.0, 0.0, 1e-4])  # the exp clamp and both tails
+    w = torch.randn(channels, generator=gen)
+    b = torch.randn(channels, generator=gen)
+    want = F.mish(F.group_norm(x, groups, w, b))
+    got = group_norm_mish_rows(x, groups, w, b)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+    assert torch.isfinite(group_norm_mish_rows(x * 1e3, groups, w * 30, b)).all()
+
+
+def test_sampler_takes_the_rows_path_for_large_batches(gen, monkeypatch):
+    """Large no-grad batches go through group_norm_mish_rows, small or autograd ones through ATen."""
+    import oceandiv.modules.unet1d as unet
+
+    calls = []
+    real = unet.group_norm_mish_rows
+    monkeypatch.setattr(unet, "group_norm_mish_rows", lambda *a, **k: calls.append(a[0].shape) or real(*a, **k))
+    net = ConditionalUnet1D(3, 1, 5, **SMALL)
+    big, small = 4096 // 16, 4  # rows; the narrowest block has 16 channels
+    with torch.no_grad():
+        net(torch.randn(small, 1, 3), torch.zeros(small, dtype=torch.long), torch.randn(small, 5))
+        assert calls == []
+        net(torch.randn(big, 1, 3), torch.zeros(big, dtype=torch.long), torch.randn(big, 5))
+        assert len(calls) == 11 and all(shape[0] == big for shape in calls)  # 5 blocks x 2 + head
+    calls.clear()
+    net(torch.randn(big, 1, 3), torch.zeros(big, dtype=torch.long), torch.randn(big, 5)).sum().backward()
+    assert calls == []
 
 
 @pytest.mark.parametrize("horizon", [1, 4])
@@ -182,3 +217,11 @@ def test_bad_inputs(gen):
         ConditionalUnet1D(3, 4, 5, channels=(16, 32, 64))
     with pytest.raises(ValueError, match="horizon"):
         ConditionalUnet1D(3, 0, 5)
+
+
+def test_time_hidden_sets_the_time_mlp_width_and_is_checked():
+    assert ConditionalUnet1D(3, 1, 5, embed_dim=32).time_encoder[1].out_features == 128  # 4 x embed_dim
+    net = ConditionalUnet1D(3, 1, 5, embed_dim=32, time_hidden=48)
+    assert (net.time_encoder[1].out_features, net.time_encoder[3].in_features) == (48, 48)
+    with pytest.raises(ValueError, match="time_hidden"):
+        ConditionalUnet1D(3, 1, 5, embed_dim=32, time_hidden=0)

@@ -46,6 +46,7 @@ __all__ = [
     "conv1d_cl",
     "group_count",
     "group_norm_cl",
+    "group_norm_mish_rows",
 ]
 
 
@@ -117,6 +118,34 @@ def group_norm_cl(x: torch.Tensor, num_groups: int, weight: torch.Tensor, bias: 
     return F.group_norm(x.transpose(1, 2), num_groups, weight, bias).transpose(1, 2)
 
 
+_ROWS_PATH_MIN_NUMEL = 4096
+"""Below ~5 k elements the rows path's ten small ops cost more than the two ATen calls (measured
+on this CPU: 0.96x at 80 x 64, 2-3x slower at 10 rows, 0.5x at 320 x 64 and 320 x 128)."""
+
+
+def group_norm_mish_rows(
+    x: torch.Tensor, num_groups: int, weight: torch.Tensor, bias: torch.Tensor, eps: float = 1e-5
+) -> torch.Tensor:
+    """``Mish(GroupNorm(x))`` of ``[N, C]`` rows, for the sampler (no autograd): the numbers of
+    ``F.mish(F.group_norm(x, ...))`` up to float rounding in half the time at ~300 rows on CPU
+    (``ConvNormMish`` takes it from 4096 elements up, see ``_ROWS_PATH_MIN_NUMEL``).
+
+    Why not the ATen kernels: at ``[320, 64]`` ``F.group_norm`` and ``F.mish`` took two thirds of a
+    50-step decision (benchmarks/bench_policy.py --profile). Here the normalisation is four
+    vectorised elementwise/reduction ops, and Mish uses ``tanh(softplus(x)) = w / (w + 2)`` with
+    ``w = e^x (e^x + 2)`` (exact; ``x`` clamped at 20 inside the exponent, where ``w / (w + 2) = 1``
+    in float32 already), which avoids ``log1p`` and ``tanh``.
+    """
+    n, c = x.shape
+    v = x.view(n, num_groups, c // num_groups)
+    centred = v - v.mean(-1, keepdim=True)
+    inv_std = (centred * centred).mean(-1, keepdim=True).add_(eps).rsqrt_()
+    h = torch.addcmul(bias, centred.mul_(inv_std).view(n, c), weight)
+    e = h.clamp(max=20.0).exp_()
+    w = (e + 2.0).mul_(e)
+    return w.div_(w + 2.0).mul_(h)
+
+
 def _conv_weight(in_channels: int, out_channels: int, kernel_size: int) -> nn.Parameter:
     """``[C_in k, C_out]`` weight initialised like ``nn.Conv1d`` (Kaiming uniform, a = sqrt(5))."""
     weight = torch.empty(out_channels, in_channels * kernel_size)
@@ -170,6 +199,8 @@ class ConvNormMish(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h = conv1d_cl(x, self.weight, self.bias, self.kernel_size)
+        if h.dim() == 2 and not h.requires_grad and h.numel() >= _ROWS_PATH_MIN_NUMEL:
+            return group_norm_mish_rows(h, self.num_groups, self.norm_weight, self.norm_bias)
         return F.mish(group_norm_cl(h, self.num_groups, self.norm_weight, self.norm_bias))
 
 
@@ -177,7 +208,9 @@ class ResBlockCL(nn.Module):
     """``h = ConvNormMish(x); h = scale * h + bias; h = ConvNormMish(h); return h + x W_proj``.
 
     ``scale`` and ``bias`` are ``[N, 1, C_out]`` (or ``[N, C_out]``) FiLM terms supplied by the caller
-    (the U-Net computes every block's terms with one Linear). ``W_proj [C_in, C_out]`` is a bias-free 1x1
+    (the U-Net computes every block's terms with one Linear). Terms with one more leading dimension,
+    ``[M, 1, (1,) C_out]`` with ``N = M R``, are shared by ``R`` consecutive rows (the K candidates of
+    one state), so the sampler never materialises them per row. ``W_proj [C_in, C_out]`` is a bias-free 1x1
     convolution when the channel count changes, else the identity; its product is accumulated into
     ``h`` by one ``addmm``. A bias there would be redundant: every consumer of a block output is affine.
     """
@@ -192,7 +225,12 @@ class ResBlockCL(nn.Module):
         self.proj_weight = _conv_weight(in_channels, out_channels, 1) if in_channels != out_channels else None
 
     def forward(self, x: torch.Tensor, scale: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-        h = self.block2(torch.addcmul(bias, self.block1(x), scale))
+        h = self.block1(x)
+        if scale.dim() > h.dim():
+            h = torch.addcmul(bias, h.view(scale.shape[0], -1, *h.shape[1:]), scale).view(h.shape)
+        else:
+            h = torch.addcmul(bias, h, scale)
+        h = self.block2(h)
         if self.proj_weight is None:
             return h + x
         if x.dim() == 2:
@@ -215,6 +253,10 @@ class ConditionalUnet1D(nn.Module):
         state_dim: dimension of the conditioning state ``s`` (the encoded observation history).
         channels: ``(c0, c1)`` widths of the two resolution levels.
         embed_dim: width of the state and time embeddings (the paper's 256).
+        time_hidden: hidden width of the time MLP ``Linear(E, time_hidden) - Mish - Linear(time_hidden, E)``;
+            ``None`` is Diffusion Policy's ``4 * embed_dim``. The training config uses 256, the
+            paper's diffusion hidden-layer size (Table I): a quarter of the time MLP's arithmetic,
+            the largest term of an update at batch 64 (benchmarks/bench_train.py).
         kernel_size: odd convolution kernel (trimmed per level, see ``_trim``).
         n_groups: maximum GroupNorm groups (the anchor's 8).
         min_group_channels: minimum channels per GroupNorm group (see ``group_count``).
@@ -231,6 +273,7 @@ class ConditionalUnet1D(nn.Module):
         state_dim: int,
         channels: Sequence[int] = (64, 128),
         embed_dim: int = 256,
+        time_hidden: int | None = None,
         kernel_size: int = 3,
         n_groups: int = 8,
         min_group_channels: int = 8,
@@ -245,6 +288,9 @@ class ConditionalUnet1D(nn.Module):
         c0, c1 = (int(c) for c in channels)
         self.action_dim, self.horizon, self.state_dim = int(action_dim), int(horizon), int(state_dim)
         self.embed_dim = int(embed_dim)
+        time_hidden = 4 * self.embed_dim if time_hidden is None else time_hidden
+        if int(time_hidden) != time_hidden or time_hidden < 1:
+            raise ValueError(f"time_hidden must be an integer >= 1, got {time_hidden!r}")
         self.len0 = self.horizon
         self.len1 = (self.horizon + 1) // 2
         k0, k1 = _trim(kernel_size, self.len0), _trim(kernel_size, self.len1)
@@ -254,9 +300,9 @@ class ConditionalUnet1D(nn.Module):
         )
         self.time_encoder = nn.Sequential(
             SinusoidalEmbedding(embed_dim),
-            nn.Linear(embed_dim, 4 * embed_dim),
+            nn.Linear(embed_dim, int(time_hidden)),
             nn.Mish(),
-            nn.Linear(4 * embed_dim, embed_dim),
+            nn.Linear(int(time_hidden), embed_dim),
         )
         groups = (n_groups, min_group_channels)
         self.down0 = ResBlockCL(action_dim, c0, k0, *groups)
@@ -320,8 +366,8 @@ class ConditionalUnet1D(nn.Module):
         e = self.embed_dim
         w_state, w_time = self.film.weight[:, :e], self.film.weight[:, e:]
         film_state = F.linear(F.mish(state_emb), w_state, self.film.bias)
-        if repeats > 1:
-            film_state = film_state.repeat_interleave(repeats, dim=0)
+        if repeats > 1:  # [M, 1, F]: shared by each state's `repeats` rows (see ResBlockCL)
+            film_state = film_state.unsqueeze(1)
         t = torch.as_tensor(list(timesteps), dtype=torch.long, device=state_emb.device)
         rows = F.linear(F.mish(self.time_encoder(t)), w_time).unbind(0)
         film_time = dict(zip((int(s) for s in timesteps), rows))
@@ -332,7 +378,8 @@ class ConditionalUnet1D(nn.Module):
         return denoise
 
     def _unet(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
-        """The U-Net body given all FiLM terms ``film [N, F]``."""
+        """The U-Net body given all FiLM terms ``film [N, F]`` (or ``[M, 1, F]`` shared by groups of
+        ``N / M`` consecutive rows)."""
         if x.dim() != 3 or x.shape[1:] != (self.horizon, self.action_dim):
             raise ValueError(
                 f"x_t must be [N, horizon={self.horizon}, action_dim={self.action_dim}], got {tuple(x.shape)}"
@@ -340,7 +387,7 @@ class ConditionalUnet1D(nn.Module):
         if self.horizon == 1:
             x = x.squeeze(1)  # length-1 sequences run as [N, C]: every convolution is one addmm
         else:
-            film = film.unsqueeze(1)  # broadcast over the length
+            film = film.unsqueeze(-2)  # broadcast over the length
         f = film.split(self._film_sizes, dim=-1)
         skip0 = self.down0(x, f[0], f[1])
         h = self.downsample(skip0) if self.resample else skip0

@@ -197,7 +197,9 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
 
     d = a["diffusion"]
     denoiser = ConditionalUnet1D(action_dim, int(d["horizon"]), state_dim, channels=tuple(d["channels"]),
-                                 embed_dim=int(d["embed_dim"])).to(device)
+                                 embed_dim=int(d["embed_dim"]),
+                                 # configs written before the key existed had Diffusion Policy's 4 x embed_dim
+                                 time_hidden=int(d.get("time_hidden", 4 * int(d["embed_dim"])))).to(device)
     schedule = DDPMSchedule(int(d["train_steps"]), float(d["beta_start"]), float(d["beta_end"])).to(device)
     precondition = d.get("precondition", "gaussian_prior")
     if precondition not in PRECONDITIONS:
