@@ -2,10 +2,14 @@
 wall-clock of the paper's protocol (300 episodes x 1000 steps, one update per frame).
 
     python benchmarks/bench_train.py [--agent diffusion_td3] [--n-envs 1 8] [--batches 5] [--updates 200]
-           [--override agent.diffusion.method=ddim agent.diffusion.n_steps=10] [--compile]
+           [--override agent.diffusion.method=ddim agent.diffusion.n_steps=10] [--compile] [--overlap]
 
 Each configuration is measured in the same run: ``--batches`` collector batches (10 env steps each,
-no learning) and ``--updates`` gradient updates from a filled buffer. One intra-op thread.
+no learning) and ``--updates`` gradient updates from a filled buffer; the in-process training
+iteration alternates the two, so its cost per frame is their sum. ``--overlap`` also measures the
+real training iteration with ``collector=process`` (one worker process collecting the next batch
+while this process updates on the last): ``--batches`` batches of collection + updates, timed from
+the third batch on (the first two fill the pipeline). One intra-op thread per process.
 """
 
 from __future__ import annotations
@@ -56,6 +60,29 @@ def measure(tr: Trainer, batches: int, updates: int) -> tuple[float, float]:
     return collect_fps, ups
 
 
+def measure_overlapped(agent: str, n_envs: int, overrides: list[str], compile_physics: bool, batches: int) -> float:
+    """Frames/s of the training iteration with ``collector=process``: the worker collects, this
+    process adds each batch to the buffer and takes the batch's updates (as ``Trainer.run``)."""
+    tr = build(agent, n_envs, ["collector=process", *overrides], compile_physics)
+    collector = make_collector(tr.env, tr.agent.policy, tr.frames_per_batch, tr.frames_per_batch * (batches + 1),
+                               device=tr.device, cfg=tr.cfg)
+    frames, t0 = 0, None
+    for i, batch in enumerate(collector):
+        batch = batch.reshape(-1)
+        expand_done_to_group(batch, group=tr.keys.group)
+        tr.buffer.extend(batch.select(*_buffer_keys(tr.keys)))
+        while len(tr.buffer) < 256:  # the first batch fills the buffer enough to sample from
+            tr.buffer.extend(batch.select(*_buffer_keys(tr.keys)))
+        for _ in range(int(round(batch.numel() * tr.settings.updates_per_step))):
+            tr._update()
+        if i == 1:  # steady state from here: worker start-up, compilation and the pipeline fill not timed
+            t0 = time.perf_counter()
+        elif i > 1:
+            frames += batch.numel()
+    collector.shutdown()
+    return frames / (time.perf_counter() - t0)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--agent", default="diffusion_td3")
@@ -64,6 +91,7 @@ def main():
     ap.add_argument("--updates", type=int, default=200)
     ap.add_argument("--override", nargs="*", default=[])
     ap.add_argument("--compile", action="store_true", help="env.compile_physics=true")
+    ap.add_argument("--overlap", action="store_true", help="also measure the iteration with collector=process")
     args = ap.parse_args()
     torch.set_num_threads(1)
     print(f"torch {torch.__version__}, threads 1, agent {args.agent}, overrides {args.override}, "
@@ -78,6 +106,11 @@ def main():
               f"{tr.settings.updates_per_step:g} update/frame) {hours:5.2f} h "
               f"(collection {PAPER_FRAMES / fps / 3600:.2f} h + updates "
               f"{PAPER_FRAMES * tr.settings.updates_per_step / ups / 3600:.2f} h)")
+        if args.overlap:
+            fps_o = measure_overlapped(args.agent, n, args.override, args.compile, args.batches)
+            print(f"n_envs {n:3d}, collector=process (overlapped): training iteration {fps_o:7.1f} frames/s "
+                  f"-> paper protocol {PAPER_FRAMES / fps_o / 3600:5.2f} h; {fps_o * per_frame:.2f}x the "
+                  f"in-process iteration (same run)")
 
 
 if __name__ == "__main__":

@@ -1,8 +1,10 @@
-"""Scale-out: collector=ray (TorchRL RayCollector), the Hydra launcher configs, the optional extra.
+"""Scale-out: collector=process (TorchRL multiprocess collectors), collector=ray (TorchRL
+RayCollector), the Hydra launcher configs, the optional extra.
 
 The tests marked ``distributed`` need the ``distributed`` extra (ray, hydra-ray-launcher,
 hydra-submitit-launcher, submitit) and are skipped without it; ``.ci/run`` installs it. The others
-check what must hold without the extra: config validation and the install hint.
+check what must hold without the extra: config validation, the install hint and the worker
+processes of collector=process.
 """
 
 import dataclasses
@@ -21,7 +23,7 @@ from oceandiv.config import CONF_DIR, compose_config
 from oceandiv.training import distributed
 from oceandiv.training.builders import keys_for, make_agent, make_collector, make_env, make_transformed_env
 from oceandiv.training.checkpoint import load_checkpoint
-from oceandiv.training.distributed import POLICY_VERSION_KEY, CollectorWorkerError, collector_settings
+from oceandiv.training.distributed import POLICY_VERSION_KEY, WORKER_KEY, CollectorWorkerError, collector_settings
 from oceandiv.training.loop import Trainer
 
 ROOT = CONF_DIR.parent
@@ -51,10 +53,12 @@ def test_collector_group_defaults_to_local_and_validates_its_keys():
     assert (s.backend, s.num_workers, s.address) == ("ray", 3, "auto")
     assert s.ray_init_config()["address"] == "auto" and "num_cpus" not in s.ray_init_config()
     assert collector_settings(tiny_cfg()).ray_init_config()["num_cpus"] == 2
+    s = collector_settings(tiny_cfg(collector="process"))
+    assert (s.backend, s.num_workers, s.sync) == ("process", 1, False)
     for over, key in [("collector.num_workers=0", "num_workers"), ("+collector.bogus=1", "bogus"),
                       ("collector.cpus_per_worker=-1", "cpus_per_worker"), ("collector.backend=mpi", "backend"),
                       ("collector.device=tpu", "device"), ("collector.num_workers=abc", "num_workers"),
-                      ("+collector.init_kwargs.address=x", "init_kwargs")]:
+                      ("+collector.init_kwargs.address=x", "init_kwargs"), ("collector.sync=maybe", "sync")]:
         with pytest.raises(ValueError, match=key):
             collector_settings(tiny_cfg(extra=[over]))
 
@@ -82,6 +86,79 @@ def test_synced_policy_holds_every_tensor_the_diffusion_policy_reads():
     assert len(sent) == len(set(sent))  # no tensor is sent twice
     agent.diffusion_actor.set_noise_scale(0.25)
     assert synced.advance() == 1 and float(synced.noise_scale) == 0.25
+
+
+def test_two_worker_processes_collect_and_receive_the_weights():
+    cfg = tiny_cfg(collector="process", extra=["collector.num_workers=2", "collector.sync=true"])
+    env, agent = _env_and_agent(cfg)
+    collector = make_collector(env, agent.policy, 20, 80, cfg=cfg)  # 2 workers x 2 envs x 10 steps
+    assert collector.worker_seeds == [0, 2]
+    batches = []
+    for i, batch in enumerate(collector):
+        batches.append(batch)
+        if i == 0:
+            with torch.no_grad():  # learner update: zero the critics (not submodules of the policy)
+                for p in agent.td3_loss.qvalue_network_params.values(True, True):
+                    p.zero_()
+    collector.shutdown()
+    assert len(batches) == 2 and all(tuple(b.batch_size) == (4, 10) for b in batches)
+    assert [b[POLICY_VERSION_KEY].unique().tolist() for b in batches] == [[1], [2]]
+    assert batches[0][WORKER_KEY][:, 0].tolist() == [0, 0, 1, 1]  # worker-major rows
+    q0, q1 = (b["agents", "candidate_q"] for b in batches)
+    assert q0.abs().sum() > 0 and q1.abs().sum() == 0  # the zeroed critics reached both workers
+    obs = batches[0]["agents", "observation"]
+    assert not torch.equal(obs[0], obs[2])
+
+
+def test_unsynchronised_workers_keep_their_episodes_apart(tmp_path):
+    """collector.sync=false: every batch is one worker's; the returns of each worker's envs are
+    accumulated separately, so they equal those of the synchronised run (same seeds, same weights
+    until the first update; the diffusion noise scale, which decays with the learner's frame count,
+    differs by ~1e-4 between the two, hence the tolerance)."""
+    runs = {}
+    for sync in ("true", "false"):
+        cfg = tiny_cfg(episodes=8, collector="process",
+                       extra=["collector.num_workers=2", f"collector.sync={sync}", "train.warmup_frames=80"])
+        p = Trainer(cfg, tmp_path / sync).run()
+        assert p.frames == 160 and p.episodes == 8
+        assert [r["episode"] for r in p.episode_rows] == list(range(8))
+        assert all({"return", "sdr_mbps", "ssn", "ec_w"} <= set(r) for r in p.episode_rows)
+        runs[sync] = p
+    # the first episode of each of the 4 envs ends by frame 80, before the first update
+    first = {k: sorted(r["return"] for r in p.episode_rows[:4]) for k, p in runs.items()}
+    assert first["false"] == pytest.approx(first["true"], abs=1e-2)
+    assert max(first["true"]) - min(first["true"]) > 1.0  # distinct envs: a mix-up would show
+    assert runs["false"].updates == 100  # one per frame of every batch from frame 80 on (5 x 20)
+
+
+def test_a_killed_worker_process_stops_the_run_with_a_resumable_checkpoint(tmp_path, monkeypatch):
+    made = []
+
+    class Recording(distributed.RemoteCollection):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(distributed, "RemoteCollection", Recording)
+
+    def kill_worker_1(row):
+        if row["episode"] == 3:  # killed while the learner works on a batch (see _check_workers)
+            proc = made[-1].collector.procs[1]
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.join(timeout=30)
+
+    cfg = tiny_cfg(agent="td3", episodes=8, collector="process",
+                   extra=["collector.num_workers=2", "collector.sync=true"])
+    tr = Trainer(cfg, tmp_path)
+    with pytest.raises(CollectorWorkerError, match="process collection failed.*resume=") as e:
+        tr.run(on_episode=kill_worker_1)
+    ckpt = tmp_path / "checkpoints" / "last.pt"
+    assert str(ckpt) in str(e.value)
+    assert load_checkpoint(ckpt)["progress"]["episodes"] == 4
+    resumed = Trainer(cfg, tmp_path)
+    resumed.load(ckpt)
+    p = resumed.run()
+    assert p.episodes == 8 and p.frames == 160
 
 
 def test_launcher_configs_extend_the_plugin_configs():
@@ -164,12 +241,12 @@ def test_a_killed_worker_stops_the_run_with_a_resumable_checkpoint(ray_cluster, 
     ray = ray_cluster
     made = []
 
-    class Recording(distributed.RayCollection):
+    class Recording(distributed.RemoteCollection):
         def __init__(self, *args, **kwargs):
             super().__init__(*args, **kwargs)
             made.append(self)
 
-    monkeypatch.setattr(distributed, "RayCollection", Recording)
+    monkeypatch.setattr(distributed, "RemoteCollection", Recording)
 
     def kill_worker_1(row):
         if row["episode"] == 3:  # after the first 4 episodes (one per env) of 8

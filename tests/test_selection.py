@@ -146,10 +146,33 @@ def test_twinq_from_loss_matches_td3loss_and_stays_live(gen):
     torch.testing.assert_close(clone(td.clone())["agents", "candidate_q"], ref)
 
 
+def test_twinq_stacked_matmuls_match_the_vmap_path_with_action_gradients(gen):
+    loss, _ = make_td3_loss(make_td3_actor(OBS, ACT), make_twin_critic(OBS, ACT, hidden=(16, 8)))
+    fast = TwinQ.from_loss(loss)
+    slow = TwinQ(loss.qvalue_network, loss.qvalue_network_params, action_key=fast.action_key,
+                 value_key=fast.value_key, stacked_matmul=False)
+    assert fast._layers is not None and slow._layers is None
+    with torch.no_grad():  # distinct twins, so a mixed-up ensemble index would show
+        for p in loss.qvalue_network_params.values(True, True):
+            p.normal_(generator=gen)
+    td = TensorDict({"agents": TensorDict({"observation": torch.randn(B, N_AUV, OBS, generator=gen)},
+                                          [B, N_AUV])}, [B])
+    action = (torch.rand(B, N_AUV, ACT, generator=gen) * 2 - 1).requires_grad_(True)
+    q_fast, q_slow = fast(td, action), slow(td, action)
+    assert q_fast.shape == (2, B, N_AUV)
+    torch.testing.assert_close(q_fast, q_slow)
+    assert not torch.allclose(q_fast[0], q_fast[1])
+    (g_fast,) = torch.autograd.grad(q_fast.sum(), action)
+    (g_slow,) = torch.autograd.grad(q_slow.sum(), action)
+    torch.testing.assert_close(g_fast, g_slow)
+    assert all(p.grad is None for p in loss.qvalue_network_params.values(True, True))  # critics stay frozen
+
+
 def test_unshared_multiagent_critic_and_single_agent_keys(gen):
     critic = make_twin_critic(OBS, ACT, n_agents=N_AUV, share_params=False)
     loss, _ = make_td3_loss(make_td3_actor(OBS, ACT), critic)
     twin = TwinQ.from_loss(loss)
+    assert twin._layers is None  # not a plain MLP: the vmap path
     td = batch(gen)
     CriticSelector(twin)(td)
     cand = td["agents", "candidate_actions"]

@@ -231,14 +231,15 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
 def make_collector(env, policy, frames_per_batch: int, total_frames: int, init_random_frames: int = 0,
                    device=None, *, cfg: Mapping[str, Any] | None = None, frames_done: int = 0, on_failure=None):
     """A single-process TorchRL ``Collector`` over the batched env, or, when ``cfg`` has
-    ``collector.backend=ray``, Ray workers that each run a copy of ``env`` (``frames_per_batch`` per
-    worker; :mod:`oceandiv.training.distributed`, which also explains ``frames_done`` and ``on_failure``)."""
-    from oceandiv.training.distributed import collector_settings, make_ray_collector
+    ``collector.backend=process`` or ``ray``, workers that each run a copy of ``env``
+    (``frames_per_batch`` per worker; :mod:`oceandiv.training.distributed`, which also explains
+    ``frames_done`` and ``on_failure``)."""
+    from oceandiv.training.distributed import collector_settings, make_remote_collector
 
     settings = collector_settings(cfg)
-    if settings.backend == "ray":
-        return make_ray_collector(cfg, env, policy, frames_per_batch, total_frames, init_random_frames,
-                                  settings=settings, frames_done=frames_done, on_failure=on_failure, device=device)
+    if settings.backend != "local":
+        return make_remote_collector(cfg, env, policy, frames_per_batch, total_frames, init_random_frames,
+                                     settings=settings, frames_done=frames_done, on_failure=on_failure, device=device)
     return Collector(env, policy, frames_per_batch=frames_per_batch, total_frames=total_frames,
                      init_random_frames=init_random_frames, device=device, storing_device=device,
                      auto_register_policy_transforms=False)

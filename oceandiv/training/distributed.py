@@ -1,20 +1,31 @@
-"""Ray-backed data collection (``collector=ray``): TorchRL's ``RayCollector`` over N remote workers.
+"""Data collection in worker processes: ``collector=process`` (TorchRL's multiprocess collector on
+this machine) and ``collector=ray`` (TorchRL's ``RayCollector``, this machine or a cluster).
 
-    learner process (Trainer)                          Ray workers, one actor each (1 CPU by default)
+    learner process (Trainer)                          workers, one process each (1 CPU by default)
     replay buffer, losses, optimisers, one logger      worker w: a batched env of env.n_envs envs and
     and one checkpoint                                 the same policy, both rebuilt from the config
-         ^  batches [W x n_envs, T]: one per worker per iteration (synchronous), stacked
+         ^  collector.sync=true: one batch per worker per iteration, stacked [W x n_envs, T]
+         |  collector.sync=false: each worker's batch [n_envs, T] as soon as it is ready; the
+         |     worker starts its next batch at once, so collection overlaps the learner's updates
          |----------------------------------------------------------------------------
          |  weights after every round of updates ----------------------------------->
             (every tensor the policy reads: diffusion U-Net, TD3 actor, the critics used for the
              candidate selection, the exploration noise scale, and a version counter)
 
-Nothing here is a home-made engine: ``Collector(backend="ray", ...)`` (torchrl 0.14) builds the
-``RayCollector``, each worker runs a plain TorchRL ``Collector``, and weights travel with TorchRL's
-default ``RayWeightSyncScheme`` (a torch.distributed gloo group between the learner and the workers).
-The same config runs against a local Ray instance (``collector.address=null``, started with
-``collector.num_cpus`` CPUs) or, unchanged, a cluster (``collector.address=auto`` / ``host:port`` /
-``ray://host:10001``).
+Nothing here is a home-made engine: ``Collector(backend="process" | "ray", ...)`` (torchrl 0.14)
+builds a ``MultiSyncCollector`` / ``MultiAsyncCollector`` or a ``RayCollector``, each worker runs a
+plain TorchRL ``Collector``, and weights travel with TorchRL's weight-sync schemes
+(``MultiProcessWeightSyncScheme`` through pipes; for Ray the default ``RayWeightSyncScheme``, a
+torch.distributed gloo group between the learner and the workers). The Ray config runs against a
+local Ray instance (``collector.address=null``, started with ``collector.num_cpus`` CPUs) or,
+unchanged, a cluster (``collector.address=auto`` / ``host:port`` / ``ray://host:10001``).
+
+Why ``collector=process`` (``sync=false``, one worker) on a small machine: the in-process collector
+alternates collecting and learning on one core; with a worker process the env + diffusion
+decisions run on a second core while the learner updates, so a training iteration costs
+``max(collect, update)`` instead of their sum (benchmarks/bench_train.py). The price is one batch
+of policy lag: a batch is collected while the learner trains on the one before, with the weights
+sent after the update before that (``POLICY_VERSION_KEY`` of every frame records them).
 
 Seeds: worker ``w`` builds its env with first seed ``seed + w * n_envs`` (the data-collection env
 gives env ``i`` the seed ``first + i``), so W workers of n envs see the episodes of one in-process
@@ -22,16 +33,17 @@ env of ``W * n`` envs. A resumed run shifts the seeds by ``frames_done * W * n``
 not replay the first run's episodes.
 
 Resume: the in-process collector checkpoints its in-flight step (``_carrier``) and the env state, so
-its runs resume bit-for-bit. Remote workers keep their env state to themselves: a ``collector=ray``
-run resumes from the checkpoint's networks, optimisers, replay buffer and counters, and its workers
-start fresh episodes.
+its runs resume bit-for-bit. Workers keep their env state to themselves: a ``collector=process`` or
+``collector=ray`` run resumes from the checkpoint's networks, optimisers, replay buffer and
+counters, and its workers start fresh episodes.
 
 A lost worker (its process killed, its node gone) stops the run with :class:`CollectorWorkerError`
 after the learner wrote a checkpoint of the last fully processed batch (``on_failure``); the error
 names the checkpoint to continue from with ``resume=``.
 
 Ray is an optional dependency, from the ``distributed`` extra (:data:`EXTRA_HINT`); importing this
-module works without it, and only building a Ray collector asks for it.
+module works without it, and only building a Ray collector asks for it. ``collector=process`` needs
+nothing beyond torchrl.
 """
 
 from __future__ import annotations
@@ -49,24 +61,30 @@ from torchrl.collectors import Collector
 
 from oceandiv.config import check_against, set_threads, to_dict
 
-__all__ = ["EXTRA_HINT", "BACKENDS", "POLICY_VERSION_KEY", "CollectorSettings", "CollectorWorkerError",
-           "collector_settings", "require_ray", "EnvFactory", "PolicyFactory", "SyncedPolicy", "WorkerCollector",
-           "RayCollection", "make_ray_collector"]
+__all__ = ["EXTRA_HINT", "BACKENDS", "POLICY_VERSION_KEY", "WORKER_KEY", "CollectorSettings",
+           "CollectorWorkerError", "collector_settings", "require_ray", "EnvFactory", "PolicyFactory", "SyncedPolicy",
+           "WorkerCollector", "RemoteCollection", "make_remote_collector"]
 
 EXTRA_HINT = ("install the optional 'distributed' extra: pip install -e '.[distributed]' "
               "(tested pins: make install-distributed, constraints-distributed.txt)")
 """What to install for the Ray / Slurm options."""
 
-BACKENDS = ("local", "ray")
-"""``collector.backend`` options: the in-process TorchRL ``Collector`` or Ray workers."""
+BACKENDS = ("local", "process", "ray")
+"""``collector.backend`` options: the in-process TorchRL ``Collector``, worker processes on this
+machine, or Ray workers."""
 
 POLICY_VERSION_KEY = "policy_version"
 """Key of the weight version each frame was collected with (``[*batch]``, int64), written by
 :class:`SyncedPolicy`; 1 for the weights sent before the first batch, +1 per sync."""
 
+WORKER_KEY = "collector_worker"
+"""Key of the index of the worker that collected each frame (``[*batch]``, int64), written by the
+workers' :class:`SyncedPolicy`; an unsynchronised batch (``collector.sync=false``) comes from one
+worker, and the learner uses it to keep each worker's envs apart."""
+
 
 class CollectorWorkerError(RuntimeError):
-    """A Ray collection worker was lost (or failed); the message names the checkpoint to resume from."""
+    """A collection worker was lost (or failed); the message names the checkpoint to resume from."""
 
 
 def require_ray(what: str = "collector=ray"):
@@ -103,11 +121,15 @@ def check_launcher(argv) -> None:
 # ----------------------------------------------------------------------------------------- config
 @dataclass(frozen=True)
 class CollectorSettings:
-    """The ``collector`` config group (``conf/collector/{local,ray}.yaml``), validated.
+    """The ``collector`` config group (``conf/collector/{local,process,ray}.yaml``), validated.
 
-    backend: ``local`` (in-process TorchRL ``Collector``, the default) or ``ray``.
-    num_workers: remote workers (Ray actors); each runs a batched env of ``env.n_envs`` envs, so a
-        batch holds ``num_workers x env.n_envs x train.steps_per_batch`` frames.
+    backend: ``local`` (in-process TorchRL ``Collector``, the default), ``process`` (worker
+        processes on this machine) or ``ray``.
+    num_workers: worker processes (Ray actors); each runs a batched env of ``env.n_envs`` envs.
+    sync: ``true``: a batch holds one batch of every worker, ``num_workers x env.n_envs x
+        train.steps_per_batch`` frames, and workers wait for the learner; ``false``: each worker's
+        batch (``env.n_envs x train.steps_per_batch`` frames) is yielded when ready and the worker
+        carries on collecting (module docstring).
     address: ``None`` starts a local Ray instance; ``auto``, ``host:port`` or ``ray://host:10001``
         joins that cluster. A Ray runtime already initialised in the process is used as it is.
     num_cpus: CPUs of the local instance (``None``: ``num_workers x cpus_per_worker``); ignored with
@@ -120,6 +142,7 @@ class CollectorSettings:
 
     backend: str = "local"
     num_workers: int = 2
+    sync: bool = True
     address: Optional[str] = None
     num_cpus: Optional[int] = None
     cpus_per_worker: float = 1.0
@@ -130,6 +153,8 @@ class CollectorSettings:
     def __post_init__(self):
         if self.backend not in BACKENDS:
             raise ValueError(f"collector.backend must be one of {list(BACKENDS)}, got {self.backend!r}")
+        if not isinstance(self.sync, bool):
+            raise ValueError(f"collector.sync must be true or false, got {self.sync!r}")
         if not (isinstance(self.num_workers, int) and self.num_workers >= 1):
             raise ValueError(f"collector.num_workers must be an integer >= 1, got {self.num_workers!r}")
         if self.num_cpus is not None and not (isinstance(self.num_cpus, int) and self.num_cpus >= 1):
@@ -197,10 +222,11 @@ class PolicyFactory:
     its acting policy wrapped in :class:`SyncedPolicy` (weights arrive from the learner).
 
     ``seed`` seeds the worker's own random streams (diffusion sampling, candidate selection, TD3
-    exploration noise), so workers do not draw the same noise."""
+    exploration noise), so workers do not draw the same noise; ``worker`` is the index its frames
+    carry under :data:`WORKER_KEY`."""
 
-    def __init__(self, cfg: Mapping[str, Any], seed: int, device: str = "cpu"):
-        self.cfg, self.seed, self.device = to_dict(cfg), int(seed), str(device)
+    def __init__(self, cfg: Mapping[str, Any], seed: int, device: str = "cpu", worker: int = 0):
+        self.cfg, self.seed, self.device, self.worker = to_dict(cfg), int(seed), str(device), int(worker)
 
     def __call__(self) -> "SyncedPolicy":
         from oceandiv.training.builders import keys_for, make_agent, make_env, make_transformed_env
@@ -211,7 +237,7 @@ class PolicyFactory:
         keys = keys_for(env)
         env = make_transformed_env(env, int(self.cfg["agent"]["history_length"]), keys)
         agent = make_agent(self.cfg["agent"], env, keys, seed=self.seed)
-        return SyncedPolicy(agent.policy)
+        return SyncedPolicy(agent.policy, worker=self.worker)
 
 
 class SyncedPolicy(TensorDictModuleBase):
@@ -223,17 +249,20 @@ class SyncedPolicy(TensorDictModuleBase):
     Here they are registered as ``critic`` and ``selection_actor``. The diffusion noise scale (a
     float on the actor) is mirrored in the ``noise_scale`` buffer, and ``version`` counts syncs: the
     policy writes it to :data:`POLICY_VERSION_KEY` of every frame, so a batch shows which weights
-    collected it. The TD3 exploration noise keeps its annealed sigma in its own buffer.
+    collected it. The TD3 exploration noise keeps its annealed sigma in its own buffer. A worker's
+    copy (``worker`` given) also writes its index to :data:`WORKER_KEY`; the index is a plain
+    attribute, not a buffer, so weight syncs leave it alone.
     """
 
-    def __init__(self, policy: TensorDictModuleBase, version_key=POLICY_VERSION_KEY):
+    def __init__(self, policy: TensorDictModuleBase, version_key=POLICY_VERSION_KEY, worker: int | None = None):
         super().__init__()
         from oceandiv.modules.selection import DiffusionPolicy
 
         self.policy = policy
         self.version_key = version_key
+        self.worker = worker
         self.in_keys = list(policy.in_keys)
-        self.out_keys = [*policy.out_keys, version_key]
+        self.out_keys = [*policy.out_keys, version_key, *([WORKER_KEY] if worker is not None else [])]
         # a reference, not a submodule: it is already in the tree as policy.module.0
         self.__dict__["_diffusion"] = policy.actor if isinstance(policy, DiffusionPolicy) else None
         if self._diffusion is not None:
@@ -258,6 +287,9 @@ class SyncedPolicy(TensorDictModuleBase):
             self._diffusion.set_noise_scale(float(self.noise_scale))
         tensordict = self.policy(tensordict)
         tensordict.set(self.version_key, self.version.expand(tensordict.batch_size).clone())
+        if self.worker is not None:
+            tensordict.set(WORKER_KEY, torch.full(tensordict.batch_size, self.worker, dtype=torch.int64,
+                                                  device=self.version.device))
         return tensordict
 
 
@@ -270,12 +302,16 @@ class WorkerCollector(Collector):
         return f"oceandiv-worker-{getattr(self, 'worker_idx', '?')}"
 
 
-class RayCollection:
-    """Iterate Ray-collected batches ``[num_workers x n_envs, steps]`` like the in-process collector.
+class RemoteCollection:
+    """Iterate worker-collected batches like the in-process collector (``collector=process`` / ``ray``).
 
-    Weights are sent before the first batch and again each time the next batch is asked for (the
-    learner has done its updates on the previous one by then), so batch ``i`` (from 0) is
-    collected with weight version ``i + 1`` by every worker.
+    ``sync=true``: batches ``[num_workers x n_envs, steps]``; weights are sent before the first
+    batch and again each time the next batch is asked for (the learner has done its updates on the
+    previous one by then), so batch ``i`` (from 0) is collected with weight version ``i + 1`` by
+    every worker. ``sync=false``: batches ``[n_envs, steps]`` of one worker each (rows
+    :meth:`env_rows` of the ``num_envs`` envs of all workers), in the order they are ready; each
+    worker starts its next batch as soon as it hands one over, and takes the weights sent after
+    the learner's updates at its next step.
 
     Args:
         cfg: the plain config dict of the run (what the workers rebuild env and policy from).
@@ -284,7 +320,7 @@ class RayCollection:
         steps_per_batch: env steps per worker per batch.
         total_frames: stop after this many frames (all workers together).
         init_random_frames: frames with uniform random actions first (all workers together).
-        settings: the validated ``collector`` group.
+        settings: the validated ``collector`` group (``backend`` ``process`` or ``ray``).
         frames_done: frames the run collected before (a resume), shifts the env seeds.
         on_failure: called when a worker is lost, before raising; returns the checkpoint path.
         device: the learner's device, where batches are moved (workers store them on CPU).
@@ -293,7 +329,9 @@ class RayCollection:
     def __init__(self, cfg: Mapping[str, Any], policy: TensorDictModuleBase, n_envs: int, steps_per_batch: int,
                  total_frames: int, init_random_frames: int = 0, *, settings: CollectorSettings,
                  frames_done: int = 0, on_failure: Callable[[], Any] | None = None, device=None):
-        self._ray = require_ray()
+        if settings.backend not in ("process", "ray"):
+            raise ValueError(f"RemoteCollection needs collector.backend process or ray, got {settings.backend!r}")
+        self._ray = require_ray() if settings.backend == "ray" else None
         self.device = None if device is None else torch.device(device)
         cfg = to_dict(cfg)
         w = settings.num_workers
@@ -313,17 +351,29 @@ class RayCollection:
         self.frames = 0
 
     def _build(self, cfg, seeds, steps_per_batch, total_frames, init_random_frames):
-        settings = self.settings
-        return Collector(
-            [EnvFactory(cfg, self.n_envs, s, settings.device) for s in seeds],
-            policy_factory=[PolicyFactory(cfg, s, settings.device) for s in seeds],
-            backend="ray", num_collectors=len(seeds), sync=True,
-            frames_per_batch=self.num_envs * int(steps_per_batch), total_frames=int(total_frames),
-            init_random_frames=int(init_random_frames), device=settings.device, storing_device="cpu",
-            backend_options={"collector_class": WorkerCollector,
-                             "ray_init_config": settings.ray_init_config(),
-                             "remote_configs": settings.remote_config(),
-                             "collector_kwargs": {"auto_register_policy_transforms": False}})
+        s = self.settings
+        common = dict(
+            policy_factory=[PolicyFactory(cfg, seed, s.device, worker=i) for i, seed in enumerate(seeds)],
+            backend=s.backend, num_collectors=len(seeds), sync=s.sync,
+            # TorchRL reads frames_per_batch as all workers' (sync) or each worker's (async)
+            frames_per_batch=(self.num_envs if s.sync else self.n_envs) * int(steps_per_batch),
+            total_frames=int(total_frames),
+            init_random_frames=int(init_random_frames), device=s.device, storing_device="cpu")
+        envs = [EnvFactory(cfg, self.n_envs, seed, s.device) for seed in seeds]
+        if s.backend == "process":
+            from torchrl.weight_update import MultiProcessWeightSyncScheme
+
+            # The learner's SyncedPolicy is where the scheme reads the weights from; it is not sent.
+            # sync=true waits for every worker's acknowledgement, so batch i is collected with
+            # version i + 1; unsynchronised collection lags anyway, and the learner need not wait.
+            scheme = MultiProcessWeightSyncScheme(sync=s.sync)
+            return Collector(envs, policy=self.synced, weight_sync_schemes={"policy": scheme},
+                             num_threads=1, num_sub_threads=1, **common)
+        return Collector(envs, **common,
+                         backend_options={"collector_class": WorkerCollector,
+                                          "ray_init_config": s.ray_init_config(),
+                                          "remote_configs": s.remote_config(),
+                                          "collector_kwargs": {"auto_register_policy_transforms": False}})
 
     @property
     def _carrier(self) -> None:
@@ -340,35 +390,56 @@ class RayCollection:
         """The weight version last sent to the workers."""
         return int(self.synced.version)
 
+    def env_rows(self, batch: TensorDictBase) -> slice:
+        """Which of the ``num_envs`` envs (all workers, worker-major) the rows of ``batch`` are."""
+        if self.settings.sync:
+            return slice(0, self.num_envs)
+        w = int(batch[WORKER_KEY].reshape(-1)[0])
+        return slice(w * self.n_envs, (w + 1) * self.n_envs)
+
+    def _check_workers(self) -> None:
+        """Raise if a worker process has exited: waiting for its acknowledgement would never end.
+
+        Checked before every synchronous send; TorchRL's own wait for the acknowledgements has no
+        timeout, so a worker that dies in the milliseconds of a send itself still hangs the learner."""
+        dead = [(i, p.exitcode) for i, p in enumerate(getattr(self.collector, "procs", [])) if not p.is_alive()]
+        if dead:
+            raise RuntimeError("worker process exited: " + ", ".join(f"worker {i} (exit code {c})" for i, c in dead))
+
     def update_policy_weights_(self) -> int:
         """Send the learner's current weights to every worker; returns the new version."""
         version = self.synced.advance()
-        weights = self._weights if self._weights_on_cpu else self._weights.to("cpu")
-        self.collector.update_policy_weights_(weights)
+        if self.settings.backend == "process":
+            self._check_workers()
+            self.collector.update_policy_weights_()  # the scheme reads self.synced
+        else:
+            weights = self._weights if self._weights_on_cpu else self._weights.to("cpu")
+            self.collector.update_policy_weights_(weights)
         return version
 
     def __iter__(self) -> Iterator[TensorDictBase]:
-        ray_error = self._ray.exceptions.RayError
+        errors = (RuntimeError,) if self._ray is None else (self._ray.exceptions.RayError, RuntimeError)
+        rows = self.num_envs if self.settings.sync else self.n_envs
         try:
             self.update_policy_weights_()
             batches = iter(self.collector)
-        except (ray_error, RuntimeError) as e:
+        except errors as e:
             self._fail(e, "starting the workers")
         while True:
             try:
                 batch = next(batches)
             except StopIteration:
                 return
-            except ray_error as e:
+            except errors as e:
                 self._fail(e, "collecting a batch")
             self.frames += batch.numel()
-            batch = batch.reshape(self.num_envs, -1)  # [workers, envs, T] -> [workers x envs, T]
+            batch = batch.reshape(rows, -1)  # sync: [workers, envs, T] -> [workers x envs, T]
             yield batch if self.device is None or self.device.type == "cpu" else batch.to(self.device)
-            if self.collector.collected_frames >= self.collector.total_frames:
+            if self.frames >= self.collector.total_frames:
                 continue  # the collector is done: no batch will use new weights
             try:
                 self.update_policy_weights_()
-            except (ray_error, RuntimeError) as e:
+            except errors as e:
                 self._fail(e, "sending weights")
 
     def _fail(self, error: BaseException, during: str):
@@ -385,7 +456,7 @@ class RayCollection:
         where = (f" The learner state after the last full batch is in {path}: continue with resume={path}"
                  if path is not None else "")
         raise CollectorWorkerError(
-            f"Ray collection failed while {during} after {self.frames} frames "
+            f"{self.settings.backend} collection failed while {during} after {self.frames} frames "
             f"({type(error).__name__}: {first}). The run stopped.{where}{note}") from error
 
     def shutdown(self, force: bool = False) -> None:
@@ -394,7 +465,7 @@ class RayCollection:
         if collector is None:
             return
         self.collector = None
-        if force:
+        if force and self._ray is not None:
             for actor in list(collector.remote_collectors):
                 try:
                     self._ray.kill(actor, no_restart=True)
@@ -407,16 +478,15 @@ class RayCollection:
                 raise
 
 
-def make_ray_collector(cfg: Mapping[str, Any], env, policy, frames_per_batch: int, total_frames: int,
-                       init_random_frames: int = 0, *, settings: CollectorSettings | None = None,
-                       frames_done: int = 0, on_failure: Callable[[], Any] | None = None,
-                       device=None) -> RayCollection:
-    """A :class:`RayCollection` for the run of ``cfg``; ``env`` is the learner's (unstepped) env,
+def make_remote_collector(cfg: Mapping[str, Any], env, policy, frames_per_batch: int, total_frames: int,
+                          init_random_frames: int = 0, *, settings: CollectorSettings | None = None,
+                          frames_done: int = 0, on_failure: Callable[[], Any] | None = None,
+                          device=None) -> RemoteCollection:
+    """A :class:`RemoteCollection` for the run of ``cfg``; ``env`` is the learner's (unstepped) env,
     giving the per-worker env count, and ``frames_per_batch`` is per worker (``n_envs x steps``)."""
     settings = settings or collector_settings(cfg)
     n_envs = int(env.batch_size.numel())
     if frames_per_batch % n_envs:
         raise ValueError(f"frames_per_batch ({frames_per_batch}) must be a multiple of env.n_envs ({n_envs})")
-    return RayCollection(cfg, policy, n_envs, frames_per_batch // n_envs, total_frames, init_random_frames,
-                         settings=settings, frames_done=frames_done, on_failure=on_failure, device=device)
-
+    return RemoteCollection(cfg, policy, n_envs, frames_per_batch // n_envs, total_frames, init_random_frames,
+                            settings=settings, frames_done=frames_done, on_failure=on_failure, device=device)

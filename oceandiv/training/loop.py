@@ -226,22 +226,27 @@ class Trainer:
         p.updates += 1
         return out
 
-    def _episode_returns(self, batch) -> list[float]:
+    def _episode_returns(self, batch, rows: slice | None = None, num_envs: int | None = None) -> list[float]:
         """Accumulate rewards per env over the batch ``[n_envs, steps]``; returns finished returns
-        in the order the flattened batch lists their ends."""
+        in the order the flattened batch lists their ends.
+
+        ``rows``: which of the collector's ``num_envs`` envs the batch rows are (an unsynchronised
+        worker's batch holds only its own envs); default all of them."""
         reward = batch["next", self.keys.reward]
         reward = reward.reshape(*batch.batch_size, -1).sum(-1)  # team reward over AUVs
         done = batch["next", "done"].reshape(*batch.batch_size)
         n_envs, steps = batch.batch_size
-        running = self.progress.returns or [0.0] * n_envs
+        num_envs = n_envs if num_envs is None else num_envs
+        first = 0 if rows is None else rows.start
+        running = self.progress.returns or [0.0] * num_envs
         ends = []
         r, d = reward.tolist(), done.tolist()
         for e in range(n_envs):
             for t in range(steps):
-                running[e] += r[e][t]
+                running[first + e] += r[e][t]
                 if d[e][t]:
-                    ends.append((e, t, running[e]))
-                    running[e] = 0.0
+                    ends.append((e, t, running[first + e]))
+                    running[first + e] = 0.0
         self.progress.returns = running
         return [ret for _, _, ret in sorted(ends)]
 
@@ -258,11 +263,13 @@ class Trainer:
         collector = make_collector(self.env, a.policy, self.frames_per_batch, remaining,
                                    init_random_frames=max(0, warm - p.frames), device=self.device,
                                    cfg=self.cfg, frames_done=p.frames, on_failure=self.checkpoint)
-        if collector._carrier is None:  # collector=ray: the workers start fresh episodes
+        if collector._carrier is None:  # collector=process / ray: the workers start fresh episodes
             p.returns = []
+        env_rows = getattr(collector, "env_rows", lambda batch: None)
+        num_envs = getattr(collector, "num_envs", None)
         if self._runtime is not None:
             if self._runtime["carrier"] is None:
-                # A checkpoint without the in-flight step (from collector=ray, or written before the
+                # A checkpoint without the in-flight step (from collector=process / ray, or written before the
                 # first batch): this collector's episodes start from its own reset, so returns
                 # accumulated before it do not belong to them.
                 p.returns = []
@@ -274,7 +281,7 @@ class Trainer:
         t0 = time.perf_counter()
         for batch in collector:
             self._carrier = None if collector._carrier is None else collector._carrier.clone()
-            finished = self._episode_returns(batch)
+            finished = self._episode_returns(batch, env_rows(batch), num_envs)
             batch = batch.reshape(-1)
             if self.keys.group is not None:
                 expand_done_to_group(batch, group=self.keys.group)
