@@ -49,6 +49,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_env.py --compile
 	$(BIN)/python benchmarks/bench_policy.py
 	$(BIN)/python benchmarks/bench_train.py
+	$(BIN)/python benchmarks/bench_update.py
 
 bench-ray: $(DIST_STAMP)
 	$(BIN)/python benchmarks/bench_ray.py
