@@ -20,7 +20,7 @@ from omegaconf.errors import OmegaConfBaseException
 from oceandiv.control.autopilot import CONTROLLERS
 from oceandiv.physics.ocean import SeaState
 
-__all__ = ["CONF_DIR", "compose_config", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against",
+__all__ = ["CONF_DIR", "compose_config", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against", "time_hidden_of",
            "group_overrides"]
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
@@ -106,6 +106,12 @@ def set_threads(n: int | None) -> None:
     if int(n) < 0:
         raise ValueError(f"threads must be >= 0 (0 keeps torch's default), got {n}")
     torch.set_num_threads(int(n))
+
+
+def time_hidden_of(diffusion_cfg: Mapping[str, Any]) -> int:
+    """The U-Net's time-MLP width of an ``agent.diffusion`` config; configs written before the
+    ``time_hidden`` key existed trained Diffusion Policy's ``4 x embed_dim``."""
+    return int(diffusion_cfg.get("time_hidden", 4 * int(diffusion_cfg.get("embed_dim", 256))))
 
 
 def compose_config(overrides: Sequence[str] = (), config_name: str = "config") -> dict:

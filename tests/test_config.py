@@ -120,7 +120,7 @@ def test_agent_defaults_are_the_papers_table_one():
     cfg = _compose(["agent=diffusion_td3"])
     a, d = cfg.agent, cfg.agent.diffusion
     assert (d.train_steps, d.n_steps, d.beta_start, d.beta_end) == (1000, 50, 1e-4, 0.02)
-    assert (a.history_length, d.n_candidates, d.embed_dim, d.time_hidden) == (10, 5, 256, 256)
+    assert (a.history_length, d.n_candidates, d.embed_dim, d.time_hidden) == (10, 5, 256, 1024)
     assert (a.batch_size, d.batch_size, a.lr_critic, d.lr, a.gamma) == (64, 32, 1e-3, 1e-4, 0.97)
     assert list(a.critic_hidden) == [128, 128] and list(a.actor_hidden) == [128, 128, 128]
     assert a.noise_clip == 0.5

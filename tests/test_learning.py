@@ -5,7 +5,8 @@ proportional controller about -24), deterministic evaluation after training:
 
 - td3: -38.0 / -36.6 / -53.4 (seeds 0 / 1 / 2);
 - diffusion_td3 with the default ``q_best`` diffusion target: -48.1 / -41.8 / -45.9 / -57.9
-  (seeds 0-3); with the paper's ``replay`` target -48.2 / -66.0 / -53.9 / -50.3.
+  (seeds 0-3); with the paper's ``replay`` target -48.2 / -66.0 / -53.9 / -50.3; with
+  ``agent.diffusion.time_hidden=256`` (Table I's width) -58.3 / -45.9 / -52.4 / -47.1.
 
 The seeds' spread is large at this budget for both agents, so the bar is a clear margin, not parity
 with TD3; the tests run seed 0.
@@ -39,9 +40,10 @@ def mean_return(env, policy, steps):
     return td["next", "reward"].sum(1).mean().item()
 
 
-def learned_and_random(agent, tmp_path):
-    """Train ``agent`` on the small budget; mean evaluation return of it and of uniform random actions."""
-    cfg = compose_config([f"agent={agent}", *BUDGET])
+def learned_and_random(agent, tmp_path, extra=()):
+    """Train ``agent`` on the small budget (plus ``extra`` overrides, e.g. ``["seed=1"]``); mean
+    evaluation return of it and of uniform random actions."""
+    cfg = compose_config([f"agent={agent}", *BUDGET, *extra])
     trainer = Trainer(cfg, tmp_path)
     trainer.run()
     steps = trainer.base_env.cfg.episode_steps

@@ -191,6 +191,7 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     run = next(p for p in (out / "runs").iterdir() if p.name.startswith("diffusion_td3"))
     d = json.loads((run / "run.json").read_text())["config"]["agent"]["diffusion"]
     assert f"target={d['target']} precondition={d['precondition']} n_candidates={d['n_candidates']}" in md
+    assert f"time_hidden={d['time_hidden']}" in md
     # regenerate elsewhere with figures copied to a docs folder: links point at the copies
     run_recipe("results.py", f"results_dir={out}", f"out={tmp_path / 'R.md'}", f"docs_dir={tmp_path / 'docs'}",
                cwd=tmp_path)
@@ -386,3 +387,15 @@ def test_record_recipe_without_checkpoint_records_the_greedy_baseline(tmp_path):
     run_recipe("record.py", "sea_state=es", f"out={rrd}", "steps=4", cwd=tmp_path)
     entities = {c.entity_path for c in RrdReader(rrd).stream()}
     assert "/world/auv/0" in entities and "/plots/reward" in entities
+
+
+def test_agent_settings_state_the_time_mlp_width_of_runs_from_before_the_key(tmp_path):
+    from oceandiv.experiments.results_md import _agent_settings
+
+    for name, diffusion in (("old", {"target": "q_best", "embed_dim": 256}),
+                            ("new", {"target": "q_best", "embed_dim": 256, "time_hidden": 256})):
+        (tmp_path / "runs" / name).mkdir(parents=True)
+        config = {"agent": {"name": "diffusion_td3", "diffusion": diffusion}}
+        (tmp_path / "runs" / name / "run.json").write_text(json.dumps({"config": config}))
+    line = _agent_settings({"old": {}, "new": {}}, tmp_path)
+    assert "target=q_best time_hidden=1024 (1 runs)" in line and "target=q_best time_hidden=256 (1 runs)" in line

@@ -15,7 +15,8 @@ diffusion:
   beta_end: 0.02
   channels: [64, 128]     # U-Net widths of the two levels
   embed_dim: 256          # state / time embedding
-  time_hidden: 256        # time-MLP hidden width: Table I's diffusion hidden size (Diffusion Policy: 4 x embed_dim)
+  time_hidden: 1024       # time-MLP hidden width (Diffusion Policy's 4 x embed_dim); 256 = Table I's diffusion
+                          #   hidden size: 25 % cheaper U-Net updates, learned a little worse here (README)
   precondition: gaussian_prior  # gaussian_prior: eps = c(t) x_t + U-Net (proposals start as N(0, prior_std^2),
                           #   not box corners; oceandiv/modules/precondition.py) | none: the paper's plain eps U-Net
   prior_std: 0.5          # std of that Gaussian action prior

@@ -18,6 +18,7 @@ import shutil
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from oceandiv.config import time_hidden_of
 from oceandiv.experiments.io import read_csv
 from oceandiv.experiments.paper import PAPER_BUDGET, PAPER_FIG5_S_SURFACE, PAPER_FIG6, PAPER_SOURCE, PAPER_TABLE2
 from oceandiv.experiments.table2 import CONTROLLER_NAMES, SEA_NAMES, format_value, table2_markdown
@@ -91,7 +92,8 @@ def _hours(s: float) -> str:
 
 
 #: agent.diffusion settings RESULTS.md states, read from the runs' configs (defaults change between versions).
-_DIFFUSION_SETTINGS = ("target", "precondition", "n_candidates", "n_steps", "method", "select_mode", "include_actor")
+_DIFFUSION_SETTINGS = ("target", "precondition", "n_candidates", "n_steps", "method", "select_mode", "include_actor",
+                       "time_hidden")
 
 
 def _agent_settings(runs: Mapping, results: Path) -> str:
@@ -104,7 +106,8 @@ def _agent_settings(runs: Mapping, results: Path) -> str:
         agent = (json.loads(rec.read_text()).get("config") or {}).get("agent", {})
         if agent.get("name") != "diffusion_td3":
             continue
-        d = agent.get("diffusion", {})
+        d = {**agent.get("diffusion", {})}
+        d["time_hidden"] = time_hidden_of(d)  # the width the run trained, also for configs without the key
         key = tuple((k, d.get(k)) for k in _DIFFUSION_SETTINGS if k in d)
         seen.setdefault(key, []).append(name)
     if not seen:

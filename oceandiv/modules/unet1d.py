@@ -254,9 +254,9 @@ class ConditionalUnet1D(nn.Module):
         channels: ``(c0, c1)`` widths of the two resolution levels.
         embed_dim: width of the state and time embeddings (the paper's 256).
         time_hidden: hidden width of the time MLP ``Linear(E, time_hidden) - Mish - Linear(time_hidden, E)``;
-            ``None`` is Diffusion Policy's ``4 * embed_dim``. The training config uses 256, the
-            paper's diffusion hidden-layer size (Table I): a quarter of the time MLP's arithmetic,
-            the largest term of an update at batch 64 (benchmarks/bench_train.py).
+            ``None`` is Diffusion Policy's ``4 * embed_dim``. 256, the paper's diffusion hidden-layer
+            size (Table I), is a quarter of the time MLP's arithmetic, the largest term of an
+            update at batch 64 (benchmarks/bench_update.py).
         kernel_size: odd convolution kernel (trimmed per level, see ``_trim``).
         n_groups: maximum GroupNorm groups (the anchor's 8).
         min_group_channels: minimum channels per GroupNorm group (see ``group_count``).

@@ -18,7 +18,8 @@ from torchrl.envs import TransformedEnv
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.record.loggers import get_logger
 
-from oceandiv.config import check_against, controller_from_cfg, resolve_device, sea_state_from_cfg, to_dict
+from oceandiv.config import (check_against, controller_from_cfg, resolve_device, sea_state_from_cfg, time_hidden_of,
+                             to_dict)
 from oceandiv.envs.data_collection import DataCollectionEnv, config_from_dict
 from oceandiv.envs.tracking import TrackingConfig, TrackingEnv
 from oceandiv.envs.transforms import HistoryEncoding
@@ -197,9 +198,7 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
 
     d = a["diffusion"]
     denoiser = ConditionalUnet1D(action_dim, int(d["horizon"]), state_dim, channels=tuple(d["channels"]),
-                                 embed_dim=int(d["embed_dim"]),
-                                 # configs written before the key existed had Diffusion Policy's 4 x embed_dim
-                                 time_hidden=int(d.get("time_hidden", 4 * int(d["embed_dim"])))).to(device)
+                                 embed_dim=int(d["embed_dim"]), time_hidden=time_hidden_of(d)).to(device)
     schedule = DDPMSchedule(int(d["train_steps"]), float(d["beta_start"]), float(d["beta_end"])).to(device)
     precondition = d.get("precondition", "gaussian_prior")
     if precondition not in PRECONDITIONS:
