@@ -3,7 +3,7 @@
 # running a batched env of env.n_envs envs and the same policy; weights are synced after every round
 # of updates (TorchRL's MultiProcessWeightSyncScheme). No extra installs.
 # With sync: false a worker collects the next batch while the learner updates on the last one, so on
-# a 2-core machine collection and learning overlap (README "Throughput"; benchmarks/bench_train.py).
+# a 2-core machine collection and learning overlap (README "Performance"; benchmarks/bench_train.py --overlap).
 # Validated by oceandiv.training.distributed.CollectorSettings.
 #   python recipes/train.py collector=process                          # one worker, overlapped
 #   python recipes/train.py collector=process collector.num_workers=3 collector.sync=true
