@@ -20,9 +20,8 @@ import time
 import torch
 
 from oceandiv.config import compose_config
-from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.training.builders import make_collector
-from oceandiv.training.loop import Trainer, _buffer_keys
+from oceandiv.training.loop import Trainer
 
 PAPER_FRAMES = 300 * 1000
 
@@ -41,16 +40,11 @@ def measure(tr: Trainer, batches: int, updates: int) -> tuple[float, float]:
     t0 = time.perf_counter()
     frames = 0
     for batch in it:
-        batch = batch.reshape(-1)
-        expand_done_to_group(batch, group=tr.keys.group)
-        tr.buffer.extend(batch.select(*_buffer_keys(tr.keys)))
-        frames += batch.numel()
+        frames += tr.store(batch).numel()
     collect_fps = frames / (time.perf_counter() - t0)
     collector.shutdown()
-    first = first.reshape(-1)
-    expand_done_to_group(first, group=tr.keys.group)
     while len(tr.buffer) < 256:
-        tr.buffer.extend(first.select(*_buffer_keys(tr.keys)))
+        tr.store(first)
     for _ in range(5):
         tr._update()
     t0 = time.perf_counter()
@@ -68,11 +62,9 @@ def measure_overlapped(agent: str, n_envs: int, overrides: list[str], compile_ph
                                device=tr.device, cfg=tr.cfg)
     frames, t0 = 0, None
     for i, batch in enumerate(collector):
-        batch = batch.reshape(-1)
-        expand_done_to_group(batch, group=tr.keys.group)
-        tr.buffer.extend(batch.select(*_buffer_keys(tr.keys)))
+        batch = tr.store(batch)
         while len(tr.buffer) < 256:  # the first batch fills the buffer enough to sample from
-            tr.buffer.extend(batch.select(*_buffer_keys(tr.keys)))
+            tr.store(batch)
         for _ in range(int(round(batch.numel() * tr.settings.updates_per_step))):
             tr._update()
         if i == 1:  # steady state from here: worker start-up, compilation and the pipeline fill not timed

@@ -17,9 +17,8 @@ import time
 import torch
 
 from oceandiv.config import compose_config
-from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.training.builders import make_collector
-from oceandiv.training.loop import Trainer, _buffer_keys
+from oceandiv.training.loop import Trainer
 
 
 def per_call_ms(fn, repeats: int) -> float:
@@ -42,11 +41,10 @@ def main():
                           *args.override])
     tr = Trainer(cfg, "/tmp/oceandiv_bench_update")
     collector = make_collector(tr.env, tr.agent.policy, tr.frames_per_batch, tr.frames_per_batch, device=tr.device)
-    batch = next(iter(collector)).reshape(-1)
+    batch = next(iter(collector))
     collector.shutdown()
-    expand_done_to_group(batch, group=tr.keys.group)
     while len(tr.buffer) < 512:
-        tr.buffer.extend(batch.select(*_buffer_keys(tr.keys)))
+        tr.store(batch)
     a = tr.agent
     bs = int(a.cfg["batch_size"])
     sample = tr.buffer.sample(bs)

@@ -88,11 +88,13 @@ def test_synced_policy_holds_every_tensor_the_diffusion_policy_reads():
     assert synced.advance() == 1 and float(synced.noise_scale) == 0.25
 
 
-def test_two_worker_processes_collect_and_receive_the_weights():
-    cfg = tiny_cfg(collector="process", extra=["collector.num_workers=2", "collector.sync=true"])
+def two_batches_with_a_sync_between(cfg):
+    """Collect 2 batches of 2 workers x 2 envs x 10 steps and, between them, zero the critics (a
+    learner update that only a weight sync carries to the workers); checks what every backend must
+    show and returns the batches."""
     env, agent = _env_and_agent(cfg)
-    collector = make_collector(env, agent.policy, 20, 80, cfg=cfg)  # 2 workers x 2 envs x 10 steps
-    assert collector.worker_seeds == [0, 2]
+    collector = make_collector(env, agent.policy, 20, 80, cfg=cfg)
+    assert collector.worker_seeds == [0, 2]  # worker w: env seeds 2w, 2w + 1 (one 4-env batch's seeds)
     batches = []
     for i, batch in enumerate(collector):
         batches.append(batch)
@@ -102,12 +104,34 @@ def test_two_worker_processes_collect_and_receive_the_weights():
                     p.zero_()
     collector.shutdown()
     assert len(batches) == 2 and all(tuple(b.batch_size) == (4, 10) for b in batches)
+    # the version each frame was collected with: 1 before any update, 2 after the first sync
     assert [b[POLICY_VERSION_KEY].unique().tolist() for b in batches] == [[1], [2]]
-    assert batches[0][WORKER_KEY][:, 0].tolist() == [0, 0, 1, 1]  # worker-major rows
     q0, q1 = (b["agents", "candidate_q"] for b in batches)
     assert q0.abs().sum() > 0 and q1.abs().sum() == 0  # the zeroed critics reached both workers
+    # the two workers ran different envs (different seeds): their observations differ
     obs = batches[0]["agents", "observation"]
     assert not torch.equal(obs[0], obs[2])
+    return batches
+
+
+@pytest.fixture
+def collections(monkeypatch):
+    """Every RemoteCollection the code under test builds, in order."""
+    made = []
+
+    class Recording(distributed.RemoteCollection):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(distributed, "RemoteCollection", Recording)
+    return made
+
+
+def test_two_worker_processes_collect_and_receive_the_weights():
+    cfg = tiny_cfg(collector="process", extra=["collector.num_workers=2", "collector.sync=true"])
+    batches = two_batches_with_a_sync_between(cfg)
+    assert batches[0][WORKER_KEY][:, 0].tolist() == [0, 0, 1, 1]  # worker-major rows
 
 
 def test_unsynchronised_workers_keep_their_episodes_apart(tmp_path):
@@ -131,15 +155,8 @@ def test_unsynchronised_workers_keep_their_episodes_apart(tmp_path):
     assert runs["false"].updates == 100  # one per frame of every batch from frame 80 on (5 x 20)
 
 
-def test_a_killed_worker_process_stops_the_run_with_a_resumable_checkpoint(tmp_path, monkeypatch):
-    made = []
-
-    class Recording(distributed.RemoteCollection):
-        def __init__(self, *args, **kwargs):
-            super().__init__(*args, **kwargs)
-            made.append(self)
-
-    monkeypatch.setattr(distributed, "RemoteCollection", Recording)
+def test_a_killed_worker_process_stops_the_run_with_a_resumable_checkpoint(tmp_path, collections):
+    made = collections
 
     def kill_worker_1(row):
         if row["episode"] == 3:  # killed while the learner works on a batch (see _check_workers)
@@ -198,26 +215,7 @@ def test_launcher_configs_compose_against_the_installed_plugins():
 
 @distributed_mark
 def test_two_ray_workers_collect_and_receive_the_weights(ray_cluster):
-    cfg = tiny_cfg()
-    env, agent = _env_and_agent(cfg)
-    collector = make_collector(env, agent.policy, 20, 80, cfg=cfg)  # 2 workers x 2 envs x 10 steps
-    assert collector.worker_seeds == [0, 2]  # worker w: env seeds 2w, 2w + 1 (one 4-env batch's seeds)
-    batches = []
-    for i, batch in enumerate(collector):
-        batches.append(batch)
-        if i == 0:
-            with torch.no_grad():  # learner update: zero the critics (not submodules of the policy)
-                for p in agent.td3_loss.qvalue_network_params.values(True, True):
-                    p.zero_()
-    collector.shutdown()
-    assert len(batches) == 2 and all(tuple(b.batch_size) == (4, 10) for b in batches)
-    # the version each frame was collected with: 1 before any update, 2 after the first sync
-    assert [b[POLICY_VERSION_KEY].unique().tolist() for b in batches] == [[1], [2]]
-    q0, q1 = (b["agents", "candidate_q"] for b in batches)
-    assert q0.abs().sum() > 0 and q1.abs().sum() == 0  # the zeroed critics reached both workers
-    # the two workers ran different envs (different seeds): their observations differ
-    obs = batches[0]["agents", "observation"]
-    assert not torch.equal(obs[0], obs[2])
+    two_batches_with_a_sync_between(tiny_cfg())
 
 
 @distributed_mark
@@ -237,16 +235,9 @@ def test_trainer_with_ray_workers_merges_them_into_one_run(ray_cluster, tmp_path
 
 
 @distributed_mark
-def test_a_killed_worker_stops_the_run_with_a_resumable_checkpoint(ray_cluster, tmp_path, monkeypatch):
+def test_a_killed_worker_stops_the_run_with_a_resumable_checkpoint(ray_cluster, tmp_path, collections):
     ray = ray_cluster
-    made = []
-
-    class Recording(distributed.RemoteCollection):
-        def __init__(self, *args, **kwargs):
-            super().__init__(*args, **kwargs)
-            made.append(self)
-
-    monkeypatch.setattr(distributed, "RemoteCollection", Recording)
+    made = collections
 
     def kill_worker_1(row):
         if row["episode"] == 3:  # after the first 4 episodes (one per env) of 8

@@ -226,6 +226,15 @@ class Trainer:
         p.updates += 1
         return out
 
+    def store(self, batch) -> TensorDict:
+        """Add a collected batch ``[n_envs, steps]`` to the replay buffer (the keys the losses read,
+        done flags broadcast to the agent group); returns the flattened batch ``[n_envs x steps]``."""
+        batch = batch.reshape(-1)
+        if self.keys.group is not None:
+            expand_done_to_group(batch, group=self.keys.group)
+        self.buffer.extend(batch.select(*_buffer_keys(self.keys)))
+        return batch
+
     def _episode_returns(self, batch, rows: slice | None = None, num_envs: int | None = None) -> list[float]:
         """Accumulate rewards per env over the batch ``[n_envs, steps]``; returns finished returns
         in the order the flattened batch lists their ends.
@@ -282,10 +291,7 @@ class Trainer:
         for batch in collector:
             self._carrier = None if collector._carrier is None else collector._carrier.clone()
             finished = self._episode_returns(batch, env_rows(batch), num_envs)
-            batch = batch.reshape(-1)
-            if self.keys.group is not None:
-                expand_done_to_group(batch, group=self.keys.group)
-            self.buffer.extend(batch.select(*_buffer_keys(self.keys)))
+            batch = self.store(batch)
             n = batch.numel()
             p.frames += n
             if a.diffusion_actor is not None:
