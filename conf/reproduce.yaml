@@ -4,6 +4,7 @@
 #   python recipes/reproduce.py preset=quick         # minutes: the pipeline's smoke test
 #   python recipes/reproduce.py preset=quick stages=[fig4,table2]     # some stages only
 #   python recipes/reproduce.py preset=paper plan_only=true            # list the runs and their budget
+#   python recipes/reproduce.py preset=large train_jobs=2              # two runs at a time (2 cores)
 # Training runs a stage needs are trained first; finished runs and up-to-date stages are skipped,
 # so an interrupted reproduction continues where it stopped. See oceandiv/experiments/pipeline.py.
 defaults:
@@ -13,6 +14,7 @@ defaults:
 out_dir: results/${preset.name}   # runs/, one folder per stage, manifest.json
 stages: [fig3, fig4, fig5, fig6, table2, results]
 train: true            # false: fail on a missing training run instead of training it
+train_jobs: 1          # training runs at once, one process each (e.g. the number of free cores)
 force: false           # retrain and recompute everything under out_dir
 plan_only: false       # true: list the training runs the stages need (and which exist), do nothing
 device: cpu            # of the experiments (training runs take theirs from the run config)

@@ -7,6 +7,7 @@ policies, shared starts, run caching, recording during training) are checked in-
 configs against independent references.
 """
 
+import dataclasses
 import json
 import re
 import subprocess
@@ -399,3 +400,46 @@ def test_agent_settings_state_the_time_mlp_width_of_runs_from_before_the_key(tmp
         (tmp_path / "runs" / name / "run.json").write_text(json.dumps({"config": config}))
     line = _agent_settings({"old": {}, "new": {}}, tmp_path)
     assert "target=q_best time_hidden=1024 (1 runs)" in line and "target=q_best time_hidden=256 (1 runs)" in line
+
+
+def _quick_run_configs(names):
+    from oceandiv.experiments.pipeline import plan_runs
+    from oceandiv.experiments.runs import run_config
+
+    preset = compose_config(["preset=quick", "out_dir=unused"], config_name="reproduce")["preset"]
+    specs = [s for s in plan_runs(["fig6"], preset) if s.name in names]
+    return {s: run_config(s, [*preset["train_overrides"], *preset["agent_overrides"].get(s.agent, [])]) for s in specs}
+
+
+def test_parallel_training_computes_what_serial_training_computed(quick, tmp_path):
+    from oceandiv.experiments.runs import train_parallel
+
+    out, _ = quick
+    configs = _quick_run_configs({"diffusion_td3_es_s_surface_s0", "td3_es_s_surface_s0"})
+    done = []
+    records = train_parallel(configs, {s: tmp_path / s.name for s in configs}, jobs=2, log=lambda m: None,
+                             on_done=lambda spec, rec: done.append(spec.name))
+    assert sorted(done) == sorted(s.name for s in configs)
+    for spec, rec in records.items():
+        assert rec["status"] == "trained" and rec["complete"] and rec["frames"] == 40
+        serial = read_csv(out / "runs" / spec.name / "training_curves.csv")
+        assert serial and read_csv(tmp_path / spec.name / "training_curves.csv") == serial
+    again = train_parallel(configs, {s: tmp_path / s.name for s in configs}, jobs=2, log=lambda m: None)
+    assert {r["status"] for r in again.values()} == {"skipped"}
+
+
+def test_a_failed_parallel_run_is_named_and_the_others_finish(tmp_path):
+    from oceandiv.experiments.runs import train_parallel
+
+    configs = _quick_run_configs({"td3_es_s_surface_s0"})
+    (good,) = configs
+    bad = dataclasses.replace(good, seed=1)
+    configs[bad] = {**configs[good], "train": {**configs[good]["train"], "steps_per_batch": 0}}
+    with pytest.raises(RuntimeError, match=r"1 of 2 training run\(s\) failed: bad: .*steps_per_batch"):
+        train_parallel(configs, {good: tmp_path / "good", bad: tmp_path / "bad"}, jobs=2, log=lambda m: None)
+    assert json.loads((tmp_path / "good" / "run.json").read_text())["complete"]
+    with pytest.raises(ValueError, match="train_jobs must be an integer >= 1"):
+        from oceandiv.experiments.pipeline import reproduce
+
+        reproduce({**compose_config(["preset=quick", f"out_dir={tmp_path}"], config_name="reproduce"),
+                   "train_jobs": 0})

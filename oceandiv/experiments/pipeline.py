@@ -36,7 +36,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from oceandiv.config import compose_config
-from oceandiv.experiments.runs import RunSpec, ensure_trained, read_run, run_config
+from oceandiv.experiments.runs import RunSpec, ensure_trained, read_run, run_config, train_parallel
 
 __all__ = ["STAGES", "STAGE_DIRS", "plan_runs", "stage_runs", "reproduce", "machine_info", "PRESET_KEYS"]
 
@@ -224,8 +224,9 @@ def _print_plan(stages: Sequence[str], preset: Mapping, out: Path, log: Callable
 def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], None] = print) -> dict:
     """Run the reproduction described by ``cfg`` (the composed ``conf/reproduce.yaml``): keys
     ``preset``, ``out_dir``, ``stages``, ``train`` (False: fail on a missing run instead of
-    training it), ``force`` (retrain and recompute everything in ``out_dir``), ``plan_only``
-    (only list the runs), ``device``, ``threads``. Returns the manifest (also written to
+    training it), ``train_jobs`` (runs trained at once, each in its own process), ``force``
+    (retrain and recompute everything in ``out_dir``), ``plan_only`` (only list the runs),
+    ``device``, ``threads``. Returns the manifest (also written to
     ``<out_dir>/manifest.json``)."""
     from oceandiv.config import resolve_device, set_threads
 
@@ -239,6 +240,9 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     force = bool(cfg.get("force", False))
     if cfg.get("plan_only", False):
         return _print_plan(stages, preset, out, log)
+    jobs = cfg.get("train_jobs", 1)
+    if not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1:
+        raise ValueError(f"train_jobs must be an integer >= 1 (training runs in parallel processes), got {jobs!r}")
     set_threads(cfg.get("threads", 1))
     device = resolve_device(cfg.get("device", "cpu"))
     man = _Manifest(out)
@@ -256,18 +260,11 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     run_dirs = {spec: out / "runs" / spec.name for spec in specs}
     records: dict[RunSpec, dict] = {}
     agent_ov = preset.get("agent_overrides") or {}
-    for i, spec in enumerate(specs):
-        overrides = [*preset.get("train_overrides", []), *agent_ov.get(spec.agent, [])]
-        rc = run_config(spec, overrides)
-        if not cfg.get("train", True):
-            rec = read_run(run_dirs[spec])
-            if not (rec and rec.get("complete")):
-                raise ValueError(f"run {spec.name} is missing in {out / 'runs'} and train=false")
-            records[spec] = {**rec, "status": "skipped"}
-        else:
-            log(f"[run {i + 1}/{len(specs)}]")
-            records[spec] = ensure_trained(rc, run_dirs[spec], force=force, log=log, name=spec.name)
-        r = records[spec]
+    configs = {spec: run_config(spec, [*preset.get("train_overrides", []), *agent_ov.get(spec.agent, [])])
+               for spec in specs}
+
+    def note_run(spec: RunSpec, r: dict) -> None:
+        records[spec] = r
         man.data["runs"][spec.name] = {"spec": {"agent": spec.agent, "sea_state": spec.sea_state,
                                                 "controller": spec.controller, "seed": spec.seed},
                                        "status": r["status"], "episodes": r["episodes"], "frames": r["frames"],
@@ -278,6 +275,20 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
                                                                                  "compile_physics")},
                                        "diffusion_steps": r["config"]["agent"].get("diffusion", {}).get("n_steps")}
         man.save()
+
+    if not cfg.get("train", True):
+        for spec in specs:
+            rec = read_run(run_dirs[spec])
+            if not (rec and rec.get("complete")):
+                raise ValueError(f"run {spec.name} is missing in {out / 'runs'} and train=false")
+            note_run(spec, {**rec, "status": "skipped"})
+    elif jobs > 1:
+        train_parallel(configs, run_dirs, jobs=jobs, force=force, log=log, on_done=note_run)
+        records = {spec: records[spec] for spec in specs}  # plan order, whatever order they finished in
+    else:
+        for i, spec in enumerate(specs):
+            log(f"[run {i + 1}/{len(specs)}]")
+            note_run(spec, ensure_trained(configs[spec], run_dirs[spec], force=force, log=log, name=spec.name))
 
     for stage in stages:
         if stage == "results":

@@ -9,11 +9,14 @@ its episodes / frames / updates and the wall time spent. :func:`ensure_trained`
 - resumes from ``checkpoints/last.pt`` an interrupted run, or a completed one asked for more
   episodes (the same config otherwise), continuing exactly (``Trainer.load``);
 - refuses a directory holding a run of another config, naming the keys that differ.
+
+:func:`train_parallel` runs several :func:`ensure_trained` at once, one worker process each.
 """
 
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import shutil
 import time
@@ -25,8 +28,8 @@ from typing import Any
 from oceandiv.config import compose_config
 from oceandiv.experiments.io import read_csv, write_csv
 
-__all__ = ["RunSpec", "compose_config", "run_config", "ensure_trained", "read_run", "training_rows",
-           "IGNORED_KEYS"]
+__all__ = ["RunSpec", "compose_config", "run_config", "ensure_trained", "train_parallel", "read_run",
+           "training_rows", "IGNORED_KEYS"]
 
 #: Config keys that do not change what a run computes (budget length aside): a run that differs
 #: from the requested one only there is reused.
@@ -147,7 +150,8 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
         resume = ckpt.is_file()
     run_dir.mkdir(parents=True, exist_ok=True)
     wall_before = float(record.get("wall_s", 0.0)) if record else 0.0
-    record = {"config": cfg, "complete": False, "episodes": 0, "frames": 0, "updates": 0, "wall_s": wall_before}
+    record = {"config": cfg, "complete": False, "episodes": 0, "frames": 0, "updates": 0, "wall_s": wall_before,
+              "started_at": time.strftime("%Y-%m-%d %H:%M:%S")}
     _write_run(run_dir, record)
     trainer = Trainer(cfg, run_dir)
     if resume:
@@ -168,3 +172,59 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
     shown = ", ".join(f"{k} {last[k]:.3g}" for k in ("sdr_mbps", "ssn", "ec_w") if k in last)
     log(f"[train] {name}: {progress.episodes} episodes, {progress.frames} frames in {wall:.0f} s; last episode: {shown}")
     return {**record, "status": "resumed" if resume else "trained"}
+
+
+def _train_in_worker(cfg: Mapping, run_dir: Path, force: bool, name: str) -> dict:
+    from oceandiv.config import set_threads
+
+    set_threads(cfg.get("threads", 1))
+    return ensure_trained(cfg, run_dir, force=force, log=functools.partial(print, flush=True), name=name)
+
+
+def _cost(cfg: Mapping) -> tuple:
+    frames = int(cfg["train"]["episodes"]) * float(cfg["env"]["episode_s"]) / float(cfg["env"]["rl_dt_s"])
+    # diffusion decisions and updates cost several times TD3's (BENCHMARKS.md)
+    return ("diffusion" in cfg["agent"], frames * (1.0 + float(cfg["train"]["updates_per_step"])))
+
+
+def train_parallel(configs: Mapping[Any, Mapping], run_dirs: Mapping[Any, Path], *, jobs: int, force: bool = False,
+                   log: Callable[[str], None] = print,
+                   on_done: Callable[[Any, dict], None] | None = None) -> dict[Any, dict]:
+    """:func:`ensure_trained` for every ``configs[key]`` in ``run_dirs[key]``, ``jobs`` at a time.
+
+    Each run gets a fresh spawned process (its own torch, ``threads`` intra-op threads from its
+    config, nothing shared with the other runs), so it computes what it would in a process of its
+    own; on a machine with ``jobs`` free cores they run side by side. Costlier runs go first
+    (diffusion-TD3 before TD3, then frames x (1 + updates per frame)) so the last to finish is a
+    short one. ``on_done(key, record)`` is called in this process as each run finishes. A failing
+    run does not stop the others: once all have ended, a :class:`RuntimeError` names each failed
+    run and its error (the others' records are kept; interrupted runs resume from their
+    checkpoints on the next call). Returns the records by key."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    if not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
+    order = sorted(configs, key=lambda k: _cost(configs[k]), reverse=True)
+    records: dict[Any, dict] = {}
+    failed: dict[str, str] = {}
+    with ProcessPoolExecutor(max_workers=min(jobs, max(len(order), 1)), max_tasks_per_child=1,
+                             mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pool.submit(_train_in_worker, configs[k], Path(run_dirs[k]), force, Path(run_dirs[k]).name): k
+                   for k in order}
+        log(f"[train] {len(order)} run(s) in {min(jobs, len(order))} parallel process(es)")
+        for fut in as_completed(futures):
+            key = futures[fut]
+            name = Path(run_dirs[key]).name
+            try:
+                records[key] = fut.result()
+            except Exception as e:  # noqa: BLE001 -- reported below, after the other runs
+                failed[name] = f"{type(e).__name__}: {e}"
+                log(f"[train] {name} failed: {failed[name]}")
+                continue
+            if on_done is not None:
+                on_done(key, records[key])
+    if failed:
+        raise RuntimeError(f"{len(failed)} of {len(order)} training run(s) failed: "
+                           + "; ".join(f"{n}: {err}" for n, err in failed.items()))
+    return records
