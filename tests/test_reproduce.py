@@ -443,3 +443,20 @@ def test_a_failed_parallel_run_is_named_and_the_others_finish(tmp_path):
 
         reproduce({**compose_config(["preset=quick", f"out_dir={tmp_path}"], config_name="reproduce"),
                    "train_jobs": 0})
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "conf" / "preset").glob("*.yaml")))
+def test_every_preset_composes_each_run_it_plans(name, tmp_path):
+    """Each preset's overrides compose into valid training settings (a typo fails here, not hours in)."""
+    from oceandiv.experiments.pipeline import STAGES, plan_runs, reproduce
+    from oceandiv.experiments.runs import run_config
+    from oceandiv.training.loop import TrainSettings
+
+    cfg = compose_config([f"preset={name}", f"out_dir={tmp_path}", "plan_only=true"], config_name="reproduce")
+    plan = reproduce(cfg, log=lambda m: None)["plan"]
+    assert plan and all(r["frames"] > 0 and r["state"] == "missing" for r in plan)
+    preset = cfg["preset"]
+    for spec in plan_runs(STAGES, preset):
+        rc = run_config(spec, [*preset["train_overrides"], *preset["agent_overrides"].get(spec.agent, [])])
+        TrainSettings(**rc["train"])
+        assert (rc["agent"]["name"], rc["sea_state"]["name"], rc["seed"]) == (spec.agent, spec.sea_state, spec.seed)
