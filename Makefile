@@ -50,6 +50,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_policy.py
 	$(BIN)/python benchmarks/bench_train.py
 	$(BIN)/python benchmarks/bench_update.py
+	$(BIN)/python benchmarks/bench_parallel_runs.py
 
 bench-ray: $(DIST_STAMP)
 	$(BIN)/python benchmarks/bench_ray.py
