@@ -23,7 +23,8 @@ from oceandiv.experiments.candidates import RankedCandidatePolicy, StageCandidat
 from oceandiv.experiments.io import read_csv, write_csv
 from oceandiv.experiments.rollouts import shared_start, unwrap
 from oceandiv.config import compose_config
-from oceandiv.experiments.runs import ensure_trained
+from oceandiv.experiments.pipeline import STAGES, plan_runs, reproduce
+from oceandiv.experiments.runs import ensure_trained, read_run, run_config, train_parallel
 from oceandiv.experiments.table2 import table2_markdown
 from oceandiv.training.builders import keys_for, make_agent, make_env, make_transformed_env
 
@@ -361,8 +362,6 @@ def test_record_recipe_draws_the_candidates_of_every_stage(quick, tmp_path):
 
 
 def test_plan_lists_each_needed_run_once_and_presets_are_checked(tmp_path):
-    from oceandiv.experiments.pipeline import reproduce
-
     cfg = compose_config(["preset=quick", f"out_dir={tmp_path}", "plan_only=true"], config_name="reproduce")
     logs = []
     plan = reproduce(cfg, log=logs.append)["plan"]
@@ -403,17 +402,12 @@ def test_agent_settings_state_the_time_mlp_width_of_runs_from_before_the_key(tmp
 
 
 def _quick_run_configs(names):
-    from oceandiv.experiments.pipeline import plan_runs
-    from oceandiv.experiments.runs import run_config
-
     preset = compose_config(["preset=quick", "out_dir=unused"], config_name="reproduce")["preset"]
     specs = [s for s in plan_runs(["fig6"], preset) if s.name in names]
     return {s: run_config(s, [*preset["train_overrides"], *preset["agent_overrides"].get(s.agent, [])]) for s in specs}
 
 
 def test_parallel_training_computes_what_serial_training_computed(quick, tmp_path):
-    from oceandiv.experiments.runs import train_parallel
-
     out, _ = quick
     configs = _quick_run_configs({"diffusion_td3_es_s_surface_s0", "td3_es_s_surface_s0"})
     done = []
@@ -429,8 +423,6 @@ def test_parallel_training_computes_what_serial_training_computed(quick, tmp_pat
 
 
 def test_a_failed_parallel_run_is_named_and_the_others_finish(tmp_path):
-    from oceandiv.experiments.runs import train_parallel
-
     configs = _quick_run_configs({"td3_es_s_surface_s0"})
     (good,) = configs
     bad = dataclasses.replace(good, seed=1)
@@ -439,17 +431,58 @@ def test_a_failed_parallel_run_is_named_and_the_others_finish(tmp_path):
         train_parallel(configs, {good: tmp_path / "good", bad: tmp_path / "bad"}, jobs=2, log=lambda m: None)
     assert json.loads((tmp_path / "good" / "run.json").read_text())["complete"]
     with pytest.raises(ValueError, match="train_jobs must be an integer >= 1"):
-        from oceandiv.experiments.pipeline import reproduce
-
         reproduce({**compose_config(["preset=quick", f"out_dir={tmp_path}"], config_name="reproduce"),
                    "train_jobs": 0})
+
+
+def _longer(cfg, episodes):
+    return {**cfg, "train": {**cfg["train"], "episodes": episodes}}
+
+
+def test_a_killed_parallel_run_is_named_and_an_interrupt_stops_the_workers(tmp_path):
+    import multiprocessing
+    import os
+    import signal
+    import threading
+    import time
+
+    (td3,) = _quick_run_configs({"td3_es_s_surface_s0"}).items()
+    spec, cfg = td3
+    victim = dataclasses.replace(spec, seed=1)
+    configs = {victim: _longer(cfg, 400), spec: cfg}  # the victim is costlier: it starts first
+    dirs = {spec: tmp_path / "survivor", victim: tmp_path / "victim"}
+    errors = []
+    thread = threading.Thread(target=lambda: errors.append(pytest.raises(
+        RuntimeError, train_parallel, configs, dirs, jobs=2, log=lambda m: None)))
+    thread.start()
+    deadline = time.monotonic() + 60
+    while not [p for p in multiprocessing.active_children() if p.name == "train-victim"]:
+        assert time.monotonic() < deadline, "no worker process started"
+        time.sleep(0.05)
+    (proc,) = [p for p in multiprocessing.active_children() if p.name == "train-victim"]
+    os.kill(proc.pid, signal.SIGKILL)
+    thread.join(120)
+    assert not thread.is_alive()
+    assert re.search(r"1 of 2 training run\(s\) failed: victim: its process exited with code -9", str(errors[0].value))
+    assert json.loads((dirs[spec] / "run.json").read_text())["complete"]
+
+    def interrupt(key, record):
+        raise KeyboardInterrupt
+
+    long_run = {victim: _longer(cfg, 4000), spec: cfg}  # minutes of training if it were left running
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        train_parallel(long_run, {spec: tmp_path / "short", victim: tmp_path / "long"}, jobs=2, log=lambda m: None,
+                       on_done=interrupt)
+    assert time.monotonic() - t0 < 60
+    assert not [p for p in multiprocessing.active_children() if p.name.startswith("train-")]
+    stopped = read_run(tmp_path / "long")  # None if it was stopped before it began
+    assert stopped is None or not stopped["complete"]
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "conf" / "preset").glob("*.yaml")))
 def test_every_preset_composes_each_run_it_plans(name, tmp_path):
     """Each preset's overrides compose into valid training settings (a typo fails here, not hours in)."""
-    from oceandiv.experiments.pipeline import STAGES, plan_runs, reproduce
-    from oceandiv.experiments.runs import run_config
     from oceandiv.training.loop import TrainSettings
 
     cfg = compose_config([f"preset={name}", f"out_dir={tmp_path}", "plan_only=true"], config_name="reproduce")

@@ -174,11 +174,16 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
     return {**record, "status": "resumed" if resume else "trained"}
 
 
-def _train_in_worker(cfg: Mapping, run_dir: Path, force: bool, name: str) -> dict:
+def _train_in_worker(index: int, cfg: Mapping, run_dir: Path, force: bool, name: str, results) -> None:
     from oceandiv.config import set_threads
 
-    set_threads(cfg.get("threads", 1))
-    return ensure_trained(cfg, run_dir, force=force, log=functools.partial(print, flush=True), name=name)
+    try:
+        set_threads(cfg.get("threads", 1))
+        record = ensure_trained(cfg, run_dir, force=force, log=functools.partial(print, flush=True), name=name)
+    except Exception as e:  # noqa: BLE001 -- sent to the parent, which names the run
+        results.put((index, False, f"{type(e).__name__}: {e}"))
+    else:
+        results.put((index, True, record))
 
 
 def _cost(cfg: Mapping) -> tuple:
@@ -196,34 +201,62 @@ def train_parallel(configs: Mapping[Any, Mapping], run_dirs: Mapping[Any, Path],
     config, nothing shared with the other runs), so it computes what it would in a process of its
     own; on a machine with ``jobs`` free cores they run side by side. Costlier runs go first
     (diffusion-TD3 before TD3, then frames x (1 + updates per frame)) so the last to finish is a
-    short one. ``on_done(key, record)`` is called in this process as each run finishes. A failing
-    run does not stop the others: once all have ended, a :class:`RuntimeError` names each failed
-    run and its error (the others' records are kept; interrupted runs resume from their
-    checkpoints on the next call). Returns the records by key."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    short one. ``on_done(key, record)`` is called in this process as each run finishes.
 
-    if not isinstance(jobs, int) or jobs < 1:
+    A failing run, by an exception or by its process dying (e.g. killed for memory), does not stop
+    the others: once all have ended, a :class:`RuntimeError` names each failed run and its error.
+    If this process is interrupted (Ctrl-C, an exception in ``on_done``), the running workers are
+    terminated before the exception propagates. Either way finished runs keep their records and
+    interrupted ones resume from their last checkpoint on the next call. Returns the records by key."""
+    import multiprocessing
+    import queue
+
+    if not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1:
         raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
     order = sorted(configs, key=lambda k: _cost(configs[k]), reverse=True)
+    names = [Path(run_dirs[k]).name for k in order]
+    ctx = multiprocessing.get_context("spawn")
+    results = ctx.Queue()
+    pending = list(range(len(order)))
+    running: dict[int, Any] = {}
     records: dict[Any, dict] = {}
     failed: dict[str, str] = {}
-    with ProcessPoolExecutor(max_workers=min(jobs, max(len(order), 1)), max_tasks_per_child=1,
-                             mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {pool.submit(_train_in_worker, configs[k], Path(run_dirs[k]), force, Path(run_dirs[k]).name): k
-                   for k in order}
-        log(f"[train] {len(order)} run(s) in {min(jobs, len(order))} parallel process(es)")
-        for fut in as_completed(futures):
-            key = futures[fut]
-            name = Path(run_dirs[key]).name
+    log(f"[train] {len(order)} run(s) in {min(jobs, len(order))} parallel process(es)")
+
+    def finish(i: int, ok: bool, payload) -> None:
+        running.pop(i).join()
+        if not ok:
+            failed[names[i]] = payload
+            log(f"[train] {names[i]} failed: {payload}")
+            return
+        records[order[i]] = payload
+        if on_done is not None:
+            on_done(order[i], payload)
+
+    try:
+        while pending or running:
+            while pending and len(running) < jobs:
+                i = pending.pop(0)
+                k = order[i]
+                running[i] = ctx.Process(target=_train_in_worker, name=f"train-{names[i]}", daemon=False,
+                                         args=(i, configs[k], Path(run_dirs[k]), force, names[i], results))
+                running[i].start()
             try:
-                records[key] = fut.result()
-            except Exception as e:  # noqa: BLE001 -- reported below, after the other runs
-                failed[name] = f"{type(e).__name__}: {e}"
-                log(f"[train] {name} failed: {failed[name]}")
-                continue
-            if on_done is not None:
-                on_done(key, records[key])
+                finish(*results.get(timeout=1.0))
+            except queue.Empty:
+                # a worker that died without reporting (its report would be in the queue by now)
+                for i, proc in list(running.items()):
+                    if proc.exitcode is not None:
+                        try:
+                            finish(*results.get(timeout=1.0))
+                        except queue.Empty:
+                            finish(i, False, f"its process exited with code {proc.exitcode} without a result")
+                        break
+    finally:
+        for proc in running.values():
+            proc.terminate()
+        for proc in running.values():
+            proc.join()
     if failed:
         raise RuntimeError(f"{len(failed)} of {len(order)} training run(s) failed: "
                            + "; ".join(f"{n}: {err}" for n, err in failed.items()))
