@@ -1,5 +1,5 @@
-# The largest reproduction that fits an afternoon on the project's 2-core CPU (measured wall time in
-# RESULTS.md; with train_jobs=2 two runs train side by side). 12 training runs (2 agents x 3 sea
+# The largest reproduction that fits a working session on the project's 2-core CPU: 86 min with
+# train_jobs=2 (two runs side by side; 66 min of it training), RESULTS.md. 12 training runs (2 agents x 3 sea
 # states x 2 seeds) of 48 episodes of the paper's 1000 s (16 envs: three rounds of 16 episodes,
 # 48,000 frames, 16 % of the paper's 300,000; 0.5 updates per frame, the paper: 1), and Table II with
 # the S-surface policy of each sea state (autopilot swapped at evaluation). The replay buffer holds

@@ -1,7 +1,7 @@
 # The paper's protocol (§III-A/B, Table I): 300 episodes of 1000 s per run, one env, 50-step DDPM
 # decisions, 1 update per frame; 3 training seeds. About 10 h per diffusion-TD3 run on this 2-core
-# CPU (BENCHMARKS.md), 20+ runs: days. For a GPU or a cluster, run the training sweep first with
-# recipes/train.py -m (same overrides) or several reproduce processes on disjoint stages.
+# CPU (BENCHMARKS.md; about 3 h with env.n_envs=16 added to train_overrides), 30 runs: days.
+# train_jobs=N trains N runs at a time, one process and core each.
 # Disk: each checkpoint holds the 300,000-frame replay buffer (about 1.4 GB, 30 runs about 42 GB);
 # adding train.checkpoint_buffer=false to train_overrides keeps them small, but an interrupted run
 # then resumes with an empty buffer instead of exactly.

@@ -134,8 +134,8 @@ def _setup(man: Mapping, results: Path) -> str:
                f"`{m.get('device')}`" + (f", GPU {m['cuda']}" if m.get("cuda") else "")
                + (f"; load average at start {m['load_average_at_start']}" if m.get("load_average_at_start") else ""))
     out.append(f"- Started {man.get('started')}, last finished {man.get('finished')}")
-    out.append(f"- Compute: training {_hours(train_s)} over {len(runs)} run(s) (wall time, summed over sessions), "
-               f"experiments {_hours(stage_s)}")
+    out.append(f"- Compute: training {_hours(train_s)} over {len(runs)} run(s) (each run's wall time, summed over "
+               f"runs and sessions; runs trained side by side with `train_jobs` overlap), experiments {_hours(stage_s)}")
     ev = p.get("eval", {}) or {}
     out.append(f"- Seeds: training {p.get('seeds')}; evaluation envs seeded from {ev.get('seed')} "
                f"(a batch of n envs uses seeds {ev.get('seed')} .. {ev.get('seed')} + n - 1)")
