@@ -20,3 +20,17 @@ def test_readme_has_exactly_two_setup_commands():
 def test_readme_python_block_runs(index, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     exec(compile(BLOCKS[index], f"README block {index}", "exec"), {})
+
+
+@pytest.mark.parametrize("doc", ["README.md", "RESULTS.md"])
+def test_every_image_the_docs_show_is_committed(doc):
+    import subprocess
+
+    root = README.parent
+    text = (root / doc).read_text()
+    images = re.findall(r"!\[[^\]]*\]\(([^)\s]+)\)", text)
+    assert images, f"{doc} shows no image"
+    tracked = set(subprocess.run(["git", "ls-files"], cwd=root, capture_output=True, text=True,
+                                 check=True).stdout.split())
+    missing = [p for p in images if p not in tracked]
+    assert not missing, f"{doc} links images that are not in the repository: {missing}"
