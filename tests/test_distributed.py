@@ -135,24 +135,34 @@ def test_two_worker_processes_collect_and_receive_the_weights():
 
 
 def test_unsynchronised_workers_keep_their_episodes_apart(tmp_path):
-    """collector.sync=false: every batch is one worker's; the returns of each worker's envs are
-    accumulated separately, so they equal those of the synchronised run (same seeds, same weights
-    until the first update; the diffusion noise scale, which decays with the learner's frame count,
-    differs by ~1e-4 between the two, hence the tolerance)."""
+    """collector.sync=false: every batch is one worker's, and which worker delivers next depends on
+    the OS's scheduling, so the two workers' envs may complete different numbers of episodes. The
+    returns of each worker's envs are accumulated separately: with the weights frozen
+    (updates_per_step=0) every episode the unsynchronised run completes equals, one to one, an
+    episode of the synchronised run (same seeds and weights; the diffusion noise scale, which decays
+    with the learner's frame count, differs by ~1e-4 between the two, hence the tolerance)."""
     runs = {}
     for sync in ("true", "false"):
-        cfg = tiny_cfg(episodes=8, collector="process",
-                       extra=["collector.num_workers=2", f"collector.sync={sync}", "train.warmup_frames=80"])
+        cfg = tiny_cfg(episodes=8, collector="process", extra=[
+            "collector.num_workers=2", f"collector.sync={sync}", "train.warmup_frames=80", "train.updates_per_step=0"])
         p = Trainer(cfg, tmp_path / sync).run()
-        assert p.frames == 160 and p.episodes == 8
-        assert [r["episode"] for r in p.episode_rows] == list(range(8))
+        assert p.frames == 160 and p.updates == 0
+        assert [r["episode"] for r in p.episode_rows] == list(range(p.episodes))
         assert all({"return", "sdr_mbps", "ssn", "ec_w"} <= set(r) for r in p.episode_rows)
         runs[sync] = p
-    # the first episode of each of the 4 envs ends by frame 80, before the first update
-    first = {k: sorted(r["return"] for r in p.episode_rows[:4]) for k, p in runs.items()}
-    assert first["false"] == pytest.approx(first["true"], abs=1e-2)
-    assert max(first["true"]) - min(first["true"]) > 1.0  # distinct envs: a mix-up would show
-    assert runs["false"].updates == 100  # one per frame of every batch from frame 80 on (5 x 20)
+    # 8 batches of 2 envs x 10 steps, 20-step episodes: 2 episodes per env when synchronised; 6 or 8
+    # in all when the workers deliver 4 + 4, 5 + 3, ... batches
+    assert runs["true"].episodes == 8 and runs["false"].episodes in (6, 8)
+    unmatched = [r["return"] for r in runs["true"].episode_rows]
+    assert max(unmatched) - min(unmatched) > 1.0  # distinct envs: a mix-up would show
+    for ret in sorted(r["return"] for r in runs["false"].episode_rows):
+        closest = min(unmatched, key=lambda u: abs(u - ret))
+        assert closest == pytest.approx(ret, abs=1e-2)
+        unmatched.remove(closest)
+    learning = tiny_cfg(episodes=8, collector="process",
+                        extra=["collector.num_workers=2", "collector.sync=false", "train.warmup_frames=80"])
+    p = Trainer(learning, tmp_path / "learning").run()
+    assert p.frames == 160 and p.updates == 100  # one per frame of every batch from frame 80 on (5 x 20)
 
 
 def test_a_killed_worker_process_stops_the_run_with_a_resumable_checkpoint(tmp_path, collections):
