@@ -284,7 +284,6 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
             note_run(spec, {**rec, "status": "skipped"})
     elif jobs > 1:
         train_parallel(configs, run_dirs, jobs=jobs, force=force, log=log, on_done=note_run)
-        records = {spec: records[spec] for spec in specs}  # plan order, whatever order they finished in
     else:
         for i, spec in enumerate(specs):
             log(f"[run {i + 1}/{len(specs)}]")

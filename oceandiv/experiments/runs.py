@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from oceandiv.config import compose_config
+from oceandiv.config import compose_config, set_threads
 from oceandiv.experiments.io import read_csv, write_csv
 
 __all__ = ["RunSpec", "compose_config", "run_config", "ensure_trained", "train_parallel", "read_run",
@@ -175,8 +175,6 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
 
 
 def _train_in_worker(index: int, cfg: Mapping, run_dir: Path, force: bool, name: str, results) -> None:
-    from oceandiv.config import set_threads
-
     try:
         set_threads(cfg.get("threads", 1))
         record = ensure_trained(cfg, run_dir, force=force, log=functools.partial(print, flush=True), name=name)
@@ -244,14 +242,12 @@ def train_parallel(configs: Mapping[Any, Mapping], run_dirs: Mapping[Any, Path],
             try:
                 finish(*results.get(timeout=1.0))
             except queue.Empty:
-                # a worker that died without reporting (its report would be in the queue by now)
-                for i, proc in list(running.items()):
-                    if proc.exitcode is not None:
-                        try:
-                            finish(*results.get(timeout=1.0))
-                        except queue.Empty:
-                            finish(i, False, f"its process exited with code {proc.exitcode} without a result")
-                        break
+                dead = next((i for i, proc in running.items() if proc.exitcode is not None), None)
+                if dead is not None:
+                    try:  # a report sent just before the exit is still in the pipe
+                        finish(*results.get(timeout=1.0))
+                    except queue.Empty:
+                        finish(dead, False, f"its process exited with code {running[dead].exitcode} without a result")
     finally:
         for proc in running.values():
             proc.terminate()

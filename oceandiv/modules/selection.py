@@ -14,7 +14,7 @@ functional API), holding the loss's parameter TensorDict by reference so it alwa
 current weights. For a critic that is a plain ``torchrl.modules.MLP`` (Linear layers and
 parameter-free activations, what :func:`~oceandiv.modules.networks.make_twin_critic` builds) it
 evaluates the stack with one ``baddbmm`` per layer instead: the same numbers, without the vmap and
-functional-call overhead (1.6 ms -> ~0.2 ms for the twins at 64 rows on CPU), which matters because
+functional-call overhead (1.65 -> 0.59 ms for the twins at 64 rows on CPU, BENCHMARKS.md), which matters because
 Q-guided diffusion targets and every candidate selection call it.
 """
 
@@ -125,7 +125,6 @@ class TwinQ(nn.Module):
             return self._stacked(td, params)
         # vmap wrapper built per call (a few microseconds) so the module stays picklable.
         return torch.vmap(self._call, in_dims=(0, 0))(td.expand(params.batch_size[0]), params).squeeze(-1)
-
 
     def _stacked(self, td: TensorDictBase, params: TensorDictBase) -> torch.Tensor:
         """``[n_q, *lead]`` from the MLP's layers applied to all ensemble members at once."""
