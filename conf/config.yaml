@@ -8,7 +8,7 @@ defaults:
   - env: data_collection
   - agent: diffusion_td3
   - logger: csv
-  - collector: local   # local (in-process) | ray (Ray workers; needs the distributed extra)
+  - collector: local   # local (in-process) | process (worker processes) | ray (Ray workers; needs the distributed extra)
   - experiment: null
 
 threads: 1          # torch intra-op threads (0: torch default); 1 is fastest for these small ops

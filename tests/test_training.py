@@ -45,6 +45,13 @@ def test_one_training_run_of_each_agent(agent, tmp_path):
     assert scalars, "the CSV logger wrote nothing"
 
 
+def test_random_warmup_is_whole_collector_batches_without_a_torchrl_warning(tmp_path, recwarn):
+    tr = Trainer(tiny_cfg("td3", episodes=4, extra=["train.warmup_frames=25", "agent.batch_size=16"]), tmp_path)
+    p = tr.run()
+    assert not [w for w in recwarn if "init_random_frames" in str(w.message)]
+    assert p.updates == 60  # batches of 20 frames: the warm-up ends in the second, updates follow from frame 40
+
+
 @pytest.mark.parametrize("agent", ["diffusion_td3", "td3"])
 def test_resume_gives_the_same_parameters_as_an_uninterrupted_run(agent, tmp_path):
     full = Trainer(tiny_cfg(agent, episodes=6), tmp_path / "full")

@@ -14,4 +14,4 @@ critic_hidden: [128, 128]
 exploration_sigma: 0.3    # Gaussian exploration noise, annealed linearly
 exploration_sigma_end: 0.05
 exploration_anneal_frames: 200000
-warmup: random            # replay seeding before learning: uniform random actions
+warmup: random            # replay seeding before learning: uniform random actions (train.warmup_frames, rounded up to whole collector batches)

@@ -269,8 +269,12 @@ class Trainer:
         if remaining <= 0:
             return p
         warm = s.warmup_frames if a.cfg.get("warmup") == "random" else 0
-        collector = make_collector(self.env, a.policy, self.frames_per_batch, remaining,
-                                   init_random_frames=max(0, warm - p.frames), device=self.device,
+        # TorchRL picks the random policy per batch, so the batch in which the warm-up ends is all
+        # random; asking for whole batches states that count instead of TorchRL warning about it.
+        fpb = self.frames_per_batch
+        random_frames = -(-max(0, warm - p.frames) // fpb) * fpb
+        collector = make_collector(self.env, a.policy, fpb, remaining,
+                                   init_random_frames=random_frames, device=self.device,
                                    cfg=self.cfg, frames_done=p.frames, on_failure=self.checkpoint)
         if collector._carrier is None:  # collector=process / ray: the workers start fresh episodes
             p.returns = []
