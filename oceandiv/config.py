@@ -21,7 +21,7 @@ from oceandiv.control.autopilot import CONTROLLERS
 from oceandiv.physics.ocean import SeaState
 
 __all__ = ["CONF_DIR", "compose_config", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against", "time_hidden_of",
-           "group_overrides"]
+           "group_overrides", "RUN_INDEPENDENT_KEYS", "config_differences", "config_get"]
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 """The repository's ``conf/`` directory (for ``hydra.initialize_config_dir``)."""
@@ -34,6 +34,44 @@ def to_dict(cfg: Mapping[str, Any] | DictConfig | None) -> dict:
     if isinstance(cfg, DictConfig):
         return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
     return dict(cfg)
+
+
+#: Config keys that do not change what a training run computes, its length aside: two runs whose
+#: configs differ only there are the same run (a reproduction reuses it; ``resume`` may change them).
+RUN_INDEPENDENT_KEYS = ("train.progress", "train.episodes", "train.checkpoint_every", "eval", "record", "resume",
+                        "run_dir", "threads", "logger")
+
+
+def config_get(cfg: Mapping[str, Any], dotted: str, default: Any = None) -> Any:
+    """``cfg["a"]["b"]`` for ``dotted = "a.b"`` (``default`` where a level is missing)."""
+    node: Any = cfg
+    for part in dotted.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            return default
+        node = node[part]
+    return node
+
+
+def config_differences(a: Mapping[str, Any], b: Mapping[str, Any],
+                       ignore: Sequence[str] = RUN_INDEPENDENT_KEYS) -> list[str]:
+    """The dotted keys at which configs ``a`` and ``b`` differ (a key missing on one side counts),
+    leaving out the ``ignore`` keys and everything under them."""
+
+    def walk(x: Any, y: Any, prefix: str) -> list[str]:
+        if any(prefix == k or prefix.startswith(k + ".") for k in ignore):
+            return []
+        if isinstance(x, Mapping) and isinstance(y, Mapping):
+            out = []
+            for k in sorted(set(x) | set(y), key=str):
+                key = f"{prefix}.{k}" if prefix else str(k)
+                if k not in x or k not in y:
+                    out += [] if any(key == i or key.startswith(i + ".") for i in ignore) else [key]
+                else:
+                    out += walk(x[k], y[k], key)
+            return out
+        return [] if x == y else [prefix or "<root>"]
+
+    return walk(to_dict(a), to_dict(b), "")
 
 
 def group_overrides(cfg: Mapping[str, Any] | DictConfig, groups: Sequence[str] = ("sea_state", "controller")) -> dict:

@@ -3,7 +3,8 @@
     python recipes/train.py                                   # diffusion_td3, es sea, S-surface
     python recipes/train.py agent=td3 sea_state=ves controller=pid
     python recipes/train.py experiment=demo                   # the few-minute demo (make demo)
-    python recipes/train.py resume=outputs/<run>/checkpoints/last.pt   # continue that run
+    python recipes/train.py resume=outputs/<run>/checkpoints/last.pt   # continue that run, with its config
+    python recipes/train.py resume=outputs/<run>/checkpoints/last.pt train.episodes=600  # ... and extend it
     python recipes/train.py -m agent=diffusion_td3,td3 sea_state=es,ves seed=0,1
     python recipes/train.py record.every=50                   # + a rerun recording every 50 episodes
 
@@ -19,22 +20,28 @@ import sys
 from pathlib import Path
 
 import hydra
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from oceandiv.config import CONF_DIR
 from oceandiv.training.distributed import check_launcher
 from oceandiv.training.evaluation import evaluate_agent, format_table, write_table
-from oceandiv.training.loop import Trainer
+from oceandiv.training.loop import Trainer, resume_config
 from oceandiv.viz.plots import plot_training_curves
 from oceandiv.viz.recording import TrainingRecorder
 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> float:
-    # resume=<run>/checkpoints/last.pt continues that run in its own directory
-    run_dir = Path(cfg.resume).resolve().parent.parent if cfg.resume else Path(cfg.run_dir)
     plain = OmegaConf.to_container(cfg, resolve=True)
     plain.pop("hydra", None)
+    if cfg.resume:
+        # resume=<run>/checkpoints/last.pt continues that run in its own directory, with its own config;
+        # the command line may only change what does not alter the run (train.episodes, logger, ...)
+        run_dir = Path(cfg.resume).resolve().parent.parent
+        plain = resume_config(cfg.resume, plain, HydraConfig.get().overrides.task)
+    else:
+        run_dir = Path(cfg.run_dir)
     trainer = Trainer(plain, run_dir)
     if cfg.resume:
         trainer.load(cfg.resume)
@@ -44,25 +51,31 @@ def main(cfg: DictConfig) -> float:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    curves = {trainer.agent.name: {m: [[r[m] for r in rows]] for m in ("sdr_mbps", "ssn", "ec_w")}}
-    png = plot_training_curves(curves, run_dir / "training_curves.png",
-                               title=f"{trainer.agent.name}, {cfg.sea_state.name} sea, {cfg.controller.name}")
+    # the data-collection task's metrics; an env without them (env=tracking) shows its return
+    metrics = [m for m in ("sdr_mbps", "ssn", "ec_w") if m in rows[-1]] or ["return"]
+    curves = {trainer.agent.name: {m: [[r[m] for r in rows]] for m in metrics}}
+    png = plot_training_curves(curves, run_dir / "training_curves.png", metrics=metrics,
+                               title=f"{trainer.agent.name}, {plain['sea_state']['name']} sea, "
+                                     f"{plain['controller']['name']}")
     print(f"trained {progress.episodes} episodes ({progress.frames} frames, {progress.updates} updates); "
           f"curves: {png}")
-    score = rows[-1]["sdr_mbps"]
-    if cfg.eval.episodes > 0:
-        summaries, ev_rows = evaluate_agent(trainer.agent, plain, int(cfg.eval.episodes), int(cfg.eval.seeds),
-                                            seed=int(cfg.seed) + 10_000, device=trainer.device)
+    score = rows[-1][metrics[0]]
+    ev, seed = plain["eval"], int(plain["seed"]) + 10_000
+    if ev["episodes"] > 0:
+        summaries, ev_rows = evaluate_agent(trainer.agent, plain, int(ev["episodes"]), int(ev["seeds"]),
+                                            seed=seed, device=trainer.device)
         print(format_table(summaries))
         paths = write_table(summaries, ev_rows, run_dir, name="evaluation")
         print(f"evaluation: {paths['csv']}")
-        score = summaries[trainer.agent.name]["sdr_mbps"]["mean"]
-    if cfg.eval.record:
+        score = summaries[trainer.agent.name][metrics[0]]["mean"]
+    if ev["record"] and plain["env"]["name"] != "data_collection":
+        print(f"eval.record: rerun recordings are of the data-collection task; env={plain['env']['name']} is not recorded")
+    elif ev["record"]:
         from oceandiv.training.builders import make_env, make_transformed_env
         from oceandiv.viz.rerun_log import record_episode
 
-        env = make_transformed_env(make_env(plain, n_envs=1, seed=int(cfg.seed) + 10_000, device=trainer.device),
-                                   int(cfg.agent.history_length))
+        env = make_transformed_env(make_env(plain, n_envs=1, seed=seed, device=trainer.device),
+                                   int(plain["agent"]["history_length"]))
         rrd = record_episode(env, trainer.agent.eval_policy, run_dir / "episode.rrd")
         print(f"recording: {rrd}  (open with: rerun {rrd})")
     return float(score)

@@ -38,3 +38,19 @@ def test_train_then_evaluate_a_checkpoint(tmp_path):
     out = run("evaluate.py", f"checkpoint={ckpt}", "seeds=1", "record=false", f"out_dir={tmp_path}/eval", cwd=tmp_path)
     assert "| td3 |" in out and "| greedy |" in out
     assert (tmp_path / "eval" / "evaluation.csv").read_text().startswith("policy,metric,mean,std,n")
+
+
+def test_resume_continues_the_run_with_its_own_config_and_refuses_another(tmp_path):
+    run("train.py", "experiment=quick", "agent=td3", "sea_state=ideal", "train.episodes=2", "eval.episodes=0",
+        "eval.record=false", f"hydra.run.dir={tmp_path}/run", cwd=tmp_path)
+    ckpt = tmp_path / "run" / "checkpoints" / "last.pt"
+    # no experiment / sea_state on the command line: the run's own (quick, ideal) continue, 2 -> 4 episodes
+    out = run("train.py", f"resume={ckpt}", "train.episodes=4", "eval.episodes=0", "eval.record=false", cwd=tmp_path)
+    assert "trained 4 episodes" in out
+    from oceandiv.training.checkpoint import load_checkpoint
+    cfg = load_checkpoint(ckpt)["config"]
+    assert cfg["sea_state"]["name"] == "ideal" and cfg["train"]["episodes"] == 4 and cfg["env"]["n_envs"] == 2
+    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), f"resume={ckpt}", "sea_state=ves", "train.episodes=6",
+           f"hydra.run.dir={tmp_path}/hydra"]
+    bad = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert bad.returncode != 0 and "'sea_state=ves' changes ['sea_state." in bad.stderr, bad.stderr[-2000:]

@@ -106,6 +106,28 @@ def test_resume_with_another_agent_is_rejected(tmp_path):
         other.load(tmp_path / "checkpoints" / "last.pt")
 
 
+def test_resume_config_keeps_the_run_and_takes_only_what_may_change(tmp_path):
+    from oceandiv.training.loop import resume_config
+
+    Trainer(tiny_cfg("td3", episodes=2), tmp_path).run()
+    ckpt = tmp_path / "checkpoints" / "last.pt"
+    saved = load_checkpoint(ckpt)["config"]
+    requested = compose_config(["agent=td3", "train.episodes=6", "logger=tensorboard", "sea_state=ideal"])
+    out = resume_config(ckpt, requested, [f"resume={ckpt}", "train.episodes=6", "logger=tensorboard",
+                                          "sea_state=ideal"])  # the run's own sea repeated: fine
+    assert out["train"]["episodes"] == 6 and out["logger"] == requested["logger"]
+    assert {k: v for k, v in out.items() if k not in ("train", "logger")} == \
+        {k: v for k, v in saved.items() if k not in ("train", "logger")}
+    assert out["train"] == {**saved["train"], "episodes": 6}  # not the defaults of the bare command line
+    with pytest.raises(ValueError, match=r"'seed=3' changes \['seed'\]"):
+        resume_config(ckpt, compose_config(["seed=3"]), ["seed=3"])
+    with pytest.raises(ValueError, match=r"'experiment=demo' changes \[.*env.n_envs"):
+        resume_config(ckpt, compose_config(["experiment=demo"]), ["experiment=demo"])
+    other = Trainer(tiny_cfg("td3", episodes=2, extra=["sea_state=es"]), tmp_path / "b")
+    with pytest.raises(ValueError, match=r"another config \(differs at \['sea_state"):
+        other.load(ckpt)
+
+
 @pytest.mark.parametrize("key, value", [("episodes", 0), ("updates_per_step", -1.0), ("steps_per_batch", 0)])
 def test_bad_train_settings_name_the_key(key, value, tmp_path):
     cfg = tiny_cfg("td3")

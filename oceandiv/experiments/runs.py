@@ -25,16 +25,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from oceandiv.config import compose_config, set_threads
+from oceandiv.config import RUN_INDEPENDENT_KEYS, compose_config, config_differences, set_threads
 from oceandiv.experiments.io import read_csv, write_csv
 
 __all__ = ["RunSpec", "compose_config", "run_config", "ensure_trained", "train_parallel", "read_run",
            "training_rows", "IGNORED_KEYS"]
 
 #: Config keys that do not change what a run computes (budget length aside): a run that differs
-#: from the requested one only there is reused.
-IGNORED_KEYS = ("train.progress", "train.episodes", "train.checkpoint_every", "eval", "record", "resume", "run_dir",
-                "threads", "logger")
+#: from the requested one only there is reused (:data:`oceandiv.config.RUN_INDEPENDENT_KEYS`).
+IGNORED_KEYS = RUN_INDEPENDENT_KEYS
 
 
 @dataclass(frozen=True, order=True)
@@ -64,36 +63,6 @@ def run_config(spec: RunSpec, train_overrides: Sequence[str] = ()) -> dict:
         if key in ("agent", "sea_state", "controller", "seed"):
             raise ValueError(f"train_overrides must not set {key!r} (the run spec does): {o!r}")
     return compose_config([*train_overrides, *spec.overrides()])
-
-
-def _drop(cfg: dict, dotted: str) -> None:
-    *parents, last = dotted.split(".")
-    node = cfg
-    for p in parents:
-        node = node.get(p)
-        if not isinstance(node, dict):
-            return
-    node.pop(last, None)
-
-
-def _comparable(cfg: Mapping) -> dict:
-    out = copy.deepcopy(dict(cfg))
-    for k in IGNORED_KEYS:
-        _drop(out, k)
-    return out
-
-
-def _differences(a: Any, b: Any, prefix: str = "") -> list[str]:
-    if isinstance(a, dict) and isinstance(b, dict):
-        out = []
-        for k in sorted(set(a) | set(b), key=str):
-            key = f"{prefix}.{k}" if prefix else str(k)
-            if k not in a or k not in b:
-                out.append(key)
-            else:
-                out += _differences(a[k], b[k], key)
-        return out
-    return [] if a == b else [prefix or "<root>"]
 
 
 def read_run(run_dir: str | Path) -> dict | None:
@@ -138,7 +107,7 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
                          "delete it or choose another out_dir")
     resume = False
     if record is not None:
-        diff = _differences(_comparable(record["config"]), _comparable(cfg))
+        diff = config_differences(record["config"], cfg)
         if diff:
             raise ValueError(f"{run_dir} holds a run with another config (differs at {diff}); delete the "
                              "directory, pass force=true, or choose another out_dir")

@@ -37,13 +37,15 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     return path
 
 
-def load_checkpoint(path: str | Path, map_location="cpu") -> dict[str, Any]:
-    """Read and validate a checkpoint; raises :class:`CheckpointError` naming what is wrong."""
+def load_checkpoint(path: str | Path, map_location="cpu", mmap: bool = False) -> dict[str, Any]:
+    """Read and validate a checkpoint; raises :class:`CheckpointError` naming what is wrong.
+
+    ``mmap=True`` maps the tensors instead of reading them (cheap when only the config is needed)."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint: no checkpoint file at {str(path)!r}")
     try:
-        data = torch.load(path, map_location=map_location, weights_only=False)
+        data = torch.load(path, map_location=map_location, weights_only=False, mmap=mmap)
     except Exception as e:  # noqa: BLE001 - any unpickling failure means "not a checkpoint"
         raise CheckpointError(f"checkpoint: {str(path)!r} is not a readable checkpoint ({type(e).__name__}: {e})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:

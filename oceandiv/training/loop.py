@@ -9,14 +9,16 @@ seed the buffer (diffusion-generated transitions for ``diffusion_td3``, uniform 
 updates per collected frame, decay the exploration noise, log, and checkpoint every
 ``checkpoint_every`` episodes. A non-finite loss stops the run with a :class:`NonFiniteError`
 naming the tensor; the last good checkpoint stays on disk. ``resume=<checkpoint>`` continues a run
-exactly where the checkpoint left it (networks, optimisers, replay buffer, env and RNG states).
+exactly where the checkpoint left it (networks, optimisers, replay buffer, env and RNG states),
+with the checkpoint's own config (:func:`resume_config`): only :data:`RESUMABLE_KEYS` may change.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,13 +27,13 @@ import torch
 from tensordict import TensorDict
 from tqdm import tqdm
 
-from oceandiv.config import resolve_device, set_threads, to_dict
+from oceandiv.config import RUN_INDEPENDENT_KEYS, config_differences, config_get, resolve_device, set_threads, to_dict
 from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.training.builders import (Agent, Keys, keys_for, make_agent, make_collector, make_env,
                                         make_logger, make_replay_buffer, make_transformed_env)
 from oceandiv.training.checkpoint import buffer_state, load_buffer_state, load_checkpoint, save_checkpoint
 
-__all__ = ["TrainSettings", "NonFiniteError", "Trainer", "train"]
+__all__ = ["TrainSettings", "NonFiniteError", "Trainer", "train", "RESUMABLE_KEYS", "resume_config"]
 
 
 class NonFiniteError(RuntimeError):
@@ -85,6 +87,53 @@ class Progress:
     returns: list = field(default_factory=list)  # running return of each env's current episode
 
 
+#: What may change when a run continues from its checkpoint: the keys that do not change what it
+#: computes (:data:`oceandiv.config.RUN_INDEPENDENT_KEYS`, ``train.episodes`` among them, to extend
+#: it) and where and how it is collected (e.g. a Ray run continued locally after its cluster went).
+RESUMABLE_KEYS = (*RUN_INDEPENDENT_KEYS, "collector", "device")
+
+_MISSING = object()
+
+
+def _set(cfg: dict, dotted: str, value: Any) -> None:
+    *parents, last = dotted.split(".")
+    for part in parents:
+        cfg = cfg.setdefault(part, {})
+    cfg[last] = value
+
+
+def resume_config(checkpoint: str | Path, requested: Mapping[str, Any], overrides: Sequence[str] = ()) -> dict:
+    """The config that continues the run of ``checkpoint``: the checkpoint's own, with the values
+    of ``requested`` (the composed command-line config) at the keys the command line's Hydra
+    ``overrides`` set (e.g. ``["resume=...", "train.episodes=600"]``) where those are
+    :data:`RESUMABLE_KEYS`.
+
+    Any other override must leave the run as the checkpoint has it (repeating the run's own
+    ``sea_state=ves`` is fine); one that changes it raises a ValueError naming the keys, so a
+    resumed run never quietly continues with another sea, agent or budget per frame. Overrides of
+    keys the composed config does not hold (``experiment=...``, which sets others) are checked by
+    comparing the whole requested config."""
+    saved = load_checkpoint(checkpoint, mmap=True)["config"]
+    requested = to_dict(requested)
+    out = copy.deepcopy(saved)
+    for o in overrides:
+        key = o.split("=", 1)[0].lstrip("+~")
+        if key in ("resume", "hydra") or key.startswith("hydra."):
+            continue
+        if any(key == k or key.startswith(k + ".") for k in RESUMABLE_KEYS):
+            _set(out, key, config_get(requested, key))
+            continue
+        new, old = config_get(requested, key, _MISSING), config_get(saved, key, _MISSING)
+        if new is _MISSING:
+            diff = config_differences(saved, requested, ignore=RESUMABLE_KEYS)
+        else:
+            diff = config_differences({key: old}, {key: new}, ignore=()) if old is not _MISSING else [key]
+        if diff:
+            raise ValueError(f"resume: {o!r} changes {diff} of the run in {checkpoint}; a continued run keeps "
+                             f"its config except {list(RESUMABLE_KEYS)} (start a new run for another config)")
+    return out
+
+
 class Trainer:
     """Holds the pieces of one run; :meth:`run` trains, :meth:`checkpoint` / :meth:`load` persist it.
 
@@ -113,6 +162,10 @@ class Trainer:
         self.steps_per_episode = getattr(cfg_env, "max_steps", None) or cfg_env.episode_steps
         self.total_frames = self.settings.episodes * self.steps_per_episode
         self.frames_per_batch = self.base_env.n_envs * self.settings.steps_per_batch
+        if self.settings.episodes < self.base_env.n_envs:
+            raise ValueError(f"train.episodes={self.settings.episodes} must be >= env.n_envs={self.base_env.n_envs}: "
+                             f"the run's {self.total_frames} frames are shared by the envs side by side, so none "
+                             "would finish an episode")
         self.logger = None
         self.last_checkpoint: Path | None = None
         self._carrier: TensorDict | None = None
@@ -156,12 +209,14 @@ class Trainer:
         return path
 
     def load(self, path: str | Path) -> None:
-        """Restore a checkpoint written by :meth:`checkpoint` into this (identically configured) run."""
+        """Restore a checkpoint written by :meth:`checkpoint` into this run, whose config must be the
+        checkpoint's except :data:`RESUMABLE_KEYS` (else a ValueError names the keys that differ)."""
         data = load_checkpoint(path, map_location=self.device)
         a = self.agent
-        if data["config"].get("agent", {}).get("name") != a.name:
-            raise ValueError(f"resume: checkpoint agent {data['config'].get('agent', {}).get('name')!r} "
-                             f"differs from agent.name={a.name!r}")
+        diff = config_differences(data["config"], self.cfg, ignore=RESUMABLE_KEYS)
+        if diff:
+            raise ValueError(f"resume: {path} is a run of another config (differs at {diff}); build the "
+                             "Trainer from resume_config(path, ...) or the run's own config")
         for k, m in a.modules().items():
             if k not in data["modules"]:
                 raise ValueError(f"resume: checkpoint lacks module {k!r}")
