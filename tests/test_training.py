@@ -128,6 +128,13 @@ def test_resume_config_keeps_the_run_and_takes_only_what_may_change(tmp_path):
         other.load(ckpt)
 
 
+def test_training_refuses_action_chunks_it_cannot_store(tmp_path):
+    with pytest.raises(ValueError, match="agent.diffusion.horizon must be 1 for the training loop, got 4"):
+        Trainer(tiny_cfg(extra=["agent.diffusion.horizon=4"]), tmp_path)
+    with pytest.raises(ValueError, match="train.episodes=1 must be >= env.n_envs=2"):
+        Trainer(tiny_cfg("td3", episodes=1), tmp_path)
+
+
 @pytest.mark.parametrize("key, value", [("episodes", 0), ("updates_per_step", -1.0), ("steps_per_batch", 0)])
 def test_bad_train_settings_name_the_key(key, value, tmp_path):
     cfg = tiny_cfg("td3")

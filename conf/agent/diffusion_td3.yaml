@@ -7,7 +7,7 @@ name: diffusion_td3
 warmup: policy            # replay seeded with diffusion-generated transitions (Algorithm 1, line 1)
 diffusion:
   n_candidates: 5         # K
-  horizon: 1              # action chunk length H (1: one action per decision)
+  horizon: 1              # action chunk length H; the training loop needs 1 (its replay buffer stores single actions)
   n_steps: 50             # denoising steps at decision time
   method: ddpm            # ddpm (strided ancestral) | ddim
   train_steps: 1000       # T
