@@ -1,7 +1,8 @@
-"""What one gradient update of the training loop costs, part by part (CPU process time, one thread).
+"""What one gradient update of the training loop costs, part by part (CPU and wall time; one thread by default).
 
     python benchmarks/bench_update.py [--agent diffusion_td3] [--repeats 200] [--override agent.diffusion.target=replay]
     python benchmarks/bench_update.py --profile    # where the diffusion update's time goes, per operator
+    python benchmarks/bench_update.py --threads 2  # intra-op threads (compare the wall column with 1)
 
 
 Parts, as ``Trainer._update`` runs them: replay sampling (RL batch 64, diffusion batch 32),
@@ -28,13 +29,15 @@ from oceandiv.training.builders import make_collector
 from oceandiv.training.loop import Trainer
 
 
-def per_call_ms(fn, repeats: int) -> float:
+def per_call_ms(fn, repeats: int) -> tuple[float, float]:
+    """(CPU process time, wall time) per call in ms: with more than one thread the CPU time counts
+    every thread's, so the wall time is what a run waits."""
     for _ in range(10):
         fn()
-    t0 = time.process_time()
+    t0, w0 = time.process_time(), time.perf_counter()
     for _ in range(repeats):
         fn()
-    return (time.process_time() - t0) / repeats * 1e3
+    return (time.process_time() - t0) / repeats * 1e3, (time.perf_counter() - w0) / repeats * 1e3
 
 
 def main():
@@ -43,8 +46,9 @@ def main():
     ap.add_argument("--repeats", type=int, default=200)
     ap.add_argument("--override", nargs="*", default=[])
     ap.add_argument("--profile", action="store_true", help="per-operator profile of the diffusion update")
+    ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (the configs' threads)")
     args = ap.parse_args()
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
     cfg = compose_config([f"agent={args.agent}", "env.n_envs=4", "device=cpu", "train.progress=false",
                           *args.override])
     tr = Trainer(cfg, "/tmp/oceandiv_bench_update")
@@ -80,10 +84,12 @@ def main():
             raise SystemExit(f"--profile profiles the diffusion update; agent {args.agent!r} has none")
         profile_update(lambda: step("diffusion", a.diffusion_loss(dsample)["loss_diffusion"]), args.repeats)
         return
-    print(f"torch {torch.__version__}, threads 1, agent {args.agent}, overrides {args.override}; "
-          f"CPU ms per call, {args.repeats} calls")
+    print(f"torch {torch.__version__}, threads {args.threads}, agent {args.agent}, overrides {args.override}; "
+          f"ms per call, {args.repeats} calls")
+    print(f"{'':55s} {'CPU':>7s} {'wall':>7s}")
     for name, fn in parts.items():
-        print(f"{name:55s} {per_call_ms(fn, args.repeats):7.2f}")
+        cpu, wall = per_call_ms(fn, args.repeats)
+        print(f"{name:55s} {cpu:7.2f} {wall:7.2f}")
     print(f"(actor and target run every {int(a.cfg['policy_delay'])} updates in training)")
 
 
@@ -110,7 +116,7 @@ def profile_update(update, repeats: int) -> None:
           f"at {flops / mm_us / 1e3:.1f} GFLOP/s")
     # The update's largest matmul (the time MLP's, [rows, 256] x [256, 1024] with rows = 2 x 32) alone:
     x, w = torch.randn(64, 256), torch.randn(256, 1024)
-    per = per_call_ms(lambda: x @ w, 2000) / 1e3
+    per = per_call_ms(lambda: x @ w, 2000)[0] / 1e3
     print(f"the same core on [64, 256] x [256, 1024] alone: {2 * 64 * 256 * 1024 / per / 1e9:.1f} GFLOP/s")
 
 

@@ -1,9 +1,10 @@
-"""Hydra / OmegaConf config handling: structured schemas for every config group and builders.
+"""Hydra / OmegaConf config handling: structured schemas for the config groups and builders.
 
-Each group of ``conf/`` is checked against a structured config built from the library's own frozen
-dataclasses (so a wrong type or an unknown key fails with OmegaConf's ``full_key``), then the
-dataclass itself checks values (ranges, lengths). Either way the error is a ``ValueError`` that
-names the offending key, e.g. ``sea_state.hs_m must be >= 0, got -1.0``.
+Every group of ``conf/`` but ``logger`` (whose keys go to the TorchRL logger) is checked against a
+structured config built from the library's own frozen dataclasses (so a wrong type or an unknown
+key fails with OmegaConf's ``full_key``), then the dataclass itself checks values (ranges,
+lengths). Either way the error is a ``ValueError`` that names the offending key, e.g.
+``sea_state.hs_m must be >= 0, got -1.0``.
 """
 
 from __future__ import annotations
@@ -137,8 +138,9 @@ def resolve_device(name: str | torch.device | None) -> torch.device:
 def set_threads(n: int | None) -> None:
     """Set torch's intra-op threads (``threads`` in the configs; None or 0 keeps torch's default).
 
-    One thread is the default: these workloads are many small tensor ops, where extra threads
-    add synchronisation and, on a loaded 2-core machine, made a run 20x slower (BENCHMARKS.md)."""
+    One thread is the default: these workloads are many small tensor ops, most below ATen's
+    parallel grain size, so a second thread does not speed a gradient update up (BENCHMARKS.md)
+    and only competes with other processes (a collector worker, a second run) for the cores."""
     if n is None or int(n) == 0:
         return
     if int(n) < 0:

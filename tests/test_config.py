@@ -105,6 +105,42 @@ def test_every_agent_and_experiment_composes_and_builds(agent, experiment):
     assert built.name == agent and (built.diffusion_actor is not None) == (agent == "diffusion_td3")
 
 
+@pytest.mark.parametrize("override, message", [
+    ("+agent.diffusion.n_candiates=10", r"agent.diffusion.n_candiates: Key 'n_candiates' not in"),
+    ("+agent.bach_size=32", r"agent.bach_size: Key 'bach_size' not in"),
+    ("agent.batch_size=0", r"agent.batch_size must be an integer >= 1, got 0"),
+    ("agent.policy_delay=1.5", r"agent.policy_delay: .*1.5"),
+    ("agent.diffusion.lr=0", r"agent.diffusion.lr must be a finite number > 0.0, got 0.0"),
+    ("agent.diffusion.n_steps=2000", r"agent.diffusion.n_steps \(2000\) must be <= agent.diffusion.train_steps \(1000\)"),
+    ("agent.diffusion.method=euler", r"agent.diffusion.method must be one of \['ddpm', 'ddim'\], got 'euler'"),
+    ("agent.diffusion.channels=[64]", r"agent.diffusion.channels must be two widths"),
+    ("agent.diffusion.include_actor=maybe", r"agent.diffusion.include_actor: Value 'maybe' is not a valid bool"),
+    ("agent.warmup=none", r"agent.warmup must be one of \['random', 'policy'\], got 'none'"),
+    ("agent.gamma=1.5", r"agent.gamma must be in \[0, 1\], got 1.5"),
+])
+def test_bad_agent_configs_name_the_key(override, message):
+    from oceandiv.training.agent_settings import check_agent_config
+
+    cfg = _compose(["agent=diffusion_td3", override])
+    with pytest.raises(ValueError, match=message):
+        check_agent_config(cfg["agent"])
+
+
+def test_agent_check_leaves_a_config_as_it_is():
+    """An older config without a key keeps the code's meaning of its absence (e.g. time_hidden)."""
+    from omegaconf import OmegaConf
+
+    from oceandiv.config import time_hidden_of
+    from oceandiv.training.agent_settings import check_agent_config
+
+    cfg = OmegaConf.to_container(_compose(["agent=diffusion_td3", "agent.diffusion.embed_dim=32"])["agent"])
+    del cfg["diffusion"]["time_hidden"]
+    out = check_agent_config(cfg)
+    assert out == cfg and "time_hidden" not in out["diffusion"] and time_hidden_of(out["diffusion"]) == 128
+    with pytest.raises(ValueError, match="agent.diffusion is required with agent.name='diffusion_td3'"):
+        check_agent_config({k: v for k, v in cfg.items() if k != "diffusion"})
+
+
 @pytest.mark.parametrize("env", ENVS)
 def test_every_env_config_builds(env):
     from omegaconf import OmegaConf

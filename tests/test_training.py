@@ -128,6 +128,17 @@ def test_resume_config_keeps_the_run_and_takes_only_what_may_change(tmp_path):
         other.load(ckpt)
 
 
+@pytest.mark.parametrize("override, message", [
+    ("+train.checkpoint_evry=5", r"train.checkpoint_evry: Key 'checkpoint_evry' not in"),
+    ("train.episodes=2.5", r"train.episodes: Value '2.5' of type 'float' could not be converted"),
+    ("eval.seeds=0", r"eval.seeds must be an integer >= 1, got 0"),
+    ("+eval.sedes=3", r"eval.sedes: Key 'sedes' not in"),
+])
+def test_bad_train_and_eval_keys_are_refused_before_training(override, message, tmp_path):
+    with pytest.raises(ValueError, match=message):
+        Trainer(tiny_cfg("td3", extra=[override]), tmp_path)
+
+
 def test_training_refuses_action_chunks_it_cannot_store(tmp_path):
     with pytest.raises(ValueError, match="agent.diffusion.horizon must be 1 for the training loop, got 4"):
         Trainer(tiny_cfg(extra=["agent.diffusion.horizon=4"]), tmp_path)

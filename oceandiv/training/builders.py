@@ -31,6 +31,7 @@ from oceandiv.modules.selection import CriticSelector, DiffusionPolicy, TwinQ
 from oceandiv.modules.unet1d import ConditionalUnet1D
 from oceandiv.objectives.diffusion import DiffusionLoss
 from oceandiv.physics.acoustics import AcousticChannel
+from oceandiv.training.agent_settings import AGENTS, PRECONDITIONS, check_agent_config
 
 __all__ = ["Keys", "Agent", "AGENTS", "ENVS", "keys_for", "resolve_dtype", "make_env", "make_transformed_env", "make_agent",
            "make_adam", "make_collector", "make_replay_buffer", "make_logger"]
@@ -135,10 +136,6 @@ class Agent:
         return out
 
 
-AGENTS = ("diffusion_td3", "td3")
-#: ``agent.diffusion.precondition``: ``gaussian_prior`` (default, :mod:`oceandiv.modules.precondition`)
-#: or ``none`` (the paper's plain epsilon network, whose untrained proposals sit on the box corners).
-PRECONDITIONS = ("gaussian_prior", "none")
 
 
 def keys_for(env) -> Keys:
@@ -166,10 +163,8 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
     """Build the agent ``cfg["name"]`` (one of :data:`AGENTS`) for a (history-encoded) env.
 
     The networks read ``keys.state``; actions are ``keys.action`` in [-1, 1]."""
-    a = to_dict(cfg)
-    name = a.get("name")
-    if name not in AGENTS:
-        raise ValueError(f"agent.name must be one of {list(AGENTS)}, got {name!r}")
+    a = check_agent_config(cfg)
+    name = a["name"]
     keys = keys or Keys()
     device = env.device
     state_dim = env.observation_spec[keys.state].shape[-1]
@@ -205,8 +200,6 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
                                  embed_dim=int(d["embed_dim"]), time_hidden=time_hidden_of(d)).to(device)
     schedule = DDPMSchedule(int(d["train_steps"]), float(d["beta_start"]), float(d["beta_end"])).to(device)
     precondition = d.get("precondition", "gaussian_prior")
-    if precondition not in PRECONDITIONS:
-        raise ValueError(f"agent.diffusion.precondition must be one of {list(PRECONDITIONS)}, got {precondition!r}")
     if precondition == "gaussian_prior":
         denoiser = GaussianPriorDenoiser(denoiser, schedule, float(d.get("prior_std", 0.5))).to(device)
     dactor = DiffusionActor(denoiser, schedule, n_candidates=int(d["n_candidates"]), n_steps=int(d["n_steps"]),

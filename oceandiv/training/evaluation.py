@@ -10,13 +10,35 @@ import csv
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-__all__ = ["run_episodes", "summarize", "format_table", "write_table", "TABLE_METRICS"]
+__all__ = ["run_episodes", "summarize", "format_table", "write_table", "TABLE_METRICS", "EvalSettings", "evaluate_agent",
+           "load_trained_agent"]
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    """``cfg.eval``: the evaluation after training (``recipes/train.py``), checked before it starts.
+
+    episodes: deterministic episodes per evaluation env (0: no evaluation).
+    seeds: evaluation envs (seeds ``seed + 10000 ...``).
+    record: write a rerun ``.rrd`` of one evaluation episode (data-collection task).
+    """
+
+    episodes: int = 1
+    seeds: int = 2
+    record: bool = True
+
+    def __post_init__(self):
+        if not (isinstance(self.episodes, int) and self.episodes >= 0):
+            raise ValueError(f"eval.episodes must be an integer >= 0, got {self.episodes!r}")
+        if not (isinstance(self.seeds, int) and self.seeds >= 1):
+            raise ValueError(f"eval.seeds must be an integer >= 1, got {self.seeds!r}")
 
 TABLE_METRICS = ("return", "sdr_mbps", "data_mbit", "ec_w", "ssn", "collisions", "border_violations",
                  "seabed_violations", "surface_violations", "overflows", "yaw_err_mean", "yaw_err_std",

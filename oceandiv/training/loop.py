@@ -27,11 +27,13 @@ import torch
 from tensordict import TensorDict
 from tqdm import tqdm
 
-from oceandiv.config import RUN_INDEPENDENT_KEYS, config_differences, config_get, resolve_device, set_threads, to_dict
+from oceandiv.config import (RUN_INDEPENDENT_KEYS, check_against, config_differences, config_get, resolve_device,
+                             set_threads, to_dict)
 from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.training.builders import (Agent, Keys, keys_for, make_agent, make_collector, make_env,
                                         make_logger, make_replay_buffer, make_transformed_env)
 from oceandiv.training.checkpoint import buffer_state, load_buffer_state, load_checkpoint, save_checkpoint
+from oceandiv.training.evaluation import EvalSettings
 
 __all__ = ["TrainSettings", "NonFiniteError", "Trainer", "train", "RESUMABLE_KEYS", "resume_config"]
 
@@ -146,7 +148,8 @@ class Trainer:
     def __init__(self, cfg: Mapping[str, Any], run_dir: str | Path):
         self.cfg = to_dict(cfg)
         self.run_dir = Path(run_dir)
-        self.settings = TrainSettings(**self.cfg.get("train", {}))
+        self.settings = TrainSettings(**check_against(TrainSettings, self.cfg.get("train", {}), "train"))
+        EvalSettings(**check_against(EvalSettings, self.cfg.get("eval", {}), "eval"))  # before hours of training
         self.seed = int(self.cfg.get("seed", 0))
         set_threads(self.cfg.get("threads", 1))
         torch.manual_seed(self.seed)
