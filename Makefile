@@ -56,7 +56,8 @@ bench-ray: $(DIST_STAMP)
 	$(BIN)/python benchmarks/bench_ray.py
 
 # The paper's Figs. 3-7 and Table II (recipes/reproduce.py): PRESET=paper (default, the paper's
-# budget), medium (about 60-90 min on one core) or quick (minutes). Finished training runs and
+# budget), large (about 2 h on 2 cores with REPRODUCE_ARGS=train_jobs=2; RESULTS.md), medium (about
+# 60-90 min on one core) or quick (minutes). Finished training runs and
 # up-to-date figures are skipped, so an interrupted run continues. Output: results/$(PRESET)/, RESULTS.md.
 reproduce: $(STAMP)
 	$(BIN)/python recipes/reproduce.py preset=$(PRESET) $(REPRODUCE_ARGS)

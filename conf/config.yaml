@@ -39,7 +39,7 @@ record:                   # rerun recordings during training (oceandiv.viz.recor
 
 hydra:
   run:
-    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${agent.name}_${sea_state.name}
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${agent.name}_${sea_state.name}_${controller.name}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra.job.num}_${agent.name}_${sea_state.name}_s${seed}
+    subdir: ${hydra.job.num}_${agent.name}_${sea_state.name}_${controller.name}_s${seed}

@@ -1,4 +1,4 @@
-# The multi-AUV IoUT data-collection task (paper III-A; DESIGN.md 4.3-5).
+# The multi-AUV IoUT data-collection task (paper §III-A; the model and its sources: oceandiv/envs/data_collection.py).
 # Validated by oceandiv.envs.data_collection.DataCollectionConfig. SI units.
 # Sea state and low-level controller come from the sea_state and controller groups.
 name: data_collection

@@ -1,9 +1,9 @@
-# A real but small reproduction: about 60-90 min on one core of the project's 2-core CPU (measured
-# figures in RESULTS.md). 12 training runs (2 agents x 3 sea states x 2 seeds) of 48 episodes x 200 s
+# A real but small reproduction: about 60-90 min on one core of the project's 2-core CPU (RESULTS.md
+# comes from the larger `large` preset). 12 training runs (2 agents x 3 sea states x 2 seeds) of 48 episodes x 200 s
 # (4 envs, 9,600 frames, 0.25 updates per frame; the paper: 300,000 frames, 1 update per frame), and
 # Table II with the S-surface policy of each sea state (autopilot swapped at evaluation), which
 # saves the 8 runs per_controller would need. train.buffer_size=10000 holds every frame of a run (as the
-# default 300,000 would) but keeps each checkpoint near 50 MB instead of 1.4 GB (the storage is preallocated).
+# default 300,000 would) in a 10,000-row instead of a 300,000-row preallocated storage (memory).
 defaults:
   - paper
   - _self_

@@ -1,5 +1,5 @@
 # Extreme sea (ES): WMO sea state 7 'high' (Hs 6-9 m, WMO-No. 306 code table 3700).
-# The paper gives no numbers for ES; these are ours (DESIGN.md 4.2).
+# The paper gives no numbers for ES; these are ours (model and sources: oceandiv/physics/ocean.py).
 # Units: m, s, rad, m/s, 1/s. Validated by oceandiv.physics.ocean.SeaState.
 name: es
 hs_m: 7.5

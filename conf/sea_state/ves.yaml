@@ -1,5 +1,5 @@
 # Very extreme sea (VES): WMO sea state 8 'very high' (Hs 9-14 m, WMO-No. 306 code table 3700).
-# The paper gives no numbers for VES; these are ours (DESIGN.md 4.2).
+# The paper gives no numbers for VES; these are ours (model and sources: oceandiv/physics/ocean.py).
 # Units: m, s, rad, m/s, 1/s. Validated by oceandiv.physics.ocean.SeaState.
 name: ves
 hs_m: 11.5

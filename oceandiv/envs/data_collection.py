@@ -5,7 +5,7 @@ policy through a 20 Hz low-level autopilot, visit SNs and collect their buffers 
 link. Everything is batched over ``[n_envs, n_auv]`` with per-env counter-based randomness
 (:class:`oceandiv.rng.BatchRNG`), so a batch of envs reproduces the same envs run one by one.
 
-Model (DESIGN.md §4.3-§5; the predecessor task of Xu et al., see the paper's ref. [30]):
+Model (the predecessor task of Xu et al., see the paper's ref. [30]):
 
 - SN data: Poisson arrivals per RL step with rates drawn from ``data_rates``; buffers start
   U{0..buffer_init_max} and are capped at ``buffer_capacity`` (a full buffer counts an overflow).

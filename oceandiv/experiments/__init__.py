@@ -1,4 +1,4 @@
-"""The paper's experiments (Ocean Diviner §III-B, DESIGN.md §8): one module per figure or table.
+"""The paper's experiments (Ocean Diviner §III-B): one module per figure or table.
 
 - :mod:`~oceandiv.experiments.runs`: the training runs a reproduction needs (compose, train or skip, resume).
 - :mod:`~oceandiv.experiments.rollouts`: several envs started from one shared state, trajectory logs.

@@ -1,13 +1,14 @@
-"""Numbers the paper reports, transcribed from ``shared/paper/ocean_diviner.tex`` (Xu et al., *Ocean
-Diviner*, §III). They are the paper's values, not ours: the reproduction prints them beside its own
-measurements and never asserts them (DESIGN.md §8).
+"""Numbers the paper reports, transcribed from its §III (J. Xu, G. Xie, W. Liu et al., "Ocean Diviner: A
+Diffusion-Augmented Reinforcement Learning Framework for AUV Robust Control in Underwater Tasks").
+They are the paper's values, not ours: the reproduction prints them beside its own measurements and
+never asserts them.
 """
 
 from __future__ import annotations
 
 __all__ = ["PAPER_TABLE2", "PAPER_FIG5_S_SURFACE", "PAPER_FIG6", "PAPER_BUDGET", "PAPER_SOURCE"]
 
-PAPER_SOURCE = "Xu et al., Ocean Diviner (shared/paper/ocean_diviner.tex)"
+PAPER_SOURCE = "Xu et al., \"Ocean Diviner: A Diffusion-Augmented Reinforcement Learning Framework for AUV Robust Control in Underwater Tasks\""
 
 #: Table II, "Performance comparison of Diffusion+RL using different low-level controllers under ES
 #: and VES conditions": (controller, sea state) -> metric -> (mean, std). SDR in Mbit/s, EC in W,

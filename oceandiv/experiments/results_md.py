@@ -343,7 +343,7 @@ def _differences(man: Mapping, results: Path, notes: Sequence[str]) -> str:
     if cfg is not None:
         env = cfg.get("env", {})
         ch = env.get("channel", {})
-        out.append(f"- **Task model.** The paper does not specify the task fully (it cites [30]); ours (DESIGN.md): "
+        out.append(f"- **Task model.** The paper does not specify the task fully (it cites [30]); ours (`oceandiv/envs/data_collection.py`): "
                    f"{env.get('n_auv')} AUVs, {env.get('n_sensors')} sensor nodes on a "
                    f"{format_value(env.get('area_m', 0))} m square, Poisson data rates {env.get('data_rates')} "
                    f"units/s, collection within {format_value(env.get('collect_radius_m', 0))} m while hovering; "
