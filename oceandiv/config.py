@@ -22,7 +22,7 @@ from oceandiv.control.autopilot import CONTROLLERS
 from oceandiv.physics.ocean import SeaState
 
 __all__ = ["CONF_DIR", "compose_config", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against", "time_hidden_of",
-           "group_overrides", "RUN_INDEPENDENT_KEYS", "config_differences", "config_get"]
+           "group_overrides", "RUN_INDEPENDENT_KEYS", "config_differences", "config_get", "config_set"]
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 """The repository's ``conf/`` directory (for ``hydra.initialize_config_dir``)."""
@@ -53,22 +53,30 @@ def config_get(cfg: Mapping[str, Any], dotted: str, default: Any = None) -> Any:
     return node
 
 
+def config_set(cfg: dict, dotted: str, value: Any) -> None:
+    """``cfg["a"]["b"] = value`` for ``dotted = "a.b"``, creating missing levels."""
+    *parents, last = dotted.split(".")
+    for part in parents:
+        cfg = cfg.setdefault(part, {})
+    cfg[last] = value
+
+
 def config_differences(a: Mapping[str, Any], b: Mapping[str, Any],
                        ignore: Sequence[str] = RUN_INDEPENDENT_KEYS) -> list[str]:
     """The dotted keys at which configs ``a`` and ``b`` differ (a key missing on one side counts),
     leaving out the ``ignore`` keys and everything under them."""
 
+    def ignored(key: str) -> bool:
+        return any(key == k or key.startswith(k + ".") for k in ignore)
+
     def walk(x: Any, y: Any, prefix: str) -> list[str]:
-        if any(prefix == k or prefix.startswith(k + ".") for k in ignore):
-            return []
         if isinstance(x, Mapping) and isinstance(y, Mapping):
             out = []
             for k in sorted(set(x) | set(y), key=str):
                 key = f"{prefix}.{k}" if prefix else str(k)
-                if k not in x or k not in y:
-                    out += [] if any(key == i or key.startswith(i + ".") for i in ignore) else [key]
-                else:
-                    out += walk(x[k], y[k], key)
+                if ignored(key):
+                    continue
+                out += walk(x[k], y[k], key) if k in x and k in y else [key]
             return out
         return [] if x == y else [prefix or "<root>"]
 

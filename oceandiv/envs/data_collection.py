@@ -26,7 +26,7 @@ Model (the predecessor task of Xu et al., see the paper's ref. [30]):
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
 
 import torch
 from tensordict import TensorDict, TensorDictBase

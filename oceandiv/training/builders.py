@@ -31,7 +31,7 @@ from oceandiv.modules.selection import CriticSelector, DiffusionPolicy, TwinQ
 from oceandiv.modules.unet1d import ConditionalUnet1D
 from oceandiv.objectives.diffusion import DiffusionLoss
 from oceandiv.physics.acoustics import AcousticChannel
-from oceandiv.training.agent_settings import AGENTS, PRECONDITIONS, check_agent_config
+from oceandiv.training.agent_settings import AGENTS, check_agent_config
 
 __all__ = ["Keys", "Agent", "AGENTS", "ENVS", "keys_for", "resolve_dtype", "make_env", "make_transformed_env", "make_agent",
            "make_adam", "make_collector", "make_replay_buffer", "make_logger"]
@@ -134,8 +134,6 @@ class Agent:
         if self.diffusion_actor is not None:
             out["diffusion_actor"] = self.diffusion_actor
         return out
-
-
 
 
 def keys_for(env) -> Keys:

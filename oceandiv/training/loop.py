@@ -27,8 +27,8 @@ import torch
 from tensordict import TensorDict
 from tqdm import tqdm
 
-from oceandiv.config import (RUN_INDEPENDENT_KEYS, check_against, config_differences, config_get, resolve_device,
-                             set_threads, to_dict)
+from oceandiv.config import (RUN_INDEPENDENT_KEYS, check_against, config_differences, config_get, config_set,
+                             resolve_device, set_threads, to_dict)
 from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.training.builders import (Agent, Keys, keys_for, make_agent, make_collector, make_env,
                                         make_logger, make_replay_buffer, make_transformed_env)
@@ -97,13 +97,6 @@ RESUMABLE_KEYS = (*RUN_INDEPENDENT_KEYS, "collector", "device")
 _MISSING = object()
 
 
-def _set(cfg: dict, dotted: str, value: Any) -> None:
-    *parents, last = dotted.split(".")
-    for part in parents:
-        cfg = cfg.setdefault(part, {})
-    cfg[last] = value
-
-
 def resume_config(checkpoint: str | Path, requested: Mapping[str, Any], overrides: Sequence[str] = ()) -> dict:
     """The config that continues the run of ``checkpoint``: the checkpoint's own, with the values
     of ``requested`` (the composed command-line config) at the keys the command line's Hydra
@@ -123,7 +116,7 @@ def resume_config(checkpoint: str | Path, requested: Mapping[str, Any], override
         if key in ("resume", "hydra") or key.startswith("hydra."):
             continue
         if any(key == k or key.startswith(k + ".") for k in RESUMABLE_KEYS):
-            _set(out, key, config_get(requested, key))
+            config_set(out, key, config_get(requested, key))
             continue
         new, old = config_get(requested, key, _MISSING), config_get(saved, key, _MISSING)
         if new is _MISSING:
