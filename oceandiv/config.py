@@ -12,7 +12,8 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+import typing
+from typing import Any, Optional
 
 import torch
 from omegaconf import DictConfig, OmegaConf
@@ -22,7 +23,8 @@ from oceandiv.control.autopilot import CONTROLLERS
 from oceandiv.physics.ocean import SeaState
 
 __all__ = ["CONF_DIR", "compose_config", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against", "time_hidden_of",
-           "group_overrides", "RUN_INDEPENDENT_KEYS", "config_differences", "config_get", "config_set"]
+           "group_overrides", "RUN_INDEPENDENT_KEYS", "config_differences", "config_get", "config_set",
+           "config_pop", "under"]
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 """The repository's ``conf/`` directory (for ``hydra.initialize_config_dir``)."""
@@ -53,6 +55,21 @@ def config_get(cfg: Mapping[str, Any], dotted: str, default: Any = None) -> Any:
     return node
 
 
+def under(key: str, prefixes: Sequence[str]) -> bool:
+    """Whether dotted ``key`` is one of ``prefixes`` or lies under one (``train.episodes`` under ``train``)."""
+    return any(key == p or key.startswith(p + ".") for p in prefixes)
+
+
+def config_pop(cfg: dict, dotted: str) -> None:
+    """Remove ``cfg["a"]["b"]`` for ``dotted = "a.b"`` if it is there."""
+    *parents, last = dotted.split(".")
+    node: Any = cfg
+    for part in parents:
+        node = node.get(part) if isinstance(node, dict) else None
+    if isinstance(node, dict):
+        node.pop(last, None)
+
+
 def config_set(cfg: dict, dotted: str, value: Any) -> None:
     """``cfg["a"]["b"] = value`` for ``dotted = "a.b"``, creating missing levels."""
     *parents, last = dotted.split(".")
@@ -66,15 +83,12 @@ def config_differences(a: Mapping[str, Any], b: Mapping[str, Any],
     """The dotted keys at which configs ``a`` and ``b`` differ (a key missing on one side counts),
     leaving out the ``ignore`` keys and everything under them."""
 
-    def ignored(key: str) -> bool:
-        return any(key == k or key.startswith(k + ".") for k in ignore)
-
     def walk(x: Any, y: Any, prefix: str) -> list[str]:
         if isinstance(x, Mapping) and isinstance(y, Mapping):
             out = []
             for k in sorted(set(x) | set(y), key=str):
                 key = f"{prefix}.{k}" if prefix else str(k)
-                if ignored(key):
+                if under(key, ignore):
                     continue
                 out += walk(x[k], y[k], key) if k in x and k in y else [key]
             return out
@@ -92,9 +106,19 @@ def group_overrides(cfg: Mapping[str, Any] | DictConfig, groups: Sequence[str] =
 def check_against(schema: type, cfg: Mapping[str, Any], group: str) -> dict:
     """Merge ``cfg`` into the structured config of dataclass ``schema``; return a plain dict.
 
-    Raises ValueError naming ``group.<key>`` for unknown keys and wrong types."""
+    Raises ValueError naming ``group.<key>`` for unknown keys and wrong types. A whole float for an
+    integer field (``2e5`` on the command line, which Hydra reads as a float) is taken as that integer;
+    ``2.5`` is refused."""
+    values = dict(to_dict(cfg))
     try:
-        merged = OmegaConf.merge(OmegaConf.structured(schema), to_dict(cfg))
+        hints = typing.get_type_hints(schema)
+    except Exception:  # noqa: BLE001 -- unresolvable annotations: OmegaConf checks the types alone
+        hints = {}
+    for name, v in values.items():
+        if isinstance(v, float) and v.is_integer() and hints.get(name) in (int, Optional[int]):
+            values[name] = int(v)
+    try:
+        merged = OmegaConf.merge(OmegaConf.structured(schema), values)
     except OmegaConfBaseException as e:
         key = getattr(e, "full_key", None) or "?"
         allowed = sorted(f.name for f in dataclasses.fields(schema) if f.init)

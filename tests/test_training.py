@@ -45,11 +45,34 @@ def test_one_training_run_of_each_agent(agent, tmp_path):
     assert scalars, "the CSV logger wrote nothing"
 
 
-def test_random_warmup_is_whole_collector_batches_without_a_torchrl_warning(tmp_path, recwarn):
+def test_random_warmup_is_whole_collector_batches_without_a_torchrl_warning(tmp_path, recwarn, monkeypatch):
+    import oceandiv.training.loop as loop
+
+    asked = []
+
+    def spy(*args, **kwargs):
+        asked.append(kwargs["init_random_frames"])
+        return make_collector(*args, **kwargs)
+
+    make_collector = loop.make_collector
+    monkeypatch.setattr(loop, "make_collector", spy)
     tr = Trainer(tiny_cfg("td3", episodes=4, extra=["train.warmup_frames=25", "agent.batch_size=16"]), tmp_path)
     p = tr.run()
+    assert asked == [40]  # batches of 20 frames: the warm-up ends in the second
     assert not [w for w in recwarn if "init_random_frames" in str(w.message)]
-    assert p.updates == 60  # batches of 20 frames: the warm-up ends in the second, updates follow from frame 40
+    assert p.updates == 60  # from frame 40 on
+
+
+@pytest.mark.parametrize("backend, workers, expected", [("process", 2, 20), ("ray", 2, 40), ("process", 3, 20)])
+def test_worker_collectors_get_the_random_warmup_of_all_workers_together(backend, workers, expected):
+    from oceandiv.training.distributed import CollectorSettings, RemoteCollection
+
+    rc = RemoteCollection.__new__(RemoteCollection)  # only the arithmetic: no workers started
+    rc.n_envs, rc.settings = 2, CollectorSettings(backend=backend, num_workers=workers)
+    # 25 frames over `workers` workers in batches of 2 envs x 10 steps: one batch each; a process worker
+    # is given its own count, TorchRL's Ray collector divides what it is given by the workers
+    assert rc._random_frames_arg(25, workers, 10) == expected
+    assert rc._random_frames_arg(0, workers, 10) == 0
 
 
 @pytest.mark.parametrize("agent", ["diffusion_td3", "td3"])
@@ -119,6 +142,10 @@ def test_resume_config_keeps_the_run_and_takes_only_what_may_change(tmp_path):
     assert {k: v for k, v in out.items() if k not in ("train", "logger")} == \
         {k: v for k, v in saved.items() if k not in ("train", "logger")}
     assert out["train"] == {**saved["train"], "episodes": 6}  # not the defaults of the bare command line
+    dropped = resume_config(ckpt, compose_config(["~train.progress"]), ["~train.progress"])
+    assert "progress" not in dropped["train"] and dropped["train"]["episodes"] == saved["train"]["episodes"]
+    moved = resume_config(ckpt, compose_config(["collector=process", "device=cpu"]), ["collector=process", "device=cpu"])
+    assert moved["collector"]["backend"] == "process" and moved["device"] == "cpu"
     with pytest.raises(ValueError, match=r"'seed=3' changes \['seed'\]"):
         resume_config(ckpt, compose_config(["seed=3"]), ["seed=3"])
     with pytest.raises(ValueError, match=r"'experiment=demo' changes \[.*env.n_envs"):
@@ -130,17 +157,25 @@ def test_resume_config_keeps_the_run_and_takes_only_what_may_change(tmp_path):
 
 @pytest.mark.parametrize("override, message", [
     ("+train.checkpoint_evry=5", r"train.checkpoint_evry: Key 'checkpoint_evry' not in"),
+    ("+agent.diffusion.n_candiates=10", r"agent.diffusion.n_candiates: Key 'n_candiates' not in"),  # via make_agent
+    ("collector=process", r"train.episodes=3 must be >= env.n_envs=2 x collector.num_workers=2"),
     ("train.episodes=2.5", r"train.episodes: Value '2.5' of type 'float' could not be converted"),
     ("eval.seeds=0", r"eval.seeds must be an integer >= 1, got 0"),
     ("+eval.sedes=3", r"eval.sedes: Key 'sedes' not in"),
 ])
 def test_bad_train_and_eval_keys_are_refused_before_training(override, message, tmp_path):
+    extra = [override, "collector.num_workers=2", "train.episodes=3"] if override.startswith("collector") else [override]
     with pytest.raises(ValueError, match=message):
-        Trainer(tiny_cfg("td3", extra=[override]), tmp_path)
+        Trainer(tiny_cfg("td3", extra=extra), tmp_path)
+
+
+def test_whole_floats_are_integers_and_fractions_are_refused(tmp_path):
+    tr = Trainer(tiny_cfg("td3", extra=["train.buffer_size=2e3"]), tmp_path)
+    assert tr.settings.buffer_size == 2000 and isinstance(tr.settings.buffer_size, int)
 
 
 def test_training_refuses_action_chunks_it_cannot_store(tmp_path):
-    with pytest.raises(ValueError, match="agent.diffusion.horizon must be 1 for the training loop, got 4"):
+    with pytest.raises(ValueError, match="agent.diffusion.horizon must be 1, got 4"):
         Trainer(tiny_cfg(extra=["agent.diffusion.horizon=4"]), tmp_path)
     with pytest.raises(ValueError, match="train.episodes=1 must be >= env.n_envs=2"):
         Trainer(tiny_cfg("td3", episodes=1), tmp_path)

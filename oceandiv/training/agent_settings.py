@@ -121,13 +121,13 @@ class AgentSettings:
     exploration_sigma: float = 0.3
     exploration_sigma_end: float = 0.05
     exploration_anneal_frames: int = 200_000
-    warmup: str = "random"
+    warmup: Optional[str] = None  # absent: no random warm-up (the agent's own policy seeds the buffer)
     diffusion: Optional[DiffusionSettings] = None
 
     def __post_init__(self):
         if self.name not in AGENTS:
             raise ValueError(f"agent.name must be one of {list(AGENTS)}, got {self.name!r}")
-        if self.warmup not in WARMUPS:
+        if self.warmup is not None and self.warmup not in WARMUPS:
             raise ValueError(f"agent.warmup must be one of {list(WARMUPS)}, got {self.warmup!r}")
         for key in ("history_length", "batch_size", "policy_delay", "exploration_anneal_frames"):
             _positive_int("agent", key, getattr(self, key))

@@ -191,8 +191,8 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
 
     d = a["diffusion"]
     if int(d["horizon"]) != 1:
-        raise ValueError(f"agent.diffusion.horizon must be 1 for the training loop, got {d['horizon']!r}: its replay "
-                         "buffer stores one action per step, not chunks (DiffusionActor and DiffusionLoss take "
+        raise ValueError(f"agent.diffusion.horizon must be 1, got {d['horizon']!r}: the agent's replay buffer and "
+                         "losses take one action per step, not chunks (DiffusionActor and DiffusionLoss take "
                          "H > 1 chunks in a recipe that stores them)")
     denoiser = ConditionalUnet1D(action_dim, int(d["horizon"]), state_dim, channels=tuple(d["channels"]),
                                  embed_dim=int(d["embed_dim"]), time_hidden=time_hidden_of(d)).to(device)

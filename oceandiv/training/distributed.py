@@ -319,7 +319,8 @@ class RemoteCollection:
         n_envs: envs per worker.
         steps_per_batch: env steps per worker per batch.
         total_frames: stop after this many frames (all workers together).
-        init_random_frames: frames with uniform random actions first (all workers together).
+        init_random_frames: frames with uniform random actions first (all workers together, rounded
+            up to whole worker batches).
         settings: the validated ``collector`` group (``backend`` ``process`` or ``ray``).
         frames_done: frames the run collected before (a resume), shifts the env seeds.
         on_failure: called when a worker is lost, before raising; returns the checkpoint path.
@@ -350,6 +351,14 @@ class RemoteCollection:
             self.collector = self._build(cfg, seeds, steps_per_batch, total_frames, init_random_frames)
         self.frames = 0
 
+    def _random_frames_arg(self, frames: int, workers: int, steps_per_batch: int) -> int:
+        """TorchRL's ``init_random_frames`` for ``frames`` random frames of all workers together, in
+        whole worker batches: a process worker counts its own frames against the number it is
+        given, TorchRL's Ray collector first divides the number by the workers."""
+        batch = self.n_envs * int(steps_per_batch)
+        per_worker = -(-int(frames) // (workers * batch)) * batch
+        return per_worker if self.settings.backend == "process" else per_worker * workers
+
     def _build(self, cfg, seeds, steps_per_batch, total_frames, init_random_frames):
         s = self.settings
         common = dict(
@@ -358,7 +367,8 @@ class RemoteCollection:
             # TorchRL reads frames_per_batch as all workers' (sync) or each worker's (async)
             frames_per_batch=(self.num_envs if s.sync else self.n_envs) * int(steps_per_batch),
             total_frames=int(total_frames),
-            init_random_frames=int(init_random_frames), device=s.device, storing_device="cpu")
+            init_random_frames=self._random_frames_arg(init_random_frames, len(seeds), steps_per_batch),
+            device=s.device, storing_device="cpu")
         envs = [EnvFactory(cfg, self.n_envs, seed, s.device) for seed in seeds]
         if s.backend == "process":
             from torchrl.weight_update import MultiProcessWeightSyncScheme

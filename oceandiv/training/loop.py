@@ -27,12 +27,13 @@ import torch
 from tensordict import TensorDict
 from tqdm import tqdm
 
-from oceandiv.config import (RUN_INDEPENDENT_KEYS, check_against, config_differences, config_get, config_set,
-                             resolve_device, set_threads, to_dict)
+from oceandiv.config import (RUN_INDEPENDENT_KEYS, check_against, config_differences, config_get, config_pop,
+                             config_set, resolve_device, set_threads, to_dict, under)
 from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.training.builders import (Agent, Keys, keys_for, make_agent, make_collector, make_env,
                                         make_logger, make_replay_buffer, make_transformed_env)
 from oceandiv.training.checkpoint import buffer_state, load_buffer_state, load_checkpoint, save_checkpoint
+from oceandiv.training.distributed import collector_settings
 from oceandiv.training.evaluation import EvalSettings
 
 __all__ = ["TrainSettings", "NonFiniteError", "Trainer", "train", "RESUMABLE_KEYS", "resume_config"]
@@ -107,16 +108,22 @@ def resume_config(checkpoint: str | Path, requested: Mapping[str, Any], override
     ``sea_state=ves`` is fine); one that changes it raises a ValueError naming the keys, so a
     resumed run never quietly continues with another sea, agent or budget per frame. Overrides of
     keys the composed config does not hold (``experiment=...``, which sets others) are checked by
-    comparing the whole requested config."""
+    comparing the whole requested config. A group override (``collector=process``) brings that
+    group's values as a fresh run would get them, not merged into the checkpoint's; ``~key``
+    drops a resumable key (its default applies)."""
     saved = load_checkpoint(checkpoint, mmap=True)["config"]
     requested = to_dict(requested)
     out = copy.deepcopy(saved)
     for o in overrides:
-        key = o.split("=", 1)[0].lstrip("+~")
-        if key in ("resume", "hydra") or key.startswith("hydra."):
+        key = o.split("=", 1)[0].lstrip("+~").split("@", 1)[0]
+        if key == "resume":
             continue
-        if any(key == k or key.startswith(k + ".") for k in RESUMABLE_KEYS):
-            config_set(out, key, config_get(requested, key))
+        if under(key, RESUMABLE_KEYS):
+            value = config_get(requested, key, _MISSING)
+            if value is _MISSING:  # ~key: as on a fresh run, the key goes (its default applies)
+                config_pop(out, key)
+            else:
+                config_set(out, key, value)
             continue
         new, old = config_get(requested, key, _MISSING), config_get(saved, key, _MISSING)
         if new is _MISSING:
@@ -158,10 +165,13 @@ class Trainer:
         self.steps_per_episode = getattr(cfg_env, "max_steps", None) or cfg_env.episode_steps
         self.total_frames = self.settings.episodes * self.steps_per_episode
         self.frames_per_batch = self.base_env.n_envs * self.settings.steps_per_batch
-        if self.settings.episodes < self.base_env.n_envs:
-            raise ValueError(f"train.episodes={self.settings.episodes} must be >= env.n_envs={self.base_env.n_envs}: "
-                             f"the run's {self.total_frames} frames are shared by the envs side by side, so none "
-                             "would finish an episode")
+        coll = collector_settings(self.cfg)
+        workers = 1 if coll.backend == "local" else coll.num_workers
+        if self.settings.episodes < self.base_env.n_envs * workers:
+            where = f"env.n_envs={self.base_env.n_envs}" + (f" x collector.num_workers={workers}" if workers > 1 else "")
+            raise ValueError(f"train.episodes={self.settings.episodes} must be >= {where}: the run's "
+                             f"{self.total_frames} frames are shared by the envs side by side, so none would "
+                             "finish an episode")
         self.logger = None
         self.last_checkpoint: Path | None = None
         self._carrier: TensorDict | None = None
@@ -321,7 +331,8 @@ class Trainer:
             return p
         warm = s.warmup_frames if a.cfg.get("warmup") == "random" else 0
         # TorchRL picks the random policy per batch, so the batch in which the warm-up ends is all
-        # random; asking for whole batches states that count instead of TorchRL warning about it.
+        # random; asking for whole batches states that count instead of TorchRL warning about it
+        # (worker collectors round to their own batches, RemoteCollection._random_frames_arg).
         fpb = self.frames_per_batch
         random_frames = -(-max(0, warm - p.frames) // fpb) * fpb
         collector = make_collector(self.env, a.policy, fpb, remaining,
