@@ -60,17 +60,17 @@ def main(cfg: DictConfig) -> float:
     print(f"trained {progress.episodes} episodes ({progress.frames} frames, {progress.updates} updates); "
           f"curves: {png}")
     score = rows[-1][metrics[0]]
-    ev, seed = plain["eval"], int(plain["seed"]) + 10_000
-    if ev["episodes"] > 0:
-        summaries, ev_rows = evaluate_agent(trainer.agent, plain, int(ev["episodes"]), int(ev["seeds"]),
-                                            seed=seed, device=trainer.device)
+    ev, seed = trainer.eval_settings, int(plain["seed"]) + 10_000
+    if ev.episodes > 0:
+        summaries, ev_rows = evaluate_agent(trainer.agent, plain, ev.episodes, ev.seeds, seed=seed,
+                                            device=trainer.device)
         print(format_table(summaries))
         paths = write_table(summaries, ev_rows, run_dir, name="evaluation")
         print(f"evaluation: {paths['csv']}")
         score = summaries[trainer.agent.name][metrics[0]]["mean"]
-    if ev["record"] and plain["env"]["name"] != "data_collection":
+    if ev.record and plain["env"]["name"] != "data_collection":
         print(f"eval.record: rerun recordings are of the data-collection task; env={plain['env']['name']} is not recorded")
-    elif ev["record"]:
+    elif ev.record:
         from oceandiv.training.builders import make_env, make_transformed_env
         from oceandiv.viz.rerun_log import record_episode
 

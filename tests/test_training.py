@@ -71,8 +71,8 @@ def test_worker_collectors_get_the_random_warmup_of_all_workers_together(backend
     rc.n_envs, rc.settings = 2, CollectorSettings(backend=backend, num_workers=workers)
     # 25 frames over `workers` workers in batches of 2 envs x 10 steps: one batch each; a process worker
     # is given its own count, TorchRL's Ray collector divides what it is given by the workers
-    assert rc._random_frames_arg(25, workers, 10) == expected
-    assert rc._random_frames_arg(0, workers, 10) == 0
+    assert rc._random_frames_arg(25, 10) == expected
+    assert rc._random_frames_arg(0, 10) == 0
 
 
 @pytest.mark.parametrize("agent", ["diffusion_td3", "td3"])

@@ -351,11 +351,11 @@ class RemoteCollection:
             self.collector = self._build(cfg, seeds, steps_per_batch, total_frames, init_random_frames)
         self.frames = 0
 
-    def _random_frames_arg(self, frames: int, workers: int, steps_per_batch: int) -> int:
+    def _random_frames_arg(self, frames: int, steps_per_batch: int) -> int:
         """TorchRL's ``init_random_frames`` for ``frames`` random frames of all workers together, in
         whole worker batches: a process worker counts its own frames against the number it is
         given, TorchRL's Ray collector first divides the number by the workers."""
-        batch = self.n_envs * int(steps_per_batch)
+        workers, batch = self.settings.num_workers, self.n_envs * int(steps_per_batch)
         per_worker = -(-int(frames) // (workers * batch)) * batch
         return per_worker if self.settings.backend == "process" else per_worker * workers
 
@@ -367,7 +367,7 @@ class RemoteCollection:
             # TorchRL reads frames_per_batch as all workers' (sync) or each worker's (async)
             frames_per_batch=(self.num_envs if s.sync else self.n_envs) * int(steps_per_batch),
             total_frames=int(total_frames),
-            init_random_frames=self._random_frames_arg(init_random_frames, len(seeds), steps_per_batch),
+            init_random_frames=self._random_frames_arg(init_random_frames, steps_per_batch),
             device=s.device, storing_device="cpu")
         envs = [EnvFactory(cfg, self.n_envs, seed, s.device) for seed in seeds]
         if s.backend == "process":

@@ -149,7 +149,8 @@ class Trainer:
         self.cfg = to_dict(cfg)
         self.run_dir = Path(run_dir)
         self.settings = TrainSettings(**check_against(TrainSettings, self.cfg.get("train", {}), "train"))
-        EvalSettings(**check_against(EvalSettings, self.cfg.get("eval", {}), "eval"))  # before hours of training
+        # checked here, before hours of training, though only the recipe's evaluation afterwards reads it
+        self.eval_settings = EvalSettings(**check_against(EvalSettings, self.cfg.get("eval", {}), "eval"))
         self.seed = int(self.cfg.get("seed", 0))
         set_threads(self.cfg.get("threads", 1))
         torch.manual_seed(self.seed)
