@@ -1,0 +1,32 @@
+# The paper's training budget for one sea state: both agents trained for 300 episodes x 1000 s
+# (300,000 frames, Table I) in ES, one training seed, and the ES experiments (Figs. 3-6, Table II's ES
+# rows) on those runs. What fits one working session on the project's 2-core CPU: 30 envs side by
+# side in a collector worker process (collector=process: collection overlaps the updates) and 0.5
+# updates per frame (the paper: one env, 1 update per frame); diffusion-TD3 takes about 1 h, TD3
+# about half of that (BENCHMARKS.md). Checkpoints hold the 300,000-frame replay buffer (about 1.4 GB
+# each), so an interrupted run resumes exactly. Its RESULTS file is docs/RESULTS_paper_es.md.
+defaults:
+  - paper
+  - _self_
+
+name: paper_es
+description: 2 runs of 300 episodes x 1000 s in ES (30 envs in a worker process, 0.5 updates per frame), 1 seed; about 1.5 h with train_jobs=2
+seeds: [0]
+sea_states: [es]
+train_overrides: [experiment=paper, device=cpu, env.n_envs=30, collector=process, train.updates_per_step=0.5,
+                  train.checkpoint_every=30, train.progress=false, eval.record=false]
+fig4:
+  window: 30                     # one round of the 30 envs' episodes
+  final_frac: 0.1                # the last round
+fig5:
+  seeds: 3
+  episodes: 1
+fig6:
+  n_starts: 2
+table2:
+  sea_states: [es]
+  policy: shared
+  seeds: 3
+  episodes: 1
+results_md: docs/RESULTS_paper_es.md
+docs_dir: docs/figures/paper_es
