@@ -211,6 +211,14 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     write_csv(rows, edited / "fig6_selection" / "fig6_metrics.csv")
     from oceandiv.experiments.results_md import results_markdown
     assert "| OA | 777.2 ± 0 |" in results_markdown(edited, edited / "RESULTS.md")
+    # the budget line states the share of the paper's frames; the caveat goes once the budget is the paper's
+    assert "(0.0133 % of the paper's 300000)" in md and "expected to collect less" in md
+    man = json.loads((edited / "manifest.json").read_text())
+    for r in man["runs"].values():
+        r["frames"], r["train"]["updates_per_step"] = 300000, 1.0
+    (edited / "manifest.json").write_text(json.dumps(man))
+    full = results_markdown(edited, edited / "RESULTS.md")
+    assert "(100 % of the paper's 300000)" in full and "expected to collect less" not in full
     # a missing stage is reported, not fatal
     shutil.rmtree(edited / "fig5_controllers")
     assert "Not in this reproduction" in results_markdown(edited, edited / "RESULTS.md")

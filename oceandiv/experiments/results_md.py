@@ -170,6 +170,8 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
     out, rows = _open_section("## Table II — controllers under ES and VES", "table2", path)
     if rows is None:
         return "\n".join(out), []
+    seas = list(dict.fromkeys(r["sea_state"] for r in rows))
+    out[0] = "## Table II — controllers under " + " and ".join(SEA_NAMES.get(s, s) for s in seas)
     t = man.get("preset", {}).get("table2", {}) or {}
     policy = t.get("policy", "per_controller")
     out.append(("Each controller's own diffusion-TD3 policy (trained with that controller)" if policy == "per_controller"
@@ -215,11 +217,15 @@ def _fig4_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
     by = _by(rows, "sea_state", "agent", "metric")
     conds = list(dict.fromkeys((r["sea_state"], r["agent"]) for r in rows))
     tail = rows[0]["last_episodes"]
-    out.append(f"End of training: each seed's mean over its last {tail} of {rows[0]['episodes']} episodes, "
-               "then mean ± std over seeds.\n")
+    one_seed = all(int(r.get("seeds", 2)) == 1 for r in rows)
+    out.append(f"End of training: the mean over the last {tail} of {rows[0]['episodes']} episodes of "
+               + ("the one training seed (no spread over seeds to show).\n" if one_seed else
+                  "each seed, then mean ± std over seeds.\n"))
+
+    def cell(r):
+        return format_value(float(r["mean"])) if one_seed else _pm(r["mean"], r["std"])
     out.append(_table(["sea", "agent", *[_LABELS.get(m, m) for m in metrics]],
-                      [[SEA_NAMES.get(s, s), a, *[_pm(by[(s, a, m)]["mean"], by[(s, a, m)]["std"]) for m in metrics]]
-                       for s, a in conds]))
+                      [[SEA_NAMES.get(s, s), a, *[cell(by[(s, a, m)]) for m in metrics]] for s, a in conds]))
     notes = []
     seas = list(dict.fromkeys(s for s, _ in conds))
     for m, want in (("sdr_mbps", "higher"), ("ssn", "higher"), ("ec_w", "similar")):
@@ -328,12 +334,16 @@ def _differences(man: Mapping, results: Path, notes: Sequence[str]) -> str:
     if runs:
         frames = sorted({int(r["frames"]) for r in runs.values()})
         ups = sorted({float(r["train"]["updates_per_step"]) for r in runs.values()})
-        out.append(f"- **Budget.** Our runs collected {', '.join(str(f) for f in frames)} frames "
-                   f"({', '.join(f'{100 * f / pf:.2g} %' for f in frames)} of the paper's {int(pf)}), with "
-                   f"{', '.join(format_value(u) for u in ups)} gradient update(s) per frame (the paper: 1), and "
-                   f"{len({r['spec']['seed'] for r in runs.values()})} training seed(s). Policies this far from "
-                   "convergence are expected to collect far less than the paper's (SDR, SSN) — the comparisons "
-                   "below are between methods at equal budget, not against the paper's converged numbers.")
+        seeds = len({r["spec"]["seed"] for r in runs.values()})
+        share = ", ".join(f"{100 * f / pf:.3g} %" for f in frames)
+        line = (f"- **Budget.** Our runs collected {', '.join(str(f) for f in frames)} frames ({share} of the "
+                f"paper's {int(pf)}), with {', '.join(format_value(u) for u in ups)} gradient update(s) per frame "
+                f"(the paper: 1), and {seeds} training seed(s).")
+        if max(frames) < pf or max(ups) < 1.0:
+            line += (" Policies trained on less data or fewer updates than the paper's are expected to collect "
+                     "less than its (SDR, SSN) — the comparisons below are between methods at equal budget, not "
+                     "against the paper's converged numbers.")
+        out.append(line)
     cfg = None
     for name in runs:
         rec = results / "runs" / name / "run.json"
