@@ -172,8 +172,9 @@ def _run_stage(stage: str, preset: Mapping, out: Path, run_dirs: Mapping[RunSpec
             runs.setdefault((spec.sea_state, spec.agent), []).append(run_dirs[spec])
         return training_curves_experiment(runs, stage_dir, window=int(f.get("window", 10)),
                                           final_frac=float(f.get("final_frac", 0.1)),
-                                          title=f"training curves ({preset['controller']}), mean ± std over "
-                                                f"{len(preset['seeds'])} seed(s)")
+                                          title=f"training curves ({preset['controller']}), "
+                                                + (f"mean ± std over {len(preset['seeds'])} seeds"
+                                                   if len(preset["seeds"]) > 1 else "one seed"))
     if stage == "fig5":
         from oceandiv.experiments.fig5_controllers import controller_experiment
 

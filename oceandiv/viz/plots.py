@@ -147,7 +147,8 @@ def plot_training_grid(curves: Mapping[str, Mapping[str, Mapping[str, Sequence[S
                 arr = np.stack([s[:n] for s in seeds])
                 x = np.arange(1, n + 1)
                 mean, std = arr.mean(0), arr.std(0)
-                ax.plot(x, mean, color=f"C{a_i}", label=f"{agent} ({arr.shape[0]} seeds)")
+                n_seeds = arr.shape[0]
+                ax.plot(x, mean, color=f"C{a_i}", label=f"{agent} ({n_seeds} seed{'s' if n_seeds > 1 else ''})")
                 if arr.shape[0] > 1:
                     ax.fill_between(x, mean - std, mean + std, color=f"C{a_i}", alpha=0.2)
             if i == 0:
