@@ -1,0 +1,21 @@
+# paper_es's budget in VES: both agents trained for 300 episodes x 1000 s (300,000 frames, Table I)
+# in the very extreme sea, one training seed, and the VES experiments (Figs. 3-6, Table II's VES rows)
+# on those runs. Same settings as paper_es (30 envs in a collector worker, 0.5 updates per frame).
+# Its RESULTS file is docs/RESULTS_paper_ves.md, its figures docs/figures/paper_ves/.
+defaults:
+  - paper_es
+  - _self_
+
+name: paper_ves
+description: 2 runs of 300 episodes x 1000 s in VES (30 envs in a worker process, 0.5 updates per frame), 1 seed; about 1.5 h with train_jobs=2
+sea_states: [ves]
+fig3:
+  sea_state: ves
+fig5:
+  sea_state: ves
+fig6:
+  sea_state: ves
+table2:
+  sea_states: [ves]
+results_md: docs/RESULTS_paper_ves.md
+docs_dir: docs/figures/paper_ves
