@@ -7,7 +7,7 @@ defaults:
   - _self_
 
 threads: 1          # torch intra-op threads (0: torch default); 1 is fastest for these small ops
-seed: 0          # env i of the batch runs seed + i
+seed: 0          # env i of the batch runs stream (seed, i)
 seeds: 2         # number of seeds, run as one batched env
 episodes: 1      # episodes per seed
 policies: [greedy, random]

@@ -8,7 +8,7 @@ defaults:
 
 checkpoint: ???        # required: <run_dir>/checkpoints/last.pt
 episodes: 1            # per seed
-seeds: 2               # evaluated as one batched env, seeds seed .. seed+seeds-1
+seeds: 2               # evaluated as one batched env, streams (seed, 0 .. seeds-1)
 seed: 10000            # evaluation seeds differ from the training seeds
 episode_s: null        # override the episode length (s); null keeps the trained one
 baseline: true         # also run the greedy policy on the same episodes

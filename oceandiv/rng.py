@@ -13,8 +13,9 @@ mask. Integer arithmetic wraps modulo 2**64 in int64 tensors, which SplitMix64 r
 Draws can run inside ``torch.compile`` graphs (the data-collection env draws its step's noise in
 its compiled task update): the element offsets ``arange(n) * golden`` come from a per-size table
 built eagerly, because inductor miscompiles that product when it fuses it with the ``arange``
-(wrong bits from 16 elements on, the vectorised kernel, in torch 2.13); every other op compiles
-to the same bits as eager (tests/test_rng.py).
+(wrong bits from 16 elements on, the vectorised kernel, in torch 2.13); the integer hash and the
+uniform draws compile to the same bits as eager, normal draws (log, cos) to within an ulp or two,
+as inductor's vectorised math may round differently from ATen's (tests/test_rng.py).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from collections.abc import Sequence
 
 import torch
 
-__all__ = ["BatchRNG", "splitmix64"]
+__all__ = ["BatchRNG", "env_seeds", "splitmix64"]
 
 
 def _signed(c: int) -> int:
@@ -49,6 +50,18 @@ def splitmix64(x: torch.Tensor) -> torch.Tensor:
     z = (z ^ _shr(z, 30)) * _M1
     z = (z ^ _shr(z, 27)) * _M2
     return z ^ _shr(z, 31)
+
+
+def env_seeds(seed: int, n: int, first: int = 0, device: torch.device | str | None = None) -> torch.Tensor:
+    """Stream seeds ``[n]`` (int64) of envs ``first .. first + n - 1`` of a run seeded ``seed``.
+
+    ``splitmix64(seed) + index``: an env is identified by (run seed, env index), so runs with
+    different seeds share no env (with ``seed + index``, the run seeded 1 would replay envs 1, 2, ...
+    of the run seeded 0), while envs ``first ..`` of any batch are the same envs as in one larger
+    batch (a worker of a distributed collection passes its offset as ``first``).
+    """
+    base = splitmix64(torch.tensor(int(seed), dtype=torch.int64, device=device))
+    return base + (int(first) + torch.arange(int(n), dtype=torch.int64, device=device))
 
 
 @torch.compiler.disable

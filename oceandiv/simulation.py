@@ -65,14 +65,25 @@ class ClosedLoop:
 
     def substep(self, state: VehicleState, t_s: torch.Tensor, yaw_ref: torch.Tensor,
                 depth_ref: torch.Tensor, rpm_ref: torch.Tensor):
-        """One control period: returns (next state, actuator command ``[*E, A, 3]``, saturated mask)."""
+        """One control period: returns (next state, actuator command ``[*E, A, 3]``, saturated mask
+        ``[*E, A, 3]``, speed through the water ``[*E, A]`` in m/s).
+
+        The speed through the water is that of the new velocity relative to the water velocity at
+        the start of the period (what propulsion power is computed from); in still water, the speed.
+        """
         return self._substep(state, t_s, yaw_ref, depth_ref, rpm_ref)
 
     def _substep_eager(self, state, t_s, yaw_ref, depth_ref, rpm_ref):
         vel, acc = self.water(state, t_s)
         cmd = self.autopilot(state, yaw_ref, depth_ref, rpm_ref)
         nxt, saturated = self.vehicle.step(state, cmd, vel, acc)
-        return nxt, cmd, saturated
+        if vel is None:
+            speed = nxt.nu[..., :3].norm(dim=-1)
+        else:
+            # |nu - R^T v_c| = |R nu - v_c|, and R nu is the position update over the period
+            # (semi-implicit Euler), so no second rotation matrix is needed
+            speed = ((nxt.eta[..., :3] - state.eta[..., :3]) * (1.0 / self.dt) - vel).norm(dim=-1)
+        return nxt, cmd, saturated, speed
 
     def rollout(self, state: VehicleState, references: torch.Tensor, t0_s: torch.Tensor | float = 0.0,
                 rng: BatchRNG | None = None) -> dict:
@@ -85,7 +96,7 @@ class ClosedLoop:
             rng: the envs' random streams; when given, the mean current evolves every period
                 (without, it stays as sampled at the ocean's last reset).
 
-        Returns a dict of time-major tensors: ``t_s [T]``, ``eta [T, *E, A, 6]``, ``nu``,
+        Returns a dict of time-major tensors: ``t_s [T]`` (s after ``t0_s``), ``eta [T, *E, A, 6]``, ``nu``,
         ``command [T, *E, A, 3]``, ``actuators``, ``saturated``, ``references``, and the final
         ``state``.
         """
@@ -95,7 +106,7 @@ class ClosedLoop:
         rec = {k: [] for k in ("eta", "nu", "command", "actuators", "saturated")}
         for k in range(n):
             ref = references[k]
-            state, cmd, sat = self.substep(state, t, ref[..., 0], ref[..., 1], ref[..., 2])
+            state, cmd, sat, _ = self.substep(state, t, ref[..., 0], ref[..., 1], ref[..., 2])
             t = t + self.dt
             if rng is not None and not self.still_water:
                 self.ocean.step(self.dt, rng)

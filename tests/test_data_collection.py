@@ -65,11 +65,48 @@ def test_batch_of_eight_equals_eight_single_envs():
     policy = GreedyPolicy(SHORT)
     batched = make(8, seed=100, **kw).rollout(8, policy)
     for i in range(8):
-        single = make(1, seed=100 + i, **kw).rollout(8, policy)
+        single = make(1, seed=100, first_env=i, **kw).rollout(8, policy)
         torch.testing.assert_close(batched["next", "agents", "observation"][i],
                                    single["next", "agents", "observation"][0], rtol=1e-9, atol=1e-9)
         torch.testing.assert_close(batched["next", "agents", "reward"][i], single["next", "agents", "reward"][0],
                                    rtol=1e-9, atol=1e-9)
+
+
+def _layout(env) -> torch.Tensor:
+    env.reset()
+    return env.sensor_pos.clone()
+
+
+def test_runs_with_different_seeds_share_no_env():
+    """Env i of a run seeded s is stream (s, i): the run seeded 1 does not replay the envs 1.. of
+    the run seeded 0 (as ``seed + i`` did), and env 1 alone is env 1 of the batch."""
+    run0, run1 = _layout(make(4, "ideal", seed=0)), _layout(make(4, "ideal", seed=1))
+    for i in range(4):
+        for j in range(4):
+            assert not torch.allclose(run0[i], run1[j])
+    torch.testing.assert_close(_layout(make(1, "ideal", seed=0, first_env=1))[0], run0[1], rtol=1e-6, atol=1e-4)
+
+
+def test_set_seed_replays_the_episodes_of_a_fresh_env():
+    fresh = make(2, "es", seed=5)
+    first, second = _layout(fresh), _layout(fresh)
+    used = make(2, "es", seed=9)
+    used.rollout(3, GreedyPolicy(SHORT))
+    used.set_seed(5)
+    torch.testing.assert_close(_layout(used), first, rtol=0, atol=0)
+    torch.testing.assert_close(_layout(used), second, rtol=0, atol=0)
+
+
+def test_a_partial_reset_leaves_the_other_envs_streams_alone():
+    env = make(3, "es", seed=2)
+    td = env.reset()
+    td = env.step(env.rand_action(td))
+    before = env.rng.counter.clone()
+    reset = torch.tensor([True, False, False]).reshape(3, 1)
+    env.reset(td["next"].clone().set("_reset", reset))
+    assert (env.rng.counter[1:] == before[1:]).all() and env.rng.counter[0] != before[0]
+    env.reset(td["next"].clone().set("_reset", torch.zeros_like(reset)))  # nothing resets
+    assert (env.rng.counter[1:] == before[1:]).all()
 
 
 def test_greedy_collects_and_random_collects_clearly_less():
@@ -188,10 +225,29 @@ def test_wrong_action_shape_raises():
     (dict(seabed_depth_m=(60.0, 40.0)), "seabed_depth_m"),
     (dict(data_rates=()), "data_rates"),
     (dict(reward=dict(collect=-1.0)), "reward.collect"),
+    (dict(seabed_depth_m=(40.0, 50.0, 60.0)), "seabed_depth_m"),
+    (dict(data_rates=(float("nan"),)), "data_rates"),
+    (dict(data_rates=("fast",)), "data_rates"),
+    (dict(terminate_on_collision="no"), "terminate_on_collision"),
+    (dict(episode_s=10.5), "episode_s"),
 ])
 def test_bad_config_values_fail_at_construction_naming_the_key(kwargs, key):
     with pytest.raises(ValueError, match=key):
         DataCollectionConfig(**kwargs)
+
+
+def test_a_throttle_range_beyond_the_propeller_is_refused():
+    """(a2 + 3) rpm_per_unit at a2 = 1 must not exceed 1525 rpm (the autopilot would clip it)."""
+    with pytest.raises(ValueError, match="rpm_per_unit"):
+        make(1, cfg=DataCollectionConfig(rpm_per_unit=400.0))
+
+
+@pytest.mark.parametrize("kwargs, key", [(dict(segment_s=0.2), "segment_s"), (dict(rpm=3000.0), "rpm")])
+def test_bad_tracking_config_values_name_the_key(kwargs, key):
+    from oceandiv.envs.tracking import TrackingConfig
+
+    with pytest.raises(ValueError, match=f"tracking.{key}"):
+        TrackingConfig(**kwargs)
 
 
 def test_metrics_are_present_every_step_and_final_at_done():
@@ -263,3 +319,18 @@ def test_compiled_step_matches_eager():
     torch.testing.assert_close(comp["agents", "reward"], eager["agents", "reward"], rtol=1e-4, atol=1e-4)
     for key in EPISODE_METRICS:
         torch.testing.assert_close(comp["episode", key], eager["episode", key], rtol=1e-4, atol=1e-4)
+
+
+def test_substep_reports_the_speed_through_the_water():
+    """Propulsion power is computed from it: in VES the ground speed differs a lot."""
+    from oceandiv.physics.kinematics import rotation_matrix
+
+    env = make(2, "ves", seed=3, dtype=torch.float64)
+    env.reset()
+    st, t = env.vehicles, env.t_s
+    vel, _ = env.loop.water(st, t)
+    nxt, _, _, speed = env.loop.substep(st, t, env.yaw_ref, env.depth_ref, env.rpm_ref)
+    ang = st.eta[..., 3:]
+    rel = nxt.nu[..., :3] - (vel.unsqueeze(-2) @ rotation_matrix(ang.cos(), ang.sin())).squeeze(-2)
+    torch.testing.assert_close(speed, rel.norm(dim=-1))
+    assert not torch.allclose(speed, nxt.nu[..., :3].norm(dim=-1), atol=0.05)

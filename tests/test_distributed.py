@@ -94,7 +94,9 @@ def two_batches_with_a_sync_between(cfg):
     show and returns the batches."""
     env, agent = _env_and_agent(cfg)
     collector = make_collector(env, agent.policy, 20, 80, cfg=cfg)
-    assert collector.worker_seeds == [0, 2]  # worker w: env seeds 2w, 2w + 1 (one 4-env batch's seeds)
+    assert collector.worker_first_envs == [0, 2]  # worker w: envs 2w, 2w + 1 of one 4-env batch
+    ps = collector.worker_policy_seeds
+    assert len(set(ps)) == 2 and int(cfg.get("seed", 0)) not in ps  # own noise, not the learner's
     batches = []
     for i, batch in enumerate(collector):
         batches.append(batch)
@@ -268,7 +270,7 @@ def test_a_killed_worker_stops_the_run_with_a_resumable_checkpoint(ray_cluster, 
     p = resumed.run()
     assert p.episodes == 8 and p.frames == 160
     assert [r["episode"] for r in p.episode_rows] == list(range(8))
-    assert made[-1].worker_seeds == [0 + 80 * 4, 2 + 80 * 4]  # the resumed workers play new episodes
+    assert made[-1].worker_first_envs == [0 + 80 * 4, 2 + 80 * 4]  # the resumed workers play new episodes
 
 
 @distributed_mark

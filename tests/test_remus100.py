@@ -183,3 +183,45 @@ def test_mass_matches_published_figure():
     """Spheroid mass plus surge added mass is the published 31.9 kg."""
     d = Remus100Params().derived()
     assert d["mass"] + d["added"][0] == pytest.approx(31.9, abs=0.1)
+
+
+def _acc(model, nu, water_vel=None, water_acc=None, rpm=0.0):
+    """Body accelerations at zero attitude with ``nu [6]`` and NED water velocity / acceleration."""
+    ang = torch.zeros(1, 3, dtype=F64)
+    rot = rotation_matrix(ang.cos(), ang.sin())
+    act = torch.tensor([[0.0, 0.0, rpm]], dtype=F64)
+    wv = None if water_vel is None else torch.tensor([water_vel], dtype=F64)
+    wa = None if water_acc is None else torch.tensor([water_acc], dtype=F64)
+    return model.accelerations(torch.tensor([nu], dtype=F64), act, ang.cos(), ang.sin(), rot, wv, wa)[0]
+
+
+def test_water_from_astern_mirrors_water_from_ahead():
+    """Sinking slowly (w = 0.01 m/s) in 0.6 m/s of flow from ahead or from astern: surge and pitch
+    mirror, heave is damped the same way (the angle of attack must not wrap to ~pi astern)."""
+    m = Remus100(dtype=F64)
+    ahead = _acc(m, [0.0, 0, 0.01, 0, 0, 0], water_vel=[-0.6, 0, 0])  # u_r = +0.6
+    astern = _acc(m, [0.0, 0, 0.01, 0, 0, 0], water_vel=[0.6, 0, 0])  # u_r = -0.6
+    torch.testing.assert_close(astern[[0, 4]], -ahead[[0, 4]])
+    torch.testing.assert_close(astern[2], ahead[2])
+    assert ahead[2] < 0 and ahead[0] < 0  # heave damped; drag pushes the hull along with the flow (-x)
+
+
+def test_thrust_depends_on_the_speed_through_the_water_not_over_ground():
+    m = Remus100(dtype=F64)
+    still = _acc(m, [1.5, 0, 0, 0, 0, 0], rpm=1200.0)
+    in_current = _acc(m, [2.0, 0, 0, 0, 0, 0], water_vel=[0.5, 0, 0], rpm=1200.0)  # same 1.5 m/s through the water
+    torch.testing.assert_close(in_current, still)
+
+
+def test_water_acceleration_acts_at_the_centre_of_buoyancy():
+    """Accelerating water pushes with (m + A) a_c at the body origin and no moment: nu' solves
+    M nu' = [(m + A_11) a_c, 0, ...], so the CG below the CB swings the vehicle nose-down."""
+    m = Remus100(dtype=F64)
+    d = m.params.derived()
+    mass = torch.tensor(d["mrb"], dtype=F64) + torch.diag(torch.tensor(d["added"], dtype=F64))
+    force = torch.zeros(6, dtype=F64)
+    force[0] = mass[0, 0]
+    expected = torch.linalg.solve(mass, force)
+    got = _acc(m, [0.0] * 6, water_vel=[0.0, 0, 0], water_acc=[1.0, 0, 0])
+    torch.testing.assert_close(got, expected)
+    assert got[4] < -0.01  # a pitch response: the rigid body's M [a_c; 0] alone would give none

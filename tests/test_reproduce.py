@@ -77,6 +77,8 @@ def test_quick_pipeline_trains_every_run_it_needs(quick):
         assert len(rows) == r["episodes"] == 2
         assert r["frames"] == 2 * 20  # 2 episodes x 20 steps of 1 s
     assert man["command"].startswith("python recipes/reproduce.py") and "preset=quick" in man["command"]
+    if (ROOT / ".git").exists():  # the code that produced the results, stated in RESULTS.md
+        assert re.fullmatch(r"[0-9a-f]{12}( \+ uncommitted changes)?", man["machine"]["code"]), man["machine"]
 
 
 @pytest.mark.parametrize("stage", sorted(STAGE_FILES))

@@ -41,13 +41,17 @@ def test_splitmix64_known_value():
 def test_compiled_draws_match_eager_bit_for_bit():
     """The env draws inside compiled graphs; inductor must produce the eager bits (it once did not,
     for an ``arange * constant`` fused into the hash: wrong bits from 16 elements on, the
-    vectorised kernel; see oceandiv/rng.py)."""
+    vectorised kernel; see oceandiv/rng.py). Normal draws go through log and cos, whose vectorised
+    versions in inductor's kernels may differ from ATen's by an ulp (seen on an AMD EPYC, AVX2)."""
 
     def draws(rng):
-        return rng.bits(60), rng.uniform(2, 30), rng.normal(5, dtype=torch.float64), rng.counter
+        return (rng.bits(60), rng.uniform(2, 30), rng.counter), (rng.normal(5, dtype=torch.float64), rng.normal(7))
 
     seeds = [123456789, -5, 2**62 + 7]
     eager = draws(BatchRNG(seeds))
     compiled = compile_step(draws)(BatchRNG(seeds))
-    for e, c in zip(eager, compiled):
+    for e, c in zip(eager[0], compiled[0]):
         assert torch.equal(e, c)
+    for e, c in zip(eager[1], compiled[1]):
+        ulp = torch.finfo(e.dtype).eps
+        torch.testing.assert_close(c, e, rtol=4 * ulp, atol=4 * ulp)

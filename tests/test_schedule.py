@@ -129,6 +129,8 @@ def test_ddim_deterministic_coefficients(sched):
         )
     with pytest.raises(ValueError, match="eta"):
         sched.step_coefficients(10, "ddim", eta=-0.1)
+    with pytest.raises(ValueError, match="eta must be in"):
+        sched.step_coefficients(10, "ddim", eta=1.5)
     with pytest.raises(ValueError, match="method"):
         sched.step_coefficients(10, "euler")
 

@@ -102,7 +102,7 @@ def test_non_finite_loss_stops_with_the_tensor_named_and_keeps_the_checkpoint(tm
     with torch.no_grad():
         for p in tr.agent.td3_loss.qvalue_network_params.values(True, True):
             p.fill_(float("nan"))
-    with pytest.raises(NonFiniteError, match="loss_qvalue"):
+    with pytest.raises(NonFiniteError, match=r"loss_qvalue.*non-finite parameters \['td3_loss\.qvalue_network_params"):
         tr.run()
     assert good.stat().st_mtime_ns == stamp  # the last good checkpoint was not overwritten
     load_checkpoint(good)
@@ -256,3 +256,24 @@ def test_time_hidden_comes_from_the_config_and_older_configs_keep_their_width(tm
     old = tiny_cfg()
     del old["agent"]["diffusion"]["time_hidden"]  # a checkpoint's config from before the key existed
     assert width(old) == 4 * 32  # Diffusion Policy's 4 x embed_dim, the width those runs trained with
+
+
+def test_fractional_updates_per_frame_carry_over_between_batches(tmp_path):
+    """10 frames a batch at 0.25 updates per frame: 2.5 a batch, not round(2.5) = 2. Batches 2..8
+    (from the 20-frame warm-up on) owe 7 x 2.5 = 17.5 updates: 17 taken, 0.5 carried."""
+    cfg = tiny_cfg("td3", episodes=4, extra=["env.n_envs=1", "train.updates_per_step=0.25", "agent.batch_size=8"])
+    p = Trainer(cfg, tmp_path).run()
+    assert p.frames == 80 and p.updates == 17 and p.update_credit == pytest.approx(0.5)
+
+
+def test_evaluation_of_a_diffusion_agent_repeats_exactly(tmp_path):
+    """Its proposals are sampled in deterministic mode too, from noise restarted at the evaluation
+    seed: two evaluations of one agent give the same rows (the greedy baseline too, on the very
+    same episodes, which needs set_seed to replay the first episodes)."""
+    from oceandiv.training.evaluation import evaluate_agent
+
+    tr = Trainer(tiny_cfg("diffusion_td3", episodes=2), tmp_path)
+    first = evaluate_agent(tr.agent, tr.cfg, episodes=1, seeds=2, seed=7)[1]
+    tr.agent.diffusion_actor.propose(torch.zeros(1, tr.agent.diffusion_actor.denoiser.state_dim))  # move the stream on
+    second = evaluate_agent(tr.agent, tr.cfg, episodes=1, seeds=2, seed=7)[1]
+    assert first == second

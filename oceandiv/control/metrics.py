@@ -135,7 +135,8 @@ class TrackingStats:
         self._n = self._n + 1.0
         self._sum_abs = self._sum_abs + e.abs()
         self._sum_sq = torch.addcmul(self._sum_sq, e, e)
-        self._tv = self._tv + torch.nan_to_num((fin_cmd - self._prev).abs(), nan=0.0)
+        # NaN marks "no previous command" (after a reset); a NaN or Inf command itself propagates
+        self._tv = self._tv + torch.where(self._prev.isnan(), 0.0, (fin_cmd - self._prev).abs())
         self._prev = fin_cmd
 
     def reset(self, mask: torch.Tensor | None = None) -> None:

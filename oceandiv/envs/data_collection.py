@@ -42,7 +42,7 @@ from oceandiv.physics.kinematics import wrap_angle
 from oceandiv.physics.ocean import Ocean, SeaState, get_sea_state
 from oceandiv.physics.remus100 import Remus100, Remus100Params, VehicleState
 from oceandiv.physics.terrain import Seabed
-from oceandiv.rng import BatchRNG
+from oceandiv.rng import BatchRNG, env_seeds
 from oceandiv.simulation import ClosedLoop, compile_step
 
 __all__ = ["RewardWeights", "DataCollectionConfig", "DataCollectionEnv", "EPISODE_METRICS"]
@@ -123,8 +123,18 @@ class DataCollectionConfig:
     def __post_init__(self):
         if isinstance(self.reward, dict):
             object.__setattr__(self, "reward", RewardWeights(**self.reward))
-        object.__setattr__(self, "seabed_depth_m", tuple(float(v) for v in self.seabed_depth_m))
-        object.__setattr__(self, "data_rates", tuple(float(v) for v in self.data_rates))
+        for key in ("seabed_depth_m", "data_rates"):
+            try:
+                values = tuple(float(v) for v in getattr(self, key))
+            except (TypeError, ValueError):
+                _fail(key, "a sequence of numbers", getattr(self, key))
+            if not all(math.isfinite(v) for v in values):
+                _fail(key, "finite numbers", getattr(self, key))
+            object.__setattr__(self, key, values)
+        if len(self.seabed_depth_m) != 2:
+            _fail("seabed_depth_m", "(min, max): two depths in m", self.seabed_depth_m)
+        if not isinstance(self.terminate_on_collision, bool):
+            _fail("terminate_on_collision", "true or false", self.terminate_on_collision)
         for key in ("n_auv", "n_sensors"):
             v = getattr(self, key)
             if not (isinstance(v, int) and v >= 1):
@@ -151,6 +161,8 @@ class DataCollectionConfig:
         steps = self.rl_dt_s / self.physics_dt_s
         if abs(steps - round(steps)) > 1e-9:
             _fail("rl_dt_s", f"a whole multiple of physics_dt_s = {self.physics_dt_s}", self.rl_dt_s)
+        if abs(self.episode_s / self.rl_dt_s - round(self.episode_s / self.rl_dt_s)) > 1e-9:
+            _fail("episode_s", f"a whole multiple of rl_dt_s = {self.rl_dt_s}", self.episode_s)
         if not self.data_rates or min(self.data_rates) <= 0:
             _fail("data_rates", "a non-empty tuple of rates > 0 (units/s)", self.data_rates)
         if not (isinstance(self.buffer_init_max, int) and 0 <= self.buffer_init_max <= self.buffer_capacity):
@@ -213,7 +225,8 @@ class DataCollectionEnv(EnvBase):
         energy: propulsion energy model.
         vehicle: REMUS 100 parameters.
         batch_size: ``[n_envs]``.
-        seed: first env's seed; env ``i`` gets ``seed + i``.
+        seed: the run's seed; env ``i`` draws from stream ``(seed, first_env + i)``
+            (:func:`~oceandiv.rng.env_seeds`), so runs with different seeds share no episode.
         device: torch device of all state.
         dtype: floating dtype of the simulation.
         autopilot: extra :class:`~oceandiv.control.autopilot.Autopilot` settings (rate limits, pitch gains).
@@ -230,7 +243,7 @@ class DataCollectionEnv(EnvBase):
                  controller: dict | None = None, channel: AcousticChannel | None = None,
                  energy: PropulsionEnergy | None = None, vehicle: Remus100Params | None = None,
                  batch_size=(1,), seed: int = 0, device=None, dtype: torch.dtype = torch.float32,
-                 autopilot: dict | None = None, compile_physics: bool = False):
+                 autopilot: dict | None = None, compile_physics: bool = False, first_env: int = 0):
         device = torch.device(device) if device is not None else torch.device("cpu")
         batch_size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
         if len(batch_size) != 1 or batch_size[0] < 1:
@@ -247,11 +260,16 @@ class DataCollectionEnv(EnvBase):
         kw = dict(device=device, dtype=dtype)
         self._kw = kw
 
-        self.rng = BatchRNG(seed + torch.arange(E), device=device)
+        self.seed, self.first_env = int(seed), int(first_env)
+        self.rng = BatchRNG(env_seeds(seed, E, first_env), device=device)
         self.seabed = Seabed((E,), size_m=(cfg.area_m, cfg.area_m), depth_range_m=cfg.seabed_depth_m,
                              device=device, dtype=dtype)
         self.ocean = Ocean(self.sea, (E,), water_depth_m=sum(cfg.seabed_depth_m) / 2, device=device, dtype=dtype)
         vehicle_model = Remus100(vehicle, dt=cfg.physics_dt_s, device=device, dtype=dtype)
+        if 4.0 * cfg.rpm_per_unit > vehicle_model.params.rpm_max:
+            # the full-throttle action (a2 = 1) would be clipped by the autopilot without a record
+            _fail("rpm_per_unit", f"<= rpm_max / 4 = {vehicle_model.params.rpm_max / 4} (a2 = 1 asks for "
+                  "4 rpm_per_unit)", cfg.rpm_per_unit)
         ctrl = build_controller({**self.controller_cfg, "dt": cfg.physics_dt_s})
         pilot = Autopilot(ctrl, fin_limit_rad=vehicle_model.params.fin_limit_rad,
                           rpm_limits=(0.0, vehicle_model.params.rpm_max), dt=cfg.physics_dt_s,
@@ -386,22 +404,31 @@ class DataCollectionEnv(EnvBase):
                 setattr(obj, k, val)
         if self.sea.has_waves:
             self.ocean.waves._pack()  # the orbital-velocity constants derive from the components
+        self._started = True  # a snapshot is of running episodes: the next reset starts new ones
 
     # ------------------------------------------------------------------ seeding
-    def _set_seed(self, seed: int | None):
-        seed = 0 if seed is None else int(seed)
-        self.rng.reseed(seed + torch.arange(self.n_envs, device=self.device))
-        return seed + self.n_envs
+    def _set_seed(self, seed: int | None) -> None:
+        """Restart every env's stream from ``seed``: the next reset is the first episode of a fresh
+        env built with that seed (whatever ran before)."""
+        self.seed = 0 if seed is None else int(seed)
+        self.rng.reseed(env_seeds(self.seed, self.n_envs, self.first_env, self.device))
+        self._started = False
 
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         E, A, N, cfg = self.n_envs, self.n_auv, self.cfg.n_sensors, self.cfg
         mask = None
-        if tensordict is not None and "_reset" in tensordict.keys():
+        # The first reset sets up every env, whatever the mask says
+        if self._started and tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict["_reset"].reshape(E)
+            # Envs that do not reset keep their streams as they were: a batch then draws what its
+            # envs would draw one by one, whenever the others reset
+            kept = self.rng.counter
             if not mask.any():
-                return self._observe()
-            self.rng.reseed(mask=mask) if self._started else None
+                obs = self._observe()
+                self.rng.counter = kept
+                return obs
+            self.rng.reseed(mask=mask)
         elif self._started:
             self.rng.reseed()
         self._started = True
@@ -460,7 +487,10 @@ class DataCollectionEnv(EnvBase):
         self.target = torch.where(mA, torch.full_like(self.target, -1), self.target)
         self._assign_targets(mA.expand(E, A))
         self.target_dist = self._target_distance()
-        return self._observe()
+        obs = self._observe()
+        if mask is not None:
+            self.rng.counter = torch.where(mask, self.rng.counter, kept)
+        return obs
 
     _started = False
 
@@ -622,7 +652,7 @@ class DataCollectionEnv(EnvBase):
         """
         dt = self.cfg.physics_dt_s
         for _ in range(self._periods_per_call):
-            state, cmd, _ = self.loop.substep(state, t, yaw_ref, depth_ref, rpm_ref)
+            state, cmd, _, speed = self.loop.substep(state, t, yaw_ref, depth_ref, rpm_ref)
             t = t + dt
             fins = cmd[..., :2]
             # contiguous: the tracker keeps this as its previous command, and a strided view would
@@ -630,7 +660,7 @@ class DataCollectionEnv(EnvBase):
             self.tracking.update(wrap_angle(yaw_ref - state.eta[..., 5]), depth_ref - state.eta[..., 2],
                                  fins.contiguous())
             sat_count = sat_count + (fins.abs() >= self._fin_saturated_rad).sum((-1, -2))
-            speed_sum = speed_sum + state.nu[..., :3].norm(dim=-1)
+            speed_sum = speed_sum + speed
         return state, t, sat_count, speed_sum
 
     def _task_update(self, hovering: torch.Tensor, speed_sum: torch.Tensor):

@@ -20,8 +20,8 @@ from torchrl.envs import EnvBase
 from oceandiv.control.autopilot import Autopilot, build_controller
 from oceandiv.physics.kinematics import wrap_angle
 from oceandiv.physics.ocean import Ocean, SeaState, get_sea_state
-from oceandiv.physics.remus100 import Remus100
-from oceandiv.rng import BatchRNG
+from oceandiv.physics.remus100 import Remus100, Remus100Params
+from oceandiv.rng import BatchRNG, env_seeds
 from oceandiv.envs.specs import done_spec
 from oceandiv.simulation import ClosedLoop
 
@@ -50,6 +50,12 @@ class TrackingConfig:
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"tracking.{key} must be a finite number > 0, got {v!r}")
+        if self.segment_s < self.rl_dt_s:
+            raise ValueError(f"tracking.segment_s must be >= rl_dt_s = {self.rl_dt_s} (targets change at most "
+                             f"once a step), got {self.segment_s!r}")
+        rpm_max = Remus100Params().rpm_max
+        if self.rpm > rpm_max:
+            raise ValueError(f"tracking.rpm must be <= the propeller's {rpm_max} rpm, got {self.rpm!r}")
         if not (isinstance(self.episode_steps, int) and self.episode_steps >= 1):
             raise ValueError(f"tracking.episode_steps must be an integer >= 1, got {self.episode_steps!r}")
         lo, hi = self.depth_range_m
@@ -88,7 +94,7 @@ class TrackingEnv(EnvBase):
         E = batch_size[0]
         self.n_envs = E
         self.sim_dtype = dtype
-        self.rng = BatchRNG(seed + torch.arange(E), device=device)
+        self.rng = BatchRNG(env_seeds(seed, E), device=device)
         ocean = Ocean(self.sea, (E,), water_depth_m=cfg.water_depth_m, device=device, dtype=dtype)
         ctrl = build_controller({**(controller or {"name": "s_surface"}), "dt": cfg.physics_dt_s})
         vehicle = Remus100(dt=cfg.physics_dt_s, device=device, dtype=dtype)
@@ -103,10 +109,8 @@ class TrackingEnv(EnvBase):
         self.reward_spec = Unbounded((E, 1), device=device, dtype=dtype)
         self.done_spec = done_spec(E, device)
 
-    def _set_seed(self, seed: int | None):
-        seed = 0 if seed is None else int(seed)
-        self.rng.reseed(seed + torch.arange(self.n_envs, device=self.device))
-        return seed + self.n_envs
+    def _set_seed(self, seed: int | None) -> None:
+        self.rng.reseed(env_seeds(0 if seed is None else int(seed), self.n_envs, device=self.device))
 
     def _draw_targets(self, mask: torch.Tensor):
         u = self.rng.uniform(2, dtype=self.sim_dtype)
@@ -153,12 +157,12 @@ class TrackingEnv(EnvBase):
         a = action.to(self.sim_dtype).clamp(-1.0, 1.0)
         self.yaw_ref = wrap_angle(self.yaw_ref + cfg.yaw_step_rad * a[:, 0])
         lo, hi = cfg.depth_range_m
-        self.depth_ref = (self.depth_ref + cfg.depth_step_m * a[:, 1]).clamp(lo - 5.0, hi + 5.0)
+        self.depth_ref = (self.depth_ref + cfg.depth_step_m * a[:, 1]).clamp(max(lo - 5.0, 0.0), hi + 5.0)
         rpm = torch.full_like(self.yaw_ref, cfg.rpm).unsqueeze(-1)
         yaw_ref, depth_ref = self.yaw_ref.unsqueeze(-1), self.depth_ref.unsqueeze(-1)
         state, t = self.vehicles, self.t_s
         for _ in range(cfg.substeps):
-            state, _, _ = self.loop.substep(state, t, yaw_ref, depth_ref, rpm)
+            state, *_ = self.loop.substep(state, t, yaw_ref, depth_ref, rpm)
             t = t + cfg.physics_dt_s
         self.vehicles, self.t_s = state, t
         self.loop.ocean.step(cfg.rl_dt_s, self.rng)

@@ -1,6 +1,6 @@
 """Fig. 6: the critic's choice (OA) vs the other diffusion candidates (CA1..CA4) vs plain TD3.
 
-From the same start state (``n_starts`` of them, env ``s`` seeded ``seed + s``), the diffusion-TD3
+From the same start state (``n_starts`` of them, env ``s`` of a batch seeded ``seed``), the diffusion-TD3
 agent runs one full episode per rank ``r = 0..K-1`` of its critic's ordering, re-ranked at every
 decision: rank 0 is the agent itself (OA), rank ``r`` always executes the ``r``-th best candidate
 (CA\\ ``r``). The TD3 agent runs the same episode from the same state. All runs of one start share

@@ -112,7 +112,24 @@ def machine_info(device: str | None = None) -> dict:
         info["load_average_at_start"] = [round(x, 2) for x in os.getloadavg()]
     except OSError:
         pass
+    info["code"] = code_version()
     return info
+
+
+def code_version() -> str | None:
+    """The git commit of the ``oceandiv`` package that runs (``+ uncommitted changes`` when its
+    tree is dirty), or None outside a git checkout: which code produced a set of results."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"], capture_output=True,
+                              text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + (" + uncommitted changes" if dirty else "")
 
 
 def _group(name: str, choice: str) -> dict:

@@ -133,12 +133,13 @@ def _setup(man: Mapping, results: Path) -> str:
                f"{m.get('python')}, torch {m.get('torch')}, {m.get('torch_threads')} torch thread(s), device "
                f"`{m.get('device')}`" + (f", GPU {m['cuda']}" if m.get("cuda") else "")
                + (f"; load average at start {m['load_average_at_start']}" if m.get("load_average_at_start") else ""))
+    out.append(f"- Code: commit `{m['code']}`" if m.get("code") else "- Code: commit not recorded")
     out.append(f"- Started {man.get('started')}, last finished {man.get('finished')}")
     out.append(f"- Compute: training {_hours(train_s)} over {len(runs)} run(s) (each run's wall time, summed over "
                f"runs and sessions; runs trained side by side with `train_jobs` overlap), experiments {_hours(stage_s)}")
     ev = p.get("eval", {}) or {}
     out.append(f"- Seeds: training {p.get('seeds')}; evaluation envs seeded from {ev.get('seed')} "
-               f"(a batch of n envs uses seeds {ev.get('seed')} .. {ev.get('seed')} + n - 1)")
+               f"(env i of a batch draws from stream ({ev.get('seed')}, i))")
     out.append(f"- Training overrides of `conf/config.yaml` for every run: `{' '.join(p.get('train_overrides', []))}`"
                + "".join(f"; {a}: `{' '.join(o)}`" for a, o in (p.get("agent_overrides") or {}).items() if o))
     agent_line = _agent_settings(runs, results)

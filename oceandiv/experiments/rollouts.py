@@ -53,7 +53,7 @@ def start_state(cfg: Mapping, n_starts: int, seed: int, device=None,
                 start_policy: Callable[[TensorDictBase], TensorDictBase] | None = None,
                 start_steps: int = 0, until: Callable[[object], bool] | None = None,
                 max_extra_steps: int = 0, reserve_steps: int = 1) -> tuple[object, TensorDictBase]:
-    """A history-encoded env of ``n_starts`` envs from ``cfg`` (env ``s`` seeded ``seed + s``), reset,
+    """A history-encoded env of ``n_starts`` envs from ``cfg`` (env ``s`` of a batch seeded ``seed``), reset,
     then stepped ``start_steps`` times by ``start_policy`` (deterministic), then on while
     ``until(base_env)`` is false, at most ``max_extra_steps`` more (e.g. until no AUV hovers) and never
     into the last ``reserve_steps`` steps of the episode. Returns ``(env, td)``."""

@@ -141,9 +141,13 @@ class DiffusionActor(TensorDictModuleBase):
         self._generator = None
 
     def generator(self, device: torch.device) -> torch.Generator | None:
-        """The actor's generator on ``device`` (re-created from ``seed`` if the device changed)."""
+        """The actor's generator on ``device`` (re-created from ``seed`` if the device changed;
+        ``cuda`` means the current CUDA device, as ``cuda:<current>``)."""
         if self.seed is None:
             return None
+        device = torch.device(device)
+        if device.type == "cuda" and device.index is None:
+            device = torch.device("cuda", torch.cuda.current_device())
         if self._generator is None or self._generator.device != device:
             self._generator = torch.Generator(device=device).manual_seed(self.seed)
         return self._generator

@@ -126,8 +126,9 @@ class DDPMSchedule(nn.Module):
             raise ValueError(f"method must be one of {SAMPLING_METHODS}, got {method!r}")
         if method == "ddpm":
             eta = 1.0
-        elif not eta >= 0.0:
-            raise ValueError(f"eta must be >= 0, got {eta!r}")
+        elif not 0.0 <= eta <= 1.0:
+            # above 1, sigma^2 can exceed 1 - abar_s and the step no longer has the forward marginals
+            raise ValueError(f"eta must be in [0, 1], got {eta!r}")
         key = (int(n_steps), method, float(eta))
         if key not in self._coef_cache:
             ts = self.timestep_list(n_steps)

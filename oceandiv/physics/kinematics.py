@@ -38,13 +38,13 @@ def rotation_matrix(cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
 def euler_rates(cos: torch.Tensor, sin: torch.Tensor, omega: torch.Tensor) -> torch.Tensor:
     """Euler-angle rates ``[*B, 3]`` (rad/s) from body rates ``omega = (p, q, r)``.
 
-    Fossen (2021) eq. (2.41); singular at theta = +-90 deg, where cos(theta) is floored at 1e-6
-    (a REMUS never gets there under its pitch-limited controllers; the floor only keeps the
-    integrator finite).
+    Fossen (2021) eq. (2.41); singular at theta = +-90 deg, where |cos(theta)| is floored at 1e-6
+    with its sign kept (a REMUS never gets there under its pitch-limited controllers; the floor only
+    keeps the integrator finite).
     """
     cphi, cth, _ = cos.unbind(-1)
     sphi, sth, _ = sin.unbind(-1)
     p, q, r = omega.unbind(-1)
-    cth = cth.clamp_min(1e-6)
+    cth = torch.where(cth < 0, cth.clamp_max(-1e-6), cth.clamp_min(1e-6))
     qr = q * sphi + r * cphi
     return torch.stack((p + qr * sth / cth, q * cphi - r * sphi, qr / cth), -1)

@@ -8,8 +8,12 @@ Motion Control*, 2nd ed., §8.4.2, re-derived from its equations:
 
 with ``nu_r = nu - nu_c`` the velocity relative to the water. The water velocity (mean current plus
 wave orbital velocity) is given in NED; its body-frame derivative ``nu_c' = R^T a_n + nu_c x omega``
-includes the water acceleration, so the fluid inertia force (Froude-Krylov plus added mass, exact for
-a neutrally buoyant body) acts on the hull.
+includes the water acceleration, so the fluid inertia force (Froude-Krylov plus added mass,
+``(m + A) a_c`` at the centre of buoyancy, exact for a neutrally buoyant body) acts on the hull.
+``M nu_c'`` alone would also apply the moment ``m r_g x a_c`` through the rigid body's CG offset,
+which the fluid does not exert; it is subtracted, so the vehicle keeps its pendulum response to
+wave accelerations. The propeller's advance speed and the hull and fin forces use the velocity
+through the water, also when the water comes from astern.
 
 Departures from the reference implementation, on purpose:
 - the cross-flow strips sample the local velocity ``v + omega x r`` at strip midpoints, so the heave
@@ -63,7 +67,7 @@ class Remus100Params:
     t_yaw_s: float = 1.0
     linear_damping_fade: float = 3.0  # surge/sway/yaw linear damping scaled by exp(-fade U_r)
     oswald_efficiency: float = 0.7
-    crossflow_cd_2d: float = 1.117  # Hoerner's 2-D coefficient for a circular section, B/(2T) = 0.5
+    crossflow_cd_2d: float = 1.198  # Hoerner's 2-D coefficient at B/(2T) = 0.5 (Fossen's Hoerner.m table, interpolated)
     crossflow_strips: int = 20
     # Fins: one fin is 0.00665 m^2; rudder and stern plane are pairs
     fin_area_m2: float = 0.00665
@@ -202,6 +206,8 @@ class Remus100:
         added = torch.tensor(d["added"], **kw)
         self._mrb_t = mrb.T.contiguous()  # row-vector form: p = nu_r @ MRB^T
         self._minv_t = torch.linalg.inv(mrb + torch.diag(added)).T.contiguous()
+        # m r_g: the CG offset's share of M [a_c; 0], a moment the fluid does not exert (module docstring)
+        self._m_rg = mrb[0, 0] * torch.tensor(p.r_bg_m, **kw)
         self._added_lin = added[:3]
         self._added_rot = added[3:]
         lin = torch.tensor(d["lin_damp"], **kw)
@@ -271,7 +277,9 @@ class Remus100:
             vc_b = (water_vel_n.unsqueeze(-2) @ rot).squeeze(-2)  # R^T v_n, as a row vector
             dnu_c = _cross(vc_b, omega)
             if water_acc_n is not None:
-                dnu_c = dnu_c + (water_acc_n.unsqueeze(-2) @ rot).squeeze(-2)
+                ac_b = (water_acc_n.unsqueeze(-2) @ rot).squeeze(-2)
+                dnu_c = dnu_c + ac_b
+                fk_moment = _cross(self._m_rg.expand_as(ac_b), ac_b)
             nu_r = torch.cat((nu[..., :3] - vc_b, omega), -1)
         v_r = nu_r[..., :3]
         u_r, vv_r, w_r = v_r.unbind(-1)
@@ -299,14 +307,18 @@ class Remus100:
         # Linear damping fading with speed, where quadratic drag and lift take over
         damp = (self._damp_const + self._damp_fade * torch.exp(-self.params.linear_damping_fade * speed_r).unsqueeze(-1)) * nu_r
 
-        # Hull lift and drag in the flow frame, rotated by the angle of attack
-        alpha = torch.atan2(w_r, u_r)
+        # Hull lift and drag in the flow frame, rotated by the angle of attack. Water from astern
+        # (u_r < 0, e.g. wave orbital velocity at low speed) is the mirrored forward flow: the angle
+        # stays in [-pi/2, pi/2] and the surge components flip with `ahead`, so drag always opposes
+        # the flow (atan2(w_r, u_r) would give |alpha| near pi: 35x the drag, lift against damping).
+        ahead = torch.where(u_r < 0, -1.0, 1.0).to(u_r.dtype)
+        alpha = torch.atan2(w_r, u_r.abs())
         cl = self._cl_alpha * alpha
         qs = self._q_area * speed_r2
         f_drag = qs * (self._cd0 + self._induced * cl * cl)
         f_lift = qs * cl
         ca_, sa_ = torch.cos(alpha), torch.sin(alpha)
-        x_ld = -ca_ * f_drag + sa_ * f_lift
+        x_ld = ahead * (-ca_ * f_drag + sa_ * f_lift)
         z_ld = -sa_ * f_drag - ca_ * f_lift
 
         # Cross-flow drag on strips: local sway v + x r, local heave w - x q
@@ -319,15 +331,17 @@ class Remus100:
 
         # Fins (rudder, stern plane) at x = fin_x
         d_r, d_s, n_rpm = actuators.unbind(-1)
-        y_r = -self._k_rudder * u_rh2 * d_r
-        z_s = -self._k_stern * u_rv2 * d_s
+        # Fin lift reverses with the flow over the fins (signed dynamic pressure)
+        y_r = -self._k_rudder * (ahead * u_rh2) * d_r
+        z_s = -self._k_stern * (ahead * u_rv2) * d_s
         x_fin = y_r * d_r + z_s * d_s  # induced drag of the deflected fins
 
         # Propeller (forward only: rpm is limited to [0, rpm_max])
         n_rps = n_rpm * (1.0 / 60.0)
-        speed = nu[..., :3].norm(dim=-1)
-        x_prop = self._t_n2 * n_rps * n_rps + self._t_nv * speed * n_rps
-        k_prop = self._q_n2 * n_rps * n_rps + self._q_nv * speed * n_rps
+        # Advance speed 0.944 U through the water (folded into _t_nv, _q_nv): a current does not
+        # change the thrust at a given speed through the water
+        x_prop = self._t_n2 * n_rps * n_rps + self._t_nv * speed_r * n_rps
+        k_prop = self._q_n2 * n_rps * n_rps + self._q_nv * speed_r * n_rps
 
         # Restoring moments (W = B, CG below CB)
         cth = cos[..., 1]
@@ -343,6 +357,8 @@ class Remus100:
             -x_fin_m * z_s + m_cf - m_g,
             x_fin_m * y_r + n_cf,
         ), -1) - coriolis - damp
+        if water_acc_n is not None and water_vel_n is not None:
+            tau = tau - torch.cat((torch.zeros_like(fk_moment), fk_moment), -1)
         acc = tau @ self._minv_t
         return acc if dnu_c is None else acc + torch.cat((dnu_c, torch.zeros_like(omega)), -1)
 

@@ -74,11 +74,13 @@ ENVS = ("data_collection", "tracking")
 
 
 def make_env(cfg: Mapping[str, Any], n_envs: int | None = None, seed: int | None = None,
-             device: str | torch.device | None = None):
+             device: str | torch.device | None = None, first_env: int = 0):
     """The env of a composed config: ``env.name`` = ``data_collection`` (the paper's task) or
     ``tracking`` (single-AUV reference tracking), with the ``sea_state`` and ``controller`` groups.
 
-    ``n_envs``, ``seed`` and ``device`` override ``env.n_envs``, ``seed`` and ``device``."""
+    ``n_envs``, ``seed`` and ``device`` override ``env.n_envs``, ``seed`` and ``device``; ``first_env``
+    is the index of the batch's first env among the run's (``data_collection`` only: a collection
+    worker's offset, so its envs are those of one larger batch)."""
     env_cfg = to_dict(cfg["env"])
     name = env_cfg.pop("name", "data_collection")
     if name not in ENVS:
@@ -88,19 +90,23 @@ def make_env(cfg: Mapping[str, Any], n_envs: int | None = None, seed: int | None
     if n < 1:
         raise ValueError(f"env.n_envs must be >= 1, got {n}")
     dtype = resolve_dtype(env_cfg.pop("dtype", "float32"))
-    compile_ = bool(env_cfg.pop("compile_physics", False))
+    compile_ = env_cfg.pop("compile_physics", False)
+    if not isinstance(compile_, bool):
+        raise ValueError(f"env.compile_physics must be true or false, got {compile_!r}")
     if name == "tracking" and compile_:
         raise ValueError("env.compile_physics is only available for env.name=data_collection")
     common = dict(sea_state=sea_state_from_cfg(cfg["sea_state"]), batch_size=(n,),
                   seed=int(cfg.get("seed", 0) if seed is None else seed),
                   device=resolve_device(cfg.get("device", "auto") if device is None else device), dtype=dtype)
     if name == "tracking":
+        if first_env:
+            raise ValueError(f"first_env is only available for env.name=data_collection, got {first_env}")
         tcfg = TrackingConfig(**check_against(TrackingConfig, env_cfg, "env"))
         return TrackingEnv(tcfg, controller=controller_from_cfg(cfg["controller"], dt=tcfg.physics_dt_s), **common)
     channel = AcousticChannel(**check_against(AcousticChannel, env_cfg.pop("channel", {}) or {}, "env.channel"))
     task = config_from_dict(env_cfg)
     return DataCollectionEnv(task, controller=controller_from_cfg(cfg["controller"], dt=task.physics_dt_s),
-                             channel=channel, compile_physics=compile_, **common)
+                             channel=channel, compile_physics=compile_, first_env=int(first_env), **common)
 
 
 # ----------------------------------------------------------------------------------------- agent

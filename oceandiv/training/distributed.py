@@ -27,10 +27,12 @@ decisions run on a second core while the learner updates, so a training iteratio
 of policy lag: a batch is collected while the learner trains on the one before, with the weights
 sent after the update before that (``POLICY_VERSION_KEY`` of every frame records them).
 
-Seeds: worker ``w`` builds its env with first seed ``seed + w * n_envs`` (the data-collection env
-gives env ``i`` the seed ``first + i``), so W workers of n envs see the episodes of one in-process
-env of ``W * n`` envs. A resumed run shifts the seeds by ``frames_done * W * n`` so that it does
-not replay the first run's episodes.
+Seeds: worker ``w`` builds its env with the run's seed and first env index ``w * n_envs`` (the
+data-collection env's env ``i`` draws from stream ``(seed, first_env + i)``, :func:`oceandiv.rng.env_seeds`),
+so W workers of n envs see the episodes of one in-process env of ``W * n`` envs. A resumed run
+shifts the env indices by ``frames_done * W * n`` so that it does not replay the first run's
+episodes. Each worker's policy streams are seeded ``splitmix64(seed) + 1 + w`` (distinct from
+each other and from the learner's ``seed``).
 
 Resume: the in-process collector checkpoints its in-flight step (``_carrier``) and the env state, so
 its runs resume bit-for-bit. Workers keep their env state to themselves: a ``collector=process`` or
@@ -60,6 +62,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
 from oceandiv.config import check_against, set_threads, to_dict
+from oceandiv.rng import env_seeds
 
 __all__ = ["EXTRA_HINT", "BACKENDS", "POLICY_VERSION_KEY", "WORKER_KEY", "CollectorSettings",
            "CollectorWorkerError", "collector_settings", "require_ray", "EnvFactory", "PolicyFactory", "SyncedPolicy",
@@ -202,18 +205,20 @@ class EnvFactory:
     Args:
         cfg: the plain (resolved) config dict of the run.
         n_envs: envs of the worker's batched env.
-        seed: the first env's seed (env ``i`` gets ``seed + i``).
+        seed: the run's seed.
+        first_env: the index of the worker's first env among the run's envs.
         device: the worker's env device.
     """
 
-    def __init__(self, cfg: Mapping[str, Any], n_envs: int, seed: int, device: str = "cpu"):
+    def __init__(self, cfg: Mapping[str, Any], n_envs: int, seed: int, device: str = "cpu", first_env: int = 0):
         self.cfg, self.n_envs, self.seed, self.device = to_dict(cfg), int(n_envs), int(seed), str(device)
+        self.first_env = int(first_env)
 
     def __call__(self):
         from oceandiv.training.builders import keys_for, make_env, make_transformed_env
 
         set_threads(self.cfg.get("threads", 1))
-        env = make_env(self.cfg, n_envs=self.n_envs, seed=self.seed, device=self.device)
+        env = make_env(self.cfg, n_envs=self.n_envs, seed=self.seed, device=self.device, first_env=self.first_env)
         return make_transformed_env(env, int(self.cfg["agent"]["history_length"]), keys_for(env))
 
 
@@ -322,7 +327,7 @@ class RemoteCollection:
         init_random_frames: frames with uniform random actions first (all workers together, rounded
             up to whole worker batches).
         settings: the validated ``collector`` group (``backend`` ``process`` or ``ray``).
-        frames_done: frames the run collected before (a resume), shifts the env seeds.
+        frames_done: frames the run collected before (a resume), shifts the env indices.
         on_failure: called when a worker is lost, before raising; returns the checkpoint path.
         device: the learner's device, where batches are moved (workers store them on CPU).
     """
@@ -341,14 +346,16 @@ class RemoteCollection:
         self.synced = SyncedPolicy(policy)
         self._weights = TensorDict.from_module(self.synced).data  # live views on the trained tensors
         self._weights_on_cpu = all(t.device.type == "cpu" for t in self._weights.values(True, True))
-        first = int(cfg.get("seed", 0)) + int(frames_done) * self.num_envs
-        seeds = [first + i * self.n_envs for i in range(w)]
-        self.worker_seeds = seeds
+        seed = int(cfg.get("seed", 0))
+        first = int(frames_done) * self.num_envs
+        self.worker_first_envs = [first + i * self.n_envs for i in range(w)]
+        base = int(env_seeds(seed, 1)[0]) & (2**62 - 1)  # room for make_agent's seed + 1, + 2
+        self.worker_policy_seeds = [base + 1 + i for i in range(w)]
         with warnings.catch_warnings():
             # policy_factory without a local policy: TorchRL warns that it sees no weights to send;
             # the weights are sent explicitly (update_policy_weights_ below).
             warnings.filterwarnings("ignore", message="The policy is not an nn.Module")
-            self.collector = self._build(cfg, seeds, steps_per_batch, total_frames, init_random_frames)
+            self.collector = self._build(cfg, seed, steps_per_batch, total_frames, init_random_frames)
         self.frames = 0
 
     def _random_frames_arg(self, frames: int, steps_per_batch: int) -> int:
@@ -359,17 +366,17 @@ class RemoteCollection:
         per_worker = -(-int(frames) // (workers * batch)) * batch
         return per_worker if self.settings.backend == "process" else per_worker * workers
 
-    def _build(self, cfg, seeds, steps_per_batch, total_frames, init_random_frames):
+    def _build(self, cfg, seed, steps_per_batch, total_frames, init_random_frames):
         s = self.settings
         common = dict(
-            policy_factory=[PolicyFactory(cfg, seed, s.device, worker=i) for i, seed in enumerate(seeds)],
-            backend=s.backend, num_collectors=len(seeds), sync=s.sync,
+            policy_factory=[PolicyFactory(cfg, ps, s.device, worker=i) for i, ps in enumerate(self.worker_policy_seeds)],
+            backend=s.backend, num_collectors=s.num_workers, sync=s.sync,
             # TorchRL reads frames_per_batch as all workers' (sync) or each worker's (async)
             frames_per_batch=(self.num_envs if s.sync else self.n_envs) * int(steps_per_batch),
             total_frames=int(total_frames),
             init_random_frames=self._random_frames_arg(init_random_frames, steps_per_batch),
             device=s.device, storing_device="cpu")
-        envs = [EnvFactory(cfg, self.n_envs, seed, s.device) for seed in seeds]
+        envs = [EnvFactory(cfg, self.n_envs, seed, s.device, first_env=f) for f in self.worker_first_envs]
         if s.backend == "process":
             from torchrl.weight_update import MultiProcessWeightSyncScheme
 

@@ -1,6 +1,6 @@
 """Episode evaluation: run a policy on a batched env, collect the episode metrics, summarise.
 
-The env's batch holds the seeds (env ``i`` runs seed ``seed + i``), so N episodes x S seeds cost N
+The env's batch holds the seeds (env ``i`` runs stream ``(seed, i)``), so N episodes x S seeds cost N
 batched episodes. Metrics are those of :data:`oceandiv.envs.data_collection.EPISODE_METRICS`.
 """
 
@@ -26,7 +26,7 @@ class EvalSettings:
     """``cfg.eval``: the evaluation after training (``recipes/train.py``), checked before it starts.
 
     episodes: deterministic episodes per evaluation env (0: no evaluation).
-    seeds: evaluation envs (seeds ``seed + 10000 ...``).
+    seeds: evaluation envs (streams ``(seed + 10000, i)``).
     record: write a rerun ``.rrd`` of one evaluation episode (data-collection task).
     """
 
@@ -140,7 +140,7 @@ def evaluate_agent(agent, cfg: Mapping, episodes: int, seeds: int, seed: int, ba
                    device=None) -> tuple[dict, dict]:
     """Evaluate a trained agent (and the greedy baseline on the very same episodes).
 
-    Builds a fresh env from ``cfg`` with ``seeds`` envs seeded ``seed .. seed + seeds - 1``, runs
+    Builds a fresh env from ``cfg`` with ``seeds`` envs (streams ``(seed, 0 .. seeds - 1)``), runs
     ``episodes`` deterministic episodes each. Returns ``(summaries, rows)`` keyed by policy label.
     """
     from oceandiv.envs.baselines import GreedyPolicy
@@ -148,6 +148,12 @@ def evaluate_agent(agent, cfg: Mapping, episodes: int, seeds: int, seed: int, ba
 
     base = make_env(cfg, n_envs=seeds, seed=seed, device=device)
     env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys_for(base))
+    if agent.diffusion_actor is not None:
+        # The proposals are sampled even in deterministic mode: their noise restarts from the
+        # evaluation seed, so the same checkpoint and seeds give the same table wherever evaluated
+        agent.diffusion_actor.manual_seed(int(seed))
+        if agent.policy.selector.generator is not None:
+            agent.policy.selector.generator.manual_seed(int(seed) + 1)
     rows = {agent.name: run_episodes(env, agent.eval_policy, episodes, seed=seed)}
     if baseline and "episode" in base.observation_spec.keys():
         rows["greedy"] = run_episodes(base, GreedyPolicy(base.cfg), episodes, seed=seed)

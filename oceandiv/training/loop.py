@@ -8,7 +8,7 @@ seed the buffer (diffusion-generated transitions for ``diffusion_td3``, uniform 
 ``td3``); then for every collected batch add it to the buffer, take ``updates_per_step`` gradient
 updates per collected frame, decay the exploration noise, log, and checkpoint every
 ``checkpoint_every`` episodes. A non-finite loss stops the run with a :class:`NonFiniteError`
-naming the tensor; the last good checkpoint stays on disk. ``resume=<checkpoint>`` continues a run
+naming the tensor (and any non-finite parameters); the last good checkpoint stays on disk. ``resume=<checkpoint>`` continues a run
 exactly where the checkpoint left it (networks, optimisers, replay buffer, env and RNG states),
 with the checkpoint's own config (:func:`resume_config`): only :data:`RESUMABLE_KEYS` may change.
 """
@@ -40,7 +40,8 @@ __all__ = ["TrainSettings", "NonFiniteError", "Trainer", "train", "RESUMABLE_KEY
 
 
 class NonFiniteError(RuntimeError):
-    """A loss or gradient became NaN/Inf; the message names it and the last good checkpoint."""
+    """A loss became NaN/Inf; the message names it, any non-finite parameters (the trace of a
+    non-finite gradient, found at the next update's loss) and the last good checkpoint."""
 
 
 @dataclass(frozen=True)
@@ -75,9 +76,17 @@ def _buffer_keys(keys: Keys) -> list:
             ("next", keys.terminated)]
 
 
-def _finite(name: str, value: torch.Tensor, where: str) -> None:
-    if not bool(torch.isfinite(value).all()):
-        raise NonFiniteError(f"non-finite {name} ({value.detach().flatten()[:4].tolist()}) {where}")
+def _finite(name: str, value: torch.Tensor, where: str, modules: Mapping[str, torch.nn.Module] | None = None) -> None:
+    """Raise :class:`NonFiniteError` if ``value`` (a loss) is not finite, naming the parameters of
+    ``modules`` that are non-finite too: a non-finite gradient of a finite loss shows there."""
+    if bool(torch.isfinite(value).all()):
+        return
+    bad = [f"{m}.{k}" for m, mod in (modules or {}).items() for k, v in mod.named_parameters()
+           if not bool(torch.isfinite(v).all())]
+    cause = (f"; non-finite parameters {bad[:4]}{' ...' if len(bad) > 4 else ''} (written by an earlier "
+             "update from a non-finite gradient)") if bad else ""
+    raise NonFiniteError(f"non-finite {name} ({value.detach().flatten()[:4].tolist()}) {where}{cause}")
+
 
 
 @dataclass
@@ -86,6 +95,7 @@ class Progress:
     episodes: int = 0
     updates: int = 0
     critic_updates: int = 0
+    update_credit: float = 0.0  # fractional updates owed (updates_per_step x frames not yet spent)
     episode_rows: list = field(default_factory=list)  # per finished episode: metrics + episode index
     returns: list = field(default_factory=list)  # running return of each env's current episode
 
@@ -182,6 +192,8 @@ class Trainer:
     def _rng_state(self) -> dict:
         a = self.agent
         out = {"torch": torch.get_rng_state()}
+        if self.device.type == "cuda":  # replay sampling, TD3 target and exploration noise draw here
+            out["cuda"] = torch.cuda.get_rng_state_all()
         if a.diffusion_actor is not None:
             out["diffusion_actor"] = a.diffusion_actor.generator(self.device).get_state()
             out["selector"] = a.policy.selector.generator.get_state()
@@ -245,11 +257,15 @@ class Trainer:
     def _restore_runtime(self, collector) -> None:
         rt, a = self._runtime, self.agent
         rng = rt["rng"]
+        # Generator states are CPU byte tensors whatever the generator's device (load() maps
+        # the checkpoint to the run's device)
         torch.set_rng_state(rng["torch"].cpu())
+        if "cuda" in rng and self.device.type == "cuda":
+            torch.cuda.set_rng_state_all([s.cpu() for s in rng["cuda"]])
         if a.diffusion_actor is not None:
-            a.diffusion_actor.generator(self.device).set_state(rng["diffusion_actor"])
-            a.policy.selector.generator.set_state(rng["selector"])
-            a.diffusion_loss.generator.set_state(rng["diffusion_loss"])
+            a.diffusion_actor.generator(self.device).set_state(rng["diffusion_actor"].cpu())
+            a.policy.selector.generator.set_state(rng["selector"].cpu())
+            a.diffusion_loss.generator.set_state(rng["diffusion_loss"].cpu())
         if rt["env"] is not None:
             self.base_env.restore(rt["env"].to(self.device))
         if rt["carrier"] is not None:
@@ -263,7 +279,7 @@ class Trainer:
         where = f"at update {p.updates}; last good checkpoint: {self.last_checkpoint}"
         sample = self.buffer.sample(int(a.cfg["batch_size"]))
         q_loss, _ = a.td3_loss.value_loss(sample)
-        _finite("loss_qvalue", q_loss, where)
+        _finite("loss_qvalue", q_loss, where, a.modules())
         a.optimizers["critic"].zero_grad(set_to_none=True)
         q_loss.backward()
         a.optimizers["critic"].step()
@@ -271,7 +287,7 @@ class Trainer:
         p.critic_updates += 1
         if p.critic_updates % int(a.cfg["policy_delay"]) == 0:
             actor_loss, _ = a.td3_loss.actor_loss(sample)
-            _finite("loss_actor", actor_loss, where)
+            _finite("loss_actor", actor_loss, where, a.modules())
             a.optimizers["actor"].zero_grad(set_to_none=True)
             actor_loss.backward()
             a.optimizers["actor"].step()
@@ -280,7 +296,7 @@ class Trainer:
         if a.diffusion_loss is not None:
             dsample = self.buffer.sample(int(a.cfg["diffusion"]["batch_size"]))
             d_loss = a.diffusion_loss(dsample)["loss_diffusion"]
-            _finite("loss_diffusion", d_loss, where)
+            _finite("loss_diffusion", d_loss, where, a.modules())
             a.optimizers["diffusion"].zero_grad(set_to_none=True)
             d_loss.backward()
             a.optimizers["diffusion"].step()
@@ -366,7 +382,11 @@ class Trainer:
             if a.exploration is not None:
                 a.exploration.step(n)
             if p.frames >= s.warmup_frames and len(self.buffer) >= int(a.cfg["batch_size"]):
-                for _ in range(int(round(n * s.updates_per_step))):
+                # Fractional ratios carry over between batches: exactly updates_per_step per frame
+                p.update_credit += n * s.updates_per_step
+                due = int(p.update_credit + 1e-9)
+                p.update_credit -= due
+                for _ in range(due):
                     losses = self._update()
             done = batch["next", "done"].reshape(-1)
             if bool(done.any()):
@@ -391,7 +411,8 @@ class Trainer:
             bar.update(n)
             if next_ckpt is not None and p.episodes >= next_ckpt:
                 self.checkpoint()
-                next_ckpt += s.checkpoint_every
+                # from the episode count, as a resumed run computes it
+                next_ckpt = (p.episodes // s.checkpoint_every + 1) * s.checkpoint_every
         bar.close()
         collector.shutdown()
         self.checkpoint()
