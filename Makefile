@@ -57,7 +57,8 @@ bench-ray: $(DIST_STAMP)
 
 # The paper's Figs. 3-7 and Table II (recipes/reproduce.py): PRESET=paper (default, the paper's
 # budget), paper_es (the paper's 300 episodes for both agents in ES, one seed: about 1.5 h on 2 cores
-# with REPRODUCE_ARGS=train_jobs=2; docs/RESULTS_paper_es.md), large (about 2 h on 2 cores with
+# with REPRODUCE_ARGS=train_jobs=2; docs/RESULTS_paper_es.md), paper_ves (the same in VES;
+# docs/RESULTS_paper_ves.md), large (about 2 h on 2 cores with
 # REPRODUCE_ARGS=train_jobs=2; RESULTS.md), medium (about
 # 60-90 min on one core) or quick (minutes). Finished training runs and
 # up-to-date figures are skipped, so an interrupted run continues. Output: results/$(PRESET)/, RESULTS.md.

@@ -189,6 +189,10 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     for section in ("## Setup", "## Table II", "## Fig. 4", "## Fig. 5", "## Fig. 6", "## Figs. 3 and 7",
                     "## Where and why"):
         assert section in md
+    man = json.loads((out / "manifest.json").read_text())
+    sea = {"es": "ES", "ves": "VES", "ideal": "ideal"}[man["preset"]["fig5"]["sea_state"]]
+    assert f"## Fig. 5 — S-surface vs PID vs SMC under one policy ({sea})\n" in md  # single-sea figures name it
+    assert re.search(r"- Code: commit `[0-9a-f]{12}", md) or not (ROOT / ".git").exists()
     for img in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md):
         assert (out / img).is_file(), img
     # the diffusion settings the runs used are stated, read from their configs
@@ -306,8 +310,8 @@ def test_shared_start_copies_one_state_exactly(tiny_agent):
     torch.testing.assert_close(obs[0], obs[2], rtol=0, atol=0)
     torch.testing.assert_close(obs[3], obs[5], rtol=0, atol=0)
     assert not torch.allclose(obs[0], obs[3])
-    # and they equal a fresh env of that start's seed stepped with the same actions
-    ref = make_transformed_env(make_env(cfg, n_envs=1, seed=22), int(cfg["agent"]["history_length"]))
+    # and they equal a fresh env of that start (env 1 of seed 21) stepped with the same actions
+    ref = make_transformed_env(make_env(cfg, n_envs=1, seed=21, first_env=1), int(cfg["agent"]["history_length"]))
     rtd = ref.reset()
     for _ in range(3):
         rtd = ref.step(rtd.set(("agents", "action"), a[:1]))["next"]

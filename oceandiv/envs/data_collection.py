@@ -108,7 +108,7 @@ class DataCollectionConfig:
     priority_alpha: float = 0.05
     collect_radius_m: float = 18.0
     packet_mbit: float = 2.0  # Q: data of a full buffer (Mbit)
-    min_collect_fill: float = 0.05  # an SN is targeted and collected only above this buffer fraction
+    min_collect_fill: float = 0.05  # SNs below this buffer fraction are not collected and are targeted last
     depth_step_m: float = 0.8
     yaw_step_rad: float = 0.15
     rpm_per_unit: float = 380.0

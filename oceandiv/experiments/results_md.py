@@ -412,8 +412,13 @@ def results_markdown(results_dir: str | Path, md_path: str | Path, docs_dir: str
     t2, n = safe(_table2_section, results, man)
     parts.append(t2)
     notes += n
-    for section in (_fig4_section, _fig5_section, _fig6_section, _fig3_section):
+    for section, key in ((_fig4_section, None), (_fig5_section, "fig5"), (_fig6_section, "fig6"),
+                         (_fig3_section, "fig3")):
         text, n = safe(section, results, fig)
+        sea = ((man.get("preset") or {}).get(key) or {}).get("sea_state") if key else None
+        if sea and text.startswith("## "):  # the single-sea figures say which sea they were run in
+            first, _, rest = text.partition("\n")
+            text = f"{first} ({SEA_NAMES.get(sea, sea)})\n{rest}"
         parts.append(text)
         notes += n
     setup, _ = safe(lambda m, r: (_setup(m, r), []), man, results)
