@@ -72,7 +72,7 @@ def main(cfg: DictConfig) -> dict:
             "depth_settling_s": depth_m["settling_time_s"][0, a].item(),
             "rudder_tv_rad": tv[0, a, 0].item(),
             "stern_tv_rad": tv[0, a, 1].item(),
-            "fin_saturated_frac": run["saturated"][..., :2].float().mean().item(),
+            "fin_saturated_frac": run["saturated"][..., a, :2].float().mean().item(),
         }
     cols = list(next(iter(rows.values())))
     print(f"closed loop: sea_state={sea.name} controller={cfg.controller.name} {cfg.duration_s:.0f} s, {n_auv} AUVs")

@@ -24,7 +24,7 @@ from oceandiv.experiments.io import read_csv, write_csv
 from oceandiv.experiments.rollouts import shared_start, unwrap
 from oceandiv.config import compose_config
 from oceandiv.experiments.pipeline import STAGES, plan_runs, reproduce
-from oceandiv.experiments.runs import ensure_trained, read_run, run_config, train_parallel
+from oceandiv.experiments.runs import ensure_trained, read_run, run_config, train_parallel, unusable_because
 from oceandiv.experiments.table2 import table2_markdown
 from oceandiv.training.builders import keys_for, make_agent, make_env, make_transformed_env
 
@@ -326,6 +326,12 @@ def test_ensure_trained_skips_resumes_and_refuses_another_config(tmp_path):
     again = ensure_trained(cfg, tmp_path / "run", log=logs.append)
     assert again["status"] == "skipped" and "skipped" in logs[-1]
     longer = compose_config([*TINY, "agent=td3", "seed=3", "train.episodes=4"])
+    # what train=false accepts and plan_only lists as complete: the same criteria
+    rec = read_run(tmp_path / "run")
+    assert unusable_because(rec, cfg, tmp_path / "run") is None
+    assert unusable_because(rec, longer, tmp_path / "run") == "2 of 4 episodes"
+    assert "another config" in unusable_because(rec, compose_config([*TINY, "agent=td3", "seed=4"]), tmp_path / "run")
+    assert unusable_because(None, cfg, tmp_path / "nowhere") == "missing"
     more = ensure_trained(longer, tmp_path / "run", log=logs.append)
     assert more["status"] == "resumed" and more["episodes"] == 4
     rows = read_csv(tmp_path / "run" / "training_curves.csv")

@@ -1,8 +1,9 @@
 # The paper's training budget for one sea state: both agents trained for 300 episodes x 1000 s
-# (300,000 frames, Table I) in ES, one training seed, and the ES experiments (Figs. 3-6, Table II's ES
-# rows) on those runs. What fits one working session on the project's 2-core CPU: 30 envs side by
-# side in a collector worker process (collector=process: collection overlaps the updates) and 0.5
-# updates per frame (the paper: one env, 1 update per frame). Measured with train_jobs=2:
+# (300,000 frames; the paper gives the 300 episodes, DESIGN.md §5 the 1000 s) in ES, one training
+# seed, and the ES experiments (Figs. 3-6, Table II's ES rows) on those runs. What fits one working
+# session on the project's 2-core CPU: 30 envs side by side in a collector worker process
+# (collector=process: collection overlaps the updates) and 0.5 updates per frame (the paper: one
+# env; 1 update per frame, as read from Algorithm 1). Measured with train_jobs=2:
 # diffusion-TD3 69 min and TD3 32 min side by side, then 9 min of experiments. Checkpoints hold the
 # 300,000-frame replay buffer (about 1.4 GB each), so an interrupted run resumes exactly.
 # Its RESULTS file is docs/RESULTS_paper_es.md, its figures docs/figures/paper_es/.

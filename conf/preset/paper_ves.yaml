@@ -1,4 +1,4 @@
-# paper_es's budget in VES: both agents trained for 300 episodes x 1000 s (300,000 frames, Table I)
+# paper_es's budget in VES: both agents trained for 300 episodes x 1000 s (300,000 frames)
 # in the very extreme sea, one training seed, and the VES experiments (Figs. 3-6, Table II's VES rows)
 # on those runs. Same settings as paper_es (30 envs in a collector worker, 0.5 updates per frame).
 # Not yet run to the end: started in the eighth session on a VM about twice as slow as the seventh's

@@ -129,6 +129,10 @@ class RankedCandidatePolicy(TensorDictModuleBase):
     def __init__(self, actor: DiffusionActor, selector: CriticSelector, rank, *,
                  q_key: NestedKey = ("agents", "executed_q")):
         super().__init__()
+        if getattr(selector, "actor", None) is not None:
+            # the agent would also offer the TD3 actor's action: rank 0 would not be the agent's choice
+            raise ValueError("RankedCandidatePolicy ranks the K diffusion candidates only; the selector has "
+                             "include_actor set (agent.diffusion.include_actor=true), which it does not support")
         dev = next(actor.denoiser.parameters()).device
         n = len(torch.as_tensor(rank).reshape(-1))
         self.rank = _per_env_index(rank, n, "rank", actor.n_candidates, dev)

@@ -94,7 +94,9 @@ def execute_stage_candidates(agent, cfg: Mapping, snapshot: TensorDictBase, td: 
                                   q_key=q_key)
     log = TrajectoryLog(env, {"q": q_key})
     log.capture()
-    start = {m: snapshot["metrics", m].double().cpu().numpy() for m in _GAINS}
+    # energy_j is a state of its own (the metrics entry is only written when observed)
+    start = {m: (snapshot["energy_j"].sum(-1) if m == "energy_j" else snapshot["metrics", m]).double().cpu().numpy()
+             for m in _GAINS}
     final, _ = run_from(env, tdk, policy, steps, on_step=log.capture)
     arr = log.arrays()
     t1 = arr["eta"].shape[0]

@@ -104,7 +104,8 @@ def selection_experiment(diffusion_checkpoint: str | Path, td3_checkpoint: str |
                                       "x_m": float(eta[i, a, 0]), "y_m": float(eta[i, a, 1]), "z_m": float(eta[i, a, 2]),
                                       "yaw_rad": float(eta[i, a, 5]), "yaw_ref_rad": float(arr["yaw_ref"][i, r, a]),
                                       "depth_ref_m": float(arr["depth_ref"][i, r, a]),
-                                      "q": float(q[i - 1, r, a]) if i > 0 else None})
+                                      # Q(s_t, a_t) of the action chosen at this row's state
+                                      "q": float(q[i, r, a]) if i < q.shape[0] else None})
     stats = {}
     summary = []
     for name in plot_traj:

@@ -36,7 +36,8 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from oceandiv.config import compose_config
-from oceandiv.experiments.runs import RunSpec, ensure_trained, read_run, run_config, train_parallel
+from oceandiv.experiments.runs import (RunSpec, ensure_trained, read_run, run_config, train_parallel,
+                                       unusable_because)
 
 __all__ = ["STAGES", "STAGE_DIRS", "plan_runs", "stage_runs", "reproduce", "machine_info", "PRESET_KEYS"]
 
@@ -152,9 +153,14 @@ def _stage_spec(stage: str, preset: Mapping, runs: Mapping[RunSpec, dict], devic
     # finished_at tells a retrained run (same budget) from the one the outputs were made with
     used = {spec.name: {k: runs[spec].get(k) for k in ("episodes", "frames", "finished_at")}
             for spec in stage_runs(stage, preset)}
-    return {"settings": copy.deepcopy(preset.get(stage, {})), "controller": preset["controller"],
+    spec = {"settings": copy.deepcopy(preset.get(stage, {})), "controller": preset["controller"],
             "seeds": list(preset["seeds"]), "eval": copy.deepcopy(preset.get("eval", {})), "runs": used,
             "device": str(device)}
+    # Fig. 5 and Table II evaluate autopilots from conf/controller/: a retuned gain redoes them
+    evaluated = (preset.get(stage) or {}).get("controllers") if stage in ("fig5", "table2") else None
+    if evaluated:
+        spec["controller_configs"] = {c: _group("controller", c) for c in evaluated}
+    return spec
 
 
 def _stage_done(stage_dir: Path, spec: dict) -> bool:
@@ -229,8 +235,8 @@ def _print_plan(stages: Sequence[str], preset: Mapping, out: Path, log: Callable
     for spec in plan_runs(stages, preset):
         rc = run_config(spec, [*preset.get("train_overrides", []), *agent_ov.get(spec.agent, [])])
         frames = int(rc["train"]["episodes"]) * int(round(float(rc["env"]["episode_s"]) / float(rc["env"]["rl_dt_s"])))
-        rec = read_run(out / "runs" / spec.name)
-        state = "missing" if rec is None else ("complete" if rec.get("complete") else "interrupted")
+        why = unusable_because(read_run(out / "runs" / spec.name), rc, out / "runs" / spec.name)
+        state = "complete" if why is None else why
         plan.append({"run": spec.name, "episodes": rc["train"]["episodes"], "frames": frames,
                      "updates_per_step": rc["train"]["updates_per_step"], "state": state})
         log(f"{spec.name}: {rc['train']['episodes']} episodes, {frames} frames, "
@@ -297,8 +303,9 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     if not cfg.get("train", True):
         for spec in specs:
             rec = read_run(run_dirs[spec])
-            if not (rec and rec.get("complete")):
-                raise ValueError(f"run {spec.name} is missing in {out / 'runs'} and train=false")
+            why = unusable_because(rec, configs[spec], run_dirs[spec])
+            if why is not None:
+                raise ValueError(f"run {spec.name} in {out / 'runs'} is {why}, and train=false")
             note_run(spec, {**rec, "status": "skipped"})
     elif jobs > 1:
         train_parallel(configs, run_dirs, jobs=jobs, force=force, log=log, on_done=note_run)

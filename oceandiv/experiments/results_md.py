@@ -160,9 +160,10 @@ def _setup(man: Mapping, results: Path) -> str:
                        "denoising steps", "wall per run (min)"], rows))
     pf = int(PAPER_BUDGET["episodes"] * PAPER_BUDGET["episode_s"])
     out.append("")
-    out.append(f"The paper: {PAPER_BUDGET['episodes']} episodes of {format_value(PAPER_BUDGET['episode_s'])} s "
-               f"({pf} frames, 1 update per frame) per run, about {format_value(PAPER_BUDGET['wall_h'])} h on "
-               f"{PAPER_BUDGET['machine']}.")
+    out.append(f"The paper: {PAPER_BUDGET['episodes']} episodes per run, about {format_value(PAPER_BUDGET['wall_h'])} h "
+               f"on {PAPER_BUDGET['machine']}. It gives no episode length or update rate: episodes of "
+               f"{format_value(PAPER_BUDGET['episode_s'])} s ({pf} frames, DESIGN.md §5) and 1 update per frame "
+               "(Algorithm 1 updates at every step) are this repository's reading, used as \"the paper's\" below.")
     return "\n".join(out) + "\n"
 
 
@@ -212,14 +213,17 @@ def _fig4_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
     out, rows = _open_section("## Fig. 4 — training curves, diffusion-TD3 vs TD3", "fig4", path)
     if rows is None:
         return "\n".join(out), []
+    one_seed = all(int(r.get("seeds", 2)) == 1 for r in rows)
     out.append(fig("fig4_training", "fig4_training_curves.png",
-                   "Fig. 4: per-episode SDR, SSN and EC during training (mean ± std over seeds, smoothed)"))
+                   "Fig. 4: per-episode SDR, SSN and EC during training ("
+                   + ("one seed" if one_seed else "mean ± std over seeds") + ", smoothed)"))
     metrics = list(dict.fromkeys(r["metric"] for r in rows))
     by = _by(rows, "sea_state", "agent", "metric")
     conds = list(dict.fromkeys((r["sea_state"], r["agent"]) for r in rows))
-    tail = rows[0]["last_episodes"]
-    one_seed = all(int(r.get("seeds", 2)) == 1 for r in rows)
-    out.append(f"End of training: the mean over the last {tail} of {rows[0]['episodes']} episodes of "
+    budgets = sorted({(int(float(r["last_episodes"])), int(float(r["episodes"]))) for r in rows})
+    span = (f"the last {budgets[0][0]} of {budgets[0][1]} episodes" if len(budgets) == 1 else
+            "the last episodes of each condition (" + ", ".join(f"{t} of {e}" for t, e in budgets) + ")")
+    out.append(f"End of training: the mean over {span} of "
                + ("the one training seed (no spread over seeds to show).\n" if one_seed else
                   "each seed, then mean ± std over seeds.\n"))
 
@@ -339,7 +343,7 @@ def _differences(man: Mapping, results: Path, notes: Sequence[str]) -> str:
         share = ", ".join(f"{100 * f / pf:.3g} %" for f in frames)
         line = (f"- **Budget.** Our runs collected {', '.join(str(f) for f in frames)} frames ({share} of the "
                 f"paper's {int(pf)}), with {', '.join(format_value(u) for u in ups)} gradient update(s) per frame "
-                f"(the paper: 1), and {seeds} training seed(s).")
+                f"(Algorithm 1: 1), and {seeds} training seed(s).")
         if max(frames) < pf or max(ups) < 1.0:
             line += (" Policies trained on less data or fewer updates than the paper's are expected to collect "
                      "less than its (SDR, SSN) — the comparisons below are between methods at equal budget, not "

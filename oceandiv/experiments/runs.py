@@ -82,6 +82,25 @@ def training_rows(run_dir: str | Path) -> list[dict]:
     return read_csv(Path(run_dir) / "training_curves.csv")
 
 
+def unusable_because(record: Mapping | None, cfg: Mapping, run_dir: str | Path) -> str | None:
+    """Why the run in ``run_dir`` (its ``run.json`` ``record``) cannot stand for ``cfg``, or None if it
+    can: it is missing or unfinished, of another config, shorter than ``cfg`` asks, or without its
+    checkpoint or training curves. What :func:`ensure_trained` skips, ``train=false`` accepts."""
+    run_dir = Path(run_dir)
+    if record is None:
+        return "missing"
+    diff = config_differences(record["config"], cfg)
+    if diff:
+        return f"a run of another config (differs at {diff})"
+    if not record.get("complete"):
+        return "unfinished"
+    if int(record.get("episodes", 0)) < int(cfg["train"]["episodes"]):
+        return f"{record.get('episodes', 0)} of {cfg['train']['episodes']} episodes"
+    if not ((run_dir / "checkpoints" / "last.pt").is_file() and (run_dir / "training_curves.csv").is_file()):
+        return "without its checkpoint or training curves"
+    return None
+
+
 def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
                    log: Callable[[str], None] = print, name: str | None = None) -> dict:
     """Train the run of ``cfg`` in ``run_dir`` unless it is already there; returns its ``run.json``
@@ -111,9 +130,7 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
         if diff:
             raise ValueError(f"{run_dir} holds a run with another config (differs at {diff}); delete the "
                              "directory, pass force=true, or choose another out_dir")
-        done = (record.get("complete") and int(record.get("episodes", 0)) >= want_episodes
-                and ckpt.is_file() and (run_dir / "training_curves.csv").is_file())
-        if done:
+        if unusable_because(record, cfg, run_dir) is None:
             log(f"[train] {name}: done ({record['episodes']} episodes), skipped")
             return {**record, "status": "skipped"}
         resume = ckpt.is_file()

@@ -347,7 +347,7 @@ def plot_selection_comparison(traj: Mapping[str, Mapping], stats: Mapping[str, M
         r = traj[lb]
         ay.plot(r["t_s"], _wrap_deg(r["yaw"]), color=f"C{i}", lw=1.0, label=lb)
         ad.plot(r["t_s"], r["depth"], color=f"C{i}", lw=1.0, label=lb)
-        aq.plot(r["t_s"][-len(r["q"]):], r["q"], color=f"C{i}", lw=1.0, label=lb)
+        aq.plot(r["t_s"][:len(r["q"])], r["q"], color=f"C{i}", lw=1.0, label=lb)  # Q(s_t, a_t) at t
     ay.set_ylabel("yaw (deg)")
     ad.set_ylabel("depth (m)")
     ad.invert_yaxis()
