@@ -8,6 +8,10 @@ reference gives no derivative kick) and two anti-windup measures (ibid. §3.5, "
   beyond the actuator limit in the direction the error pushes it, and
 - an integral clamp: the integral contribution |ki I| never exceeds ``integral_limit``.
 
+Limitation: "beyond the limit" is judged on this controller's own output. The autopilot adds its
+inner pitch terms (``1.5 theta + q`` on the stern plane) before the fins saturate, so the depth
+integrator can keep integrating while the stern plane is clipped; the clamp bounds what that adds.
+
 Both channels run as one ``[*B, 2]`` tensor (channel 0 yaw, e in rad; channel 1 depth, e in m);
 the output is a normalised fin command in [-1, 1]. Positive error gives a positive command.
 """
