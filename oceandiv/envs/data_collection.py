@@ -260,7 +260,7 @@ class DataCollectionEnv(EnvBase):
         kw = dict(device=device, dtype=dtype)
         self._kw = kw
 
-        self.seed, self.first_env = int(seed), int(first_env)
+        self.first_env = int(first_env)
         self.rng = BatchRNG(env_seeds(seed, E, first_env), device=device)
         self.seabed = Seabed((E,), size_m=(cfg.area_m, cfg.area_m), depth_range_m=cfg.seabed_depth_m,
                              device=device, dtype=dtype)
@@ -410,8 +410,7 @@ class DataCollectionEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         """Restart every env's stream from ``seed``: the next reset is the first episode of a fresh
         env built with that seed (whatever ran before)."""
-        self.seed = 0 if seed is None else int(seed)
-        self.rng.reseed(env_seeds(self.seed, self.n_envs, self.first_env, self.device))
+        self.rng.reseed(env_seeds(0 if seed is None else int(seed), self.n_envs, self.first_env, self.device))
         self._started = False
 
     # ------------------------------------------------------------------ reset

@@ -270,6 +270,7 @@ class Remus100:
                       water_vel_n: torch.Tensor | None, water_acc_n: torch.Tensor | None) -> torch.Tensor:
         """Body accelerations ``nu' [*B, 6]`` at the given state (the right-hand side of the model)."""
         omega = nu[..., 3:]
+        fk_wrench = None  # the CG-offset moment of M [a_c; 0], removed below (module docstring)
         if water_vel_n is None:
             nu_r = nu
             dnu_c = None
@@ -279,7 +280,7 @@ class Remus100:
             if water_acc_n is not None:
                 ac_b = (water_acc_n.unsqueeze(-2) @ rot).squeeze(-2)
                 dnu_c = dnu_c + ac_b
-                fk_moment = _cross(self._m_rg.expand_as(ac_b), ac_b)
+                fk_wrench = torch.cat((torch.zeros_like(ac_b), _cross(self._m_rg.expand_as(ac_b), ac_b)), -1)
             nu_r = torch.cat((nu[..., :3] - vc_b, omega), -1)
         v_r = nu_r[..., :3]
         u_r, vv_r, w_r = v_r.unbind(-1)
@@ -357,8 +358,8 @@ class Remus100:
             -x_fin_m * z_s + m_cf - m_g,
             x_fin_m * y_r + n_cf,
         ), -1) - coriolis - damp
-        if water_acc_n is not None and water_vel_n is not None:
-            tau = tau - torch.cat((torch.zeros_like(fk_moment), fk_moment), -1)
+        if fk_wrench is not None:
+            tau = tau - fk_wrench
         acc = tau @ self._minv_t
         return acc if dnu_c is None else acc + torch.cat((dnu_c, torch.zeros_like(omega)), -1)
 
