@@ -24,12 +24,6 @@ def t(*x):
 
 
 # ------------------------------------------------------------------------------------ S-surface
-def test_s_function_is_tanh_of_half_argument():
-    x = torch.linspace(-40.0, 40.0, 2001, dtype=D)
-    s = 2.0 / (1.0 + torch.exp(-x)) - 1.0
-    torch.testing.assert_close(s, torch.tanh(x / 2), atol=1e-14, rtol=0)
-
-
 def test_s_surface_module_matches_eq8_for_zero_du():
     ctrl = SSurfaceController(disturbance="none")  # Table I gains: yaw (2, 1), depth (1, 1)
     gen = torch.Generator().manual_seed(0)
@@ -320,9 +314,9 @@ def test_autopilot_rejects_bad_settings():
 # ---------------------------------------------------------------- closed loop on the REMUS 100
 RPM, U0, Z0, T_S = 1300.0, 2.18, 20.0, 60.0  # 2.18 m/s is the still-water speed at 1300 rpm
 YAW_STEP, DEPTH_STEP = math.radians(30.0), 10.0
-# Measured at 1300 rpm, float64 (s; to 2 deg / 0.5 m):  yaw  S 8.7, PID 14.9, SMC 6.2;
-# depth  S 16.6, PID 15.6, SMC 15.5.  Overshoot (%): yaw S 1.8, PID 6.7, SMC 0.1; depth 1.3/1.8/0.3.
-# Fin total variation over 60 s (rad): rudder S 0.13, PID 0.14, SMC 9.7; stern 0.27/0.27/2.4.
+# Measured at 1300 rpm, float64 (s; to 2 deg / 0.5 m), at f87c363:  yaw  S 8.95, PID 16.05, SMC 6.30;
+# depth  S 16.6, PID 15.65, SMC 15.5.  Overshoot (%): yaw S 1.8, PID 6.8, SMC 0.1; depth 1.3/1.9/0.3.
+# Fin total variation over 60 s (rad): rudder S 0.13, PID 0.14, SMC 9.8; stern 0.27/0.27/2.4.
 BOUNDS = {  # (yaw settle s, depth settle s, yaw overshoot %, depth overshoot %)
     "s_surface": (12.0, 22.0, 5.0, 5.0),
     "pid": (20.0, 22.0, 12.0, 5.0),
@@ -369,7 +363,7 @@ def test_closed_loop_heading_and_depth_steps_settle(name, closed_loop_runs):
 def test_smc_chatters_more_than_s_surface(closed_loop_runs):
     tv_s = total_variation(closed_loop_runs["s_surface"][2])  # [2 rows, (rudder, stern)]
     tv_smc = total_variation(closed_loop_runs["smc"][2])
-    assert tv_smc[0, 0] > 10 * tv_s[0, 0]  # rudder during the heading step (measured ~75x)
+    assert tv_smc[0, 0] > 10 * tv_s[0, 0]  # rudder during the heading step (measured 76x)
     assert tv_smc[1, 1] > 4 * tv_s[1, 1]  # stern plane during the depth step (measured ~9x)
 
 

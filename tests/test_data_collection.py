@@ -13,7 +13,7 @@ from torchrl.envs import GymEnv, check_env_specs
 import oceandiv  # noqa: F401  (registers the gymnasium ids)
 from oceandiv.envs.baselines import GreedyPolicy, RandomPolicy, make_baseline
 from oceandiv.envs.data_collection import (EPISODE_METRICS, DataCollectionConfig, DataCollectionEnv,
-                                           repeat_snapshot)
+                                           RewardWeights, repeat_snapshot)
 from oceandiv.envs.tracking import TrackingEnv
 
 SHORT = DataCollectionConfig(episode_s=200.0)
@@ -140,7 +140,7 @@ def test_collision_is_counted_when_two_auvs_are_driven_together():
         td = env.step(td)["next"].clone()
         td.set(("agents", "action"), torch.tensor([[[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]]))
         collisions = td["episode", "collisions"].item()
-    assert collisions >= 1
+    assert collisions == 1  # one head-on pass is one collision, however many steps it stays close
     assert (td["agents", "observation"].shape[-1]) == SHORT.obs_dim
 
 
@@ -334,3 +334,164 @@ def test_substep_reports_the_speed_through_the_water():
     rel = nxt.nu[..., :3] - (vel.unsqueeze(-2) @ rotation_matrix(ang.cos(), ang.sin())).squeeze(-2)
     torch.testing.assert_close(speed, rel.norm(dim=-1))
     assert not torch.allclose(speed, nxt.nu[..., :3].norm(dim=-1), atol=0.05)
+
+
+# ------------------------------------------------------------------ reward, collection, targets by hand
+def _placed(weights: dict, poses=(), n_auv: int = 2) -> DataCollectionEnv:
+    """One ideal-sea env whose reward has only ``weights`` (the other weights 0), AUV ``a`` placed at
+    ``poses[a] = (x, y, altitude or None for depth 10 m, yaw)`` with its references held there."""
+    rw = RewardWeights(**({f.name: 0.0 for f in dataclasses.fields(RewardWeights)} | weights))
+    env = make(1, "ideal", cfg=dataclasses.replace(SHORT, reward=rw, n_auv=n_auv))
+    env.reset()
+    eta = env.vehicles.eta.clone()
+    for a, (x, y, z, yaw) in enumerate(poses):
+        if z is None:
+            z = 10.0
+        eta[0, a, :] = torch.tensor([x, y, z, 0.0, 0.0, yaw])
+    env.vehicles.eta = eta
+    env.yaw_ref = eta[..., 5].clone()
+    env.depth_ref = eta[..., 2].clone()
+    env.target_dist = env._target_distance()
+    env.buffers = torch.full_like(env.buffers, 10.0)  # below min_collect_fill: nobody starts collecting
+    return env
+
+
+def _step(env, action=(0.0, 0.0, 1.0)):
+    td = env._observe()
+    td.set(("agents", "action"), torch.tensor(action).expand(1, env.n_auv, 3).clone())
+    return env.step(td)["next"]
+
+
+def test_approach_reward_is_the_distance_gained_on_the_target():
+    env = _placed({"approach": 0.5}, [(100.0, 100.0, None, 0.0), (100.0, 130.0, None, 0.0)])
+    for _ in range(5):  # under way
+        _step(env)
+    before, target = env.target_dist.clone(), env.target.clone()
+    out = _step(env)
+    assert torch.equal(env.target, target) and (env.hover_left == 0).all()
+    gained = before - env._target_distance()
+    assert gained.abs().min() > 0.1  # the AUVs moved
+    torch.testing.assert_close(out["agents", "reward"][..., 0], 0.5 * gained)
+
+
+def test_energy_reward_is_minus_weight_times_kilojoules_spent():
+    env = _placed({"energy": 0.002})
+    for _ in range(10):  # up to speed: propulsion power goes with the speed through the water cubed
+        _step(env)
+    before = env.energy_j.clone()
+    out = _step(env)
+    spent = env.energy_j - before
+    assert (spent > 100.0).all()  # ~200 W over the 1-s step
+    torch.testing.assert_close(out["agents", "reward"][..., 0], -0.002 * spent / 1000.0)
+
+
+def test_proximity_reward_grows_as_two_auvs_close_in():
+    env = _placed({"proximity": 1.0}, [(100.0, 100.0, None, 0.0), (100.0, 106.0, None, 0.0)])  # 6 m abreast
+    out = _step(env)
+    d = (env.vehicles.eta[0, 0, :3] - env.vehicles.eta[0, 1, :3]).norm()
+    assert 4.0 < d < 8.0
+    torch.testing.assert_close(out["agents", "reward"][0, :, 0], -(1.0 - d / 10.0).expand(2))
+    assert out["episode", "collisions"].item() == 0
+
+
+def test_border_and_clearance_penalties_count_the_violating_auv_only():
+    env = _placed({"border": 1.0, "clearance": 1.0},
+                  [(-5.0, 100.0, None, math.pi), (100.0, 100.0, 0.5, 0.0)])  # outside; above the surface margin
+    out = _step(env)
+    assert out["agents", "reward"][0, :, 0].tolist() == [-1.0, -1.0]
+    ep = out["episode"]
+    assert (ep["border_violations"].item(), ep["surface_violations"].item(), ep["seabed_violations"].item()) == (1, 1, 0)
+
+
+def test_a_collection_books_its_reward_hover_time_and_data():
+    # AUV 1 at 10 m depth, over 18 m above every SN on the >= 40-m seabed: it cannot collect
+    env = _placed({"collect": 10.0}, [(50.0, 50.0, None, 0.0), (100.0, 100.0, None, 0.0)])
+    env.poisson_cdf = torch.full_like(env.poisson_cdf, 2.0)  # no data arrives: the buffer is exactly 1000
+    env.buffers = torch.full_like(env.buffers, 500.0)  # every SN worth collecting
+    n = env.target[0, 0].item()
+    eta = env.vehicles.eta.clone()
+    eta[0, 0, :3] = env.sensor_pos[0, n] + torch.tensor([0.0, 0.0, -8.0])  # 8 m above its target SN
+    env.vehicles.eta = eta
+    env.depth_ref = eta[..., 2].clone()
+    env.buffers[0, n] = 1000.0
+    out = _step(env)
+    dist = env._target_distance()[0, 0]
+    rate = env.channel.rate_bps(dist)
+    bits = 2e6 * 1000.0 / 5000.0  # packet_mbit x fill / capacity
+    need = math.ceil(bits / rate.item() / 1.0)
+    ep = out["episode"]
+    assert out["agents", "reward"][0, :, 0].tolist() == [10.0, 0.0]
+    assert env.hover_left[0, 0].item() == need >= 1
+    assert ep["ssn"].item() == 1 and env.buffers[0, n].item() == 0.0
+    assert ep["data_mbit"].item() == pytest.approx(0.4)
+    assert ep["sdr_mbps"].item() == pytest.approx(rate.item() / 1e6)
+    # it hovers (propeller stopped, same target) for exactly `need` steps, then takes a new target
+    for k in range(need):
+        assert env.target[0, 0].item() == n, k
+        _step(env)
+        assert env.rpm_ref[0, 0].item() == 0.0
+    assert env.target[0, 0].item() != n and env.hover_left[0, 0].item() == 0
+    _step(env)
+    assert env.rpm_ref[0, 0].item() > 0.0
+
+
+def _greedy_reference(score: torch.Tensor) -> list[int]:
+    """Best (AUV, SN) pair first, then the best among the rest: the documented assignment rule."""
+    score = score.clone()
+    target = [-1] * score.shape[0]
+    for _ in range(score.shape[0]):
+        a, n = divmod(int(score.argmax()), score.shape[1])
+        target[a] = n
+        score[a, :] = -math.inf
+        score[:, n] = -math.inf
+    return target
+
+
+def test_targets_follow_the_priority_rule_and_are_never_shared():
+    cfg = SHORT
+    env = _placed({}, [(60.0, 60.0, None, 0.0), (62.0, 60.0, None, 0.0), (140.0, 150.0, None, 0.0)], n_auv=3)
+    gen = torch.Generator().manual_seed(5)
+    env.buffers = torch.rand(1, cfg.n_sensors, generator=gen) * 4000.0 + 300.0
+    env.sensor_rate = torch.tensor(cfg.data_rates)[torch.randint(0, 4, (1, cfg.n_sensors), generator=gen)]
+    env.target = torch.full_like(env.target, -1)
+    env._assign_targets(torch.ones(1, 3, dtype=torch.bool))
+    dist = torch.cdist(env.vehicles.eta[0, :, :3], env.sensor_pos[0])
+    score = env.sensor_rate[0] * env.buffers[0] / cfg.buffer_capacity - cfg.priority_alpha * dist
+    assert env.target[0].tolist() == _greedy_reference(score)
+    # AUVs 0 and 1 are 2 m apart, so they rank the SNs alike: the rule has to settle a conflict
+    assert score[0].argmax() == score[1].argmax()
+
+    env = make(4, "es", seed=3, cfg=dataclasses.replace(SHORT, n_auv=3))
+    policy = GreedyPolicy(env.cfg)
+    td = env.reset()
+    for _ in range(80):
+        td = env.step(policy(td))["next"].clone()
+        t = env.target
+        assert (t >= 0).all() and (t[:, 0] != t[:, 1]).all() and (t[:, 0] != t[:, 2]).all() \
+            and (t[:, 1] != t[:, 2]).all()
+
+
+def test_observation_features_are_the_state_in_their_documented_units():
+    env = make(2, "es", seed=4)
+    td = env.reset()
+    policy = GreedyPolicy(env.cfg)
+    for _ in range(5):
+        td = env.step(policy(td))["next"].clone()
+    obs, L, cfg = td["agents", "observation"], env.cfg.obs_layout, env.cfg
+    scale = torch.tensor([cfg.area_m, cfg.area_m, cfg.seabed_depth_m[1]])
+    eta = env.vehicles.eta
+    target = env.sensor_pos.gather(1, env.target.unsqueeze(-1).expand(-1, -1, 3))
+    torch.testing.assert_close(obs[..., L["target"]] * scale, target - eta[..., :3])
+    torch.testing.assert_close(obs[..., L["others"]] * scale, eta[:, [1, 0], :3] - eta[..., :3])  # 2 AUVs
+    torch.testing.assert_close(obs[..., L["heading_sin"]].squeeze(-1), eta[..., 5].sin())
+    torch.testing.assert_close(obs[..., L["rpm_ref"]].squeeze(-1), env.rpm_ref / 1525.0)
+    torch.testing.assert_close(obs[..., L["time"]], torch.full_like(obs[..., L["time"]], 5 / cfg.max_steps))
+
+
+def test_tracking_reward_is_minus_the_error_the_observation_shows():
+    env = TrackingEnv(batch_size=3, sea_state="es", seed=2)
+    td = env.rollout(45, env.rand_action)  # crosses the 30-s segment boundary (new targets)
+    obs, reward = td["next", "observation"], td["next", "reward"][..., 0]
+    from_obs = -(torch.atan2(obs[..., 0], obs[..., 1]).abs() / math.pi + obs[..., 2].abs())
+    torch.testing.assert_close(reward, from_obs)
+    assert (reward < 0).all() and reward.std() > 0.01

@@ -112,6 +112,9 @@ def test_csvs_hold_the_expected_shapes(quick):
     assert got == pytest.approx([r["ssn"] for r in run_rows])
     errors = read_csv(out / "fig5_controllers" / "fig5_errors.csv")
     assert {r["controller"] for r in errors} == {"s_surface", "pid", "smc"}
+    # the controller override acts: the same policy's fins move differently under each autopilot
+    fin_tv = {r["controller"]: r["mean"] for r in errors if r["metric"] == "fin_tv"}
+    assert len(set(fin_tv.values())) == 3, fin_tv
     metrics = read_csv(out / "fig6_selection" / "fig6_metrics.csv")
     assert {r["strategy"] for r in metrics} == {"OA", "CA1", "CA2", "CA3", "CA4", "TD3"}
     eq = {r["strategy"]: r["mean"] for r in metrics if r["metric"] == "expected_q"}
@@ -122,11 +125,14 @@ def test_csvs_hold_the_expected_shapes(quick):
     assert {(r["controller"], r["sea_state"]) for r in table} == {(c, s) for c in ("s_surface", "pid", "smc")
                                                                  for s in ("es", "ves")}
     episodes = read_csv(out / "table2" / "table2_episodes.csv")
-    for r in table:  # the summary is the mean / population std of the episode rows
-        vals = np.array([e[r["metric"]] for e in episodes
-                         if (e["controller"], e["sea_state"]) == (r["controller"], r["sea_state"])])
+    for r in table:  # one episode per cell: the summary is that episode's value (summarize: test_evaluation.py)
+        vals = [e[r["metric"]] for e in episodes
+                if (e["controller"], e["sea_state"]) == (r["controller"], r["sea_state"])]
         assert r["n"] == len(vals) == 1
-        assert r["mean"] == pytest.approx(vals.mean()) and r["std"] == pytest.approx(vals.std())
+        assert r["mean"] == pytest.approx(vals[0]) and r["std"] == 0.0
+    for sea in ("es", "ves"):  # each cell ran its own autopilot: the energy differs between them
+        ec = [e["ec_w"] for e in episodes if e["sea_state"] == sea]
+        assert len(set(ec)) == 3, (sea, ec)
 
 
 _NUM = re.compile(r"^(-?[\d.e+-]+) ± (-?[\d.e+-]+)$")

@@ -76,7 +76,7 @@ class RewardWeights:
 
     approach: float = 0.5  # per metre closer to the target
     collect: float = 10.0  # per started collection
-    energy: float = 0.002  # per kJ... per J/1000 over the step (i.e. per kW s)
+    energy: float = 0.002  # per kJ spent over the step
     proximity: float = 1.0  # times (1 - d/proximity_m) for every other AUV closer than proximity_m
     border: float = 1.0  # per step outside the area
     clearance: float = 1.0  # per step below the seabed margin or above the surface margin

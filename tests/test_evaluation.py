@@ -1,0 +1,79 @@
+"""Evaluation plumbing: summary statistics, episode returns against the env's rewards, and a trained
+agent rebuilt from its checkpoint (the entry point of evaluate, Table II and Figs. 5 and 6)."""
+
+import math
+
+import pytest
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from oceandiv.config import compose_config
+from oceandiv.envs.baselines import GreedyPolicy
+from oceandiv.envs.data_collection import DataCollectionConfig, DataCollectionEnv
+from oceandiv.training.builders import keys_for, make_env, make_transformed_env
+from oceandiv.training.checkpoint import load_checkpoint
+from oceandiv.training.evaluation import load_trained_agent, run_episodes, summarize
+from oceandiv.training.loop import Trainer
+
+from test_training import tiny_cfg
+
+
+def test_summarize_is_mean_and_population_std_skipping_rows_without_the_metric():
+    rows = [{"x": 1.0, "y": 5.0}, {"x": 2.0}, {"x": 4.0}]
+    s = summarize(rows, ["x", "y", "z"])
+    assert s["x"]["mean"] == pytest.approx(7 / 3) and s["x"]["n"] == 3
+    assert s["x"]["std"] == pytest.approx(math.sqrt(14 / 9))  # population, not sample (sqrt(7/3))
+    assert s["y"] == {"mean": 5.0, "std": 0.0, "n": 1}
+    assert "z" not in s
+
+
+def test_episode_return_is_the_sum_of_the_env_rewards_over_steps_and_auvs():
+    cfg = DataCollectionConfig(episode_s=30.0)
+    policy = GreedyPolicy(cfg)
+    rows = run_episodes(DataCollectionEnv(cfg, sea_state="es", batch_size=(2,), seed=0), policy, 2, seed=3)
+    assert [(r["episode"], r["env"]) for r in rows] == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    env = DataCollectionEnv(cfg, sea_state="es", batch_size=(2,), seed=0)
+    env.set_seed(3)
+    for ep in range(2):
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            td = env.rollout(30, policy)
+        assert td["next", "done"][:, -1].all()
+        returns = td["next", "agents", "reward"].sum((1, 2, 3))
+        for i in range(2):
+            row = rows[2 * ep + i]
+            assert row["return"] == pytest.approx(returns[i].item(), rel=1e-6)
+            assert row["ssn"] == td["next", "episode", "ssn"][i, -1].item()
+            assert row["ec_w"] == pytest.approx(td["next", "episode", "ec_w"][i, -1].item())
+    assert rows[0]["return"] != rows[2]["return"]  # the second episode is a new one
+
+
+@pytest.mark.parametrize("agent", ["td3", "diffusion_td3"])
+def test_a_loaded_agent_is_the_trained_one(agent, tmp_path):
+    tr = Trainer(tiny_cfg(agent, episodes=2), tmp_path)
+    tr.run()
+    path = tmp_path / "checkpoints" / "last.pt"
+    loaded, cfg = load_trained_agent(path)
+    for name, module in tr.agent.modules().items():
+        want, got = module.state_dict(), loaded.modules()[name].state_dict()
+        assert want.keys() == got.keys()
+        assert all(torch.equal(want[k], got[k]) for k in want), name
+    if agent == "diffusion_td3":
+        noise = load_checkpoint(path)["noise_scale"]
+        assert noise < 1.0  # it decayed over the run
+        assert loaded.diffusion_actor.noise_scale == pytest.approx(noise)
+        assert tr.agent.diffusion_actor.noise_scale == pytest.approx(noise)
+    base = make_env(cfg, n_envs=1)
+    env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys_for(base))
+    td = env.reset()
+    actions = []
+    for a in (tr.agent, loaded):
+        if a.diffusion_actor is not None:
+            a.diffusion_actor.manual_seed(11)
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+            actions.append(a.eval_policy(td.clone())["agents", "action"])
+    assert torch.equal(actions[0], actions[1])
+
+    es = compose_config(["sea_state=es"])["sea_state"]
+    _, cfg_es = load_trained_agent(path, overrides={"sea_state": es})
+    assert cfg_es["sea_state"]["name"] == "es" and cfg["sea_state"]["name"] == "ideal"
+    assert make_env(cfg_es, n_envs=1).sea.name == "es"
