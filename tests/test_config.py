@@ -177,3 +177,28 @@ def test_hydra_multirun_runs_as_a_subprocess_into_a_sweep_dir(tmp_path):
     assert {p.name.split("_")[1] for p in runs} == {"td3", "diffusion"}
     for run in runs:
         assert (run / "training_curves.png").stat().st_size > 0
+
+
+def test_agent_config_values_reach_the_built_modules():
+    from omegaconf import OmegaConf
+
+    from oceandiv.training.builders import make_agent, make_env, make_transformed_env
+
+    cfg = OmegaConf.to_container(_compose([
+        "agent=diffusion_td3", "device=cpu", "agent.gamma=0.9", "agent.policy_noise=0.3", "agent.noise_clip=0.4",
+        "agent.tau=0.01", "agent.diffusion.n_candidates=3", "agent.diffusion.n_steps=7",
+        "agent.diffusion.method=ddim", "agent.diffusion.select_mode=softmax", "agent.diffusion.select_reduce=mean",
+        "agent.diffusion.include_actor=true", "agent.diffusion.target=q_weighted", "agent.lr_critic=0.002"]),
+        resolve=False)
+    env = make_transformed_env(make_env(cfg, n_envs=1), int(cfg["agent"]["history_length"]))
+    a = make_agent(cfg["agent"], env)
+    loss = a.td3_loss
+    assert loss.value_estimator.gamma == pytest.approx(0.9)
+    assert (loss.policy_noise, loss.noise_clip) == pytest.approx((0.3, 0.4))
+    assert a.target_updater.eps == pytest.approx(0.99)  # SoftUpdate keeps 1 - tau
+    d = a.diffusion_actor
+    assert (d.n_candidates, d.n_steps, d.method) == (3, 7, "ddim")
+    sel = a.policy.selector
+    assert (sel.mode, sel.reduce) == ("softmax", "mean") and sel.actor is not None
+    assert a.diffusion_loss.target == "q_weighted"
+    assert a.optimizers["critic"].param_groups[0]["lr"] == pytest.approx(0.002)
