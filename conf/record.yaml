@@ -11,6 +11,7 @@ defaults:
 
 checkpoint: null        # a training checkpoint (<run_dir>/checkpoints/last.pt); null: the greedy baseline
 out: episode.rrd
+png: true               # also <out>.png: a still of the episode drawn from the recording (oceandiv.viz.rrd_figure)
 seed: 10000             # of the recorded env
 steps: null             # null: a full episode
 episode_s: null         # override the episode length (s)

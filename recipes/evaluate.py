@@ -37,11 +37,12 @@ def main(cfg: DictConfig) -> dict:
     print(f"wrote {paths['csv']} and {paths['json']}")
     if cfg.record:
         from oceandiv.viz.rerun_log import record_episode
+        from oceandiv.viz.rrd_figure import plot_recording
 
         env = make_transformed_env(make_env(train_cfg, n_envs=1, seed=int(cfg.seed), device=device),
                                    int(train_cfg["agent"]["history_length"]))
         rrd = record_episode(env, agent.eval_policy, out / "episode.rrd")
-        print(f"recording: {rrd}  (open with: rerun {rrd})")
+        print(f"recording: {rrd}  (open with: rerun {rrd}); a still drawn from it: {plot_recording(rrd)}")
     return summaries
 
 

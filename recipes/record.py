@@ -5,7 +5,7 @@
     python recipes/record.py checkpoint=... sea_state=ves controller=pid           # other conditions
     python recipes/record.py sea_state=es out=runs/greedy.rrd                      # greedy baseline
 
-Then: ``rerun runs/episode.rrd``. Recording during training: ``recipes/train.py record.every=N``.
+Then: ``rerun runs/episode.rrd``; ``runs/episode.png`` beside it is a still drawn from the recording. Recording during training: ``recipes/train.py record.every=N``.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from oceandiv.envs.baselines import GreedyPolicy
 from oceandiv.training.builders import make_env, make_transformed_env
 from oceandiv.training.evaluation import load_trained_agent
 from oceandiv.viz.recording import record_agent_episode
+from oceandiv.viz.rrd_figure import plot_recording
 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="record", version_base="1.3")
@@ -42,6 +43,8 @@ def main(cfg: DictConfig) -> None:
                                 candidates_at=cfg.candidates_at, candidate_steps=int(cfg.candidate_steps),
                                 stages=list(cfg.stages), stage_output=cfg.stage_output, device=device)
     print(f"recording: {path}  (open with: rerun {path})")
+    if cfg.png:
+        print(f"picture: {plot_recording(path)}")
 
 
 if __name__ == "__main__":

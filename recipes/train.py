@@ -73,11 +73,12 @@ def main(cfg: DictConfig) -> float:
     elif ev.record:
         from oceandiv.training.builders import make_env, make_transformed_env
         from oceandiv.viz.rerun_log import record_episode
+        from oceandiv.viz.rrd_figure import plot_recording
 
         env = make_transformed_env(make_env(plain, n_envs=1, seed=seed, device=trainer.device),
                                    int(plain["agent"]["history_length"]))
         rrd = record_episode(env, trainer.agent.eval_policy, run_dir / "episode.rrd")
-        print(f"recording: {rrd}  (open with: rerun {rrd})")
+        print(f"recording: {rrd}  (open with: rerun {rrd}); a still drawn from it: {plot_recording(rrd)}")
     return float(score)
 
 

@@ -32,12 +32,15 @@ def test_baselines_print_the_table_for_each_policy(tmp_path):
 
 
 def test_train_then_evaluate_a_checkpoint(tmp_path):
-    run("train.py", "experiment=quick", "agent=td3", "train.episodes=2", "eval.episodes=0", "eval.record=false",
+    run("train.py", "experiment=quick", "agent=td3", "train.episodes=2", "eval.episodes=0", "eval.record=true",
         f"hydra.run.dir={tmp_path}/run", cwd=tmp_path)
     ckpt = tmp_path / "run" / "checkpoints" / "last.pt"
-    out = run("evaluate.py", f"checkpoint={ckpt}", "seeds=1", "record=false", f"out_dir={tmp_path}/eval", cwd=tmp_path)
+    out = run("evaluate.py", f"checkpoint={ckpt}", "seeds=1", "record=true", f"out_dir={tmp_path}/eval", cwd=tmp_path)
     assert "| td3 |" in out and "| greedy |" in out
     assert (tmp_path / "eval" / "evaluation.csv").read_text().startswith("policy,metric,mean,std,n")
+    for d in ("run", "eval"):  # each recording, and the still drawn from it
+        assert (tmp_path / d / "episode.rrd").stat().st_size > 0
+        assert (tmp_path / d / "episode.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_resume_continues_the_run_with_its_own_config_and_refuses_another(tmp_path):

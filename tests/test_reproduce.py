@@ -413,6 +413,7 @@ def test_record_recipe_without_checkpoint_records_the_greedy_baseline(tmp_path):
     run_recipe("record.py", "sea_state=es", f"out={rrd}", "steps=4", cwd=tmp_path)
     entities = {c.entity_path for c in RrdReader(rrd).stream()}
     assert "/world/auv/0" in entities and "/plots/reward" in entities
+    assert (tmp_path / "greedy.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # the still drawn from it
 
 
 def test_agent_settings_state_the_time_mlp_width_of_runs_from_before_the_key(tmp_path):

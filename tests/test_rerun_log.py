@@ -10,7 +10,6 @@ import re
 from collections import defaultdict
 
 import numpy as np
-import pyarrow as pa
 import pytest
 import rerun as rr
 import rerun.blueprint as rrb
@@ -23,6 +22,7 @@ from torchrl.envs.utils import step_mdp
 from oceandiv.envs.baselines import GreedyPolicy
 from oceandiv.envs.data_collection import DataCollectionConfig, DataCollectionEnv
 from oceandiv.viz.rerun_log import NED_TO_VIEW, EpisodeRecorder, default_blueprint, ned_to_view, record_episode
+from oceandiv.viz.rrd_figure import episode_arrays, plot_recording, read_recording
 
 CFG = DataCollectionConfig(episode_s=20.0)
 STEPS = CFG.max_steps  # 20
@@ -40,24 +40,7 @@ def strict_rerun():
 
 def read_rrd(path):
     """(static, temporal): entity path -> merged static fields / list of rows in logging order."""
-    static_rows, rows = defaultdict(list), defaultdict(list)
-    for chunk in RrdReader(path).stream():
-        batch = chunk.to_record_batch()
-        cols = {}
-        for name in batch.schema.names:
-            col = batch.column(name)
-            if pa.types.is_duration(col.type) or pa.types.is_timestamp(col.type):
-                col = col.cast(pa.int64())
-            cols[name] = col.to_pylist()
-        for values in zip(*cols.values()):
-            (static_rows if chunk.is_static else rows)[chunk.entity_path].append(dict(zip(cols, values)))
-    static = {}
-    for path_, rs in static_rows.items():
-        merged = {}
-        for r in sorted(rs, key=lambda r: r[ROW_ID]):  # row ids grow with logging time
-            merged.update({k: v for k, v in r.items() if v is not None})
-        static[path_] = merged
-    return static, {k: sorted(v, key=lambda r: r[ROW_ID]) for k, v in rows.items()}
+    return read_recording(path)
 
 
 def by_step(rows, component):
@@ -376,3 +359,33 @@ def test_ned_to_view_closed_form_and_blueprint():
     with pytest.raises(ValueError, match="last dimension of 3"):
         ned_to_view(np.zeros((4, 2)))
     assert isinstance(default_blueprint(), rrb.Blueprint)
+
+
+def test_the_picture_of_a_recording_is_drawn_from_the_file(tmp_path):
+    """episode_arrays reads back what the env did (paths, collections, series); the PNG is written."""
+    ref = reference_run()
+    path = record_episode(DataCollectionEnv(CFG, seed=0), GreedyPolicy(CFG), tmp_path / "ep.rrd")
+    ep = episode_arrays(path)
+    eta = np.stack(ref["eta"])  # [T + 1, A, 6]
+    assert len(ep["paths"]) == 2
+    for a, p in enumerate(ep["paths"]):
+        np.testing.assert_allclose(p, view(eta[:, a, :3]), atol=1e-4)
+    ssn = DataCollectionEnv(CFG, seed=0).rollout(STEPS, GreedyPolicy(CFG))["next", "episode", "ssn"][0, -1]
+    assert len(ep["collections"]) == int(ssn) > 0
+    steps, reward = ep["reward"]
+    assert steps.tolist() == list(range(1, STEPS + 1))
+    np.testing.assert_allclose(reward, np.stack(ref["reward"]), atol=1e-5)
+    assert ep["names"]["depth"] == ["auv0", "auv0 ref", "auv1", "auv1 ref"]
+    np.testing.assert_allclose(ep["depth"][1][:, [0, 2]], eta[:, :, 2], atol=1e-4)
+    png = plot_recording(path)
+    assert png == tmp_path / "ep.png" and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    other = rr.RecordingStream("other")
+    other.save(str(tmp_path / "other.rrd"))
+    other.log("x", rr.Points3D([[0.0, 0.0, 0.0]]), static=True)
+    other.flush()
+    other.disconnect()
+    with pytest.raises(ValueError, match="not an episode recording"):
+        episode_arrays(tmp_path / "other.rrd")
+    with pytest.raises(FileNotFoundError, match="no recording"):
+        episode_arrays(tmp_path / "missing.rrd")
