@@ -112,10 +112,9 @@ def episode_arrays(path: str | Path) -> dict[str, object]:
         "auv_rgb": _rgb([static[f"world/paths/auv{a}"]["LineStrips3D:colors"][0] for a in range(n_auv)]),
         "names": {},
     }
-    for key in ("reward", "power_w", "depth_m"):
-        entity = f"plots/{key}"
-        out[key.split("_")[0]] = _series(rows.get(entity, []))
-        out["names"][key.split("_")[0]] = list(static.get(entity, {}).get("SeriesLines:names", []))
+    for key, entity in (("reward", "plots/reward"), ("power", "plots/power_w"), ("depth", "plots/depth_m")):
+        out[key] = _series(rows.get(entity, []))
+        out["names"][key] = list(static.get(entity, {}).get("SeriesLines:names", []))
     return out
 
 
