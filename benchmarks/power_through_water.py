@@ -6,7 +6,7 @@ AUVs of the data-collection env's first episode hold their start references (114
 seabed) for ``--seconds`` s at 20 Hz; after a 20-s settling, each 1-s step's mean speed gives the
 power of ``PropulsionEnergy`` (as the env computes it), once from the speed through the water
 (``ClosedLoop.substep``'s fourth output, what the env uses) and once from the speed over ground
-(what it used before the eighth session). Waves make the two differ: power goes with V^3.
+(what it used before commit a8b3f1e). Waves make the two differ: power goes with V^3.
 """
 
 from __future__ import annotations

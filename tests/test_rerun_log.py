@@ -379,6 +379,8 @@ def test_the_picture_of_a_recording_is_drawn_from_the_file(tmp_path):
     np.testing.assert_allclose(ep["depth"][1][:, [0, 2]], eta[:, :, 2], atol=1e-4)
     png = plot_recording(path)
     assert png == tmp_path / "ep.png" and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    start = record_episode(DataCollectionEnv(CFG, seed=0), GreedyPolicy(CFG), tmp_path / "start.rrd", steps=0)
+    assert episode_arrays(start)["reward"][1].shape == (0, 0) and plot_recording(start).stat().st_size > 0
 
     other = rr.RecordingStream("other")
     other.save(str(tmp_path / "other.rrd"))

@@ -67,8 +67,10 @@ def _last(rows: list[dict], field: str):
 def _series(rows: list[dict]) -> tuple[np.ndarray, np.ndarray]:
     """(steps ``[T]``, values ``[T, n]``) of a ``Scalars`` entity."""
     rs = [r for r in rows if r.get("Scalars:scalars") is not None]
+    if not rs:  # a recording of the initial state only (steps=0)
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 0))
     return (np.array([r["step"] for r in rs], dtype=np.int64),
-            np.array([r["Scalars:scalars"] for r in rs], dtype=np.float64).reshape(len(rs), -1))
+            np.array([r["Scalars:scalars"] for r in rs], dtype=np.float64))
 
 
 def _rgb(u32) -> np.ndarray:
@@ -159,7 +161,8 @@ def plot_recording(path: str | Path, out: str | Path | None = None, title: str |
         if key == "depth":
             axr.invert_yaxis()  # depth grows downwards, as in the water
         axr.set_ylabel(ylabel)
-        axr.legend(fontsize=6, ncol=2, loc="best")
+        if len(steps):
+            axr.legend(fontsize=6, ncol=2, loc="best")
         axr.grid(alpha=0.3)
     axr.set_xlabel("step (s)")
     return save(fig, out, pdf=pdf)
