@@ -32,7 +32,7 @@ class NaiveActor(DiffusionActor):
         rows = state.reshape(-1, state.shape[-1]).repeat_interleave(k, dim=0)
 
         def denoise(x_t, t):
-            return net(x_t, torch.full((x_t.shape[0],), t, dtype=torch.long), rows)
+            return net(x_t, torch.full((x_t.shape[0],), t, dtype=torch.long, device=x_t.device), rows)
 
         x = self.schedule.sample(
             denoise, (rows.shape[0], net.horizon, net.action_dim), self.n_steps, self.method,

@@ -10,6 +10,7 @@ lengths). Either way the error is a ``ValueError`` that names the offending key,
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 import typing
@@ -24,7 +25,7 @@ from oceandiv.physics.ocean import SeaState
 
 __all__ = ["CONF_DIR", "compose_config", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against", "time_hidden_of",
            "group_overrides", "RUN_INDEPENDENT_KEYS", "config_differences", "config_get", "config_set",
-           "config_pop", "under"]
+           "config_pop", "under", "int_setting", "float_setting"]
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 """The repository's ``conf/`` directory (for ``hydra.initialize_config_dir``)."""
@@ -125,6 +126,29 @@ def check_against(schema: type, cfg: Mapping[str, Any], group: str) -> dict:
         raise ValueError(f"{group}.{key}: {str(e).splitlines()[0]} (allowed keys: {allowed})") from None
     init = {f.name for f in dataclasses.fields(schema) if f.init}
     return {k: v for k, v in OmegaConf.to_container(merged, resolve=True).items() if k in init}
+
+
+def int_setting(cfg: Mapping[str, Any], key: str, minimum: int | None = None) -> int:
+    """A recipe's own top-level ``cfg[key]`` as an int, at least ``minimum``. A whole float (``2e3``)
+    counts; ``1.5``, a bool or a string raise a ValueError naming ``key`` and what is allowed."""
+    v = cfg[key]
+    allowed = "an integer" + (f" >= {minimum}" if minimum is not None else "")
+    if isinstance(v, bool) or not (isinstance(v, int) or (isinstance(v, float) and v.is_integer())):
+        raise ValueError(f"{key} must be {allowed}, got {v!r}")
+    if minimum is not None and v < minimum:
+        raise ValueError(f"{key} must be {allowed}, got {v!r}")
+    return int(v)
+
+
+def float_setting(cfg: Mapping[str, Any], key: str, above: float | None = None) -> float:
+    """A recipe's own top-level ``cfg[key]`` as a finite float, greater than ``above`` when given;
+    else a ValueError naming ``key``."""
+    v = cfg[key]
+    allowed = "a finite number" + (f" > {above}" if above is not None else "")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or \
+            (above is not None and not v > above):
+        raise ValueError(f"{key} must be {allowed}, got {v!r}")
+    return float(v)
 
 
 def sea_state_from_cfg(cfg: Mapping[str, Any]) -> SeaState:

@@ -18,16 +18,20 @@ from oceandiv.rng import BatchRNG
 __all__ = ["ClosedLoop", "compile_step"]
 
 
-def compile_step(fn):
-    """``torch.compile`` for the small fixed-shape tensor programs of a simulation step.
+def compile_step(fn, device: torch.device | str | None = None):
+    """``torch.compile`` for the small fixed-shape tensor programs of a simulation step on ``device``
+    (None: CPU).
 
     These programs are hundreds of tiny ops, so at small batch sizes their cost is per-call
     overhead, not arithmetic. ``dynamic=False`` gives each batch shape its own fully specialised
-    graph (no symbolic-shape guards). ``cpp_wrapper`` makes inductor launch the fused kernels from
-    generated C++ instead of a Python wrapper, which removes ~2 us of Python per kernel argument
-    (~30 % of a call at batch 1) for a few extra seconds of compilation.
+    graph (no symbolic-shape guards). On CPU, ``cpp_wrapper`` makes inductor launch the fused
+    kernels from generated C++ instead of a Python wrapper, which removes ~2 us of Python per kernel
+    argument (~30 % of a call at batch 1) for a few extra seconds of compilation; that measurement
+    is CPU-only, and a CUDA C++ wrapper needs the CUDA toolkit's headers at run time, so CUDA keeps
+    inductor's default (Triton kernels launched from Python; not yet measured on a GPU).
     """
-    return torch.compile(fn, dynamic=False, options={"cpp_wrapper": True})
+    on_cpu = device is None or torch.device(device).type == "cpu"
+    return torch.compile(fn, dynamic=False, options={"cpp_wrapper": True} if on_cpu else None)
 
 
 class ClosedLoop:
@@ -51,7 +55,7 @@ class ClosedLoop:
         self.autopilot = autopilot
         self.ocean = ocean
         self.still_water = ocean is None or not (ocean.sea.has_waves or ocean.sea.has_current)
-        self._substep = compile_step(self._substep_eager) if compile else self._substep_eager
+        self._substep = compile_step(self._substep_eager, vehicle.device) if compile else self._substep_eager
 
     @property
     def dt(self) -> float:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
-from oceandiv.config import CONF_DIR, set_threads
+from oceandiv.config import CONF_DIR, int_setting, set_threads
 from oceandiv.envs.baselines import make_baseline
 from oceandiv.training.builders import make_env
 from oceandiv.training.evaluation import format_table, run_episodes, summarize, write_table
@@ -20,13 +20,14 @@ from oceandiv.training.evaluation import format_table, run_episodes, summarize, 
 @hydra.main(config_path=str(CONF_DIR), config_name="baselines", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
     set_threads(cfg.threads)
-    env = make_env(cfg, n_envs=int(cfg.seeds))
+    seeds, episodes, seed = int_setting(cfg, "seeds", 1), int_setting(cfg, "episodes", 1), int_setting(cfg, "seed")
+    env = make_env(cfg, n_envs=seeds)
     rows, summaries = {}, {}
     for name in cfg.policies:
-        policy = make_baseline(str(name), env.cfg, seed=int(cfg.seed))
-        rows[name] = run_episodes(env, policy, int(cfg.episodes), seed=int(cfg.seed))
+        policy = make_baseline(str(name), env.cfg, seed=seed)
+        rows[name] = run_episodes(env, policy, episodes, seed=seed)
         summaries[name] = summarize(rows[name])
-    print(f"sea_state={env.sea.name} controller={cfg.controller.name} seeds={cfg.seeds} episodes={cfg.episodes} "
+    print(f"sea_state={env.sea.name} controller={cfg.controller.name} seeds={seeds} episodes={episodes} "
           f"episode_s={env.cfg.episode_s:g}")
     print(format_table(summaries))
     paths = write_table(summaries, rows, cfg.out_dir, name="baselines")

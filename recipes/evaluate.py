@@ -14,7 +14,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from oceandiv.config import CONF_DIR, group_overrides, resolve_device, set_threads
+from oceandiv.config import CONF_DIR, float_setting, group_overrides, int_setting, resolve_device, set_threads
 from oceandiv.training.builders import make_env, make_transformed_env
 from oceandiv.training.evaluation import evaluate_agent, format_table, load_trained_agent, write_table
 
@@ -23,14 +23,17 @@ from oceandiv.training.evaluation import evaluate_agent, format_table, load_trai
 def main(cfg: DictConfig) -> dict:
     set_threads(cfg.threads)
     device = resolve_device(cfg.device)
+    # checked before the checkpoint is loaded
+    episodes, seeds, seed = int_setting(cfg, "episodes", 1), int_setting(cfg, "seeds", 1), int_setting(cfg, "seed")
+    episode_s = None if cfg.episode_s is None else float_setting(cfg, "episode_s", above=0.0)
     overrides = group_overrides(cfg)
     agent, train_cfg = load_trained_agent(cfg.checkpoint, device=device, overrides=overrides)
-    if cfg.episode_s is not None:
-        train_cfg["env"] = {**train_cfg["env"], "episode_s": float(cfg.episode_s)}
-    summaries, rows = evaluate_agent(agent, train_cfg, int(cfg.episodes), int(cfg.seeds), seed=int(cfg.seed),
+    if episode_s is not None:
+        train_cfg["env"] = {**train_cfg["env"], "episode_s": episode_s}
+    summaries, rows = evaluate_agent(agent, train_cfg, episodes, seeds, seed=seed,
                                      baseline=bool(cfg.baseline), device=device)
     print(f"checkpoint {cfg.checkpoint}: agent={agent.name} sea_state={train_cfg['sea_state']['name']} "
-          f"controller={train_cfg['controller']['name']} seeds={cfg.seeds} episodes={cfg.episodes}")
+          f"controller={train_cfg['controller']['name']} seeds={seeds} episodes={episodes}")
     print(format_table(summaries))
     out = Path(cfg.out_dir) if cfg.out_dir else Path(cfg.checkpoint).resolve().parent.parent / "eval"
     paths = write_table(summaries, rows, out, name="evaluation")
@@ -39,7 +42,7 @@ def main(cfg: DictConfig) -> dict:
         from oceandiv.viz.rerun_log import record_episode
         from oceandiv.viz.rrd_figure import plot_recording
 
-        env = make_transformed_env(make_env(train_cfg, n_envs=1, seed=int(cfg.seed), device=device),
+        env = make_transformed_env(make_env(train_cfg, n_envs=1, seed=seed, device=device),
                                    int(train_cfg["agent"]["history_length"]))
         rrd = record_episode(env, agent.eval_policy, out / "episode.rrd")
         print(f"recording: {rrd}  (open with: rerun {rrd}); a still drawn from it: {plot_recording(rrd)}")

@@ -13,7 +13,8 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
-from oceandiv.config import CONF_DIR, compose_config, group_overrides, resolve_device, set_threads
+from oceandiv.config import (CONF_DIR, compose_config, float_setting, group_overrides, int_setting, resolve_device,
+                             set_threads)
 from oceandiv.envs.baselines import GreedyPolicy
 from oceandiv.training.builders import make_env, make_transformed_env
 from oceandiv.training.evaluation import load_trained_agent
@@ -25,22 +26,27 @@ from oceandiv.viz.rrd_figure import plot_recording
 def main(cfg: DictConfig) -> None:
     set_threads(cfg.threads)
     device = resolve_device(cfg.device)
+    # checked before the checkpoint is loaded
+    seed, candidate_steps = int_setting(cfg, "seed"), int_setting(cfg, "candidate_steps", 1)
+    steps = None if cfg.steps is None else int_setting(cfg, "steps", 0)
+    candidates_at = None if cfg.candidates_at is None else int_setting(cfg, "candidates_at", 0)
+    episode_s = None if cfg.episode_s is None else float_setting(cfg, "episode_s", above=0.0)
     groups = group_overrides(cfg)
     if cfg.checkpoint:
         agent, run_cfg = load_trained_agent(cfg.checkpoint, device=device, overrides=groups)
     else:
         agent, run_cfg = None, {**compose_config(), **groups}
-        if cfg.candidates_at is not None:
+        if candidates_at is not None:
             raise ValueError("candidates_at needs a diffusion_td3 checkpoint (checkpoint=...)")
-    if cfg.episode_s is not None:
-        run_cfg["env"] = {**run_cfg["env"], "episode_s": float(cfg.episode_s)}
-    base = make_env(run_cfg, n_envs=1, seed=int(cfg.seed), device=device)
+    if episode_s is not None:
+        run_cfg["env"] = {**run_cfg["env"], "episode_s": episode_s}
+    base = make_env(run_cfg, n_envs=1, seed=seed, device=device)
     if agent is None:
         env, policy = base, GreedyPolicy(base.cfg)
     else:
         env, policy = make_transformed_env(base, int(run_cfg["agent"]["history_length"])), agent.eval_policy
-    path = record_agent_episode(env, policy, cfg.out, steps=cfg.steps, agent=agent, cfg=run_cfg,
-                                candidates_at=cfg.candidates_at, candidate_steps=int(cfg.candidate_steps),
+    path = record_agent_episode(env, policy, cfg.out, steps=steps, agent=agent, cfg=run_cfg,
+                                candidates_at=candidates_at, candidate_steps=candidate_steps,
                                 stages=list(cfg.stages), stage_output=cfg.stage_output, device=device)
     print(f"recording: {path}  (open with: rerun {path})")
     if cfg.png:

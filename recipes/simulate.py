@@ -16,7 +16,8 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
-from oceandiv.config import CONF_DIR, controller_from_cfg, resolve_device, sea_state_from_cfg, set_threads
+from oceandiv.config import (CONF_DIR, controller_from_cfg, float_setting, int_setting, resolve_device,
+                             sea_state_from_cfg, set_threads)
 from oceandiv.control.autopilot import Autopilot, build_controller
 from oceandiv.control.metrics import step_response_metrics, total_variation
 from oceandiv.physics.kinematics import wrap_angle
@@ -31,31 +32,43 @@ from oceandiv.viz.plots import plot_tracking
 def main(cfg: DictConfig) -> dict:
     set_threads(cfg.threads)
     device = resolve_device(cfg.device)
-    dt = float(cfg.physics_dt_s)
-    n_auv, steps = int(cfg.n_auv), int(round(cfg.duration_s / dt))
+    dt, duration = float_setting(cfg, "physics_dt_s", above=0.0), float_setting(cfg, "duration_s", above=0.0)
+    n_auv, steps = int_setting(cfg, "n_auv", 1), int(round(duration / dt))
+    step_at, second_at = float_setting(cfg, "step_at_s", above=0.0), float_setting(cfg, "second_at_s")
+    if not step_at < second_at <= duration:
+        raise ValueError(f"step_at_s={step_at}, second_at_s={second_at} and duration_s={duration} must satisfy "
+                         "step_at_s < second_at_s <= duration_s (the first step's response is measured between them)")
+    vehicle = Remus100(dt=dt, device=device)
+    rpm_max = vehicle.params.rpm_max
+    rpm = float_setting(cfg, "rpm", above=0.0)
+    if rpm > rpm_max:  # the autopilot would hold it at rpm_max without a word
+        raise ValueError(f"rpm must be in (0, {rpm_max}] (remus100.rpm_max), got {rpm}")
+    water_depth, start_depth = float_setting(cfg, "water_depth_m", above=0.0), float_setting(cfg, "start_depth_m")
+    if not 0.0 <= start_depth < water_depth:
+        raise ValueError(f"start_depth_m must be in [0, water_depth_m={water_depth}), got {start_depth}")
+
     sea = sea_state_from_cfg(cfg.sea_state)
-    rng = BatchRNG([int(cfg.seed)], device=device)
-    ocean = Ocean(sea, (1,), water_depth_m=float(cfg.water_depth_m), device=device)
+    rng = BatchRNG([int_setting(cfg, "seed")], device=device)
+    ocean = Ocean(sea, (1,), water_depth_m=water_depth, device=device)
     ocean.reset(rng)
     ctrl = build_controller(controller_from_cfg(cfg.controller, dt=dt))
-    vehicle = Remus100(dt=dt, device=device)
     loop = ClosedLoop(vehicle, Autopilot(ctrl, dt=dt), ocean)
 
     spacing = torch.arange(n_auv, device=device, dtype=torch.float32) * 30.0
     eta0 = torch.zeros(1, n_auv, 6, device=device)
-    eta0[..., 1], eta0[..., 2] = spacing, float(cfg.start_depth_m)
-    state = vehicle.initial_state((1, n_auv), u=1.5, rpm=float(cfg.rpm))
+    eta0[..., 1], eta0[..., 2] = spacing, start_depth
+    state = vehicle.initial_state((1, n_auv), u=1.5, rpm=rpm)
     state.eta = eta0
-    refs = reference_schedule(steps, dt, (1, n_auv), start_depth_m=float(cfg.start_depth_m), rpm=float(cfg.rpm),
-                              step_at_s=float(cfg.step_at_s), second_at_s=float(cfg.second_at_s),
+    refs = reference_schedule(steps, dt, (1, n_auv), start_depth_m=start_depth, rpm=rpm,
+                              step_at_s=step_at, second_at_s=second_at,
                               device=device)
     run = loop.rollout(state, refs, rng=rng)
 
     yaw_err = wrap_angle(refs[..., 0] - run["eta"][..., 5])
     depth_err = refs[..., 1] - run["eta"][..., 2]
     # reference sample k holds at t = (k + 1) dt
-    first_step = int(round(float(cfg.step_at_s) / dt)) - 1
-    second_step = int(round(float(cfg.second_at_s) / dt)) - 1
+    first_step = int(round(step_at / dt)) - 1
+    second_step = int(round(second_at / dt)) - 1
     yaw_m = step_response_metrics(yaw_err[first_step:second_step], dt=dt, tol=math.radians(2.0))
     depth_m = step_response_metrics(depth_err[first_step:second_step], dt=dt, tol=0.5)
     tv = total_variation(run["command"][..., :2])
@@ -75,7 +88,7 @@ def main(cfg: DictConfig) -> dict:
             "fin_saturated_frac": run["saturated"][..., a, :2].float().mean().item(),
         }
     cols = list(next(iter(rows.values())))
-    print(f"closed loop: sea_state={sea.name} controller={cfg.controller.name} {cfg.duration_s:.0f} s, {n_auv} AUVs")
+    print(f"closed loop: sea_state={sea.name} controller={cfg.controller.name} {duration:.0f} s, {n_auv} AUVs")
     print("| metric | " + " | ".join(rows) + " |")
     print("|---|" + "---|" * len(rows))
     for c in cols:

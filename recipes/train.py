@@ -24,6 +24,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from oceandiv.config import CONF_DIR
+from oceandiv.training.checkpoint import run_dir_of
 from oceandiv.training.distributed import check_launcher
 from oceandiv.training.evaluation import evaluate_agent, format_table, write_table
 from oceandiv.training.loop import Trainer, resume_config
@@ -38,7 +39,7 @@ def main(cfg: DictConfig) -> float:
     if cfg.resume:
         # resume=<run>/checkpoints/last.pt continues that run in its own directory, with its own config;
         # the command line may only change what does not alter the run (train.episodes, logger, ...)
-        run_dir = Path(cfg.resume).resolve().parent.parent
+        run_dir = run_dir_of(cfg.resume)
         plain = resume_config(cfg.resume, plain, HydraConfig.get().overrides.task)
     else:
         run_dir = Path(cfg.run_dir)

@@ -6,7 +6,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from hydra.errors import MissingConfigException
 
-from oceandiv.config import CONF_DIR, controller_from_cfg, sea_state_from_cfg
+from oceandiv.config import CONF_DIR, controller_from_cfg, float_setting, int_setting, sea_state_from_cfg
 from oceandiv.control.autopilot import CONTROLLERS, build_controller
 from oceandiv.physics.ocean import SEA_STATES
 
@@ -78,6 +78,23 @@ def test_unknown_group_option_lists_the_allowed_ones():
         _compose(["sea_state=stormy"])
     msg = str(e.value)
     assert "stormy" in msg and all(n in msg for n in SEA)
+
+
+def test_recipe_settings_take_whole_numbers_and_refuse_the_rest_by_name():
+    cfg = {"seeds": 3, "big": 2e3, "frac": 1.5, "flag": True, "text": "4", "dt": 0.05, "inf": float("inf")}
+    assert int_setting(cfg, "seeds", 1) == 3 and int_setting(cfg, "big") == 2000
+    assert isinstance(int_setting(cfg, "big"), int)
+    for key in ("frac", "flag", "text"):
+        with pytest.raises(ValueError, match=f"^{key} must be an integer, got"):
+            int_setting(cfg, key)
+    with pytest.raises(ValueError, match=r"^seeds must be an integer >= 4, got 3$"):
+        int_setting(cfg, "seeds", 4)
+    assert float_setting(cfg, "dt", above=0.0) == 0.05 and float_setting(cfg, "seeds") == 3.0
+    with pytest.raises(ValueError, match=r"^dt must be a finite number > 0.05, got 0.05$"):
+        float_setting(cfg, "dt", above=0.05)
+    for key in ("inf", "flag", "text"):
+        with pytest.raises(ValueError, match=f"^{key} must be a finite number, got"):
+            float_setting(cfg, key)
 
 
 def test_simulate_config_composes():

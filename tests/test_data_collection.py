@@ -15,6 +15,7 @@ from oceandiv.envs.baselines import GreedyPolicy, RandomPolicy, make_baseline
 from oceandiv.envs.data_collection import (EPISODE_METRICS, DataCollectionConfig, DataCollectionEnv,
                                            RewardWeights, repeat_snapshot)
 from oceandiv.envs.tracking import TrackingEnv
+from oceandiv.physics.kinematics import wrap_angle
 
 SHORT = DataCollectionConfig(episode_s=200.0)
 
@@ -202,7 +203,10 @@ def test_nan_action_raises_and_out_of_range_is_clipped_and_counted():
     env = make(1, "ideal")
     td = env.reset()
     td.set(("agents", "action"), torch.full((1, 2, 3), float("nan")))
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(ValueError, match="NaN or Inf"):
+        env.step(td)
+    td.set(("agents", "action"), torch.tensor([[[0.0, 0.0, 0.0], [float("-inf"), 0.0, 0.0]]]))
+    with pytest.raises(ValueError, match="NaN or Inf"):
         env.step(td)
     td = env.reset()
     td.set(("agents", "action"), torch.tensor([[[2.0, 0.0, -3.0], [0.5, 0.0, 0.0]]]))
@@ -230,6 +234,7 @@ def test_wrong_action_shape_raises():
     (dict(data_rates=("fast",)), "data_rates"),
     (dict(terminate_on_collision="no"), "terminate_on_collision"),
     (dict(episode_s=10.5), "episode_s"),
+    (dict(reward=None), r"env.reward must be a mapping of the weights \['approach'"),
 ])
 def test_bad_config_values_fail_at_construction_naming_the_key(kwargs, key):
     with pytest.raises(ValueError, match=key):
@@ -242,12 +247,31 @@ def test_a_throttle_range_beyond_the_propeller_is_refused():
         make(1, cfg=DataCollectionConfig(rpm_per_unit=400.0))
 
 
-@pytest.mark.parametrize("kwargs, key", [(dict(segment_s=0.2), "segment_s"), (dict(rpm=3000.0), "rpm")])
+@pytest.mark.parametrize("kwargs, key", [(dict(segment_s=0.2), "segment_s"), (dict(rpm=3000.0), "rpm"),
+                                         (dict(depth_range_m=(10.0, 20.0, 30.0)), r"depth_range_m must be \[min, max\]")])
 def test_bad_tracking_config_values_name_the_key(kwargs, key):
     from oceandiv.envs.tracking import TrackingConfig
 
-    with pytest.raises(ValueError, match=f"tracking.{key}"):
+    with pytest.raises(ValueError, match=f"^env.{key}"):  # the key as the config spells it (env=tracking)
         TrackingConfig(**kwargs)
+
+
+def test_tracking_refuses_non_finite_actions_and_counts_the_clipped_ones_per_episode():
+    env = TrackingEnv(batch_size=2, sea_state="ideal")
+    td = env.reset()
+    assert td["actions_clipped"].tolist() == [0, 0]
+    for bad in (float("nan"), float("inf")):
+        td["action"] = torch.tensor([[0.0, 0.0], [bad, 0.0]])
+        with pytest.raises(ValueError, match="NaN or Inf"):
+            env.step(td)
+    td["action"] = torch.tensor([[1.5, -1.0], [0.2, -4.0]])
+    yaw0 = env.yaw_ref.clone()
+    td = env.step(td)["next"]
+    assert td["actions_clipped"].tolist() == [1, 1]
+    assert torch.allclose(wrap_angle(env.yaw_ref - yaw0), torch.tensor([0.3, 0.06]))  # 1.5 acted as 1
+    td["action"] = torch.tensor([[3.0, 3.0], [0.0, 0.0]])
+    assert env.step(td)["next", "actions_clipped"].tolist() == [3, 1]  # summed over the episode
+    assert env.reset()["actions_clipped"].tolist() == [0, 0]
 
 
 def test_metrics_are_present_every_step_and_final_at_done():

@@ -5,6 +5,7 @@ import math
 
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from oceandiv.config import compose_config
@@ -45,6 +46,39 @@ def test_episode_return_is_the_sum_of_the_env_rewards_over_steps_and_auvs():
             assert row["ssn"] == td["next", "episode", "ssn"][i, -1].item()
             assert row["ec_w"] == pytest.approx(td["next", "episode", "ec_w"][i, -1].item())
     assert rows[0]["return"] != rows[2]["return"]  # the second episode is a new one
+
+
+class _EndsAtItsOwnStep:
+    """Three envs whose episodes end at steps 2, 4 and 3; rewards are 10 x env + step, and a metric
+    records the step, so whatever the batch does after an env's end would show."""
+    batch_size = torch.Size([3])
+    reward_keys = ["reward"]
+    ends = torch.tensor([2, 4, 3])
+
+    def set_seed(self, seed):
+        pass
+
+    def reset(self):
+        self.t = 0
+        return TensorDict({"obs": torch.zeros(3, 1)}, batch_size=[3])
+
+    def step(self, td):
+        self.t += 1
+        td["next"] = TensorDict({
+            "obs": torch.zeros(3, 1), "reward": (10.0 * torch.arange(3) + self.t).reshape(3, 1),
+            # done only at its own step: the envs do not stay done (as a collision that clears)
+            "done": (self.ends == self.t).reshape(3, 1),
+            "episode": TensorDict({"step": torch.full((3,), float(self.t))}, batch_size=[3]),
+        }, batch_size=[3])
+        return td
+
+
+def test_an_env_that_ends_early_keeps_its_own_return_and_metrics():
+    rows = run_episodes(_EndsAtItsOwnStep(), lambda td: td, n_episodes=2)
+    assert [(r["episode"], r["env"]) for r in rows] == [(e, i) for e in range(2) for i in range(3)]
+    assert [r["step"] for r in rows[:3]] == [2.0, 4.0, 3.0]
+    assert [r["return"] for r in rows[:3]] == [1 + 2, 10 * 4 + 1 + 2 + 3 + 4, 20 * 3 + 1 + 2 + 3]
+    assert rows[3:] == [{**r, "episode": 1} for r in rows[:3]]
 
 
 @pytest.mark.parametrize("agent", ["td3", "diffusion_td3"])

@@ -1,9 +1,12 @@
 """The command-line recipes run end to end on tiny budgets (as subprocesses, like a user would)."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -57,3 +60,17 @@ def test_resume_continues_the_run_with_its_own_config_and_refuses_another(tmp_pa
            f"hydra.run.dir={tmp_path}/hydra"]
     bad = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert bad.returncode != 0 and "'sea_state=ves' changes ['sea_state." in bad.stderr, bad.stderr[-2000:]
+
+
+@pytest.mark.parametrize("recipe, overrides, message", [
+    ("evaluate.py", ["checkpoint=none.pt", "seeds=0"], "seeds must be an integer >= 1, got 0"),
+    ("baselines.py", ["episodes=1.5"], "episodes must be an integer >= 1, got 1.5"),
+    ("record.py", ["candidate_steps=0"], "candidate_steps must be an integer >= 1, got 0"),
+    ("simulate.py", ["rpm=2000"], r"rpm must be in (0, 1525.0] (remus100.rpm_max), got 2000.0"),
+    ("simulate.py", ["duration_s=60"], "step_at_s=10.0, second_at_s=70.0 and duration_s=60.0 must satisfy"),
+])
+def test_recipes_refuse_bad_values_of_their_own_keys_by_name(recipe, overrides, message, tmp_path):
+    cmd = [sys.executable, str(ROOT / "recipes" / recipe), *overrides, f"hydra.run.dir={tmp_path}/hydra"]
+    out = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600,
+                         env={**os.environ, "HYDRA_FULL_ERROR": "1"})
+    assert out.returncode != 0 and message in out.stderr, out.stderr[-2000:]

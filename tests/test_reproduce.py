@@ -236,6 +236,31 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     assert "Not in this reproduction" in results_markdown(edited, edited / "RESULTS.md")
 
 
+def test_stage_steps_reads_fractions_or_indices_and_refuses_a_mix():
+    assert stage_steps([0.0, 0.5, 1.0], 50) == [0, 24, 49]  # round(0.5 x 49) = 24 (banker's rounding)
+    assert stage_steps([49, 0, 10], 50) == [0, 10, 49]
+    with pytest.raises(ValueError, match=r"mixes step indices \(ints\) and fractions"):
+        stage_steps([0, 0.5, 1], 50)  # as Hydra reads stages=[0,0.5,1]: 1 would be step 1, not the last
+    with pytest.raises(ValueError, match=r"step index 50 outside \[0, 49\]"):
+        stage_steps([0, 50], 50)
+    with pytest.raises(ValueError, match=r"fraction 1.5 outside"):
+        stage_steps([1.5], 50)
+    with pytest.raises(ValueError, match="repeated denoising steps"):
+        stage_steps([0.0, 0.01], 50)
+
+
+def test_results_md_refuses_a_directory_that_is_not_a_reproduction(tmp_path):
+    from oceandiv.experiments.results_md import write_results_md
+
+    md = tmp_path / "RESULTS.md"
+    md.write_text("the committed report")
+    with pytest.raises(FileNotFoundError, match=r"results_dir='.*mediun' is not a directory; .*recipes/reproduce.py"):
+        write_results_md(tmp_path / "mediun", md)
+    with pytest.raises(FileNotFoundError, match=r"has no manifest.json"):
+        write_results_md(tmp_path, md)
+    assert md.read_text() == "the committed report"
+
+
 def test_a_second_invocation_reuses_the_trained_runs(quick):
     out, _ = quick
     ckpt = out / "runs" / "td3_es_s_surface_s0" / "checkpoints" / "last.pt"
@@ -404,6 +429,28 @@ def test_plan_lists_each_needed_run_once_and_presets_are_checked(tmp_path):
         reproduce({**cfg, "stages": ["fig9"]})
     with pytest.raises(ValueError, match="unknown preset key"):
         reproduce({**cfg, "preset": {**cfg["preset"], "sea_state": "es"}})
+
+
+@pytest.mark.parametrize("stage, key, value, message", [
+    ("fig5", "controllers", ["s_surface", "lqr"], r"preset.fig5.controllers must be a non-empty list of \['pid', "),
+    ("table2", "seeds", 0, r"preset.table2.seeds must be an integer >= 1, got 0"),
+    ("fig4", "final_frac", 1.5, r"preset.fig4.final_frac must be a fraction in \(0, 1\], got 1.5"),
+    ("fig6", "sea_state", "calm", r"preset.fig6.sea_state must be one of \['es', 'ideal', 'ves'\], got 'calm'"),
+    ("fig3", "stages", [0, 0.5, 1], r"preset.fig3.stages \[0, 0.5, 1\] mixes step indices"),
+    ("fig5", "n_startz", 3, r"unknown preset.fig5 key\(s\) \['n_startz'\]"),
+    ("eval", "episode_s", -5.0, r"preset.eval.episode_s must be null or a number > 0"),
+])
+def test_every_stage_setting_is_checked_before_any_training(stage, key, value, message, tmp_path):
+    cfg = compose_config(["preset=quick", f"out_dir={tmp_path}"], config_name="reproduce")
+    preset = {**cfg["preset"], stage: {**cfg["preset"][stage], key: value}}
+    with pytest.raises(ValueError, match=message):
+        reproduce({**cfg, "preset": preset}, log=lambda m: None)
+    assert not (tmp_path / "runs").exists()  # refused before the first run was trained
+    missing = {**cfg["preset"], "fig6": {}}
+    with pytest.raises(ValueError, match=r"preset.fig6.sea_state is required"):
+        reproduce({**cfg, "preset": missing}, log=lambda m: None)
+    # a stage that does not run needs no settings
+    assert reproduce({**cfg, "preset": missing, "stages": ["fig4"], "plan_only": True}, log=lambda m: None)["plan"]
 
 
 def test_record_recipe_without_checkpoint_records_the_greedy_baseline(tmp_path):

@@ -14,7 +14,9 @@ TINY_DIFFUSION = ["agent.diffusion.n_steps=3", "agent.diffusion.channels=[16,32]
 
 
 def tiny_cfg(agent="diffusion_td3", episodes=4, extra=()):
-    over = [f"agent={agent}", f"train.episodes={episodes}", *TINY, *extra]
+    # a batch that fits the 40 frames of a 2-episode run (a run that could never update is refused)
+    batch = [] if any(e.startswith("agent.batch_size=") for e in extra) else ["agent.batch_size=16"]
+    over = [f"agent={agent}", f"train.episodes={episodes}", *TINY, *batch, *extra]
     if agent == "diffusion_td3":
         over += TINY_DIFFUSION
     return compose_config(over)
@@ -92,6 +94,40 @@ def test_resume_gives_the_same_parameters_as_an_uninterrupted_run(agent, tmp_pat
     rows_a = [r["sdr_mbps"] for r in full.progress.episode_rows]
     rows_b = [r["sdr_mbps"] for r in resumed.progress.episode_rows]
     assert rows_a == rows_b
+
+
+def test_a_float64_simulation_trains_float32_networks_through_a_cast(tmp_path):
+    from torchrl.envs import check_env_specs
+
+    tr = Trainer(tiny_cfg(episodes=4, extra=["env.dtype=float64"]), tmp_path)
+    assert tr.base_env.sim_dtype == torch.float64
+    check_env_specs(tr.env)
+    assert tr.env.full_observation_spec["agents", "state"].dtype == torch.float32
+    assert tr.env.full_action_spec["agents", "action"].dtype == torch.float32  # cast back for the simulator
+    p = tr.run()
+    assert p.updates > 0 and tr.buffer[:]["next", "agents", "reward"].dtype == torch.float32
+
+
+def test_a_run_resumed_on_another_device_type_restarts_its_noise_streams_with_a_warning(tmp_path):
+    """A CUDA run continued on CPU (or the reverse): its Philox generator states (16 bytes) do not
+    fit CPU generators, so the diffusion streams restart from the seed and the frame count."""
+    Trainer(tiny_cfg(episodes=2), tmp_path).run()
+    ckpt = tmp_path / "checkpoints" / "last.pt"
+    data = torch.load(ckpt, weights_only=False)
+    assert data["rng"]["device_type"] == "cpu"
+    data["rng"].update(device_type="cuda", diffusion_actor=torch.zeros(16, dtype=torch.uint8),
+                       selector=torch.zeros(16, dtype=torch.uint8), diffusion_loss=torch.zeros(16, dtype=torch.uint8))
+    torch.save(data, ckpt)
+    runs = []
+    for _ in range(2):
+        tr = Trainer(tiny_cfg(episodes=4), tmp_path)
+        tr.load(ckpt)
+        with pytest.warns(UserWarning, match=r"are cuda generator states and this run is on cpu; they restart "
+                                             r"from seed 0 at frame 40"):
+            tr.run()
+        runs.append(params(tr))
+        torch.save(data, ckpt)  # the same checkpoint again: the restart is deterministic
+    assert runs[0].keys() == runs[1].keys() and all(torch.equal(runs[0][k], runs[1][k]) for k in runs[0])
 
 
 def test_non_finite_loss_stops_with_the_tensor_named_and_keeps_the_checkpoint(tmp_path):
@@ -181,6 +217,20 @@ def test_training_refuses_action_chunks_it_cannot_store(tmp_path):
         Trainer(tiny_cfg("td3", episodes=1), tmp_path)
 
 
+@pytest.mark.parametrize("extra, message", [
+    (["train.warmup_frames=81"], r"train.warmup_frames=81 exceeds the run's 80 frames \(train.episodes=4 x 20 steps"),
+    (["train.buffer_size=63", "agent.batch_size=64"], r"train.buffer_size=63 is smaller than agent.batch_size=64"),
+    (["agent.batch_size=81"], r"agent.batch_size=81 exceeds the run's 80 frames"),
+])
+def test_a_run_that_could_never_update_is_refused_before_training(extra, message, tmp_path):
+    with pytest.raises(ValueError, match=message):
+        Trainer(tiny_cfg("td3", episodes=4, extra=extra), tmp_path)
+    # the same budget without learning asked for is a collection run, and the limits themselves pass
+    Trainer(tiny_cfg("td3", episodes=4, extra=[*extra, "train.updates_per_step=0"]), tmp_path)
+    Trainer(tiny_cfg("td3", episodes=4, extra=["train.warmup_frames=80", "train.buffer_size=64",
+                                               "agent.batch_size=64"]), tmp_path)
+
+
 @pytest.mark.parametrize("key, value", [("episodes", 0), ("updates_per_step", -1.0), ("steps_per_batch", 0)])
 def test_bad_train_settings_name_the_key(key, value, tmp_path):
     cfg = tiny_cfg("td3")
@@ -256,6 +306,49 @@ def test_time_hidden_comes_from_the_config_and_older_configs_keep_their_width(tm
     old = tiny_cfg()
     del old["agent"]["diffusion"]["time_hidden"]  # a checkpoint's config from before the key existed
     assert width(old) == 4 * 32  # Diffusion Policy's 4 x embed_dim, the width those runs trained with
+
+
+def test_configs_from_before_the_preconditioner_build_the_plain_unet(tmp_path):
+    from oceandiv.modules.precondition import GaussianPriorDenoiser
+
+    assert isinstance(Trainer(tiny_cfg(), tmp_path / "a").agent.diffusion_actor.denoiser, GaussianPriorDenoiser)
+    old = tiny_cfg()
+    del old["agent"]["diffusion"]["precondition"]  # a checkpoint's config from before f06370e
+    assert not isinstance(Trainer(old, tmp_path / "b").agent.diffusion_actor.denoiser, GaussianPriorDenoiser)
+
+
+def test_a_checkpoint_whose_parts_do_not_fit_names_the_file_and_the_part(tmp_path):
+    tr = Trainer(tiny_cfg("td3", episodes=2), tmp_path)
+    ckpt = tr.checkpoint()
+    data = torch.load(ckpt, weights_only=False)
+    first = next(iter(data["modules"]["td3_loss"]))
+    bad = tmp_path / "checkpoints" / "bad.pt"
+    for part, edit, message in [
+        ("td3_loss", lambda d: d["modules"]["td3_loss"].pop(first), rf"module 'td3_loss' of '.*bad.pt' does not fit .*{first}"),
+        ("td3_loss", lambda d: d["modules"].pop("td3_loss"), r"'.*bad.pt' lacks module 'td3_loss'"),
+        ("critic", lambda d: d["optimizers"].pop("critic"), r"lacks optimizer 'critic'"),
+        ("progress", lambda d: d["progress"].update(colour=1), r"entry 'progress' of .* does not fit .*colour"),
+    ]:
+        edited = torch.load(ckpt, weights_only=False)
+        edit(edited)
+        torch.save(edited, bad)
+        with pytest.raises(CheckpointError, match=message):
+            Trainer(tiny_cfg("td3", episodes=2), tmp_path / "other").load(bad)
+    from oceandiv.training.evaluation import load_trained_agent
+    load_trained_agent(bad, device="cpu")  # the last file's fault is in its progress, which evaluation never reads
+    edited = torch.load(ckpt, weights_only=False)
+    edited["modules"]["td3_loss"].pop(first)
+    torch.save(edited, bad)
+    with pytest.raises(CheckpointError, match=rf"module 'td3_loss' of '.*bad.pt' does not fit .*{first}"):
+        load_trained_agent(bad, device="cpu")
+
+
+def test_a_resumed_run_continues_in_the_directory_of_its_checkpoint(tmp_path):
+    from oceandiv.training.checkpoint import run_dir_of
+
+    assert run_dir_of(tmp_path / "run" / "checkpoints" / "last.pt") == (tmp_path / "run").resolve()
+    with pytest.raises(CheckpointError, match=r"resume='.*copied.pt' is not inside a run's checkpoints/ directory"):
+        run_dir_of(tmp_path / "copied.pt")
 
 
 def test_fractional_updates_per_frame_carry_over_between_batches(tmp_path):

@@ -135,6 +135,8 @@ class DataCollectionConfig:
             _fail("seabed_depth_m", "(min, max): two depths in m", self.seabed_depth_m)
         if not isinstance(self.terminate_on_collision, bool):
             _fail("terminate_on_collision", "true or false", self.terminate_on_collision)
+        if not isinstance(self.reward, RewardWeights):
+            _fail("reward", f"a mapping of the weights {[f.name for f in fields(RewardWeights)]}", self.reward)
         for key in ("n_auv", "n_sensors"):
             v = getattr(self, key)
             if not (isinstance(v, int) and v >= 1):
@@ -282,9 +284,9 @@ class DataCollectionEnv(EnvBase):
         if compile_physics:
             periods = SMALL_BATCH_PERIODS if E * A < SMALL_BATCH_VEHICLES else 1
             self._periods_per_call = max(d for d in range(1, periods + 1) if cfg.substeps % d == 0)
-            self._steer_fn = compile_step(self._steer)
-            self._advance_fn = compile_step(self._advance)
-            self._task_fn = compile_step(self._task_update)
+            self._steer_fn = compile_step(self._steer, device)
+            self._advance_fn = compile_step(self._advance, device)
+            self._task_fn = compile_step(self._task_update, device)
 
         rates = torch.tensor(cfg.data_rates, **kw)
         self._rates = rates
@@ -618,12 +620,13 @@ class DataCollectionEnv(EnvBase):
         return self._output(feats, metrics, reward, **flags)
 
     def _checked_action(self, action: torch.Tensor) -> torch.Tensor:
-        """The action in the simulation dtype; ValueError on a wrong shape or NaN (clipping comes later)."""
+        """The action in the simulation dtype; ValueError on a wrong shape, NaN or Inf (clipping comes later)."""
         E, A = self.n_envs, self.n_auv
         if action.shape != (E, A, 3):
             raise ValueError(f"('agents', 'action') must have shape [{E}, {A}, 3], got {list(action.shape)}")
-        if torch.isnan(action).any():
-            raise ValueError("('agents', 'action') contains NaN; allowed values are finite numbers in [-1, 1]")
+        if not bool(torch.isfinite(action).all()):
+            raise ValueError("('agents', 'action') contains NaN or Inf; allowed values are finite numbers (clipped "
+                             "to [-1, 1], counted in ('episode', 'actions_clipped'))")
         return action.to(self.sim_dtype)
 
     def _steer(self, action: torch.Tensor) -> torch.Tensor:

@@ -44,26 +44,28 @@ class TrackingConfig:
     water_depth_m: float = 60.0
 
     def __post_init__(self):
+        if len(self.depth_range_m) != 2:
+            raise ValueError(f"env.depth_range_m must be [min, max] (m), got {list(self.depth_range_m)}")
         object.__setattr__(self, "depth_range_m", tuple(float(v) for v in self.depth_range_m))
         for key in ("segment_s", "rl_dt_s", "physics_dt_s", "rpm", "yaw_step_rad", "depth_step_m",
                     "depth_scale_m", "water_depth_m"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"tracking.{key} must be a finite number > 0, got {v!r}")
+                raise ValueError(f"env.{key} must be a finite number > 0, got {v!r}")
         if self.segment_s < self.rl_dt_s:
-            raise ValueError(f"tracking.segment_s must be >= rl_dt_s = {self.rl_dt_s} (targets change at most "
+            raise ValueError(f"env.segment_s must be >= rl_dt_s = {self.rl_dt_s} (targets change at most "
                              f"once a step), got {self.segment_s!r}")
         rpm_max = Remus100Params().rpm_max
         if self.rpm > rpm_max:
-            raise ValueError(f"tracking.rpm must be <= the propeller's {rpm_max} rpm, got {self.rpm!r}")
+            raise ValueError(f"env.rpm must be <= the propeller's {rpm_max} rpm, got {self.rpm!r}")
         if not (isinstance(self.episode_steps, int) and self.episode_steps >= 1):
-            raise ValueError(f"tracking.episode_steps must be an integer >= 1, got {self.episode_steps!r}")
+            raise ValueError(f"env.episode_steps must be an integer >= 1, got {self.episode_steps!r}")
         lo, hi = self.depth_range_m
         if not (0 < lo < hi < self.water_depth_m):
-            raise ValueError(f"tracking.depth_range_m must satisfy 0 < min < max < water_depth_m, got {self.depth_range_m}")
+            raise ValueError(f"env.depth_range_m must satisfy 0 < min < max < water_depth_m, got {self.depth_range_m}")
         steps = self.rl_dt_s / self.physics_dt_s
         if abs(steps - round(steps)) > 1e-9:
-            raise ValueError(f"tracking.rl_dt_s must be a whole multiple of physics_dt_s, got {self.rl_dt_s}")
+            raise ValueError(f"env.rl_dt_s must be a whole multiple of physics_dt_s, got {self.rl_dt_s}")
 
     @property
     def substeps(self) -> int:
@@ -76,7 +78,7 @@ class TrackingEnv(EnvBase):
     Observation (10): sin/cos of the heading error to the desired heading, depth error / scale,
     heading error of the reference, depth error of the reference / scale, desired minus reference
     heading / pi and depth / scale (what the action has to close), yaw rate, heave rate, surge
-    speed / 2.5.
+    speed / 2.5. ``actions_clipped`` counts the action entries clipped to [-1, 1] since the reset.
     """
 
     obs_dim = 10
@@ -103,7 +105,9 @@ class TrackingEnv(EnvBase):
         z = torch.zeros(E, device=device, dtype=dtype)
         self.t_s, self.yaw_ref, self.depth_ref, self.yaw_des, self.depth_des = z, z, z, z, z
         self.steps = torch.zeros(E, dtype=torch.long, device=device)
+        self.clipped = torch.zeros(E, dtype=torch.long, device=device)
         self.observation_spec = Composite(observation=Unbounded((E, self.obs_dim), device=device, dtype=dtype),
+                                          actions_clipped=Unbounded((E,), device=device, dtype=torch.long),
                                           shape=(E,), device=device)
         self.action_spec = Bounded(-1.0, 1.0, (E, 2), device=device, dtype=dtype)
         self.reward_spec = Unbounded((E, 1), device=device, dtype=dtype)
@@ -135,9 +139,11 @@ class TrackingEnv(EnvBase):
         self.depth_ref = torch.where(mask, depth, self.depth_ref)
         self.t_s = torch.where(mask, torch.zeros_like(self.t_s), self.t_s)
         self.steps = torch.where(mask, torch.zeros_like(self.steps), self.steps)
+        self.clipped = torch.where(mask, torch.zeros_like(self.clipped), self.clipped)
         self._draw_targets(mask)
         self.loop.autopilot.reset(mask.unsqueeze(-1) if self.loop.autopilot._rpm is not None else None)
-        return TensorDict({"observation": self._obs()}, batch_size=[E], device=self.device)
+        return TensorDict({"observation": self._obs(), "actions_clipped": self.clipped.clone()}, batch_size=[E],
+                          device=self.device)
 
     def _obs(self) -> torch.Tensor:
         eta, nu, s = self.vehicles.eta[:, 0], self.vehicles.nu[:, 0], self.cfg.depth_scale_m
@@ -152,9 +158,12 @@ class TrackingEnv(EnvBase):
         action = tensordict.get("action")
         if action.shape != (E, 2):
             raise ValueError(f"tracking 'action' must have shape [{E}, 2], got {list(action.shape)}")
-        if torch.isnan(action).any():
-            raise ValueError("tracking 'action' contains NaN; allowed values are finite numbers in [-1, 1]")
-        a = action.to(self.sim_dtype).clamp(-1.0, 1.0)
+        if not bool(torch.isfinite(action).all()):
+            raise ValueError("tracking 'action' contains NaN or Inf; allowed values are finite numbers "
+                             "(clipped to [-1, 1], counted in 'actions_clipped')")
+        raw = action.to(self.sim_dtype)
+        a = raw.clamp(-1.0, 1.0)
+        self.clipped = self.clipped + (a != raw).sum(-1)
         self.yaw_ref = wrap_angle(self.yaw_ref + cfg.yaw_step_rad * a[:, 0])
         lo, hi = cfg.depth_range_m
         self.depth_ref = (self.depth_ref + cfg.depth_step_m * a[:, 1]).clamp(max(lo - 5.0, 0.0), hi + 5.0)
@@ -173,6 +182,7 @@ class TrackingEnv(EnvBase):
         reward = -(wrap_angle(self.yaw_des - eta[:, 5]).abs() / math.pi
                    + (self.depth_des - eta[:, 2]).abs() / cfg.depth_scale_m)
         truncated = (self.steps >= cfg.episode_steps).unsqueeze(-1)
-        return TensorDict({"observation": self._obs(), "reward": reward.unsqueeze(-1),
+        return TensorDict({"observation": self._obs(), "actions_clipped": self.clipped.clone(),
+                           "reward": reward.unsqueeze(-1),
                            "done": truncated.clone(), "terminated": torch.zeros_like(truncated),
                            "truncated": truncated}, batch_size=[E], device=self.device)

@@ -34,6 +34,11 @@ def stage_steps(stages: Sequence[float | int], n_steps: int) -> list[int]:
     Returns sorted, distinct indices; raises ValueError naming a bad entry."""
     if not stages:
         raise ValueError("stages must name at least one denoising stage")
+    kinds = {type(s) for s in stages}
+    if {int, float} <= kinds:
+        # [0, 0.5, 1] reads 0 and 1 as step indices: the user meant fractions (or indices) throughout
+        raise ValueError(f"stages {list(stages)} mixes step indices (ints) and fractions (floats); use one form, "
+                         "e.g. [0.0, 0.5, 1.0] (fractions of the denoising steps) or [0, 24, 49] (step indices)")
     out = []
     for s in stages:
         if isinstance(s, bool):

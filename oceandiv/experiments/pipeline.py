@@ -49,7 +49,9 @@ PRESET_KEYS = ("name", "description", "seeds", "train_overrides", "agent_overrid
 TABLE2_POLICIES = ("per_controller", "shared")
 
 
-def _check_preset(p: Mapping) -> None:
+def _check_preset(p: Mapping, stages: Sequence[str] = STAGES) -> None:
+    """Refuse a bad preset before anything runs, naming ``preset.<key>``; each stage's section is
+    checked when ``stages`` holds that stage (its keys and values; unknown keys in any section)."""
     unknown = sorted(set(p) - set(PRESET_KEYS))
     if unknown:
         raise ValueError(f"unknown preset key(s) {unknown}; allowed: {sorted(PRESET_KEYS)}")
@@ -59,12 +61,79 @@ def _check_preset(p: Mapping) -> None:
     seeds = p["seeds"]
     if not seeds or not all(isinstance(s, int) for s in seeds) or len(set(seeds)) != len(seeds):
         raise ValueError(f"preset.seeds must be a non-empty list of distinct integers, got {seeds!r}")
-    if p.get("table2", {}).get("policy", "per_controller") not in TABLE2_POLICIES:
-        raise ValueError(f"preset.table2.policy must be one of {list(TABLE2_POLICIES)}, "
-                         f"got {p['table2']['policy']!r}")
     for agent in ("diffusion_td3", "td3"):
         if agent not in p["agents"]:
             raise ValueError(f"preset.agents must hold diffusion_td3 and td3 (Figs. 4 and 6), got {p['agents']}")
+    seas, ctrls = _options("sea_state"), _options("controller")
+    _check_value("preset.sea_states", p["sea_states"], *_names(seas))
+    _check_value("preset.controller", p["controller"], lambda v: v in ctrls, f"one of {ctrls}")
+    # every stage's settings before any training: a bad one would otherwise surface hours later
+    schema = _stage_schema(seas, ctrls)
+    for stage, keys in schema.items():
+        section = p.get(stage) or {}
+        unknown = sorted(set(section) - set(keys))
+        if unknown:
+            raise ValueError(f"unknown preset.{stage} key(s) {unknown}; allowed: {sorted(keys)}")
+        if stage != "eval" and stage not in stages:
+            continue
+        for key, (ok, allowed, required) in keys.items():
+            if key in section:
+                _check_value(f"preset.{stage}.{key}", section[key], ok, allowed)
+            elif required:
+                raise ValueError(f"preset.{stage}.{key} is required ({allowed})")
+    if "fig3" in stages:
+        try:  # the mix of fractions and indices; the step count itself is only known from the run
+            from oceandiv.experiments.candidates import stage_steps
+
+            stage_steps(list(p["fig3"]["stages"]), 10 ** 9)
+        except ValueError as e:
+            raise ValueError(f"preset.fig3.{e}") from None
+
+
+def _options(group: str) -> list[str]:
+    """The options of a config group: the names of ``conf/<group>/*.yaml``."""
+    from oceandiv.config import CONF_DIR
+
+    return sorted(f.stem for f in (CONF_DIR / group).glob("*.yaml"))
+
+
+def _check_value(key: str, value, ok: Callable[[object], bool], allowed: str) -> None:
+    if not ok(value):
+        raise ValueError(f"{key} must be {allowed}, got {value!r}")
+
+
+def _int_at_least(lo: int):
+    return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= lo, f"an integer >= {lo}"
+
+
+def _names(options: Sequence[str]):
+    return (lambda v: isinstance(v, (list, tuple)) and len(v) > 0 and all(x in options for x in v),
+            f"a non-empty list of {list(options)}")
+
+
+def _stage_schema(seas: Sequence[str], ctrls: Sequence[str]) -> dict:
+    """``stage -> key -> (check, allowed, required)``; keys with defaults in the stage code are optional."""
+    from oceandiv.experiments.candidates import STAGE_OUTPUTS
+
+    sea = (lambda v: v in seas, f"one of {list(seas)}")
+    return {
+        "eval": {"seed": (*_int_at_least(0), False),
+                 "episode_s": (lambda v: v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                       and v > 0), "null or a number > 0", False)},
+        "fig3": {"sea_state": (*sea, True), "start_steps": (*_int_at_least(0), True),
+                 "steps": (*_int_at_least(1), True),
+                 "stages": (lambda v: isinstance(v, (list, tuple)) and len(v) > 0, "a non-empty list", True),
+                 "stage_output": (lambda v: v in STAGE_OUTPUTS, f"one of {list(STAGE_OUTPUTS)}", False)},
+        "fig4": {"window": (*_int_at_least(1), False),
+                 "final_frac": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1,
+                                "a fraction in (0, 1]", False)},
+        "fig5": {"sea_state": (*sea, True), "controllers": (*_names(ctrls), True),
+                 "seeds": (*_int_at_least(1), True), "episodes": (*_int_at_least(1), True)},
+        "fig6": {"sea_state": (*sea, True), "n_starts": (*_int_at_least(1), True)},
+        "table2": {"sea_states": (*_names(seas), True), "controllers": (*_names(ctrls), True),
+                   "policy": (lambda v: v in TABLE2_POLICIES, f"one of {list(TABLE2_POLICIES)}", False),
+                   "seeds": (*_int_at_least(1), True), "episodes": (*_int_at_least(1), True)},
+    }
 
 
 def stage_runs(stage: str, preset: Mapping) -> list[RunSpec]:
@@ -255,11 +324,11 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     from oceandiv.config import resolve_device, set_threads
 
     preset = copy.deepcopy(dict(cfg["preset"]))
-    _check_preset(preset)
     stages = list(cfg.get("stages") or STAGES)
     bad = [s for s in stages if s not in STAGES]
     if bad:
         raise ValueError(f"unknown stage(s) {bad}; stages: {list(STAGES)}")
+    _check_preset(preset, stages)
     out = Path(cfg["out_dir"])
     force = bool(cfg.get("force", False))
     if cfg.get("plan_only", False):

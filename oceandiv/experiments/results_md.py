@@ -390,9 +390,15 @@ def results_markdown(results_dir: str | Path, md_path: str | Path, docs_dir: str
     results = Path(results_dir)
     md_path = Path(md_path)
     man_path = results / "manifest.json"
+    if not man_path.is_file():
+        # refused before anything is written: a mistyped directory would otherwise replace a committed
+        # report with a page of "could not be generated"
+        what = "is not a directory" if not results.is_dir() else "has no manifest.json"
+        raise FileNotFoundError(f"results_dir={str(results_dir)!r} {what}; it must be a results directory written "
+                                "by recipes/reproduce.py (results/<preset>)")
     problems = []
     try:
-        man = json.loads(man_path.read_text()) if man_path.is_file() else {}
+        man = json.loads(man_path.read_text())
     except (OSError, json.JSONDecodeError) as e:
         man, problems = {}, [f"*`{man_path}` could not be read ({type(e).__name__}: {e}); setup unknown.*\n"]
     fig = _Fig(results, md_path, Path(docs_dir) if docs_dir is not None else None)

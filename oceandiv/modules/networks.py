@@ -119,10 +119,12 @@ def make_twin_critic(
     return TensorDictModule(net, in_keys=[observation_key, action_key], out_keys=[out_key])
 
 
-def _action_bounds(action_spec: TensorSpec | None, action_key: NestedKey) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-component ``(low, high)`` of shape ``[A]`` from a (possibly Composite, batched) spec."""
+def _action_bounds(action_spec: TensorSpec | None, action_key: NestedKey,
+                   device: torch.device | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-component ``(low, high)`` of shape ``[A]`` from a (possibly Composite, batched) spec;
+    without a spec, [-1, 1] on ``device`` (TD3Loss clamps the actor's actions to them)."""
     if action_spec is None:
-        return torch.tensor(-1.0), torch.tensor(1.0)
+        return torch.tensor(-1.0, device=device), torch.tensor(1.0, device=device)
     if isinstance(action_spec, Composite):
         action_spec = action_spec[action_key]
     if not isinstance(action_spec, Bounded):
@@ -184,7 +186,7 @@ def make_td3_loss(
     if state_action_value_key not in critic.out_keys:
         raise ValueError(f"state_action_value_key {state_action_value_key!r} must be the critic's out key, "
                          f"got {critic.out_keys}")
-    low, high = _action_bounds(action_spec, action_key)
+    low, high = _action_bounds(action_spec, action_key, device=next(actor.parameters()).device)
     loss = TD3Loss(actor, critic, bounds=(low, high), num_qvalue_nets=num_qvalue_nets,
                    policy_noise=policy_noise, noise_clip=noise_clip, loss_function=loss_function)
     loss.set_keys(action=action_key, reward=reward_key, done=done_key, terminated=terminated_key,

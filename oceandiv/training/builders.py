@@ -14,7 +14,7 @@ from tensordict.nn import TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
-from torchrl.envs import TransformedEnv
+from torchrl.envs import Compose, DoubleToFloat, TransformedEnv
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.record.loggers import get_logger
 
@@ -148,12 +148,19 @@ def keys_for(env) -> Keys:
 
 
 def make_transformed_env(env, history_length: int, keys: Keys | None = None):
-    """Wrap ``env`` with the paper's history encoding (eq. 3) writing ``keys.state``."""
+    """Wrap ``env`` with the paper's history encoding (eq. 3) writing ``keys.state``.
+
+    A float64 simulation (``env.dtype=float64``) is cast at its boundary: the agents' networks are
+    float32, so observation and reward reach them as float32 and their actions go back as float64."""
     keys = keys or Keys()
     if history_length < 1:
         raise ValueError(f"agent.history_length must be >= 1, got {history_length}")
-    return TransformedEnv(env, HistoryEncoding(history_length, observation_key=keys.observation,
-                                               action_key=keys.action, out_key=keys.state))
+    history = HistoryEncoding(history_length, observation_key=keys.observation, action_key=keys.action,
+                              out_key=keys.state)
+    if env.full_observation_spec[keys.observation].dtype != torch.float64:
+        return TransformedEnv(env, history)
+    cast = DoubleToFloat(in_keys=[keys.observation, keys.reward], in_keys_inv=[keys.action])
+    return TransformedEnv(env, Compose(cast, history))
 
 
 def make_adam(params, lr: float) -> torch.optim.Adam:
@@ -203,7 +210,8 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
     denoiser = ConditionalUnet1D(action_dim, int(d["horizon"]), state_dim, channels=tuple(d["channels"]),
                                  embed_dim=int(d["embed_dim"]), time_hidden=time_hidden_of(d)).to(device)
     schedule = DDPMSchedule(int(d["train_steps"]), float(d["beta_start"]), float(d["beta_end"])).to(device)
-    precondition = d.get("precondition", "gaussian_prior")
+    # a config without the key predates the preconditioner (f06370e): its U-Net was trained without it
+    precondition = d.get("precondition", "none")
     if precondition == "gaussian_prior":
         denoiser = GaussianPriorDenoiser(denoiser, schedule, float(d.get("prior_std", 0.5))).to(device)
     dactor = DiffusionActor(denoiser, schedule, n_candidates=int(d["n_candidates"]), n_steps=int(d["n_steps"]),

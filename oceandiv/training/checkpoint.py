@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import torch
 
 __all__ = ["FORMAT", "REQUIRED", "CheckpointError", "save_checkpoint", "load_checkpoint", "buffer_state",
-           "load_buffer_state"]
+           "load_buffer_state", "run_dir_of", "restore_part"]
 
 FORMAT = "oceandiv-checkpoint-v1"
 REQUIRED = ("format", "config", "modules", "optimizers", "rng", "progress")
@@ -56,6 +56,32 @@ def load_checkpoint(path: str | Path, map_location="cpu", mmap: bool = False) ->
     if missing:
         raise CheckpointError(f"checkpoint: {str(path)!r} lacks entries {missing}")
     return data
+
+
+def restore_part(path: str | Path, kind: str, name: str, load: Callable[[Any], Any], state: Any) -> None:
+    """``load(state)`` for one part of checkpoint ``path`` (a module's or optimizer's state dict, an
+    entry). A missing part (``state is None``) or one that does not fit this code (other keys or
+    shapes) raises :class:`CheckpointError` naming the file and the part, with torch's reason."""
+    if state is None:
+        raise CheckpointError(f"checkpoint: {str(path)!r} lacks {kind} {name!r}")
+    try:
+        load(state)
+    except (RuntimeError, KeyError, ValueError, TypeError) as e:
+        reason = " ".join(str(e).split())[:800]  # torch lists the keys on the lines after its first
+        raise CheckpointError(f"checkpoint: {kind} {name!r} of {str(path)!r} does not fit this code and config "
+                              f"({type(e).__name__}: {reason})") from None
+
+
+def run_dir_of(checkpoint: str | Path) -> Path:
+    """The run directory of a training checkpoint ``<run_dir>/checkpoints/<name>``, where a resumed
+    run goes on writing. A file elsewhere raises :class:`CheckpointError`: its parent's parent is no
+    run directory, and the run's logs and evaluation files would land beside unrelated files."""
+    path = Path(checkpoint).resolve()
+    if path.parent.name != "checkpoints":
+        raise CheckpointError(f"resume={str(checkpoint)!r} is not inside a run's checkpoints/ directory; a run "
+                              "continues in its own directory (<run_dir>/checkpoints/<name>.pt): copy the file to "
+                              "<some run_dir>/checkpoints/ to continue it there")
+    return path.parent.parent
 
 
 def _resize_rows(data: dict, old: int, new: int) -> dict:

@@ -168,6 +168,10 @@ class CollectorSettings:
             raise ValueError(f"collector.gpus_per_worker must be >= 0, got {self.gpus_per_worker!r}")
         if not (self.device == "cpu" or self.device.startswith("cuda")):
             raise ValueError(f"collector.device must be cpu, cuda or cuda:N, got {self.device!r}")
+        if self.backend == "process" and self.device.startswith("cuda") and not torch.cuda.is_available():
+            # the worker processes run here (a Ray worker may sit on a machine with a GPU)
+            raise ValueError(f"collector.device={self.device!r} but CUDA is not available on this machine, where "
+                             "collector=process runs its workers; allowed here: cpu")
         if self.address is not None and not str(self.address).strip():
             raise ValueError("collector.address must be null (local Ray instance) or an address, got ''")
         clash = sorted({"address", "num_cpus"} & set(self.init_kwargs))

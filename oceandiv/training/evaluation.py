@@ -55,7 +55,10 @@ def run_episodes(env, policy: Callable[[TensorDictBase], TensorDictBase], n_epis
     The policy runs in deterministic exploration mode. ``seed`` reseeds the env first; episode
     ``e`` of env ``i`` is then the same for every policy. ``on_step`` sees each step's output
     (e.g. for recording). Each row holds the episode ``return`` (reward summed over steps and AUVs)
-    and, when the env writes them, the ``metrics_key`` entries.
+    and, when the env writes them, the ``metrics_key`` entries at the env's own last step. An env
+    whose episode ends early (``env.terminate_on_collision=true``) keeps that return and those
+    metrics; the batch steps on until every env is done, and what the ended envs do meanwhile counts
+    for nothing (``on_step`` still sees it).
     """
     if reward_key is None:
         reward_key = env.reward_keys[0]
@@ -63,29 +66,35 @@ def run_episodes(env, policy: Callable[[TensorDictBase], TensorDictBase], n_epis
         raise ValueError(f"episodes must be >= 1, got {n_episodes}")
     if seed is not None:
         env.set_seed(int(seed))
+    n = env.batch_size[0]
     rows = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for ep in range(n_episodes):
             td = env.reset()
             ret = None
+            ended = None
+            ends: dict[int, dict] = {}
             while True:
                 td = env.step(policy(td))
                 nxt = td["next"]
-                r = nxt[reward_key].reshape(env.batch_size[0], -1).sum(-1)  # team reward
-                ret = r if ret is None else ret + r
+                r = nxt[reward_key].reshape(n, -1).sum(-1)  # team reward
+                if ended is None:
+                    ret, ended = r.clone(), torch.zeros(n, dtype=torch.bool, device=r.device)
+                else:
+                    ret = ret + r.masked_fill(ended, 0.0)
                 if on_step is not None:
                     on_step(td)
                 done = nxt["done"].reshape(-1)
-                if bool(done.all()):
+                new = done & ~ended
+                if bool(new.any()):
+                    final = nxt[metrics_key] if metrics_key in nxt.keys() else {}
+                    for i in new.nonzero().reshape(-1).tolist():
+                        ends[i] = {"return": float(ret[i]), **{k: float(v[i]) for k, v in final.items()}}
+                    ended = ended | new
+                if bool(ended.all()):
                     break
-                if bool(done.any()):
-                    raise RuntimeError("envs of one batch ended at different steps; evaluation expects "
-                                       "lock-step episodes (terminate_on_collision=false)")
                 td = nxt.clone(False)
-            final = nxt[metrics_key] if metrics_key in nxt.keys() else {}
-            for i in range(env.batch_size[0]):
-                rows.append({"episode": ep, "env": i, "return": float(ret[i]),
-                             **{k: float(v[i]) for k, v in final.items()}})
+            rows += [{"episode": ep, "env": i, **ends[i]} for i in range(n)]
     return rows
 
 
@@ -167,7 +176,7 @@ def load_trained_agent(path, device=None, overrides: Mapping | None = None):
     in other conditions. A diffusion agent gets the proposal noise scale sigma the run had reached
     (as after training). Returns ``(agent, cfg)`` with the (overridden) config."""
     from oceandiv.training.builders import keys_for, make_agent, make_env, make_transformed_env
-    from oceandiv.training.checkpoint import load_checkpoint
+    from oceandiv.training.checkpoint import load_checkpoint, restore_part
 
     data = load_checkpoint(path, map_location=device or "cpu")
     cfg = dict(data["config"])
@@ -177,9 +186,7 @@ def load_trained_agent(path, device=None, overrides: Mapping | None = None):
     env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys)
     agent = make_agent(cfg["agent"], env, keys, seed=int(cfg.get("seed", 0)))
     for name, module in agent.modules().items():
-        if name not in data["modules"]:
-            raise ValueError(f"checkpoint {str(path)!r} lacks module {name!r} needed by agent {agent.name!r}")
-        module.load_state_dict(data["modules"][name])
+        restore_part(path, "module", name, module.load_state_dict, data["modules"].get(name))
     if agent.diffusion_actor is not None and data.get("noise_scale") is not None:
         agent.diffusion_actor.set_noise_scale(float(data["noise_scale"]))  # sigma where training stopped
     return agent, cfg

@@ -18,6 +18,7 @@ from __future__ import annotations
 import copy
 import math
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +33,8 @@ from oceandiv.config import (RUN_INDEPENDENT_KEYS, check_against, config_differe
 from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.training.builders import (Agent, Keys, keys_for, make_agent, make_collector, make_env,
                                         make_logger, make_replay_buffer, make_transformed_env)
-from oceandiv.training.checkpoint import buffer_state, load_buffer_state, load_checkpoint, save_checkpoint
+from oceandiv.training.checkpoint import (buffer_state, load_buffer_state, load_checkpoint, restore_part,
+                                         save_checkpoint)
 from oceandiv.training.distributed import collector_settings
 from oceandiv.training.evaluation import EvalSettings
 
@@ -183,15 +185,35 @@ class Trainer:
             raise ValueError(f"train.episodes={self.settings.episodes} must be >= {where}: the run's "
                              f"{self.total_frames} frames are shared by the envs side by side, so none would "
                              "finish an episode")
+        self._check_learning_budget(int(agent_cfg["batch_size"]))
         self.logger = None
         self.last_checkpoint: Path | None = None
         self._carrier: TensorDict | None = None
         self._runtime: dict | None = None
 
+    def _check_learning_budget(self, batch_size: int) -> None:
+        """Refuse a run that asks for updates (``train.updates_per_step > 0``) but could never make
+        one: updates start once ``train.warmup_frames`` frames are in and the buffer holds a batch."""
+        s = self.settings
+        if s.updates_per_step == 0:
+            return  # a collection-only run, asked for
+        budget = (f"the run's {self.total_frames} frames (train.episodes={s.episodes} x "
+                  f"{self.steps_per_episode} steps per episode)")
+        if s.warmup_frames > self.total_frames:
+            raise ValueError(f"train.warmup_frames={s.warmup_frames} exceeds {budget}: no update would run; "
+                             "lower train.warmup_frames or raise train.episodes (or set train.updates_per_step=0 "
+                             "for a run without learning)")
+        if s.buffer_size < batch_size:
+            raise ValueError(f"train.buffer_size={s.buffer_size} is smaller than agent.batch_size={batch_size}: "
+                             "the buffer could never hold a batch, so no update would run")
+        if self.total_frames < batch_size:
+            raise ValueError(f"agent.batch_size={batch_size} exceeds {budget}: the buffer could never hold a "
+                             "batch, so no update would run")
+
     # ------------------------------------------------------------------ persistence
     def _rng_state(self) -> dict:
         a = self.agent
-        out = {"torch": torch.get_rng_state()}
+        out = {"torch": torch.get_rng_state(), "device_type": self.device.type}
         if self.device.type == "cuda":  # replay sampling, TD3 target and exploration noise draw here
             out["cuda"] = torch.cuda.get_rng_state_all()
         if a.diffusion_actor is not None:
@@ -237,16 +259,14 @@ class Trainer:
             raise ValueError(f"resume: {path} is a run of another config (differs at {diff}); build the "
                              "Trainer from resume_config(path, ...) or the run's own config")
         for k, m in a.modules().items():
-            if k not in data["modules"]:
-                raise ValueError(f"resume: checkpoint lacks module {k!r}")
-            m.load_state_dict(data["modules"][k])
+            restore_part(path, "module", k, m.load_state_dict, data["modules"].get(k))
         if a.exploration is not None and "exploration" in data["modules"]:
-            a.exploration.load_state_dict(data["modules"]["exploration"])
+            restore_part(path, "module", "exploration", a.exploration.load_state_dict, data["modules"]["exploration"])
         for k, o in a.optimizers.items():
-            o.load_state_dict(data["optimizers"][k])
+            restore_part(path, "optimizer", k, o.load_state_dict, data["optimizers"].get(k))
         if a.diffusion_actor is not None:
-            a.diffusion_actor.set_noise_scale(data["noise_scale"])
-        self.progress = Progress(**data["progress"])
+            restore_part(path, "entry", "noise_scale", a.diffusion_actor.set_noise_scale, data.get("noise_scale"))
+        restore_part(path, "entry", "progress", lambda v: setattr(self, "progress", Progress(**v)), data["progress"])
         if data.get("buffer") is not None:
             load_buffer_state(self.buffer, data["buffer"])
         # RNG streams, env state and the collector's in-flight step are applied by run() once the
@@ -260,12 +280,24 @@ class Trainer:
         # Generator states are CPU byte tensors whatever the generator's device (load() maps
         # the checkpoint to the run's device)
         torch.set_rng_state(rng["torch"].cpu())
-        if "cuda" in rng and self.device.type == "cuda":
-            torch.cuda.set_rng_state_all([s.cpu() for s in rng["cuda"]])
-        if a.diffusion_actor is not None:
+        if "cuda" in rng and self.device.type == "cuda":  # as many GPUs as both machines have
+            for i, state in enumerate(rng["cuda"][:torch.cuda.device_count()]):
+                torch.cuda.set_rng_state(state.cpu(), i)
+        saved = rng.get("device_type", "cpu")  # checkpoints before the key were CPU runs
+        if a.diffusion_actor is not None and saved == self.device.type:
             a.diffusion_actor.generator(self.device).set_state(rng["diffusion_actor"].cpu())
             a.policy.selector.generator.set_state(rng["selector"].cpu())
             a.diffusion_loss.generator.set_state(rng["diffusion_loss"].cpu())
+        elif a.diffusion_actor is not None:
+            # a CPU generator's state does not fit a CUDA (Philox) generator, nor the reverse
+            base = self.seed * 1_000_003 + self.progress.frames
+            warnings.warn(f"resume: the checkpoint's diffusion noise streams are {saved} generator states and this "
+                          f"run is on {self.device.type}; they restart from seed {self.seed} at frame "
+                          f"{self.progress.frames}, so the continued run differs from one that stayed on {saved}",
+                          stacklevel=2)
+            a.diffusion_actor.manual_seed(base)
+            a.policy.selector.generator.manual_seed(base + 1)
+            a.diffusion_loss.generator.manual_seed(base + 2)
         if rt["env"] is not None:
             self.base_env.restore(rt["env"].to(self.device))
         if rt["carrier"] is not None:
