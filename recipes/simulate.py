@@ -34,10 +34,11 @@ def main(cfg: DictConfig) -> dict:
     device = resolve_device(cfg.device)
     dt, duration = float_setting(cfg, "physics_dt_s", above=0.0), float_setting(cfg, "duration_s", above=0.0)
     n_auv, steps = int_setting(cfg, "n_auv", 1), int(round(duration / dt))
-    step_at, second_at = float_setting(cfg, "step_at_s", above=0.0), float_setting(cfg, "second_at_s")
-    if not step_at < second_at <= duration:
+    step_at, second_at = float_setting(cfg, "step_at_s"), float_setting(cfg, "second_at_s")
+    if not dt <= step_at < second_at <= duration:
         raise ValueError(f"step_at_s={step_at}, second_at_s={second_at} and duration_s={duration} must satisfy "
-                         "step_at_s < second_at_s <= duration_s (the first step's response is measured between them)")
+                         f"physics_dt_s={dt} <= step_at_s < second_at_s <= duration_s (the first step's response "
+                         "is measured between them)")
     vehicle = Remus100(dt=dt, device=device)
     rpm_max = vehicle.params.rpm_max
     rpm = float_setting(cfg, "rpm", above=0.0)

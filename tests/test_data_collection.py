@@ -248,7 +248,8 @@ def test_a_throttle_range_beyond_the_propeller_is_refused():
 
 
 @pytest.mark.parametrize("kwargs, key", [(dict(segment_s=0.2), "segment_s"), (dict(rpm=3000.0), "rpm"),
-                                         (dict(depth_range_m=(10.0, 20.0, 30.0)), r"depth_range_m must be \[min, max\]")])
+                                         (dict(depth_range_m=(10.0, 20.0, 30.0)), r"depth_range_m must be \[min, max\]"),
+                                         (dict(depth_range_m=5.0), r"depth_range_m must be \[min, max\] \(m\), got 5.0")])
 def test_bad_tracking_config_values_name_the_key(kwargs, key):
     from oceandiv.envs.tracking import TrackingConfig
 

@@ -68,6 +68,7 @@ def test_resume_continues_the_run_with_its_own_config_and_refuses_another(tmp_pa
     ("record.py", ["candidate_steps=0"], "candidate_steps must be an integer >= 1, got 0"),
     ("simulate.py", ["rpm=2000"], r"rpm must be in (0, 1525.0] (remus100.rpm_max), got 2000.0"),
     ("simulate.py", ["duration_s=60"], "step_at_s=10.0, second_at_s=70.0 and duration_s=60.0 must satisfy"),
+    ("simulate.py", ["step_at_s=0.01"], "must satisfy physics_dt_s=0.05 <= step_at_s"),
 ])
 def test_recipes_refuse_bad_values_of_their_own_keys_by_name(recipe, overrides, message, tmp_path):
     cmd = [sys.executable, str(ROOT / "recipes" / recipe), *overrides, f"hydra.run.dir={tmp_path}/hydra"]

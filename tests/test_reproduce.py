@@ -236,6 +236,15 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     assert "Not in this reproduction" in results_markdown(edited, edited / "RESULTS.md")
 
 
+def test_fig5_refuses_a_policy_whose_episodes_may_end_early(tmp_path):
+    from oceandiv.experiments.fig5_controllers import controller_experiment
+    from oceandiv.training.loop import Trainer
+
+    ckpt = Trainer(compose_config([*TINY, "agent=td3", "env.terminate_on_collision=true"]), tmp_path).checkpoint()
+    with pytest.raises(ValueError, match=r"trained with env.terminate_on_collision=true; Fig. 5 needs episodes"):
+        controller_experiment(ckpt, {"pid": {"name": "pid"}}, tmp_path / "fig5")
+
+
 def test_stage_steps_reads_fractions_or_indices_and_refuses_a_mix():
     assert stage_steps([0.0, 0.5, 1.0], 50) == [0, 24, 49]  # round(0.5 x 49) = 24 (banker's rounding)
     assert stage_steps([49, 0, 10], 50) == [0, 10, 49]
@@ -437,6 +446,7 @@ def test_plan_lists_each_needed_run_once_and_presets_are_checked(tmp_path):
     ("fig4", "final_frac", 1.5, r"preset.fig4.final_frac must be a fraction in \(0, 1\], got 1.5"),
     ("fig6", "sea_state", "calm", r"preset.fig6.sea_state must be one of \['es', 'ideal', 'ves'\], got 'calm'"),
     ("fig3", "stages", [0, 0.5, 1], r"preset.fig3.stages \[0, 0.5, 1\] mixes step indices"),
+    ("fig3", "stages", [0, 5], r"preset.fig3.stages: step index 5 outside \[0, 4\] for n_steps=5"),  # quick: 5 steps
     ("fig5", "n_startz", 3, r"unknown preset.fig5 key\(s\) \['n_startz'\]"),
     ("eval", "episode_s", -5.0, r"preset.eval.episode_s must be null or a number > 0"),
 ])

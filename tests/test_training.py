@@ -128,6 +128,14 @@ def test_a_run_resumed_on_another_device_type_restarts_its_noise_streams_with_a_
         runs.append(params(tr))
         torch.save(data, ckpt)  # the same checkpoint again: the restart is deterministic
     assert runs[0].keys() == runs[1].keys() and all(torch.equal(runs[0][k], runs[1][k]) for k in runs[0])
+    # a checkpoint from before the key: a CUDA run is told by its CUDA generator states
+    del data["rng"]["device_type"]
+    data["rng"]["cuda"] = [torch.zeros(16, dtype=torch.uint8)]
+    torch.save(data, ckpt)
+    tr = Trainer(tiny_cfg(episodes=4), tmp_path)
+    tr.load(ckpt)
+    with pytest.warns(UserWarning, match="are cuda generator states"):
+        tr.run()
 
 
 def test_non_finite_loss_stops_with_the_tensor_named_and_keeps_the_checkpoint(tmp_path):

@@ -44,8 +44,8 @@ class TrackingConfig:
     water_depth_m: float = 60.0
 
     def __post_init__(self):
-        if len(self.depth_range_m) != 2:
-            raise ValueError(f"env.depth_range_m must be [min, max] (m), got {list(self.depth_range_m)}")
+        if not isinstance(self.depth_range_m, (list, tuple)) or len(self.depth_range_m) != 2:
+            raise ValueError(f"env.depth_range_m must be [min, max] (m), got {self.depth_range_m!r}")
         object.__setattr__(self, "depth_range_m", tuple(float(v) for v in self.depth_range_m))
         for key in ("segment_s", "rl_dt_s", "physics_dt_s", "rpm", "yaw_step_rad", "depth_step_m",
                     "depth_scale_m", "water_depth_m"):

@@ -52,6 +52,11 @@ def controller_experiment(checkpoint: str | Path, controllers: Mapping[str, Mapp
     agent, cfg = load_trained_agent(checkpoint, device=device, overrides=overrides)
     if episode_s is not None:
         cfg["env"] = {**cfg["env"], "episode_s": float(episode_s)}
+    if cfg["env"].get("terminate_on_collision", False):
+        # the tracking statistics average whole trajectories: an env that ended early would add
+        # the steps after its end
+        raise ValueError(f"controller_experiment: {checkpoint} was trained with env.terminate_on_collision=true; "
+                         "Fig. 5 needs episodes that run to their full length")
     ep_rows, traj_rows, plot_traj, stats = [], [], {}, {}
     for name, ctrl in controllers.items():
         c = {**cfg, "controller": dict(ctrl)}

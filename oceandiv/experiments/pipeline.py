@@ -82,10 +82,13 @@ def _check_preset(p: Mapping, stages: Sequence[str] = STAGES) -> None:
             elif required:
                 raise ValueError(f"preset.{stage}.{key} is required ({allowed})")
     if "fig3" in stages:
-        try:  # the mix of fractions and indices; the step count itself is only known from the run
-            from oceandiv.experiments.candidates import stage_steps
+        from oceandiv.experiments.candidates import stage_steps
 
-            stage_steps(list(p["fig3"]["stages"]), 10 ** 9)
+        # against the denoising steps of the run Fig. 3 reads, as composed for its training
+        spec = RunSpec("diffusion_td3", p["fig3"]["sea_state"], p["controller"], p["seeds"][0])
+        rc = run_config(spec, [*p.get("train_overrides", []), *(p.get("agent_overrides") or {}).get(spec.agent, [])])
+        try:
+            stage_steps(list(p["fig3"]["stages"]), int(rc["agent"]["diffusion"]["n_steps"]))
         except ValueError as e:
             raise ValueError(f"preset.fig3.{e}") from None
 

@@ -60,7 +60,7 @@ class DiffusionSettings:
     channels: List[int] = field(default_factory=lambda: [64, 128])
     embed_dim: int = 256
     time_hidden: Optional[int] = None  # configs written before the key existed: 4 x embed_dim
-    precondition: str = "gaussian_prior"
+    precondition: Optional[str] = None  # configs written before the key existed: none (the builder's reading)
     prior_std: float = 0.5
     lr: float = 1.0e-4
     batch_size: int = 32
@@ -83,7 +83,7 @@ class DiffusionSettings:
             _positive_int(g, "time_hidden", self.time_hidden)
         for key, allowed in (("method", SAMPLING_METHODS), ("precondition", PRECONDITIONS), ("target", DIFFUSION_TARGETS),
                              ("select_reduce", REDUCE_MODES), ("select_mode", SELECT_MODES)):
-            if getattr(self, key) not in allowed:
+            if getattr(self, key) not in allowed and not (key == "precondition" and self.precondition is None):
                 raise ValueError(f"{g}.{key} must be one of {list(allowed)}, got {getattr(self, key)!r}")
         if self.n_steps > self.train_steps:
             raise ValueError(f"{g}.n_steps ({self.n_steps}) must be <= {g}.train_steps ({self.train_steps})")

@@ -60,7 +60,8 @@ def load_checkpoint(path: str | Path, map_location="cpu", mmap: bool = False) ->
 
 def restore_part(path: str | Path, kind: str, name: str, load: Callable[[Any], Any], state: Any) -> None:
     """``load(state)`` for one part of checkpoint ``path`` (a module's or optimizer's state dict, an
-    entry). A missing part (``state is None``) or one that does not fit this code (other keys or
+    entry). A missing part (``state is None``) or one whose load fails (a module with other keys or
+    shapes, an optimizer with other parameter groups; torch does not check an optimizer's state
     shapes) raises :class:`CheckpointError` naming the file and the part, with torch's reason."""
     if state is None:
         raise CheckpointError(f"checkpoint: {str(path)!r} lacks {kind} {name!r}")

@@ -283,7 +283,8 @@ class Trainer:
         if "cuda" in rng and self.device.type == "cuda":  # as many GPUs as both machines have
             for i, state in enumerate(rng["cuda"][:torch.cuda.device_count()]):
                 torch.cuda.set_rng_state(state.cpu(), i)
-        saved = rng.get("device_type", "cpu")  # checkpoints before the key were CPU runs
+        # checkpoints before the key: a CUDA run's also holds the CUDA generator states
+        saved = rng.get("device_type", "cuda" if "cuda" in rng else "cpu")
         if a.diffusion_actor is not None and saved == self.device.type:
             a.diffusion_actor.generator(self.device).set_state(rng["diffusion_actor"].cpu())
             a.policy.selector.generator.set_state(rng["selector"].cpu())
