@@ -233,10 +233,14 @@ def test_training_refuses_action_chunks_it_cannot_store(tmp_path):
 def test_a_run_that_could_never_update_is_refused_before_training(extra, message, tmp_path):
     with pytest.raises(ValueError, match=message):
         Trainer(tiny_cfg("td3", episodes=4, extra=extra), tmp_path)
-    # the same budget without learning asked for is a collection run, and the limits themselves pass
+    # the same budget without learning asked for is a collection run
     Trainer(tiny_cfg("td3", episodes=4, extra=[*extra, "train.updates_per_step=0"]), tmp_path)
-    Trainer(tiny_cfg("td3", episodes=4, extra=["train.warmup_frames=80", "train.buffer_size=64",
-                                               "agent.batch_size=64"]), tmp_path)
+
+
+def test_a_run_at_the_limits_of_its_budget_still_updates(tmp_path):
+    edge = Trainer(tiny_cfg("td3", episodes=4, extra=["train.warmup_frames=80", "train.buffer_size=64",
+                                                      "agent.batch_size=64"]), tmp_path)
+    assert edge.run().updates == 20  # the last batch reaches the warm-up: its 2 envs x 10 frames at 1 per frame
 
 
 @pytest.mark.parametrize("key, value", [("episodes", 0), ("updates_per_step", -1.0), ("steps_per_batch", 0)])
