@@ -382,3 +382,39 @@ def test_evaluation_of_a_diffusion_agent_repeats_exactly(tmp_path):
     tr.agent.diffusion_actor.propose(torch.zeros(1, tr.agent.diffusion_actor.denoiser.state_dim))  # move the stream on
     second = evaluate_agent(tr.agent, tr.cfg, episodes=1, seeds=2, seed=7)[1]
     assert first == second
+
+
+def _returns_by_hand(running, reward, done, first):
+    """Step-by-step reference for Trainer._episode_returns: ends in (env, step) order."""
+    ends = []
+    for e in range(reward.shape[0]):
+        for t in range(reward.shape[1]):
+            running[first + e] += float(reward[e, t].double().sum())
+            if done[e, t]:
+                ends.append(running[first + e])
+                running[first + e] = 0.0
+    return ends
+
+
+@pytest.mark.parametrize("rows", [None, slice(3, 6)])
+def test_episode_returns_are_summed_per_env_across_batches(rows):
+    from types import SimpleNamespace
+
+    from tensordict import TensorDict
+
+    gen = torch.Generator().manual_seed(0)
+    n_envs, steps, num_envs = 3, 12, 6
+    fake = SimpleNamespace(keys=SimpleNamespace(reward="reward"), progress=SimpleNamespace(returns=[]))
+    expected_running = [0.0] * num_envs
+    first = 0 if rows is None else rows.start
+    for _ in range(3):  # later batches continue the episodes the earlier ones left open
+        reward = torch.randn(n_envs, steps, 2, 1, generator=gen)  # [env, step, auv, 1]
+        done = torch.rand(n_envs, steps, 1, generator=gen) < 0.2
+        done[0] = False  # one env with no end in a batch
+        done[1, -1] = True  # one ending exactly at the batch's last step
+        batch = TensorDict({"next": {"reward": reward, "done": done}}, batch_size=[n_envs, steps])
+        got = Trainer._episode_returns(fake, batch, rows, num_envs)
+        want = _returns_by_hand(expected_running, reward, done.squeeze(-1), first)
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-9)
+        assert fake.progress.returns == pytest.approx(expected_running, rel=1e-9, abs=1e-9)
+    assert fake.progress.returns[first] != 0.0  # the env that never ended kept accumulating

@@ -353,22 +353,30 @@ class Trainer:
         ``rows``: which of the collector's ``num_envs`` envs the batch rows are (an unsynchronised
         worker's batch holds only its own envs); default all of them."""
         reward = batch["next", self.keys.reward]
-        reward = reward.reshape(*batch.batch_size, -1).sum(-1)  # team reward over AUVs
+        # team reward over AUVs; float64 so that long episodes' sums do not drift
+        reward = reward.reshape(*batch.batch_size, -1).sum(-1, dtype=torch.float64)
         done = batch["next", "done"].reshape(*batch.batch_size)
         n_envs, steps = batch.batch_size
         num_envs = n_envs if num_envs is None else num_envs
         first = 0 if rows is None else rows.start
-        running = self.progress.returns or [0.0] * num_envs
-        ends = []
-        r, d = reward.tolist(), done.tolist()
-        for e in range(n_envs):
-            for t in range(steps):
-                running[first + e] += r[e][t]
-                if d[e][t]:
-                    ends.append((e, t, running[first + e]))
-                    running[first + e] = 0.0
-        self.progress.returns = running
-        return [ret for _, _, ret in sorted(ends)]
+        own = slice(first, first + n_envs)
+        running = torch.tensor(self.progress.returns or [0.0] * num_envs, dtype=torch.float64)
+        reward[:, 0] += running[own].to(reward.device)
+        total = reward.cumsum(1)  # the running return at every step
+        # An episode's return is the running total at its end minus the total at the env's previous
+        # end in this batch (0 for its first end). Boolean indexing lists ends in row-major (env,
+        # step) order, the order of the flattened batch.
+        at_end = total[done]
+        env_of_end = done.nonzero()[:, 0]
+        before = torch.zeros_like(at_end)
+        same_env = env_of_end[1:] == env_of_end[:-1]
+        before[1:] = torch.where(same_env, at_end[:-1], torch.zeros_like(at_end[:-1]))
+        step = torch.arange(steps, device=done.device).expand_as(done)
+        last_end = torch.where(done, step, -1).amax(1, keepdim=True)
+        at_last_end = torch.where(last_end >= 0, total.gather(1, last_end.clamp(min=0)), 0.0)
+        running[own] = (total[:, -1:] - at_last_end).squeeze(1).cpu()
+        self.progress.returns = running.tolist()
+        return (at_end - before).tolist()
 
     # ------------------------------------------------------------------ main loop
     def run(self, on_episode=None) -> Progress:
