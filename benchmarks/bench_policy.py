@@ -8,6 +8,7 @@ re-runs the full ``denoiser(x_t, t, state)`` (state MLP, time MLP, FiLM) at ever
 
     python benchmarks/bench_policy.py                 # one thread, 1 env x 2 AUVs x K=5
     python benchmarks/bench_policy.py --horizon 4 --profile
+    python benchmarks/bench_policy.py --compile --no-naive   # + the compiled sampler body (DiffusionActor(compile=True))
 """
 
 from __future__ import annotations
@@ -75,13 +76,16 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--no-naive", action="store_true", help="skip the 256/512 baseline")
     p.add_argument("--profile", action="store_true", help="torch.profiler op table of one 50-step decision")
+    p.add_argument("--compile", action="store_true",
+                   help="also time the default U-Net with its sampler body compiled (compile=True), interleaved")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
 
-    def actor(cls, channels, kernel, n_steps, method):
+    def actor(cls, channels, kernel, n_steps, method, compile=False):
         net = ConditionalUnet1D(args.action_dim, args.horizon, args.obs_dim, channels=channels, kernel_size=kernel)
-        return cls(net, n_candidates=args.candidates, n_steps=n_steps, method=method, seed=0).eval()
+        return cls(net, n_candidates=args.candidates, n_steps=n_steps, method=method, seed=0,
+                   compile=compile).eval()
 
     one = make_td(1, args.n_auv, args.obs_dim)
     many = make_td(args.batch_envs, args.n_auv, args.obs_dim)
@@ -91,6 +95,15 @@ def main() -> None:
         a = actor(DiffusionActor, tuple(args.channels), 3, n_steps, method)
         cases[f"default {method}-{n_steps} 1 env"] = lambda a=a: a(one.clone(False))
         cases[f"default {method}-{n_steps} {args.batch_envs} envs"] = lambda a=a: a(many.clone(False))
+        if args.compile:
+            c = actor(DiffusionActor, tuple(args.channels), 3, n_steps, method, compile=True)
+            for n_envs, td in ((1, one), (args.batch_envs, many)):
+                t0 = time.perf_counter()
+                c(td.clone(False))  # the first call of a shape compiles it (the same graph for every step count)
+                print(f"# compile + first decision, {method}-{n_steps}, {n_envs} env(s): "
+                      f"{time.perf_counter() - t0:.1f} s", flush=True)
+            cases[f"compiled {method}-{n_steps} 1 env"] = lambda c=c: c(one.clone(False))
+            cases[f"compiled {method}-{n_steps} {args.batch_envs} envs"] = lambda c=c: c(many.clone(False))
         if not args.no_naive:
             for name, cls in (("naive-width", DiffusionActor), ("naive", NaiveActor)):
                 b = actor(cls, (256, 512), 5, n_steps, method)
@@ -100,12 +113,12 @@ def main() -> None:
     rows = args.n_auv * args.candidates
     print(f"# threads={torch.get_num_threads()} obs_dim={args.obs_dim} A={args.action_dim} H={args.horizon} "
           f"K={args.candidates} n_auv={args.n_auv} channels={tuple(args.channels)}; median of {args.repeats}")
-    print(f"{'case':40s} {'rows':>6s} {'ms/decision':>12s} {'us/step':>9s} {'x vs default':>12s}")
+    print(f"{'case':40s} {'rows':>6s} {'ms/decision':>12s} {'us/step':>9s} {'x vs default, same envs':>24s}")
     for name, value in ms.items():
         n_envs = args.batch_envs if name.endswith(f"{args.batch_envs} envs") else 1
         n_steps = int(name.split()[1].split("-")[1])
-        ref = ms["default " + " ".join(name.split()[1:2]) + " 1 env"]
-        print(f"{name:40s} {rows * n_envs:6d} {value:12.2f} {value / n_steps * 1e3:9.0f} {value / ref:12.2f}")
+        ref = ms["default " + " ".join(name.split()[1:2]) + (f" {args.batch_envs} envs" if n_envs > 1 else " 1 env")]
+        print(f"{name:40s} {rows * n_envs:6d} {value:12.2f} {value / n_steps * 1e3:9.0f} {value / ref:24.2f}")
 
     if args.profile:
         from torch.profiler import ProfilerActivity, profile

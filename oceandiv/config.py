@@ -42,8 +42,10 @@ def to_dict(cfg: Mapping[str, Any] | DictConfig | None) -> dict:
 
 #: Config keys that do not change what a training run computes, its length aside: two runs whose
 #: configs differ only there are the same run (a reproduction reuses it; ``resume`` may change them).
+#: ``threads`` and ``agent.diffusion.compile`` change only float rounding (and so, over a long run,
+#: the exact numbers, as a rerun on another machine does), not the computation.
 RUN_INDEPENDENT_KEYS = ("train.progress", "train.episodes", "train.checkpoint_every", "eval", "record", "resume",
-                        "run_dir", "threads", "logger")
+                        "run_dir", "threads", "logger", "agent.diffusion.compile")
 
 
 def config_get(cfg: Mapping[str, Any], dotted: str, default: Any = None) -> Any:

@@ -10,28 +10,13 @@ import math
 
 import torch
 
+from oceandiv.compiling import compile_step
 from oceandiv.control.autopilot import Autopilot
 from oceandiv.physics.ocean import Ocean
 from oceandiv.physics.remus100 import Remus100, VehicleState
 from oceandiv.rng import BatchRNG
 
-__all__ = ["ClosedLoop", "compile_step"]
-
-
-def compile_step(fn, device: torch.device | str | None = None):
-    """``torch.compile`` for the small fixed-shape tensor programs of a simulation step on ``device``
-    (None: CPU).
-
-    These programs are hundreds of tiny ops, so at small batch sizes their cost is per-call
-    overhead, not arithmetic. ``dynamic=False`` gives each batch shape its own fully specialised
-    graph (no symbolic-shape guards). On CPU, ``cpp_wrapper`` makes inductor launch the fused
-    kernels from generated C++ instead of a Python wrapper, which removes ~2 us of Python per kernel
-    argument (~30 % of a call at batch 1) for a few extra seconds of compilation; that measurement
-    is CPU-only, and a CUDA C++ wrapper needs the CUDA toolkit's headers at run time, so CUDA keeps
-    inductor's default (Triton kernels launched from Python; not yet measured on a GPU).
-    """
-    on_cpu = device is None or torch.device(device).type == "cpu"
-    return torch.compile(fn, dynamic=False, options={"cpp_wrapper": True} if on_cpu else None)
+__all__ = ["ClosedLoop"]
 
 
 class ClosedLoop:
@@ -41,7 +26,7 @@ class ClosedLoop:
         vehicle: the dynamics model (its ``dt`` is the control period).
         autopilot: low-level controller; its ``dt`` must equal the vehicle's.
         ocean: water motion over ``[*E]`` envs, or None for still water.
-        compile: run :meth:`substep` through :func:`compile_step` (inductor). It fuses the ~300
+        compile: run :meth:`substep` through :func:`oceandiv.compiling.compile_step` (inductor). It fuses the ~300
             small ops of a step into a few kernels: about 3x faster on CPU (see
             benchmarks/bench_physics.py), at the cost of 10-30 s of compilation per batch shape on
             first use.

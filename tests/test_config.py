@@ -132,6 +132,7 @@ def test_every_agent_and_experiment_composes_and_builds(agent, experiment):
     ("agent.diffusion.method=euler", r"agent.diffusion.method must be one of \['ddpm', 'ddim'\], got 'euler'"),
     ("agent.diffusion.channels=[64]", r"agent.diffusion.channels must be two widths"),
     ("agent.diffusion.include_actor=maybe", r"agent.diffusion.include_actor: Value 'maybe' is not a valid bool"),
+    ("agent.diffusion.compile=sometimes", r"agent.diffusion.compile: Value 'sometimes' is not a valid bool"),
     ("agent.warmup=none", r"agent.warmup must be one of \['random', 'policy'\], got 'none'"),
     ("agent.gamma=1.5", r"agent.gamma must be in \[0, 1\], got 1.5"),
 ])
@@ -205,7 +206,8 @@ def test_agent_config_values_reach_the_built_modules():
         "agent=diffusion_td3", "device=cpu", "agent.gamma=0.9", "agent.policy_noise=0.3", "agent.noise_clip=0.4",
         "agent.tau=0.01", "agent.diffusion.n_candidates=3", "agent.diffusion.n_steps=7",
         "agent.diffusion.method=ddim", "agent.diffusion.select_mode=softmax", "agent.diffusion.select_reduce=mean",
-        "agent.diffusion.include_actor=true", "agent.diffusion.target=q_weighted", "agent.lr_critic=0.002"]),
+        "agent.diffusion.include_actor=true", "agent.diffusion.target=q_weighted", "agent.lr_critic=0.002",
+        "agent.diffusion.compile=true"]),
         resolve=False)
     env = make_transformed_env(make_env(cfg, n_envs=1), int(cfg["agent"]["history_length"]))
     a = make_agent(cfg["agent"], env)
@@ -214,8 +216,23 @@ def test_agent_config_values_reach_the_built_modules():
     assert (loss.policy_noise, loss.noise_clip) == pytest.approx((0.3, 0.4))
     assert a.target_updater.eps == pytest.approx(0.99)  # SoftUpdate keeps 1 - tau
     d = a.diffusion_actor
-    assert (d.n_candidates, d.n_steps, d.method) == (3, 7, "ddim")
+    assert (d.n_candidates, d.n_steps, d.method, d.compile) == (3, 7, "ddim", True)
     sel = a.policy.selector
     assert (sel.mode, sel.reduce) == ("softmax", "mean") and sel.actor is not None
     assert a.diffusion_loss.target == "q_weighted"
     assert a.optimizers["critic"].param_groups[0]["lr"] == pytest.approx(0.002)
+
+
+def test_compiling_the_sampler_or_an_older_config_without_the_key_is_the_same_run():
+    import copy
+
+    from omegaconf import OmegaConf
+
+    from oceandiv.config import config_differences
+
+    new = OmegaConf.to_container(_compose(["agent=diffusion_td3", "agent.diffusion.compile=true"]))
+    old = copy.deepcopy(new)
+    del old["agent"]["diffusion"]["compile"]  # a run configured before the key existed
+    assert config_differences(old, new) == []
+    new["agent"]["diffusion"]["n_steps"] = 10
+    assert config_differences(old, new) == ["agent.diffusion.n_steps"]

@@ -174,3 +174,27 @@ def test_bad_constructor_values():
         DiffusionActor(net, method="ddim", eta=-1.0)
     with pytest.raises(ValueError, match="clip"):
         DiffusionActor(net, clip=0.0)
+
+
+def test_compiled_sampler_matches_eager_and_follows_parameter_updates(gen):
+    import copy
+    import pickle
+
+    actor = make_actor(seed=0)
+    compiled = DiffusionActor(actor.denoiser, n_steps=10, seed=0, compile=True)
+    td = agents_td([2], 2, gen)
+    torch.testing.assert_close(compiled(td.clone())["agents", "candidates"],
+                               actor(td.clone())["agents", "candidates"], atol=1e-5, rtol=1e-5)
+    with torch.no_grad():  # a training step changes the weights in place: the compiled body must see it
+        for p in actor.denoiser.parameters():
+            p.mul_(1.5)
+    actor.manual_seed(1), compiled.manual_seed(1)
+    torch.testing.assert_close(compiled(td.clone())["agents", "candidates"],
+                               actor(td.clone())["agents", "candidates"], atol=1e-5, rtol=1e-5)
+    # the compiled body is a cache: copies and pickles leave it out (a worker process compiles its own)
+    assert actor.denoiser._compiled_bodies
+    for clone in (copy.deepcopy(compiled), pickle.loads(pickle.dumps(compiled))):
+        assert clone.denoiser._compiled_bodies is None and clone.compile
+        torch.testing.assert_close(clone.denoiser.out.weight, actor.denoiser.out.weight)
+    with pytest.raises(ValueError, match="compile must be True or False, got 'yes'"):
+        DiffusionActor(actor.denoiser, compile="yes")

@@ -3,7 +3,7 @@
 import torch
 
 from oceandiv.rng import BatchRNG, splitmix64
-from oceandiv.simulation import compile_step
+from oceandiv.compiling import compile_step
 
 
 def test_batch_equals_single_envs():

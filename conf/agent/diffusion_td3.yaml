@@ -32,3 +32,5 @@ diffusion:
   select_mode: argmax     # argmax (paper eq. 7) | softmax over Q
   select_temperature: 1.0
   include_actor: false    # also offer the TD3 actor's action as candidate K+1
+  compile: false          # torch.compile the sampler's U-Net body: ~2x faster decisions on CPU, ~15 s of
+                          #   compilation per batch shape (benchmarks/bench_policy.py --compile)

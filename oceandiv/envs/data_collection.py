@@ -33,6 +33,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from oceandiv.compiling import compile_step
 from oceandiv.control.autopilot import Autopilot, build_controller
 from oceandiv.control.metrics import TrackingStats
 from oceandiv.envs.specs import done_spec
@@ -43,7 +44,7 @@ from oceandiv.physics.ocean import Ocean, SeaState, get_sea_state
 from oceandiv.physics.remus100 import Remus100, Remus100Params, VehicleState
 from oceandiv.physics.terrain import Seabed
 from oceandiv.rng import BatchRNG, env_seeds
-from oceandiv.simulation import ClosedLoop, compile_step
+from oceandiv.simulation import ClosedLoop
 
 __all__ = ["RewardWeights", "DataCollectionConfig", "DataCollectionEnv", "EPISODE_METRICS"]
 
@@ -233,7 +234,7 @@ class DataCollectionEnv(EnvBase):
         dtype: floating dtype of the simulation.
         autopilot: extra :class:`~oceandiv.control.autopilot.Autopilot` settings (rate limits, pitch gains).
         compile_physics: run the step's tensor programs through ``torch.compile``
-            (:func:`oceandiv.simulation.compile_step`): the 20 Hz physics with its per-period
+            (:func:`oceandiv.compiling.compile_step`): the 20 Hz physics with its per-period
             statistics (several periods per graph for small batches, see
             :data:`SMALL_BATCH_VEHICLES`), the action-to-reference update, and the 1 Hz task
             update with the step's random draws.

@@ -69,6 +69,10 @@ class DiffusionActor(TensorDictModuleBase):
         return_stages: False, True (every step) or the step indices to record.
         seed: seeds the actor's own ``torch.Generator`` (created on the denoiser's device); None
             draws from torch's global generator.
+        compile: denoise through the denoiser's compiled body (``conditioned(..., compiled=True)``,
+            inductor): about 2x faster decisions on CPU, ~15 s of compilation for each new number of
+            rows (envs x AUVs x K). Used without autograd only (``forward``, or ``propose`` under
+            ``torch.no_grad()``); with gradients the eager body runs.
 
     ``forward`` samples under ``torch.no_grad()``; ``propose`` is the same computation on plain
     tensors and follows the ambient grad mode.
@@ -91,6 +95,7 @@ class DiffusionActor(TensorDictModuleBase):
         stages_key: NestedKey = ("agents", "diffusion_stages"),
         return_stages: bool | Sequence[int] = False,
         seed: int | None = None,
+        compile: bool = False,
     ):
         super().__init__()
         if int(n_candidates) != n_candidates or n_candidates < 1:
@@ -111,6 +116,9 @@ class DiffusionActor(TensorDictModuleBase):
         self.return_stages = return_stages
         self.seed = seed
         self._generator: torch.Generator | None = None
+        if not isinstance(compile, bool):
+            raise ValueError(f"compile must be True or False, got {compile!r}")
+        self.compile = compile
 
     @property
     def return_stages(self) -> bool | Sequence[int]:
@@ -172,7 +180,11 @@ class DiffusionActor(TensorDictModuleBase):
         flat = state.reshape(-1, state.shape[-1])
         param = next(net.parameters())
         timesteps = self.schedule.timestep_list(self.n_steps)
-        denoise = net.conditioned(net.encode_state(flat.to(param.dtype)), timesteps, repeats=k)
+        state_emb = net.encode_state(flat.to(param.dtype))
+        if self.compile and not torch.is_grad_enabled():
+            denoise = net.conditioned(state_emb, timesteps, repeats=k, compiled=True)
+        else:
+            denoise = net.conditioned(state_emb, timesteps, repeats=k)
         out = self.schedule.sample(
             denoise,
             (flat.shape[0] * k, net.horizon, net.action_dim),

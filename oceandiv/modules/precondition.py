@@ -78,9 +78,9 @@ class GaussianPriorDenoiser(nn.Module):
         return torch.addcmul(self.net(x_t, t, state, state_emb=state_emb), skip.view(-1, 1, 1), x_t)
 
     def conditioned(self, state_emb: torch.Tensor, timesteps: Sequence[int],
-                    repeats: int = 1) -> Callable[[torch.Tensor, int], torch.Tensor]:
+                    repeats: int = 1, compiled: bool = False) -> Callable[[torch.Tensor, int], torch.Tensor]:
         """The sampler's ``(x_t, t: int) -> eps`` for fixed states (see ``ConditionalUnet1D.conditioned``)."""
-        residual = self.net.conditioned(state_emb, timesteps, repeats)
+        residual = self.net.conditioned(state_emb, timesteps, repeats, compiled)
         skip = self._skip_list
 
         def denoise(x_t: torch.Tensor, t: int) -> torch.Tensor:

@@ -26,6 +26,9 @@ Speed (CPU eager at N ~ 10 rows is dominated by per-op overhead, see benchmarks/
 - One Linear produces every block's FiLM scale and bias at once. It is linear in the conditioning,
   so ``conditioned`` splits it into a state part (once per decision) and a time part (one table row
   per sampling timestep); a denoising step then costs one add for all the conditioning.
+- ``conditioned(..., compiled=True)`` runs the body through ``torch.compile`` (inductor), which fuses
+  the GroupNorm, Mish and FiLM ops between the matmuls: about 2x faster per denoising step on this
+  CPU (benchmarks/bench_policy.py --compile), for ~15 s of compilation per row count.
 """
 
 from __future__ import annotations
@@ -36,6 +39,8 @@ from collections.abc import Callable, Sequence
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from oceandiv.compiling import compile_step
 
 __all__ = [
     "ConditionalUnet1D",
@@ -266,6 +271,10 @@ class ConditionalUnet1D(nn.Module):
     state and time terms across denoising steps (identical numbers, fewer ops).
     """
 
+    # The compiled sampler bodies (``conditioned(compiled=True)``), one per device, made on first use.
+    # They are caches, not state: copies and pickles of the module leave them out and compile anew.
+    _compiled_bodies: dict | None = None
+
     def __init__(
         self,
         action_dim: int,
@@ -354,14 +363,31 @@ class ConditionalUnet1D(nn.Module):
         cond = F.mish(torch.cat([state_emb, self.time_encoder(t)], dim=-1))
         return self._unet(x_t, self.film(cond))
 
+    def __getstate__(self):
+        state = super().__getstate__()
+        state.pop("_compiled_bodies", None)
+        return state
+
+    def compiled_body(self, device: torch.device | str) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+        """The U-Net body ``(x [N, H, A], film) -> eps`` through :func:`oceandiv.compiling.compile_step`
+        for ``device``, compiled on its first call and again for each new row count (inductor
+        specialises on shapes); it reads the module's current parameters at every call."""
+        key = str(torch.device(device))
+        if self._compiled_bodies is None:
+            self._compiled_bodies = {}
+        if key not in self._compiled_bodies:
+            self._compiled_bodies[key] = compile_step(self._unet, key)
+        return self._compiled_bodies[key]
+
     def conditioned(
-        self, state_emb: torch.Tensor, timesteps: Sequence[int], repeats: int = 1
+        self, state_emb: torch.Tensor, timesteps: Sequence[int], repeats: int = 1, compiled: bool = False
     ) -> Callable[[torch.Tensor, int], torch.Tensor]:
         """A sampler denoiser ``(x_t [N*repeats, H, A], t: int) -> eps`` for fixed states and timesteps.
 
         ``state_emb [N, E]`` rows are repeated ``repeats`` times consecutively (row ``n`` serves rows
         ``n*repeats .. n*repeats + repeats - 1``, e.g. K candidates per state). The time MLP runs once
-        on ``timesteps``; ``t`` passed to the returned function must be one of them.
+        on ``timesteps``; ``t`` passed to the returned function must be one of them. ``compiled``:
+        run the body through :meth:`compiled_body` (the same numbers up to float rounding).
         """
         e = self.embed_dim
         w_state, w_time = self.film.weight[:, :e], self.film.weight[:, e:]
@@ -371,9 +397,10 @@ class ConditionalUnet1D(nn.Module):
         t = torch.as_tensor(list(timesteps), dtype=torch.long, device=state_emb.device)
         rows = F.linear(F.mish(self.time_encoder(t)), w_time).unbind(0)
         film_time = dict(zip((int(s) for s in timesteps), rows))
+        body = self.compiled_body(state_emb.device) if compiled else self._unet
 
         def denoise(x_t: torch.Tensor, t: int) -> torch.Tensor:
-            return self._unet(x_t, film_state + film_time[t])
+            return body(x_t, film_state + film_time[t])
 
         return denoise
 

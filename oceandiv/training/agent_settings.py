@@ -73,6 +73,7 @@ class DiffusionSettings:
     select_mode: str = "argmax"
     select_temperature: float = 1.0
     include_actor: bool = False
+    compile: bool = False
 
     def __post_init__(self):
         g = "agent.diffusion"

@@ -217,7 +217,8 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
     dactor = DiffusionActor(denoiser, schedule, n_candidates=int(d["n_candidates"]), n_steps=int(d["n_steps"]),
                             method=str(d["method"]), noise_scale=float(d["noise_scale_start"]),
                             observation_key=keys.state, candidates_key=keys.candidates,
-                            candidate_actions_key=keys.candidate_actions, seed=seed)
+                            candidate_actions_key=keys.candidate_actions, seed=seed,
+                            compile=bool(d.get("compile", False)))
     selector = CriticSelector(twin, candidates_key=keys.candidate_actions, action_key=keys.action,
                               index_key=keys.candidate_index, q_key=keys.candidate_q,
                               reduce=str(d["select_reduce"]), mode=str(d["select_mode"]),
