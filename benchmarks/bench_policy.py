@@ -113,12 +113,15 @@ def main() -> None:
     rows = args.n_auv * args.candidates
     print(f"# threads={torch.get_num_threads()} obs_dim={args.obs_dim} A={args.action_dim} H={args.horizon} "
           f"K={args.candidates} n_auv={args.n_auv} channels={tuple(args.channels)}; median of {args.repeats}")
-    print(f"{'case':40s} {'rows':>6s} {'ms/decision':>12s} {'us/step':>9s} {'x vs default, same envs':>24s}")
+    print(f"{'case':40s} {'rows':>6s} {'ms/decision':>12s} {'us/step':>9s} {'x vs default 1 env':>19s} "
+          f"{'compiled / eager':>17s}")
     for name, value in ms.items():
         n_envs = args.batch_envs if name.endswith(f"{args.batch_envs} envs") else 1
         n_steps = int(name.split()[1].split("-")[1])
-        ref = ms["default " + " ".join(name.split()[1:2]) + (f" {args.batch_envs} envs" if n_envs > 1 else " 1 env")]
-        print(f"{name:40s} {rows * n_envs:6d} {value:12.2f} {value / n_steps * 1e3:9.0f} {value / ref:24.2f}")
+        ref = ms["default " + " ".join(name.split()[1:2]) + " 1 env"]
+        eager = ms.get(name.replace("compiled ", "default ", 1)) if name.startswith("compiled ") else None
+        vs_eager = f"{value / eager:17.2f}" if eager else f"{'':17s}"
+        print(f"{name:40s} {rows * n_envs:6d} {value:12.2f} {value / n_steps * 1e3:9.0f} {value / ref:19.2f} {vs_eager}")
 
     if args.profile:
         from torch.profiler import ProfilerActivity, profile

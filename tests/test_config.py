@@ -216,7 +216,7 @@ def test_agent_config_values_reach_the_built_modules():
     assert (loss.policy_noise, loss.noise_clip) == pytest.approx((0.3, 0.4))
     assert a.target_updater.eps == pytest.approx(0.99)  # SoftUpdate keeps 1 - tau
     d = a.diffusion_actor
-    assert (d.n_candidates, d.n_steps, d.method, d.compile) == (3, 7, "ddim", True)
+    assert (d.n_candidates, d.n_steps, d.method, d.compiled_sampler) == (3, 7, "ddim", True)
     sel = a.policy.selector
     assert (sel.mode, sel.reduce) == ("softmax", "mean") and sel.actor is not None
     assert a.diffusion_loss.target == "q_weighted"

@@ -176,15 +176,26 @@ def test_bad_constructor_values():
         DiffusionActor(net, clip=0.0)
 
 
-def test_compiled_sampler_matches_eager_and_follows_parameter_updates(gen):
+@pytest.mark.parametrize("precondition", [False, True])
+def test_compiled_sampler_matches_eager_and_follows_parameter_updates(gen, precondition):
     import copy
     import pickle
 
+    from torch._dynamo.utils import counters
+
+    from oceandiv.modules.precondition import GaussianPriorDenoiser
+
     actor = make_actor(seed=0)
-    compiled = DiffusionActor(actor.denoiser, n_steps=10, seed=0, compile=True)
-    td = agents_td([2], 2, gen)
+    if precondition:  # the default agent's denoiser wraps the U-Net
+        actor = DiffusionActor(GaussianPriorDenoiser(actor.denoiser, actor.schedule, zero_init=False),
+                               actor.schedule, n_steps=10, seed=0)
+    compiled = DiffusionActor(actor.denoiser, actor.schedule, n_steps=10, seed=0, compile=True)
+    # a row count of its own per case: a graph compiled for a shape serves every U-Net of that shape
+    td = agents_td([2 + precondition], 2, gen)
+    graphs = counters["stats"]["unique_graphs"]
     torch.testing.assert_close(compiled(td.clone())["agents", "candidates"],
                                actor(td.clone())["agents", "candidates"], atol=1e-5, rtol=1e-5)
+    assert counters["stats"]["unique_graphs"] > graphs  # dynamo compiled a graph (no silent eager fallback)
     with torch.no_grad():  # a training step changes the weights in place: the compiled body must see it
         for p in actor.denoiser.parameters():
             p.mul_(1.5)
@@ -192,9 +203,11 @@ def test_compiled_sampler_matches_eager_and_follows_parameter_updates(gen):
     torch.testing.assert_close(compiled(td.clone())["agents", "candidates"],
                                actor(td.clone())["agents", "candidates"], atol=1e-5, rtol=1e-5)
     # the compiled body is a cache: copies and pickles leave it out (a worker process compiles its own)
-    assert actor.denoiser._compiled_bodies
+    unet = actor.denoiser.net if precondition else actor.denoiser
+    assert unet._compiled_bodies
     for clone in (copy.deepcopy(compiled), pickle.loads(pickle.dumps(compiled))):
-        assert clone.denoiser._compiled_bodies is None and clone.compile
-        torch.testing.assert_close(clone.denoiser.out.weight, actor.denoiser.out.weight)
+        clone_unet = clone.denoiser.net if precondition else clone.denoiser
+        assert clone_unet._compiled_bodies is None and clone.compiled_sampler
+        torch.testing.assert_close(clone_unet.out.weight, unet.out.weight)
     with pytest.raises(ValueError, match="compile must be True or False, got 'yes'"):
         DiffusionActor(actor.denoiser, compile="yes")

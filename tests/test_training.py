@@ -396,8 +396,8 @@ def _returns_by_hand(running, reward, done, first):
     return ends
 
 
-@pytest.mark.parametrize("rows", [None, slice(3, 6)])
-def test_episode_returns_are_summed_per_env_across_batches(rows):
+@pytest.mark.parametrize("worker_rows", [[None] * 3, [slice(3, 6), slice(0, 3), slice(3, 6)]])
+def test_episode_returns_are_summed_per_env_across_batches(worker_rows):
     from types import SimpleNamespace
 
     from tensordict import TensorDict
@@ -406,8 +406,8 @@ def test_episode_returns_are_summed_per_env_across_batches(rows):
     n_envs, steps, num_envs = 3, 12, 6
     fake = SimpleNamespace(keys=SimpleNamespace(reward="reward"), progress=SimpleNamespace(returns=[]))
     expected_running = [0.0] * num_envs
-    first = 0 if rows is None else rows.start
-    for _ in range(3):  # later batches continue the episodes the earlier ones left open
+    for rows in worker_rows:  # later batches continue the episodes the earlier ones left open
+        first = 0 if rows is None else rows.start
         reward = torch.randn(n_envs, steps, 2, 1, generator=gen)  # [env, step, auv, 1]
         done = torch.rand(n_envs, steps, 1, generator=gen) < 0.2
         done[0] = False  # one env with no end in a batch
@@ -415,6 +415,29 @@ def test_episode_returns_are_summed_per_env_across_batches(rows):
         batch = TensorDict({"next": {"reward": reward, "done": done}}, batch_size=[n_envs, steps])
         got = Trainer._episode_returns(fake, batch, rows, num_envs)
         want = _returns_by_hand(expected_running, reward, done.squeeze(-1), first)
-        assert got == pytest.approx(want, rel=1e-9, abs=1e-9)
+        assert len(got) == int(done.sum()) and got == pytest.approx(want, rel=1e-9, abs=1e-9)
+        # the other worker's envs keep their running returns
         assert fake.progress.returns == pytest.approx(expected_running, rel=1e-9, abs=1e-9)
     assert fake.progress.returns[first] != 0.0  # the env that never ended kept accumulating
+
+
+def test_resume_repeating_the_agent_group_may_differ_only_at_resumable_keys(tmp_path):
+    # a diffusion run configured before agent.diffusion.compile existed, resumed with its own group
+    from oceandiv.training.checkpoint import save_checkpoint
+    from oceandiv.training.loop import resume_config
+
+    Trainer(tiny_cfg("td3", episodes=2), tmp_path).run()
+    ckpt = tmp_path / "checkpoints" / "last.pt"
+    data = load_checkpoint(ckpt)
+    data["config"] = tiny_cfg("diffusion_td3", episodes=2)
+    del data["config"]["agent"]["diffusion"]["compile"]
+    save_checkpoint(ckpt, data)
+    requested = tiny_cfg("diffusion_td3", episodes=2)
+    out = resume_config(ckpt, requested, ["agent=diffusion_td3"])
+    assert "compile" not in out["agent"]["diffusion"]
+    requested["agent"]["diffusion"]["compile"] = True
+    out = resume_config(ckpt, requested, ["agent=diffusion_td3", "agent.diffusion.compile=true"])
+    assert out["agent"]["diffusion"]["compile"] is True
+    requested["agent"]["diffusion"]["n_steps"] = 7
+    with pytest.raises(ValueError, match=r"'agent=diffusion_td3' changes \['agent.diffusion.n_steps'\]"):
+        resume_config(ckpt, requested, ["agent=diffusion_td3"])

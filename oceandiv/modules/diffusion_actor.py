@@ -118,7 +118,7 @@ class DiffusionActor(TensorDictModuleBase):
         self._generator: torch.Generator | None = None
         if not isinstance(compile, bool):
             raise ValueError(f"compile must be True or False, got {compile!r}")
-        self.compile = compile
+        self.compiled_sampler = compile  # not `compile`: that name is nn.Module.compile()
 
     @property
     def return_stages(self) -> bool | Sequence[int]:
@@ -181,7 +181,7 @@ class DiffusionActor(TensorDictModuleBase):
         param = next(net.parameters())
         timesteps = self.schedule.timestep_list(self.n_steps)
         state_emb = net.encode_state(flat.to(param.dtype))
-        if self.compile and not torch.is_grad_enabled():
+        if self.compiled_sampler and not torch.is_grad_enabled():
             denoise = net.conditioned(state_emb, timesteps, repeats=k, compiled=True)
         else:
             denoise = net.conditioned(state_emb, timesteps, repeats=k)

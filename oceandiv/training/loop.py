@@ -141,7 +141,8 @@ def resume_config(checkpoint: str | Path, requested: Mapping[str, Any], override
         if new is _MISSING:
             diff = config_differences(saved, requested, ignore=RESUMABLE_KEYS)
         else:
-            diff = config_differences({key: old}, {key: new}, ignore=()) if old is not _MISSING else [key]
+            # a group repeated (agent=diffusion_td3) may differ from the run at its resumable keys
+            diff = config_differences({key: old}, {key: new}, ignore=RESUMABLE_KEYS) if old is not _MISSING else [key]
         if diff:
             raise ValueError(f"resume: {o!r} changes {diff} of the run in {checkpoint}; a continued run keeps "
                              f"its config except {list(RESUMABLE_KEYS)} (start a new run for another config)")
@@ -352,16 +353,17 @@ class Trainer:
 
         ``rows``: which of the collector's ``num_envs`` envs the batch rows are (an unsynchronised
         worker's batch holds only its own envs); default all of them."""
-        reward = batch["next", self.keys.reward]
-        # team reward over AUVs; float64 so that long episodes' sums do not drift
+        # On the host: tiny tensors, and a float cumsum on CUDA is not deterministic. Team reward
+        # over AUVs in float64, so that long episodes' sums do not drift.
+        reward = batch["next", self.keys.reward].cpu()
         reward = reward.reshape(*batch.batch_size, -1).sum(-1, dtype=torch.float64)
-        done = batch["next", "done"].reshape(*batch.batch_size)
+        done = batch["next", "done"].cpu().reshape(*batch.batch_size)
         n_envs, steps = batch.batch_size
         num_envs = n_envs if num_envs is None else num_envs
         first = 0 if rows is None else rows.start
         own = slice(first, first + n_envs)
         running = torch.tensor(self.progress.returns or [0.0] * num_envs, dtype=torch.float64)
-        reward[:, 0] += running[own].to(reward.device)
+        reward[:, 0] += running[own]
         total = reward.cumsum(1)  # the running return at every step
         # An episode's return is the running total at its end minus the total at the env's previous
         # end in this batch (0 for its first end). Boolean indexing lists ends in row-major (env,
@@ -371,10 +373,10 @@ class Trainer:
         before = torch.zeros_like(at_end)
         same_env = env_of_end[1:] == env_of_end[:-1]
         before[1:] = torch.where(same_env, at_end[:-1], torch.zeros_like(at_end[:-1]))
-        step = torch.arange(steps, device=done.device).expand_as(done)
+        step = torch.arange(steps).expand_as(done)
         last_end = torch.where(done, step, -1).amax(1, keepdim=True)
         at_last_end = torch.where(last_end >= 0, total.gather(1, last_end.clamp(min=0)), 0.0)
-        running[own] = (total[:, -1:] - at_last_end).squeeze(1).cpu()
+        running[own] = (total[:, -1:] - at_last_end).squeeze(1)
         self.progress.returns = running.tolist()
         return (at_end - before).tolist()
 
