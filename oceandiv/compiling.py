@@ -10,7 +10,13 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["compile_step"]
+__all__ = ["RECOMPILE_LIMIT", "compile_step"]
+
+#: Graphs dynamo keeps per compiled function before it falls back to eager for good. Its default, 8,
+#: is one graph per batch shape for 8 shapes; the experiments evaluate envs of more sizes than that in
+#: one process (Fig. 5, Fig. 6 and Table II tile different numbers of envs from one state), and the
+#: eager fallback made the ``large`` preset's Table II take 27 min instead of a few.
+RECOMPILE_LIMIT = 64
 
 
 def compile_step(fn, device: torch.device | str | None = None):
@@ -22,6 +28,11 @@ def compile_step(fn, device: torch.device | str | None = None):
     physics call at batch 1) for a few extra seconds of compilation; that measurement is CPU-only,
     and a CUDA C++ wrapper needs the CUDA toolkit's headers at run time, so CUDA keeps inductor's
     default (Triton kernels launched from Python; not yet measured on a GPU).
+
+    Dynamo's per-function recompile limit is raised to at least :data:`RECOMPILE_LIMIT`, a
+    process-wide setting, so that a process serving many batch shapes keeps compiling them.
     """
+    if torch._dynamo.config.recompile_limit < RECOMPILE_LIMIT:
+        torch._dynamo.config.recompile_limit = RECOMPILE_LIMIT
     on_cpu = device is None or torch.device(device).type == "cpu"
     return torch.compile(fn, dynamic=False, options={"cpp_wrapper": True} if on_cpu else None)
