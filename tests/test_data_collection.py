@@ -61,6 +61,14 @@ def test_seeded_episodes_are_identical():
     assert not torch.equal(other["next", "agents", "observation"], runs[0]["next", "agents", "observation"])
 
 
+def test_clock_is_the_step_count_times_the_step():
+    """Summing 0.05-s physics periods in float32 lags 0.17 s by 1000 s; the clock must not drift."""
+    env = make(2, "es", seed=3)
+    env.rollout(7, RandomPolicy(seed=1))
+    assert torch.equal(env.steps, torch.full((2,), 7))
+    assert torch.equal(env.t_s, torch.full((2,), 7.0, dtype=env.sim_dtype))
+
+
 def test_batch_of_eight_equals_eight_single_envs():
     kw = dict(sea="es", dtype=torch.float64)
     policy = GreedyPolicy(SHORT)

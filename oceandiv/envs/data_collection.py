@@ -684,6 +684,8 @@ class DataCollectionEnv(EnvBase):
         noise = self._position_noise()
         moving = ~hovering
         self.steps = self.steps + 1
+        # The clock from the step count: 20,000 float32 additions of 0.05 s lag 0.17 s by 1000 s.
+        self.t_s = self.steps.to(self.sim_dtype) * cfg.rl_dt_s
 
         # Energy over the step
         power = self.energy_model.power_w(speed_sum / cfg.substeps, hovering)

@@ -181,10 +181,9 @@ class DiffusionActor(TensorDictModuleBase):
         param = next(net.parameters())
         timesteps = self.schedule.timestep_list(self.n_steps)
         state_emb = net.encode_state(flat.to(param.dtype))
-        if self.compiled_sampler and not torch.is_grad_enabled():
-            denoise = net.conditioned(state_emb, timesteps, repeats=k, compiled=True)
-        else:
-            denoise = net.conditioned(state_emb, timesteps, repeats=k)
+        # compiled for inference only: a sampler differentiated through stays eager (no backward graphs)
+        denoise = net.conditioned(state_emb, timesteps, repeats=k,
+                                  compiled=self.compiled_sampler and not torch.is_grad_enabled())
         out = self.schedule.sample(
             denoise,
             (flat.shape[0] * k, net.horizon, net.action_dim),
