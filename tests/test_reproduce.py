@@ -198,7 +198,11 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     man = json.loads((out / "manifest.json").read_text())
     sea = {"es": "ES", "ves": "VES", "ideal": "ideal"}[man["preset"]["fig5"]["sea_state"]]
     assert f"## Fig. 5 — S-surface vs PID vs SMC under one policy ({sea})\n" in md  # single-sea figures name it
-    assert re.search(r"- Code: commit `[0-9a-f]{12}", md) or not (ROOT / ".git").exists()
+    assert re.search(r"- Code of the experiments: commit `[0-9a-f]{12}", md) or not (ROOT / ".git").exists()
+    codes = {tuple(r["code"]) for r in man["runs"].values()}
+    assert len(codes) == 1 and len(next(iter(codes))) == 1  # one invocation trained them all
+    if (ROOT / ".git").exists():
+        assert f"- Code of the training runs: `{next(iter(codes))[0]}` (all {len(man['runs'])})" in md
     for img in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md):
         assert (out / img).is_file(), img
     # the diffusion settings the runs used are stated, read from their configs
@@ -256,6 +260,16 @@ def test_stage_steps_reads_fractions_or_indices_and_refuses_a_mix():
         stage_steps([1.5], 50)
     with pytest.raises(ValueError, match="repeated denoising steps"):
         stage_steps([0.0, 0.01], 50)
+
+
+def test_results_md_names_the_commits_that_trained_each_run():
+    from oceandiv.experiments.results_md import _training_code
+
+    runs = {"a": {"code": ["111111111111"]}, "b": {"code": ["111111111111"]},
+            "c": {"code": ["111111111111", "222222222222"]}, "old": {}}
+    assert _training_code(runs) == ("- Code of the training runs: `111111111111` (a, b); "
+                                    "`111111111111` then `222222222222` (c); unrecorded (old)")
+    assert _training_code({"a": {"code": ["111111111111"]}}) == "- Code of the training runs: `111111111111` (all 1)"
 
 
 def test_results_md_refuses_a_directory_that_is_not_a_reproduction(tmp_path):
@@ -358,11 +372,16 @@ def test_shared_start_copies_one_state_exactly(tiny_agent):
     torch.testing.assert_close(obs[3:4], rtd["agents", "observation"])
 
 
-def test_ensure_trained_skips_resumes_and_refuses_another_config(tmp_path):
+def test_ensure_trained_skips_resumes_and_refuses_another_config(tmp_path, monkeypatch):
+    import oceandiv.experiments.runs as runs_module
+
     cfg = compose_config([*TINY, "agent=td3", "seed=3"])
     logs = []
+    monkeypatch.setattr(runs_module, "code_version", lambda: "aaaaaaaaaaaa")
     first = ensure_trained(cfg, tmp_path / "run", log=logs.append)
     assert first["status"] == "trained" and first["episodes"] == 2
+    assert first["code"] == ["aaaaaaaaaaaa"]
+    monkeypatch.setattr(runs_module, "code_version", lambda: "bbbbbbbbbbbb")  # a later session's code
     again = ensure_trained(cfg, tmp_path / "run", log=logs.append)
     assert again["status"] == "skipped" and "skipped" in logs[-1]
     longer = compose_config([*TINY, "agent=td3", "seed=3", "train.episodes=4"])
@@ -374,6 +393,7 @@ def test_ensure_trained_skips_resumes_and_refuses_another_config(tmp_path):
     assert unusable_because(None, cfg, tmp_path / "nowhere") == "missing"
     more = ensure_trained(longer, tmp_path / "run", log=logs.append)
     assert more["status"] == "resumed" and more["episodes"] == 4
+    assert more["code"] == read_run(tmp_path / "run")["code"] == ["aaaaaaaaaaaa", "bbbbbbbbbbbb"]
     rows = read_csv(tmp_path / "run" / "training_curves.csv")
     assert [r["episode"] for r in rows] == [0, 1, 2, 3]
     # the resumed run equals one trained for 4 episodes at once (exact resume)

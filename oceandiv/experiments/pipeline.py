@@ -36,8 +36,8 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from oceandiv.config import compose_config
-from oceandiv.experiments.runs import (RunSpec, ensure_trained, read_run, run_config, train_parallel,
-                                       unusable_because)
+from oceandiv.experiments.runs import (RunSpec, code_version, ensure_trained, read_run, run_config,
+                                       train_parallel, unusable_because)
 
 __all__ = ["STAGES", "STAGE_DIRS", "plan_runs", "stage_runs", "reproduce", "machine_info", "PRESET_KEYS"]
 
@@ -187,22 +187,6 @@ def machine_info(device: str | None = None) -> dict:
         pass
     info["code"] = code_version()
     return info
-
-
-def code_version() -> str | None:
-    """The git commit of the ``oceandiv`` package that runs (``+ uncommitted changes`` when its
-    tree is dirty), or None outside a git checkout: which code produced a set of results."""
-    import subprocess
-
-    root = Path(__file__).resolve().parents[2]
-    try:
-        head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"], capture_output=True,
-                              text=True, timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return head + (" + uncommitted changes" if dirty else "")
 
 
 def _group(name: str, choice: str) -> dict:
@@ -364,7 +348,7 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
         man.data["runs"][spec.name] = {"spec": {"agent": spec.agent, "sea_state": spec.sea_state,
                                                 "controller": spec.controller, "seed": spec.seed},
                                        "status": r["status"], "episodes": r["episodes"], "frames": r["frames"],
-                                       "updates": r["updates"], "wall_s": r["wall_s"],
+                                       "updates": r["updates"], "wall_s": r["wall_s"], "code": r.get("code"),
                                        "train": {k: r["config"]["train"][k] for k in ("episodes", "updates_per_step",
                                                                                      "warmup_frames")},
                                        "env": {k: r["config"]["env"][k] for k in ("n_envs", "episode_s",

@@ -117,6 +117,23 @@ def _agent_settings(runs: Mapping, results: Path) -> str:
     return f"- diffusion-TD3 settings (`agent.diffusion`, from the runs' configs): `{text}`"
 
 
+def _training_code(runs: Mapping) -> str:
+    """Which commits trained the runs (``run.json`` ``code``, in order when a run was resumed by
+    other code); runs from before the pipeline recorded it say so."""
+    by_code: dict[str, list[str]] = {}
+    for name, r in runs.items():
+        codes = r.get("code") or [None]
+        key = " then ".join(f"`{c}`" if c else "unrecorded" for c in codes)
+        by_code.setdefault(key, []).append(name)
+    if not by_code:
+        return "- Code of the training runs: no runs"
+    if len(by_code) == 1:
+        (key, names), = by_code.items()
+        return f"- Code of the training runs: {key} (all {len(names)})"
+    return "- Code of the training runs: " + "; ".join(f"{key} ({', '.join(sorted(names))})"
+                                                       for key, names in by_code.items())
+
+
 def _setup(man: Mapping, results: Path) -> str:
     if not man:
         return f"*No usable `manifest.json` in `{results}`: setup unknown.*\n"
@@ -133,7 +150,9 @@ def _setup(man: Mapping, results: Path) -> str:
                f"{m.get('python')}, torch {m.get('torch')}, {m.get('torch_threads')} torch thread(s), device "
                f"`{m.get('device')}`" + (f", GPU {m['cuda']}" if m.get("cuda") else "")
                + (f"; load average at start {m['load_average_at_start']}" if m.get("load_average_at_start") else ""))
-    out.append(f"- Code: commit `{m['code']}`" if m.get("code") else "- Code: commit not recorded")
+    out.append(f"- Code of the experiments: commit `{m['code']}`" if m.get("code")
+               else "- Code of the experiments: commit not recorded")
+    out.append(_training_code(runs))
     out.append(f"- Started {man.get('started')}, last finished {man.get('finished')}")
     out.append(f"- Compute: training {_hours(train_s)} over {len(runs)} run(s) (each run's wall time, summed over "
                f"runs and sessions; runs trained side by side with `train_jobs` overlap), experiments {_hours(stage_s)}")

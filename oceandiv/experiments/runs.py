@@ -3,7 +3,7 @@
 A run is named by :class:`RunSpec` (agent, sea state, controller, seed) and lives in
 ``<runs_dir>/<spec.name>/`` with what ``recipes/train.py`` writes (``checkpoints/last.pt``, TorchRL
 CSV logs, ``training_curves.csv``) plus ``run.json``: the run's config, whether it completed,
-its episodes / frames / updates and the wall time spent. :func:`ensure_trained`
+its episodes / frames / updates, the wall time spent and the commits that trained it (``code``). :func:`ensure_trained`
 
 - skips a completed run with the same config and at least the requested episodes;
 - resumes from ``checkpoints/last.pt`` an interrupted run, or a completed one asked for more
@@ -29,7 +29,7 @@ from oceandiv.config import RUN_INDEPENDENT_KEYS, compose_config, config_differe
 from oceandiv.experiments.io import read_csv, write_csv
 
 __all__ = ["RunSpec", "compose_config", "run_config", "ensure_trained", "train_parallel", "read_run",
-           "training_rows", "IGNORED_KEYS"]
+           "training_rows", "code_version", "IGNORED_KEYS"]
 
 #: Config keys that do not change what a run computes (budget length aside): a run that differs
 #: from the requested one only there is reused (:data:`oceandiv.config.RUN_INDEPENDENT_KEYS`).
@@ -101,6 +101,22 @@ def unusable_because(record: Mapping | None, cfg: Mapping, run_dir: str | Path) 
     return None
 
 
+def code_version() -> str | None:
+    """The git commit of the ``oceandiv`` package that runs (``+ uncommitted changes`` when its
+    tree is dirty), or None outside a git checkout: which code produced a set of results."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"], capture_output=True,
+                              text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + (" + uncommitted changes" if dirty else "")
+
+
 def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
                    log: Callable[[str], None] = print, name: str | None = None) -> dict:
     """Train the run of ``cfg`` in ``run_dir`` unless it is already there; returns its ``run.json``
@@ -136,8 +152,12 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
         resume = ckpt.is_file()
     run_dir.mkdir(parents=True, exist_ok=True)
     wall_before = float(record.get("wall_s", 0.0)) if record else 0.0
+    # Every commit that trained a part of the run, in order: a run resumed in a later session may
+    # have been started by other code than the one that finished it.
+    code = [*(record.get("code") or [None]), code_version()] if record else [code_version()]
+    code = [c for i, c in enumerate(code) if i == 0 or c != code[i - 1]]
     record = {"config": cfg, "complete": False, "episodes": 0, "frames": 0, "updates": 0, "wall_s": wall_before,
-              "started_at": time.strftime("%Y-%m-%d %H:%M:%S")}
+              "code": code, "started_at": time.strftime("%Y-%m-%d %H:%M:%S")}
     _write_run(run_dir, record)
     trainer = Trainer(cfg, run_dir)
     if resume:
