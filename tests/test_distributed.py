@@ -140,6 +140,32 @@ def test_two_worker_processes_collect_and_receive_the_weights():
     assert batches[0][WORKER_KEY][:, 0].tolist() == [0, 0, 1, 1]  # worker-major rows
 
 
+def test_workers_receive_a_copy_of_the_weights_not_the_live_tensors(monkeypatch):
+    """A worker copies the weights in a thread of its own while the learner trains on: it must read
+    a copy taken at the send, and the copy it may still be reading is not the next one written."""
+    cfg = tiny_cfg(collector="process", extra=["collector.sync=true"])
+    env, agent = _env_and_agent(cfg)
+    collection = make_collector(env, agent.policy, 20, 40, cfg=cfg)
+    sent = []
+    send = collection.collector.update_policy_weights_
+    monkeypatch.setattr(collection.collector, "update_policy_weights_", lambda w=None, **kw: (sent.append(w), send(w, **kw)))
+    live = collection._weights
+    try:
+        for _ in range(3):
+            collection.update_policy_weights_()
+            assert (sent[-1] == live).all()  # the learner's weights at the send, version included
+    finally:
+        collection.shutdown()
+    ptrs = [{t.data_ptr() for t in w.values(True, True)} for w in sent]
+    assert not ptrs[0] & {t.data_ptr() for t in live.values(True, True)}
+    assert ptrs[0] == ptrs[2] and not ptrs[0] & ptrs[1]  # two copies, used in turn
+    assert all(t.device.type == "cpu" for t in sent[0].values(True, True))
+    with torch.no_grad():
+        for t in live.values(True, True):
+            t.add_(1)
+    assert not (sent[-1] == live).any()  # a later learner update does not reach the sent copy
+
+
 def test_unsynchronised_workers_keep_their_episodes_apart(tmp_path):
     """collector.sync=false: every batch is one worker's, and which worker delivers next depends on
     the OS's scheduling, so the two workers' envs may complete different numbers of episodes. The

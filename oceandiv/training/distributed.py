@@ -350,6 +350,12 @@ class RemoteCollection:
         self.synced = SyncedPolicy(policy)
         self._weights = TensorDict.from_module(self.synced).data  # live views on the trained tensors
         self._weights_on_cpu = all(t.device.type == "cpu" for t in self._weights.values(True, True))
+        # What a worker process copies its weights from. Not the live tensors: a worker copies them
+        # in a thread of its own while the learner's next Adam steps write them (sync=false), and a
+        # CUDA learner's tensors would reach the workers by CUDA IPC (a CUDA context per worker).
+        # Two CPU copies used in turn, so a send never overwrites the copy a worker may still read.
+        self._snapshots = ([self._weights.to("cpu") if not self._weights_on_cpu else self._weights.clone()
+                            for _ in range(2)] if settings.backend == "process" else [])
         seed = int(cfg.get("seed", 0))
         first = int(frames_done) * self.num_envs
         self.worker_first_envs = [first + i * self.n_envs for i in range(w)]
@@ -432,7 +438,8 @@ class RemoteCollection:
         version = self.synced.advance()
         if self.settings.backend == "process":
             self._check_workers()
-            self.collector.update_policy_weights_()  # the scheme reads self.synced
+            snapshot = self._snapshots[version % 2].update_(self._weights)
+            self.collector.update_policy_weights_(snapshot)
         else:
             weights = self._weights if self._weights_on_cpu else self._weights.to("cpu")
             self.collector.update_policy_weights_(weights)
