@@ -15,8 +15,8 @@ import hydra
 from omegaconf import DictConfig
 
 from oceandiv.config import CONF_DIR, float_setting, group_overrides, int_setting, resolve_device, set_threads
-from oceandiv.training.builders import make_env, make_transformed_env
 from oceandiv.training.evaluation import evaluate_agent, format_table, load_trained_agent, write_table
+from oceandiv.viz.recording import record_trained_episode, recording_summary
 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="evaluate", version_base="1.3")
@@ -39,13 +39,8 @@ def main(cfg: DictConfig) -> dict:
     paths = write_table(summaries, rows, out, name="evaluation")
     print(f"wrote {paths['csv']} and {paths['json']}")
     if cfg.record:
-        from oceandiv.viz.rerun_log import record_episode
-        from oceandiv.viz.rrd_figure import plot_recording
-
-        env = make_transformed_env(make_env(train_cfg, n_envs=1, seed=seed, device=device),
-                                   int(train_cfg["agent"]["history_length"]))
-        rrd = record_episode(env, agent.eval_policy, out / "episode.rrd")
-        print(f"recording: {rrd}  (open with: rerun {rrd}); a still drawn from it: {plot_recording(rrd)}")
+        rrd = record_trained_episode(agent, train_cfg, out / "episode.rrd", seed=seed, device=device)
+        print(recording_summary(rrd, train_cfg, "record"))
     return summaries
 
 

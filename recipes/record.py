@@ -18,7 +18,7 @@ from oceandiv.config import (CONF_DIR, compose_config, float_setting, group_over
 from oceandiv.envs.baselines import GreedyPolicy
 from oceandiv.training.builders import make_env, make_transformed_env
 from oceandiv.training.evaluation import load_trained_agent
-from oceandiv.viz.recording import record_agent_episode
+from oceandiv.viz.recording import RECORDED_ENV, record_agent_episode
 from oceandiv.viz.rrd_figure import plot_recording
 
 
@@ -38,6 +38,10 @@ def main(cfg: DictConfig) -> None:
         agent, run_cfg = None, {**compose_config(), **groups}
         if candidates_at is not None:
             raise ValueError("candidates_at needs a diffusion_td3 checkpoint (checkpoint=...)")
+    if run_cfg["env"]["name"] != RECORDED_ENV:
+        raise ValueError(f"recordings are of the data-collection task (env.name={RECORDED_ENV}); "
+                         + (f"the checkpoint's run has env.name={run_cfg['env']['name']}" if cfg.checkpoint
+                            else f"got env={run_cfg['env']['name']}"))
     if episode_s is not None:
         run_cfg["env"] = {**run_cfg["env"], "episode_s": episode_s}
     base = make_env(run_cfg, n_envs=1, seed=seed, device=device)

@@ -29,7 +29,7 @@ from oceandiv.training.distributed import check_launcher
 from oceandiv.training.evaluation import evaluate_agent, format_table, write_table
 from oceandiv.training.loop import Trainer, resume_config
 from oceandiv.viz.plots import plot_training_curves
-from oceandiv.viz.recording import TrainingRecorder
+from oceandiv.viz.recording import TrainingRecorder, record_trained_episode, recording_summary
 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
@@ -69,17 +69,9 @@ def main(cfg: DictConfig) -> float:
         paths = write_table(summaries, ev_rows, run_dir, name="evaluation")
         print(f"evaluation: {paths['csv']}")
         score = summaries[trainer.agent.name][metrics[0]]["mean"]
-    if ev.record and plain["env"]["name"] != "data_collection":
-        print(f"eval.record: rerun recordings are of the data-collection task; env={plain['env']['name']} is not recorded")
-    elif ev.record:
-        from oceandiv.training.builders import make_env, make_transformed_env
-        from oceandiv.viz.rerun_log import record_episode
-        from oceandiv.viz.rrd_figure import plot_recording
-
-        env = make_transformed_env(make_env(plain, n_envs=1, seed=seed, device=trainer.device),
-                                   int(plain["agent"]["history_length"]))
-        rrd = record_episode(env, trainer.agent.eval_policy, run_dir / "episode.rrd")
-        print(f"recording: {rrd}  (open with: rerun {rrd}); a still drawn from it: {plot_recording(rrd)}")
+    if ev.record:
+        rrd = record_trained_episode(trainer.agent, plain, run_dir / "episode.rrd", seed=seed, device=trainer.device)
+        print(recording_summary(rrd, plain, "eval.record"))
     return float(score)
 
 

@@ -46,6 +46,23 @@ def test_train_then_evaluate_a_checkpoint(tmp_path):
         assert (tmp_path / d / "episode.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_recording_options_on_a_tracking_run_say_why_nothing_is_recorded(tmp_path):
+    """The recordings draw the data-collection scene: a Tracking-v0 run evaluates and says it records
+    nothing (evaluate.py's record defaults to true), and record.py refuses the checkpoint by name."""
+    out = run("train.py", "env=tracking", "env.n_envs=2", "env.episode_steps=10", "agent=td3", "train.episodes=2",
+              "train.warmup_frames=10", "agent.batch_size=8", "train.progress=false", "eval.episodes=1",
+              "eval.record=true", "device=cpu", f"hydra.run.dir={tmp_path}/run", cwd=tmp_path)
+    assert "eval.record: rerun recordings are of the data-collection task; env=tracking is not recorded" in out
+    ckpt = tmp_path / "run" / "checkpoints" / "last.pt"
+    out = run("evaluate.py", f"checkpoint={ckpt}", f"out_dir={tmp_path}/eval", cwd=tmp_path)
+    assert "| td3 |" in out and "record: rerun recordings are of the data-collection task" in out
+    assert not (tmp_path / "eval" / "episode.rrd").exists()
+    cmd = [sys.executable, str(ROOT / "recipes" / "record.py"), f"checkpoint={ckpt}", f"out={tmp_path}/ep.rrd",
+           f"hydra.run.dir={tmp_path}/hydra"]
+    bad = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert bad.returncode != 0 and "the checkpoint's run has env.name=tracking" in bad.stderr, bad.stderr[-2000:]
+
+
 def test_resume_continues_the_run_with_its_own_config_and_refuses_another(tmp_path):
     run("train.py", "experiment=quick", "agent=td3", "sea_state=ideal", "train.episodes=2", "eval.episodes=0",
         "eval.record=false", f"hydra.run.dir={tmp_path}/run", cwd=tmp_path)

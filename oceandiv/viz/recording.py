@@ -7,6 +7,8 @@
   ``<run_dir>/recordings/episode_<n>.rrd``. The agent's random generators (diffusion proposal,
   selector, torch's global one) are saved before and restored after, so recording does not change
   the training run either.
+- :func:`record_trained_episode` records one deterministic episode of a trained agent on a fresh
+  env of its run (``eval.record`` of ``recipes/train.py``, ``record`` of ``recipes/evaluate.py``).
 - :func:`record_agent_episode` records an episode of a policy and, at a chosen step, the K
   diffusion candidates of every denoising stage executed from that state
   (:meth:`~oceandiv.viz.rerun_log.EpisodeRecorder.log_candidates`).
@@ -23,7 +25,11 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from oceandiv.viz.rerun_log import EpisodeRecorder, record_episode
 
-__all__ = ["TrainingRecorder", "record_agent_episode", "RecordSettings"]
+__all__ = ["TrainingRecorder", "record_agent_episode", "record_trained_episode", "recording_summary",
+           "RecordSettings", "RECORDED_ENV"]
+
+#: The env whose scene the recordings draw (seabed, sensor nodes, AUVs, the USV).
+RECORDED_ENV = "data_collection"
 
 
 class RecordSettings:
@@ -110,6 +116,34 @@ class TrainingRecorder:
             torch.set_rng_state(cpu)
         self.paths.append(path)
         return path
+
+
+def record_trained_episode(agent, cfg: Mapping, path: str | Path, *, seed: int, device=None) -> Path | None:
+    """Record one deterministic episode of a trained ``agent`` to ``path``, on a fresh single env of
+    its run's config ``cfg`` (seeded ``seed``, on ``device``) with the agent's history encoding.
+
+    Returns None, recording nothing, when ``cfg``'s env is not the data-collection task (e.g.
+    ``env=tracking``): the recordings draw that task's scene.
+    """
+    from oceandiv.training.builders import keys_for, make_env, make_transformed_env
+
+    if cfg["env"]["name"] != RECORDED_ENV:
+        return None
+    base = make_env(cfg, n_envs=1, seed=seed, device=device)
+    env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys_for(base))
+    return record_episode(env, agent.eval_policy, path)
+
+
+def recording_summary(path: Path | None, cfg: Mapping, setting: str) -> str:
+    """The line a recipe prints after :func:`record_trained_episode`: where the recording is, how to
+    open it, and a still drawn from it (written beside it); or, for ``path=None``, why ``setting``
+    recorded nothing."""
+    if path is None:
+        return (f"{setting}: rerun recordings are of the data-collection task; env={cfg['env']['name']} "
+                "is not recorded")
+    from oceandiv.viz.rrd_figure import plot_recording
+
+    return f"recording: {path}  (open with: rerun {path}); a still drawn from it: {plot_recording(path)}"
 
 
 @torch.no_grad()
