@@ -213,6 +213,15 @@ def test_bad_train_and_eval_keys_are_refused_before_training(override, message, 
         Trainer(tiny_cfg("td3", extra=extra), tmp_path)
 
 
+def test_episodes_are_rounded_up_to_whole_rounds_of_the_envs_with_a_warning(tmp_path):
+    """2 envs side by side finish episodes in pairs: 3 asked for would have finished 2."""
+    with pytest.warns(UserWarning, match=r"train.episodes=3 is not a multiple of the 2 envs collecting side by "
+                                         r"side \(env.n_envs=2\): training 4 episodes"):
+        tr = Trainer(tiny_cfg("td3", episodes=3), tmp_path)
+    assert (tr.episodes, tr.total_frames) == (4, 4 * 20)
+    assert tr.run().episodes == 4
+
+
 def test_whole_floats_are_integers_and_fractions_are_refused(tmp_path):
     tr = Trainer(tiny_cfg("td3", extra=["train.buffer_size=2e3"]), tmp_path)
     assert tr.settings.buffer_size == 2000 and isinstance(tr.settings.buffer_size, int)
@@ -226,7 +235,7 @@ def test_training_refuses_action_chunks_it_cannot_store(tmp_path):
 
 
 @pytest.mark.parametrize("extra, message", [
-    (["train.warmup_frames=81"], r"train.warmup_frames=81 exceeds the run's 80 frames \(train.episodes=4 x 20 steps"),
+    (["train.warmup_frames=81"], r"train.warmup_frames=81 exceeds the run's 80 frames \(4 episodes x 20 steps"),
     (["train.buffer_size=63", "agent.batch_size=64"], r"train.buffer_size=63 is smaller than agent.batch_size=64"),
     (["agent.batch_size=81"], r"agent.batch_size=81 exceeds the run's 80 frames"),
 ])

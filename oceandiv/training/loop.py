@@ -177,15 +177,25 @@ class Trainer:
         self.progress = Progress()
         cfg_env = self.base_env.cfg
         self.steps_per_episode = getattr(cfg_env, "max_steps", None) or cfg_env.episode_steps
-        self.total_frames = self.settings.episodes * self.steps_per_episode
         self.frames_per_batch = self.base_env.n_envs * self.settings.steps_per_batch
         coll = collector_settings(self.cfg)
         workers = 1 if coll.backend == "local" else coll.num_workers
-        if self.settings.episodes < self.base_env.n_envs * workers:
-            where = f"env.n_envs={self.base_env.n_envs}" + (f" x collector.num_workers={workers}" if workers > 1 else "")
-            raise ValueError(f"train.episodes={self.settings.episodes} must be >= {where}: the run's "
-                             f"{self.total_frames} frames are shared by the envs side by side, so none would "
-                             "finish an episode")
+        envs = self.base_env.n_envs * workers
+        where = f"env.n_envs={self.base_env.n_envs}" + (f" x collector.num_workers={workers}" if workers > 1 else "")
+        episodes = self.settings.episodes
+        if episodes < envs:
+            raise ValueError(f"train.episodes={episodes} must be >= {where}: the run's "
+                             f"{episodes * self.steps_per_episode} frames are shared by the envs side by side, "
+                             "so none would finish an episode")
+        if episodes % envs:
+            # The envs finish their episodes in rounds of `envs`; a partial round would leave the run
+            # short of the episodes asked for (e.g. 288 of 300 with 32 envs), so run the next round out.
+            rounded = math.ceil(episodes / envs) * envs
+            warnings.warn(f"train.episodes={episodes} is not a multiple of the {envs} envs collecting side by "
+                          f"side ({where}): training {rounded} episodes, the next multiple", stacklevel=2)
+            episodes = rounded
+        self.episodes = episodes
+        self.total_frames = episodes * self.steps_per_episode
         self._check_learning_budget(int(agent_cfg["batch_size"]))
         self.logger = None
         self.last_checkpoint: Path | None = None
@@ -198,7 +208,7 @@ class Trainer:
         s = self.settings
         if s.updates_per_step == 0:
             return  # a collection-only run, asked for
-        budget = (f"the run's {self.total_frames} frames (train.episodes={s.episodes} x "
+        budget = (f"the run's {self.total_frames} frames ({self.episodes} episodes x "
                   f"{self.steps_per_episode} steps per episode)")
         if s.warmup_frames > self.total_frames:
             raise ValueError(f"train.warmup_frames={s.warmup_frames} exceeds {budget}: no update would run; "
