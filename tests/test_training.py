@@ -138,7 +138,17 @@ def test_a_run_resumed_on_another_device_type_restarts_its_noise_streams_with_a_
         tr.run()
 
 
-def test_non_finite_loss_stops_with_the_tensor_named_and_keeps_the_checkpoint(tmp_path):
+def test_non_finite_loss_stops_with_the_tensor_named_and_keeps_the_checkpoint(tmp_path, monkeypatch):
+    import oceandiv.training.loop as loop
+
+    made = []
+
+    def recording_collector(*args, **kwargs):
+        made.append(make(*args, **kwargs))
+        return made[-1]
+
+    make = loop.make_collector
+    monkeypatch.setattr(loop, "make_collector", recording_collector)
     tr = Trainer(tiny_cfg("td3", episodes=4, extra=["agent.batch_size=16"]), tmp_path)
     tr.checkpoint()
     good = tmp_path / "checkpoints" / "last.pt"
@@ -150,6 +160,7 @@ def test_non_finite_loss_stops_with_the_tensor_named_and_keeps_the_checkpoint(tm
         tr.run()
     assert good.stat().st_mtime_ns == stamp  # the last good checkpoint was not overwritten
     load_checkpoint(good)
+    assert len(made) == 1 and made[0].closed  # the stop released the collector (worker processes too)
 
 
 def test_bad_checkpoint_files_are_rejected_clearly(tmp_path):

@@ -424,50 +424,54 @@ class Trainer:
         next_ckpt = (p.episodes // s.checkpoint_every + 1) * s.checkpoint_every if s.checkpoint_every else None
         losses: dict[str, float] = {}
         t0 = time.perf_counter()
-        for batch in collector:
-            self._carrier = None if collector._carrier is None else collector._carrier.clone()
-            finished = self._episode_returns(batch, env_rows(batch), num_envs)
-            batch = self.store(batch)
-            n = batch.numel()
-            p.frames += n
-            if a.diffusion_actor is not None:
-                a.diffusion_actor.set_noise_scale(a.noise_schedule.value(p.frames))
-            if a.exploration is not None:
-                a.exploration.step(n)
-            if p.frames >= s.warmup_frames and len(self.buffer) >= int(a.cfg["batch_size"]):
-                # Fractional ratios carry over between batches: exactly updates_per_step per frame
-                p.update_credit += n * s.updates_per_step
-                due = int(p.update_credit + 1e-9)
-                p.update_credit -= due
-                for _ in range(due):
-                    losses = self._update()
-            done = batch["next", "done"].reshape(-1)
-            if bool(done.any()):
-                has_metrics = "episode" in batch["next"].keys()
-                ends = batch["next", "episode"][done] if has_metrics else None
-                for i, ret in enumerate(finished):
-                    row = {k: float(v[i]) for k, v in ends.items()} if has_metrics else {}
-                    row["return"] = ret
-                    row["episode"] = p.episodes
-                    p.episode_rows.append(row)
-                    for k, v in row.items():
-                        self.logger.log_scalar(f"episode/{k}", v, step=p.episodes)
-                    p.episodes += 1
-                    if on_episode is not None:
-                        on_episode(row)
-                last = p.episode_rows[-1]
-                shown = {k: f"{last[k]:.3g}" for k in ("return", "sdr_mbps", "ssn", "ec_w") if k in last}
-                bar.set_postfix(ep=p.episodes, q=f"{losses.get('loss_qvalue', float('nan')):.3g}", **shown)
-            for k, v in losses.items():
-                self.logger.log_scalar(f"train/{k}", v, step=p.frames)
-            self.logger.log_scalar("train/fps", p.frames / max(time.perf_counter() - t0, 1e-9), step=p.frames)
-            bar.update(n)
-            if next_ckpt is not None and p.episodes >= next_ckpt:
-                self.checkpoint()
-                # from the episode count, as a resumed run computes it
-                next_ckpt = (p.episodes // s.checkpoint_every + 1) * s.checkpoint_every
-        bar.close()
-        collector.shutdown()
+        try:
+            for batch in collector:
+                self._carrier = None if collector._carrier is None else collector._carrier.clone()
+                finished = self._episode_returns(batch, env_rows(batch), num_envs)
+                batch = self.store(batch)
+                n = batch.numel()
+                p.frames += n
+                if a.diffusion_actor is not None:
+                    a.diffusion_actor.set_noise_scale(a.noise_schedule.value(p.frames))
+                if a.exploration is not None:
+                    a.exploration.step(n)
+                if p.frames >= s.warmup_frames and len(self.buffer) >= int(a.cfg["batch_size"]):
+                    # Fractional ratios carry over between batches: exactly updates_per_step per frame
+                    p.update_credit += n * s.updates_per_step
+                    due = int(p.update_credit + 1e-9)
+                    p.update_credit -= due
+                    for _ in range(due):
+                        losses = self._update()
+                done = batch["next", "done"].reshape(-1)
+                if bool(done.any()):
+                    has_metrics = "episode" in batch["next"].keys()
+                    # one host copy of the finished episodes' metrics, not a read per metric and env
+                    ends = {k: v.tolist() for k, v in batch["next", "episode"][done].cpu().items()} \
+                        if has_metrics else {}
+                    for i, ret in enumerate(finished):
+                        row = {k: float(v[i]) for k, v in ends.items()}
+                        row["return"] = ret
+                        row["episode"] = p.episodes
+                        p.episode_rows.append(row)
+                        for k, v in row.items():
+                            self.logger.log_scalar(f"episode/{k}", v, step=p.episodes)
+                        p.episodes += 1
+                        if on_episode is not None:
+                            on_episode(row)
+                    last = p.episode_rows[-1]
+                    shown = {k: f"{last[k]:.3g}" for k in ("return", "sdr_mbps", "ssn", "ec_w") if k in last}
+                    bar.set_postfix(ep=p.episodes, q=f"{losses.get('loss_qvalue', float('nan')):.3g}", **shown)
+                for k, v in losses.items():
+                    self.logger.log_scalar(f"train/{k}", v, step=p.frames)
+                self.logger.log_scalar("train/fps", p.frames / max(time.perf_counter() - t0, 1e-9), step=p.frames)
+                bar.update(n)
+                if next_ckpt is not None and p.episodes >= next_ckpt:
+                    self.checkpoint()
+                    # from the episode count, as a resumed run computes it
+                    next_ckpt = (p.episodes // s.checkpoint_every + 1) * s.checkpoint_every
+        finally:  # also on a stop (NaN guard, a failed worker, Ctrl-C): no worker outlives the run
+            bar.close()
+            collector.shutdown()
         self.checkpoint()
         return p
 
