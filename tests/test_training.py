@@ -461,3 +461,26 @@ def test_resume_repeating_the_agent_group_may_differ_only_at_resumable_keys(tmp_
     requested["agent"]["diffusion"]["n_steps"] = 7
     with pytest.raises(ValueError, match=r"'agent=diffusion_td3' changes \['agent.diffusion.n_steps'\]"):
         resume_config(ckpt, requested, ["agent=diffusion_td3"])
+
+
+def test_logger_group_keys_are_checked_and_reach_the_backend(tmp_path, monkeypatch):
+    import oceandiv.training.builders as builders
+
+    assert type(builders.make_logger({"backend": "csv"}, str(tmp_path), "train")).__name__ == "CSVLogger"
+    with pytest.raises(ValueError, match=r"unknown logger key\(s\) \['bogus'\] for logger.backend=csv"):
+        builders.make_logger({"backend": "csv", "bogus": 1}, str(tmp_path), "train")
+    with pytest.raises(ValueError, match=r"logger.backend must be one of \['csv', 'tensorboard', 'wandb'\], got 'mlflw'"):
+        builders.make_logger({"backend": "mlflw"}, str(tmp_path), "train")
+    calls = []
+    monkeypatch.setattr(builders, "get_logger", lambda backend, **kw: calls.append((backend, kw)))
+    wandb = compose_config(["logger=wandb"])["logger"]
+    builders.make_logger(wandb, str(tmp_path), "train")  # offline and project must reach WandbLogger
+    assert calls == [("wandb", {"logger_name": str(tmp_path), "experiment_name": "train",
+                                "wandb_kwargs": {"offline": True, "project": "oceandiv"}})]
+
+    def missing(*args, **kwargs):
+        raise ImportError("torch.utils.tensorboard could not be imported")
+
+    monkeypatch.setattr(builders, "get_logger", missing)
+    with pytest.raises(ImportError, match=r"logger=tensorboard needs the tensorboard package.*pip install tensorboard"):
+        builders.make_logger({"backend": "tensorboard"}, str(tmp_path), "train")

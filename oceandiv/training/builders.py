@@ -263,11 +263,28 @@ def make_replay_buffer(size: int, device=None) -> TensorDictReplayBuffer:
     return TensorDictReplayBuffer(storage=storage, sampler=RandomSampler())
 
 
+#: The package each optional logger backend needs (the pins leave them out).
+LOGGER_PACKAGES = {"tensorboard": "tensorboard", "wandb": "wandb"}
+
+
 def make_logger(cfg: Mapping[str, Any], run_dir: str, name: str):
-    """A TorchRL logger: ``csv`` (default), ``tensorboard`` or ``wandb``."""
+    """A TorchRL logger: ``csv`` (default), ``tensorboard`` or ``wandb``.
+
+    ``csv`` and ``tensorboard`` take no other keys. The ``wandb`` group's other keys (``offline``,
+    ``project``, or any other ``wandb.init`` argument) go to ``WandbLogger`` (TorchRL's
+    ``get_logger`` forwards them only as ``wandb_kwargs``; passed loose, it drops them).
+    """
     c = to_dict(cfg)
-    backend = c.get("backend", "csv")
+    backend = c.pop("backend", "csv")
     if backend not in ("csv", "tensorboard", "wandb"):
         raise ValueError(f"logger.backend must be one of ['csv', 'tensorboard', 'wandb'], got {backend!r}")
-    kwargs = {k: v for k, v in c.items() if k not in ("backend",)}
-    return get_logger(backend, logger_name=run_dir, experiment_name=name, **kwargs)
+    if c and backend != "wandb":
+        raise ValueError(f"unknown logger key(s) {sorted(c)} for logger.backend={backend}; it takes only 'backend'")
+    kwargs = {"wandb_kwargs": c} if backend == "wandb" else {}
+    try:
+        return get_logger(backend, logger_name=run_dir, experiment_name=name, **kwargs)
+    except ImportError as e:
+        if backend not in LOGGER_PACKAGES:
+            raise
+        raise ImportError(f"logger={backend} needs the {LOGGER_PACKAGES[backend]} package, which the pins leave out: "
+                          f".venv/bin/pip install {LOGGER_PACKAGES[backend]} ({e})") from e
