@@ -64,7 +64,9 @@ def test_collector_group_defaults_to_local_and_validates_its_keys():
     if not torch.cuda.is_available():  # local worker processes need the GPU here; Ray workers may have one
         with pytest.raises(ValueError, match=r"collector.device='cuda' but CUDA is not available .* allowed here: cpu"):
             collector_settings(tiny_cfg(collector="process", extra=["collector.device=cuda"]))
-        assert collector_settings(tiny_cfg(extra=["collector.device=cuda"])).device == "cuda"
+        assert collector_settings(tiny_cfg(extra=["collector.device=cuda", "collector.gpus_per_worker=0.5"])).device == "cuda"
+    with pytest.raises(ValueError, match=r"collector.device='cuda' with collector=ray needs collector.gpus_per_worker > 0"):
+        collector_settings(tiny_cfg(extra=["collector.device=cuda"]))
 
 
 def test_collector_ray_without_ray_names_the_extra(monkeypatch):

@@ -136,6 +136,16 @@ def test_a_run_resumed_on_another_device_type_restarts_its_noise_streams_with_a_
     tr.load(ckpt)
     with pytest.warns(UserWarning, match="are cuda generator states"):
         tr.run()
+    # TD3 has no diffusion streams, but on CUDA its replay sampling and noise are device streams too
+    Trainer(tiny_cfg("td3", episodes=2), tmp_path / "td3").run()
+    ckpt = tmp_path / "td3" / "checkpoints" / "last.pt"
+    data = torch.load(ckpt, weights_only=False)
+    data["rng"]["device_type"] = "cuda"
+    torch.save(data, ckpt)
+    tr = Trainer(tiny_cfg("td3", episodes=4), tmp_path / "td3")
+    tr.load(ckpt)
+    with pytest.warns(UserWarning, match="are cuda generator states and this run is on cpu"):
+        tr.run()
 
 
 def test_non_finite_loss_stops_with_the_tensor_named_and_keeps_the_checkpoint(tmp_path, monkeypatch):

@@ -92,8 +92,8 @@ def _resize_rows(data: dict, old: int, new: int) -> dict:
     def resize(v):
         if not (isinstance(v, torch.Tensor) and v.shape[:1] == (old,)):
             return v
-        if new <= old:
-            return v[:new].clone()
+        if new <= old:  # a compact copy (a view would save the whole storage), on the host: torch.save writes from there
+            return v[:new].to("cpu", copy=True)
         full = v.new_zeros((new, *v.shape[1:]))
         full[:old] = v
         return full

@@ -172,6 +172,10 @@ class CollectorSettings:
             # the worker processes run here (a Ray worker may sit on a machine with a GPU)
             raise ValueError(f"collector.device={self.device!r} but CUDA is not available on this machine, where "
                              "collector=process runs its workers; allowed here: cpu")
+        if self.backend == "ray" and self.device.startswith("cuda") and self.gpus_per_worker == 0:
+            # Ray sets CUDA_VISIBLE_DEVICES="" in actors that reserve no GPU: the worker would see none
+            raise ValueError(f"collector.device={self.device!r} with collector=ray needs collector.gpus_per_worker > 0 "
+                             "(Ray hides the GPUs from workers that reserve none), got 0.0")
         if self.address is not None and not str(self.address).strip():
             raise ValueError("collector.address must be null (local Ray instance) or an address, got ''")
         clash = sorted({"address", "num_cpus"} & set(self.init_kwargs))

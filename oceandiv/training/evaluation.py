@@ -150,11 +150,14 @@ def evaluate_agent(agent, cfg: Mapping, episodes: int, seeds: int, seed: int, ba
     """Evaluate a trained agent (and the greedy baseline on the very same episodes).
 
     Builds a fresh env from ``cfg`` with ``seeds`` envs (streams ``(seed, 0 .. seeds - 1)``), runs
-    ``episodes`` deterministic episodes each. Returns ``(summaries, rows)`` keyed by policy label.
+    ``episodes`` deterministic episodes each, on ``device`` (default: the agent's). Returns
+    ``(summaries, rows)`` keyed by policy label.
     """
     from oceandiv.envs.baselines import GreedyPolicy
     from oceandiv.training.builders import keys_for, make_env, make_transformed_env
 
+    if device is None:  # not the config's device: the agent may have been loaded elsewhere
+        device = next(agent.td3_loss.parameters()).device
     base = make_env(cfg, n_envs=seeds, seed=seed, device=device)
     env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys_for(base))
     if agent.diffusion_actor is not None:
@@ -174,11 +177,14 @@ def load_trained_agent(path, device=None, overrides: Mapping | None = None):
 
     ``overrides`` replaces top-level config groups (e.g. ``{"sea_state": {...}}``) for evaluation
     in other conditions. A diffusion agent gets the proposal noise scale sigma the run had reached
-    (as after training). Returns ``(agent, cfg)`` with the (overridden) config."""
+    (as after training). Returns ``(agent, cfg)`` with the (overridden) config. ``device``: where
+    the agent and its env are built (default CPU, whatever device the run trained on)."""
+    from oceandiv.config import resolve_device
     from oceandiv.training.builders import keys_for, make_agent, make_env, make_transformed_env
     from oceandiv.training.checkpoint import load_checkpoint, restore_part
 
-    data = load_checkpoint(path, map_location=device or "cpu")
+    device = resolve_device("cpu" if device is None else device)
+    data = load_checkpoint(path, map_location=device)
     cfg = dict(data["config"])
     cfg.update(overrides or {})
     base = make_env(cfg, n_envs=1, device=device)

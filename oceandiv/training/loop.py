@@ -296,20 +296,23 @@ class Trainer:
                 torch.cuda.set_rng_state(state.cpu(), i)
         # checkpoints before the key: a CUDA run's also holds the CUDA generator states
         saved = rng.get("device_type", "cuda" if "cuda" in rng else "cpu")
-        if a.diffusion_actor is not None and saved == self.device.type:
+        if saved != self.device.type:
+            # a CPU generator's state does not fit a CUDA (Philox) generator, nor the reverse
+            base = self.seed * 1_000_003 + self.progress.frames
+            warnings.warn(f"resume: the checkpoint's noise streams are {saved} generator states and this run is on "
+                          f"{self.device.type}; they restart from seed {self.seed} at frame {self.progress.frames} "
+                          "(the diffusion proposals, and on CUDA also replay sampling and the TD3 noise), so the "
+                          f"continued run differs from one that stayed on {saved}", stacklevel=2)
+            if a.diffusion_actor is not None:
+                a.diffusion_actor.manual_seed(base)
+                a.policy.selector.generator.manual_seed(base + 1)
+                a.diffusion_loss.generator.manual_seed(base + 2)
+            if self.device.type == "cuda":  # else the CUDA streams would replay the first run's from its seed
+                torch.cuda.manual_seed_all(base + 3)
+        elif a.diffusion_actor is not None:
             a.diffusion_actor.generator(self.device).set_state(rng["diffusion_actor"].cpu())
             a.policy.selector.generator.set_state(rng["selector"].cpu())
             a.diffusion_loss.generator.set_state(rng["diffusion_loss"].cpu())
-        elif a.diffusion_actor is not None:
-            # a CPU generator's state does not fit a CUDA (Philox) generator, nor the reverse
-            base = self.seed * 1_000_003 + self.progress.frames
-            warnings.warn(f"resume: the checkpoint's diffusion noise streams are {saved} generator states and this "
-                          f"run is on {self.device.type}; they restart from seed {self.seed} at frame "
-                          f"{self.progress.frames}, so the continued run differs from one that stayed on {saved}",
-                          stacklevel=2)
-            a.diffusion_actor.manual_seed(base)
-            a.policy.selector.generator.manual_seed(base + 1)
-            a.diffusion_loss.generator.manual_seed(base + 2)
         if rt["env"] is not None:
             self.base_env.restore(rt["env"].to(self.device))
         if rt["carrier"] is not None:
