@@ -21,7 +21,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from oceandiv.experiments.candidates import RankedCandidatePolicy, StageCandidatePolicy, stage_steps
 from oceandiv.experiments.io import read_csv, write_csv
-from oceandiv.experiments.rollouts import shared_start, unwrap
+from oceandiv.envs.transforms import unwrap
+from oceandiv.experiments.rollouts import shared_start
 from oceandiv.config import compose_config
 from oceandiv.experiments.pipeline import STAGES, plan_runs, reproduce
 from oceandiv.experiments.runs import ensure_trained, read_run, run_config, train_parallel, unusable_because

@@ -25,7 +25,14 @@ from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 
-__all__ = ["HistoryEncoding"]
+__all__ = ["HistoryEncoding", "unwrap"]
+
+
+def unwrap(env):
+    """The base env under any ``TransformedEnv`` wrappers."""
+    while hasattr(env, "base_env"):
+        env = env.base_env
+    return env
 
 
 class HistoryEncoding(Transform):

@@ -20,9 +20,10 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from oceandiv.envs.transforms import unwrap
 from oceandiv.experiments.candidates import StageCandidatePolicy, stage_steps as to_stage_steps
 from oceandiv.experiments.io import write_csv
-from oceandiv.experiments.rollouts import TrajectoryLog, run_from, start_state, tile, unwrap
+from oceandiv.experiments.rollouts import TrajectoryLog, run_from, start_state, tile
 
 __all__ = ["CandidateRollout", "execute_stage_candidates", "candidate_stages_experiment", "sibling_key"]
 

@@ -17,16 +17,10 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
+from oceandiv.envs.transforms import unwrap
 from oceandiv.training.builders import keys_for, make_env, make_transformed_env
 
-__all__ = ["SharedStart", "start_state", "tile", "shared_start", "run_from", "TrajectoryLog", "unwrap"]
-
-
-def unwrap(env):
-    """The base env under any ``TransformedEnv`` wrappers."""
-    while hasattr(env, "base_env"):
-        env = env.base_env
-    return env
+__all__ = ["SharedStart", "start_state", "tile", "shared_start", "run_from", "TrajectoryLog"]
 
 
 @dataclass

@@ -160,7 +160,7 @@ def record_agent_episode(env, policy: Callable[[TensorDictBase], TensorDictBase]
     if candidates_at is None:
         return record_episode(env, policy, path, steps=steps)
     from oceandiv.experiments.fig3_candidates import execute_stage_candidates
-    from oceandiv.experiments.rollouts import unwrap
+    from oceandiv.envs.transforms import unwrap
 
     if agent is None or agent.diffusion_actor is None or cfg is None:
         raise ValueError("candidates_at needs a diffusion agent (agent=...) and its config (cfg=...)")

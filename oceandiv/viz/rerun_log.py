@@ -72,9 +72,9 @@ def _fill_colors(fill: np.ndarray) -> np.ndarray:
 def _unwrap(env):
     """The DataCollectionEnv under any TransformedEnv wrappers (TypeError for another env)."""
     from oceandiv.envs.data_collection import DataCollectionEnv
+    from oceandiv.envs.transforms import unwrap
 
-    while hasattr(env, "base_env"):
-        env = env.base_env
+    env = unwrap(env)
     if not isinstance(env, DataCollectionEnv):
         raise TypeError(f"rerun recordings are of the data-collection task (DataCollectionEnv), got {type(env).__name__}")
     return env
