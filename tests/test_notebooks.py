@@ -109,11 +109,14 @@ def test_recipe_notebook(tmp_path, monkeypatch, repo_unchanged):
         f'print("{PROBE}" + json.dumps({{"counts": counts, "episodes": episodes, "frames": frames, '
         '"n_batches": n_batches, "frames_per_batch": frames_per_batch, "n_envs": base_env.n_envs, '
         '"q": q.tolist(), "chosen": chosen.tolist(), "cands": cands.tolist(), '
-        '"action": one["agents", "action"][0].tolist(), "sigma": agent.diffusion_actor.noise_scale}))'
+        '"action": one["agents", "action"][0].tolist(), "sigma": diffusion_actor.noise_scale, '
+        '"same_as_factory": same_as_factory}))'
     )
     nb, res, stdout = _execute("01_compose_a_recipe.ipynb", probe, tmp_path)
     assert list(tmp_path.iterdir()) == []
 
+    # the pieces built by hand are the factory's agent: the same weights from the same seed
+    assert res["same_as_factory"] is True and "the hand-built agent equals make_agent's: True" in stdout
     # the loop ran: one update per frame after the seeding batch, actor every 2nd critic update
     n_updates = (res["n_batches"] - 1) * res["frames_per_batch"]
     assert res["frames_per_batch"] == 2 * 30  # 2 envs x 30 steps of 1 s
