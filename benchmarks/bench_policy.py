@@ -1,7 +1,9 @@
 """Decision latency of the diffusion proposal actor (K candidates per AUV, one batched pass).
 
-One decision = ``DiffusionActor(td)``: state MLP + time MLP once, then ``n_steps`` U-Net passes over
-``envs x n_auv x K`` rows. Prints the median over ``--repeats`` (after warm-up) for the default
+One proposal = ``DiffusionActor(td)``: state MLP + time MLP once, then ``n_steps`` U-Net passes over
+``envs x n_auv x K`` rows. One decision (the ``policy`` rows) = the trained agent's whole policy as
+``make_agent`` builds it from the default config, on the data-collection env's history-encoded state:
+the Gaussian-prior preconditioned proposals and the twin critics' selection among them. Prints the median over ``--repeats`` (after warm-up) for the default
 U-Net and, measured in the same run and interleaved round-robin (machines here are shared and
 noisy), a naive baseline built with the same class: 256/512 channels, k = 5, and a sampler that
 re-runs the full ``denoiser(x_t, t, state)`` (state MLP, time MLP, FiLM) at every step.
@@ -9,6 +11,7 @@ re-runs the full ``denoiser(x_t, t, state)`` (state MLP, time MLP, FiLM) at ever
     python benchmarks/bench_policy.py                 # one thread, 1 env x 2 AUVs x K=5
     python benchmarks/bench_policy.py --horizon 4 --profile
     python benchmarks/bench_policy.py --compile --no-naive   # + the compiled sampler body (DiffusionActor(compile=True))
+    python benchmarks/bench_policy.py --no-policy            # the bare proposal actor only
 """
 
 from __future__ import annotations
@@ -48,6 +51,21 @@ def make_td(n_envs: int, n_auv: int, obs_dim: int) -> TensorDict:
     return TensorDict({"agents": TensorDict({"observation": obs}, [*batch, n_auv])}, batch)
 
 
+def agent_policy(n_envs: int, n_steps: int, method: str, compile: bool):
+    """The default agent's policy (``make_agent``) and a reset state of a data-collection env of
+    ``n_envs`` envs: what the collector calls once per step."""
+    from oceandiv.config import compose_config
+    from oceandiv.training.builders import keys_for, make_agent, make_env, make_transformed_env
+
+    cfg = compose_config(["agent=diffusion_td3", "device=cpu", f"agent.diffusion.n_steps={n_steps}",
+                          f"agent.diffusion.method={method}", f"agent.diffusion.compile={str(compile).lower()}"])
+    base = make_env(cfg, n_envs=n_envs, seed=0, device="cpu")
+    keys = keys_for(base)
+    env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys)
+    agent = make_agent(cfg["agent"], env, keys, seed=0)
+    return agent.policy, env.reset()
+
+
 def time_cases(cases: dict, repeats: int, warmup: int) -> dict[str, float]:
     """Median wall time (ms) per case; cases are run round-robin so load drift hits all alike."""
     for fn in cases.values():
@@ -64,7 +82,8 @@ def time_cases(cases: dict, repeats: int, warmup: int) -> dict[str, float]:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--obs-dim", type=int, default=360, help="state dim: 30 obs x (1 + 10 history) + 10 x 3 actions")
+    p.add_argument("--obs-dim", type=int, default=294,
+                   help="state dim of the bare actors: 24 obs x (1 + 10 history) + 10 x 3 actions, as the env's")
     p.add_argument("--action-dim", type=int, default=3)
     p.add_argument("--horizon", type=int, default=1)
     p.add_argument("--n-auv", type=int, default=2)
@@ -75,6 +94,7 @@ def main() -> None:
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--no-naive", action="store_true", help="skip the 256/512 baseline")
+    p.add_argument("--no-policy", action="store_true", help="skip the whole agent policy (proposal + selection)")
     p.add_argument("--profile", action="store_true", help="torch.profiler op table of one 50-step decision")
     p.add_argument("--compile", action="store_true",
                    help="also time the default U-Net with its sampler body compiled (compile=True), interleaved")
@@ -104,6 +124,15 @@ def main() -> None:
                       f"{time.perf_counter() - t0:.1f} s", flush=True)
             cases[f"compiled {method}-{n_steps} 1 env"] = lambda c=c: c(one.clone(False))
             cases[f"compiled {method}-{n_steps} {args.batch_envs} envs"] = lambda c=c: c(many.clone(False))
+        if not args.no_policy:
+            for compiled in (False, True) if args.compile else (False,):
+                label = "compiled policy" if compiled else "policy"
+                for n_envs in (1, args.batch_envs):
+                    pol, td = agent_policy(n_envs, n_steps, method, compiled)
+                    if compiled:
+                        pol(td.clone(False))  # compiles the shape
+                    cases[f"{label} {method}-{n_steps} {n_envs} env{'s' if n_envs > 1 else ''}"] = (
+                        lambda pol=pol, td=td: pol(td.clone(False)))
         if not args.no_naive:
             for name, cls in (("naive-width", DiffusionActor), ("naive", NaiveActor)):
                 b = actor(cls, (256, 512), 5, n_steps, method)
@@ -117,9 +146,13 @@ def main() -> None:
           f"{'compiled / eager':>17s}")
     for name, value in ms.items():
         n_envs = args.batch_envs if name.endswith(f"{args.batch_envs} envs") else 1
-        n_steps = int(name.split()[1].split("-")[1])
-        ref = ms["default " + " ".join(name.split()[1:2]) + " 1 env"]
-        eager = ms.get(name.replace("compiled ", "default ", 1)) if name.startswith("compiled ") else None
+        setting = next(t for t in name.split() if t.split("-")[-1].isdigit())  # e.g. ddpm-50
+        n_steps = int(setting.split("-")[1])
+        ref = ms[f"default {setting} 1 env"]
+        eager = None
+        if name.startswith("compiled "):
+            eager = ms.get(name.replace("compiled policy ", "policy ", 1) if "policy" in name
+                           else name.replace("compiled ", "default ", 1))
         vs_eager = f"{value / eager:17.2f}" if eager else f"{'':17s}"
         print(f"{name:40s} {rows * n_envs:6d} {value:12.2f} {value / n_steps * 1e3:9.0f} {value / ref:19.2f} {vs_eager}")
 
