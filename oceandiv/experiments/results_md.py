@@ -13,6 +13,7 @@ results directory is not under version control) and linked from the Markdown.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 from collections.abc import Mapping, Sequence
@@ -84,7 +85,60 @@ class _Fig:
             dst = self.docs / name
             shutil.copyfile(src, dst)
         rel = os.path.relpath(dst, self.md_dir)
-        return f"![{caption}]({rel})\n\n*{caption}* (`{name}`, PDF beside it in `{self.results / stage_dir}`)\n"
+        return (f"![{caption}]({rel})\n\n*{caption}* (`{name}`, PDF beside it in "
+                f"`{_shown_path(self.results / stage_dir, self.md_dir)}`)\n")
+
+
+def _shown_path(path: Path, md_dir: Path) -> str:
+    """``path`` relative to the report's folder when it lies below it (``results/large/...``), else as given."""
+    try:
+        if path.resolve() != md_dir.resolve() and path.resolve().is_relative_to(md_dir.resolve()):
+            return Path(os.path.relpath(path.resolve(), md_dir.resolve())).as_posix()
+    except (OSError, ValueError):
+        pass
+    return str(path)
+
+
+def _ranked(stats: Mapping[str, Mapping], best) -> tuple[list[str], str | None, bool]:
+    """``(leaders, runner_up, separated)`` of ``{name: {"mean", "std", "n"}}`` under ``best`` (max or
+    min of the means): all names tied at the best mean, the next best, and whether the leader is ahead
+    of it by more than two standard errors of their difference (from each cell's population std over
+    its n values, SE = std / sqrt(n - 1)). A tie or a gap within that spread claims no order."""
+    means = {k: float(v["mean"]) for k, v in stats.items()}
+    top = best(means.values())
+    leaders = [k for k, m in means.items() if math.isclose(m, top, rel_tol=1e-9, abs_tol=1e-12)]
+    rest = [k for k in means if k not in leaders]
+    if not rest:
+        return leaders, None, False
+    runner = best(rest, key=means.get)
+    if len(leaders) > 1:
+        return leaders, runner, False
+
+    def se(k):
+        return float(stats[k].get("std", 0.0)) / math.sqrt(max(int(stats[k].get("n", 1)) - 1, 1))
+
+    return leaders, runner, abs(means[leaders[0]] - means[runner]) > 2.0 * math.hypot(se(leaders[0]), se(runner))
+
+
+def _order_note(prefix: str, stats: Mapping[str, Mapping], best, paper_choice: str | None, name) -> str:
+    """A Table II / Fig. 5 statement: which of ``stats`` is best (``best``: max or min), said only as far
+    as ties and the spread allow, and whether it agrees with the paper's ``paper_choice``."""
+    leaders, runner, separated = _ranked(stats, best)
+    word = "lowest" if best is min else "highest"
+    paper = f"; paper {name(paper_choice)}" if paper_choice else ""
+    value = format_value(float(stats[leaders[0]]["mean"]))
+    if len(leaders) > 1:
+        return f"{prefix}: ours tied, {' and '.join(name(k) for k in leaders)} at {value}{paper} (no order to compare)."
+    if not separated:
+        return (f"{prefix}: {word} ours {name(leaders[0])} ({value}), within two standard errors of "
+                f"{name(runner)} ({format_value(float(stats[runner]['mean']))}): not distinguishable{paper}.")
+    agrees = "" if not paper_choice else (" (agrees)" if leaders[0] == paper_choice else " (differs)")
+    return f"{prefix}: {word} ours {name(leaders[0])} ({value}){paper}{agrees}."
+
+
+def _ratio(x: float) -> str:
+    """Two decimals, or two significant digits below 0.1 (our SDR is ~100x below the paper's)."""
+    return f"{x:.2f}" if abs(x) >= 0.1 or x == 0 else f"{x:.2g}"
 
 
 def _hours(s: float) -> str:
@@ -123,12 +177,15 @@ def _training_code(runs: Mapping) -> str:
     by_code: dict[str, list[str]] = {}
     for name, r in runs.items():
         codes = r.get("code") or [None]
-        key = " then ".join(f"`{c}`" if c else "unrecorded" for c in codes)
+        key = " then ".join(f"`{c}`" if c else "not recorded" for c in codes)
         by_code.setdefault(key, []).append(name)
     if not by_code:
         return "- Code of the training runs: no runs"
     if len(by_code) == 1:
         (key, names), = by_code.items()
+        if key == "not recorded":
+            return (f"- Code of the training runs: not recorded (all {len(names)} were trained before `run.json` "
+                    "recorded it)")
         return f"- Code of the training runs: {key} (all {len(names)})"
     return "- Code of the training runs: " + "; ".join(f"{key} ({', '.join(sorted(names))})"
                                                        for key, names in by_code.items())
@@ -159,6 +216,9 @@ def _setup(man: Mapping, results: Path) -> str:
     ev = p.get("eval", {}) or {}
     out.append(f"- Seeds: training {p.get('seeds')}; evaluation envs seeded from {ev.get('seed')} "
                f"(env i of a batch draws from stream ({ev.get('seed')}, i))")
+    out.append("- Spreads: ± is the population standard deviation over a cell's n values (seeds, envs or "
+               "episodes, as each table says); an order between cells is claimed below only where the gap "
+               "exceeds two standard errors of the difference")
     out.append(f"- Training overrides of `conf/config.yaml` for every run: `{' '.join(p.get('train_overrides', []))}`"
                + "".join(f"; {a}: `{' '.join(o)}`" for a, o in (p.get("agent_overrides") or {}).items() if o))
     agent_line = _agent_settings(runs, results)
@@ -209,7 +269,7 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
         cells = []
         for m in ("sdr_mbps", "ec_w", "ssn"):
             r = by.get((ctrl, sea, m))
-            cells.append("" if r is None or not paper.get(m) else f"{r['mean'] / paper[m][0]:.2f}")
+            cells.append("" if r is None or not paper.get(m) else _ratio(r["mean"] / paper[m][0]))
         if any(cells):
             ratio_rows.append([CONTROLLER_NAMES.get(ctrl, ctrl), SEA_NAMES.get(sea, sea), *cells])
     if ratio_rows:
@@ -217,13 +277,11 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
                 _table(["controller", "sea", "SDR", "EC", "SSN"], ratio_rows)]
     for sea in ("es", "ves"):
         for m, best in (("sdr_mbps", max), ("ssn", max), ("ec_w", min)):
-            ours = {c: r["mean"] for (c, s, mm), r in by.items() if s == sea and mm == m}
+            ours = {c: r for (c, s, mm), r in by.items() if s == sea and mm == m}
             paper = {c: v[m][0] for (c, s), v in PAPER_TABLE2.items() if s == sea and m in v and c in ours}
             if len(ours) >= 2 and len(paper) == len(ours):
-                o, p = best(ours, key=ours.get), best(paper, key=paper.get)
-                word = "lowest" if best is min else "highest"
-                notes.append(f"{SEA_NAMES[sea]}, {_LABELS[m]}: {word} ours {CONTROLLER_NAMES.get(o, o)}, paper "
-                             f"{CONTROLLER_NAMES.get(p, p)}" + (" (agrees)." if o == p else " (differs)."))
+                notes.append(_order_note(f"{SEA_NAMES[sea]}, {_LABELS[m]}", ours, best, best(paper, key=paper.get),
+                                         lambda c: CONTROLLER_NAMES.get(c, c)))
     return "\n".join(out) + "\n", notes
 
 
@@ -285,10 +343,9 @@ def _fig5_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
     out.append(_table(["controller", *[_LABELS.get(m, m) for m in metrics]], table_rows))
     notes = []
     for m in ("yaw_err_mean", "depth_err_mean"):
-        if all((c, m) in by for c in ctrls) and ctrls:
-            best = min(ctrls, key=lambda c: by[(c, m)]["mean"])
-            notes.append(f"Fig. 5, {_LABELS[m]}: lowest ours {CONTROLLER_NAMES.get(best, best)}, paper S-Surface"
-                         + (" (agrees)." if best == "s_surface" else " (differs)."))
+        if len(ctrls) >= 2 and all((c, m) in by for c in ctrls):
+            notes.append(_order_note(f"Fig. 5, {_LABELS[m]}", {c: by[(c, m)] for c in ctrls}, min, "s_surface",
+                                     lambda c: CONTROLLER_NAMES.get(c, c)))
     return "\n".join(out) + "\n", notes
 
 
@@ -317,7 +374,9 @@ def _fig6_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
         worst = min(diff, key=lambda s: by[(s, "expected_q")]["mean"])
         notes.append(f"Fig. 6, E[Q] among the diffusion candidates: highest ours {best}, paper OA"
                      + (" (agrees)" if best == "OA" else " (differs)") + f"; lowest ours {worst}, paper CA4"
-                     + (" (agrees)." if worst == "CA4" else " (differs)."))
+                     + (" (agrees)" if worst == "CA4" else " (differs)") + ". Largely by construction: OA is the "
+                     "critic's top-ranked candidate at every step and CA4 its bottom-ranked, and E[Q] is that "
+                     "critic's value.")
     for m in ("sdr_mbps", "ssn"):
         if ("OA", m) in by and ("TD3", m) in by:
             notes.append(f"Fig. 6, {_LABELS[m]}: OA {format_value(by[('OA', m)]['mean'])} vs TD3 "
@@ -432,7 +491,8 @@ def results_markdown(results_dir: str | Path, md_path: str | Path, docs_dir: str
 
     preset = man.get("preset", {}).get("name", "?")
     head = [f"# Results: the paper's experiments, preset `{preset}`", "",
-            f"<!-- Generated by oceandiv.experiments.results_md from {results} (manifest.json and the stage CSVs); "
+            f"<!-- Generated by oceandiv.experiments.results_md from {_shown_path(results, md_path.parent)} "
+            "(manifest.json and the stage CSVs); "
             "do not edit by hand: rerun `make reproduce` or `python recipes/results.py`. -->", "",
             f"Figures 3-7 and Table II of {PAPER_SOURCE}, §III-B, as measured by this repository. Every number below "
             "is read from the CSVs of the results directory; the paper's values come from "
