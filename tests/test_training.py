@@ -96,6 +96,24 @@ def test_resume_gives_the_same_parameters_as_an_uninterrupted_run(agent, tmp_pat
     assert rows_a == rows_b
 
 
+@pytest.mark.parametrize("agent", ["diffusion_td3", "td3"])
+def test_resume_from_a_checkpoint_written_mid_episode_continues_exactly(agent, tmp_path):
+    """25-step episodes in batches of 10 steps: the 2-episode run stops (and checkpoints) 5 steps into
+    each env's second episode; the resumed run must pick the episodes up where they were."""
+    extra = ["env.episode_s=25"]
+    full = Trainer(tiny_cfg(agent, episodes=4, extra=extra), tmp_path / "full")
+    full.run()
+    half = Trainer(tiny_cfg(agent, episodes=2, extra=extra), tmp_path / "half")
+    half.run()
+    assert half.progress.frames == 60 and torch.equal(half.base_env.steps, torch.tensor([5, 5]))
+    resumed = Trainer(tiny_cfg(agent, episodes=4, extra=extra), tmp_path / "half")
+    resumed.load(tmp_path / "half" / "checkpoints" / "last.pt")
+    resumed.run()
+    a, b = params(full), params(resumed)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert [r["return"] for r in full.progress.episode_rows] == [r["return"] for r in resumed.progress.episode_rows]
+
+
 def test_a_float64_simulation_trains_float32_networks_through_a_cast(tmp_path):
     from torchrl.envs import check_env_specs
 
@@ -171,6 +189,28 @@ def test_non_finite_loss_stops_with_the_tensor_named_and_keeps_the_checkpoint(tm
     assert good.stat().st_mtime_ns == stamp  # the last good checkpoint was not overwritten
     load_checkpoint(good)
     assert len(made) == 1 and made[0].closed  # the stop released the collector (worker processes too)
+
+
+def test_checkpoints_are_written_every_n_episodes_and_atomically(tmp_path, monkeypatch):
+    import oceandiv.training.checkpoint as checkpoint_module
+
+    tr = Trainer(tiny_cfg("td3", episodes=6), tmp_path)  # train.checkpoint_every=2; 2 envs finish in pairs
+    at, write = [], tr.checkpoint
+    monkeypatch.setattr(tr, "checkpoint", lambda *a, **k: (at.append(tr.progress.episodes), write(*a, **k))[1])
+    tr.run()
+    assert at == [2, 4, 6, 6]  # during the run, then the final one
+    last = tmp_path / "checkpoints" / "last.pt"
+    before = last.read_bytes()
+
+    def dies_mid_write(obj, f):
+        f.write(b"half a checkpoint")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(checkpoint_module.torch, "save", dies_mid_write)
+    with pytest.raises(OSError, match="disk full"):
+        write()
+    assert last.read_bytes() == before and load_checkpoint(last)["progress"]["episodes"] == 6
+    assert sorted(p.name for p in last.parent.iterdir()) == ["last.pt"]  # no partial file left behind
 
 
 def test_bad_checkpoint_files_are_rejected_clearly(tmp_path):

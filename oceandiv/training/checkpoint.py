@@ -25,15 +25,24 @@ class CheckpointError(ValueError):
 
 
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
-    """Write ``payload`` (must hold the :data:`REQUIRED` entries except ``format``) atomically."""
+    """Write ``payload`` (must hold the :data:`REQUIRED` entries except ``format``) atomically: to a
+    temporary file beside ``path``, flushed to disk, then renamed over it, so that ``path`` is always
+    a whole checkpoint (the previous one if writing fails or the machine stops mid-write)."""
     path = Path(path)
     missing = [k for k in REQUIRED if k != "format" and k not in payload]
     if missing:
         raise CheckpointError(f"checkpoint payload lacks {missing}")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format": FORMAT, **payload}, tmp)
-    os.replace(tmp, path)
+    try:
+        with tmp.open("wb") as f:
+            torch.save({"format": FORMAT, **payload}, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 
