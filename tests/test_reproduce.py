@@ -293,6 +293,23 @@ def test_results_md_claims_an_order_only_beyond_ties_and_the_spread():
     assert _order_note("EC", cells(s=(12.0, 1.0), pid=(10.0, 1.0)), min, "s", name).endswith("paper S (differs).")
 
 
+def test_results_md_states_the_exploration_noise_where_training_stopped(tmp_path):
+    from oceandiv.experiments.results_md import _exploration_at_end
+
+    d = compose_config(["agent=diffusion_td3"])["agent"]
+    t = compose_config(["agent=td3"])["agent"]
+    for name, agent in (("d", d), ("t", t)):
+        (tmp_path / "runs" / name).mkdir(parents=True)
+        (tmp_path / "runs" / name / "run.json").write_text(json.dumps({"config": {"agent": agent}}))
+    runs = {"d": {"frames": 48_000}, "t": {"frames": 48_000}}  # of the schedules' 200,000 frames
+    assert _exploration_at_end(runs, tmp_path) == (
+        "- Exploration noise where training stopped: diffusion_td3 proposal noise scale 0.808 (1 -> 0.2 over "
+        "200000 frames), td3 exploration sigma 0.24 (0.3 -> 0.05 over 200000 frames)")
+    runs = {"d": {"frames": 300_000}, "t": {"frames": 300_000}}  # past the decay: the end values
+    assert "noise scale 0.2 (" in _exploration_at_end(runs, tmp_path)
+    assert "sigma 0.05 (" in _exploration_at_end(runs, tmp_path)
+
+
 def test_results_md_refuses_a_directory_that_is_not_a_reproduction(tmp_path):
     from oceandiv.experiments.results_md import write_results_md
 

@@ -171,6 +171,44 @@ def _agent_settings(runs: Mapping, results: Path) -> str:
     return f"- diffusion-TD3 settings (`agent.diffusion`, from the runs' configs): `{text}`"
 
 
+def _exploration_at_end(runs: Mapping, results: Path) -> str:
+    """The exploration noise each agent had reached when its runs stopped, from the runs' configs and
+    frames: diffusion-TD3's proposal noise scale sigma (``NoiseScaleSchedule``) and TD3's Gaussian
+    exploration sigma (TorchRL's ``AdditiveGaussianModule``: linear, floored at its end value). Both
+    schedules count frames, so a run shorter than their decay stops before their end values."""
+    from oceandiv.modules.diffusion_actor import NoiseScaleSchedule
+
+    seen: dict[str, dict] = {}
+    for name, r in runs.items():
+        rec = results / "runs" / name / "run.json"
+        if not rec.is_file():
+            continue
+        a = (json.loads(rec.read_text()).get("config") or {}).get("agent", {})
+        frames = int(r.get("frames", 0))
+        if a.get("name") == "diffusion_td3":
+            d = a.get("diffusion", {})
+            start, end, span = float(d["noise_scale_start"]), float(d["noise_scale_end"]), int(d["noise_decay_frames"])
+            value = NoiseScaleSchedule(start, end, span).value(frames)
+            what = "proposal noise scale"
+        elif a.get("name") == "td3":
+            start, end = float(a["exploration_sigma"]), float(a["exploration_sigma_end"])
+            span = int(a["exploration_anneal_frames"])
+            value = max(end, start - (start - end) * frames / span)
+            what = "exploration sigma"
+        else:
+            continue
+        seen.setdefault(a["name"], {"what": what, "schedule": set(), "values": set()})
+        seen[a["name"]]["schedule"].add((start, end, span))
+        seen[a["name"]]["values"].add(round(value, 3))
+    parts = []
+    for agent, v in seen.items():
+        values = sorted(v["values"])
+        shown = format_value(values[0]) if len(values) == 1 else f"{format_value(values[0])}-{format_value(values[-1])}"
+        sched = "; ".join(f"{format_value(a)} -> {format_value(b)} over {c} frames" for a, b, c in sorted(v["schedule"]))
+        parts.append(f"{agent} {v['what']} {shown} ({sched})")
+    return ("- Exploration noise where training stopped: " + ", ".join(parts)) if parts else ""
+
+
 def _training_code(runs: Mapping) -> str:
     """Which commits trained the runs (``run.json`` ``code``, in order when a run was resumed by
     other code); runs from before the pipeline recorded it say so."""
@@ -221,9 +259,9 @@ def _setup(man: Mapping, results: Path) -> str:
                "exceeds two standard errors of the difference")
     out.append(f"- Training overrides of `conf/config.yaml` for every run: `{' '.join(p.get('train_overrides', []))}`"
                + "".join(f"; {a}: `{' '.join(o)}`" for a, o in (p.get("agent_overrides") or {}).items() if o))
-    agent_line = _agent_settings(runs, results)
-    if agent_line:
-        out.append(agent_line)
+    for line in (_agent_settings(runs, results), _exploration_at_end(runs, results)):
+        if line:
+            out.append(line)
     out.append("")
     groups: dict = {}
     for name, r in runs.items():
