@@ -12,10 +12,14 @@ import torch
 
 __all__ = ["RECOMPILE_LIMIT", "compile_step"]
 
-#: Graphs dynamo keeps per compiled function before it falls back to eager for good. Its default, 8,
-#: is one graph per batch shape for 8 shapes; the experiments evaluate envs of more sizes than that in
-#: one process (Fig. 5, Fig. 6 and Table II tile different numbers of envs from one state), and the
-#: eager fallback made the ``large`` preset's Table II take 27 min instead of a few.
+#: Graphs dynamo keeps per compiled function before it runs it eager for good. Its default, 8, is
+#: one graph per batch shape (or sea state, controller) for 8 of them; the experiments step envs of
+#: more in one process (Figs. 5, 6 and Table II tile different numbers of envs, per sea and
+#: controller). Past the limit a stage's numbers depended on the stages run before it in the same
+#: process: compiled and eager normal draws can differ in the last bit, and episodes diverge from
+#: there (the ``large`` preset's Fig. 6 TD3 rows changed). Not a speed-up for the experiments:
+#: re-measured, its Table II took 1841 s compiled against 1606 s with the eager fallback
+#: (BENCHMARKS.md), as compiling a new shape costs about what it saves on a 1000-step evaluation.
 RECOMPILE_LIMIT = 64
 
 
@@ -30,7 +34,7 @@ def compile_step(fn, device: torch.device | str | None = None):
     default (Triton kernels launched from Python; not yet measured on a GPU).
 
     Dynamo's per-function recompile limit is raised to at least :data:`RECOMPILE_LIMIT`, a
-    process-wide setting, so that a process serving many batch shapes keeps compiling them.
+    process-wide setting, so that a process serving many batch shapes runs them all compiled.
     """
     if torch._dynamo.config.recompile_limit < RECOMPILE_LIMIT:
         torch._dynamo.config.recompile_limit = RECOMPILE_LIMIT

@@ -6,7 +6,8 @@ from oceandiv.compiling import RECOMPILE_LIMIT, compile_step
 
 def test_compile_step_keeps_compiling_past_dynamos_default_recompile_limit():
     """The experiments step envs of many batch sizes in one process; with dynamo's default limit (8
-    graphs per function) the ninth size ran eager from then on, silently slower."""
+    graphs per function) the ninth size ran eager from then on, silently, and a stage's numbers
+    depended on what had run before it."""
 
     def scaled_sum(x):
         return (x * 2.0 + 1.0).sum(-1)

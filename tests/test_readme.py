@@ -34,3 +34,20 @@ def test_every_image_the_docs_show_is_committed(doc):
                                  check=True).stdout.split())
     missing = [p for p in images if p not in tracked]
     assert not missing, f"{doc} links images that are not in the repository: {missing}"
+
+
+@pytest.mark.parametrize("report, data", [("RESULTS.md", "docs/figures/data"),
+                                          ("docs/RESULTS_paper_es.md", "docs/figures/paper_es/data"),
+                                          ("docs/RESULTS_paper_ves.md", "docs/figures/paper_ves/data")])
+def test_committed_reports_are_what_their_committed_inputs_say(report, data):
+    """Every table and statement of a committed report regenerates from the CSVs and manifest committed
+    beside its figures (the figures themselves, and the header naming the source, aside)."""
+    from oceandiv.experiments.results_md import results_markdown
+
+    root = README.parent
+    regenerated = results_markdown(root / data, root / report, docs_dir=None)
+
+    def text_lines(md):
+        return [ln for ln in md.splitlines() if ln.strip() and not ln.startswith(("![", "*Fig", "<!--"))]
+
+    assert text_lines(regenerated) == text_lines((root / report).read_text())

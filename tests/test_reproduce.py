@@ -219,6 +219,15 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     md2 = (tmp_path / "R.md").read_text()
     links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md2)
     assert len(links) == 5 and all(link.startswith("docs/") and (tmp_path / link).is_file() for link in links)
+    # its inputs beside the figures: the report regenerates from them alone (figures aside)
+    data = tmp_path / "docs" / "data"
+    assert (data / "manifest.json").read_bytes() == (out / "manifest.json").read_bytes()
+    assert len(list((data / "runs").glob("*/run.json"))) == 10 and not list(data.rglob("*.pt"))
+    from oceandiv.experiments.results_md import results_markdown
+
+    again = results_markdown(data, tmp_path / "R.md")
+    assert [ln for ln in again.splitlines() if "| S-Surface |" in ln] == [ln for ln in md2.splitlines()
+                                                                          if "| S-Surface |" in ln]
     # a value changed in the CSV shows up in the regenerated file (nothing is cached or typed in)
     rows = read_csv(out / "fig6_selection" / "fig6_metrics.csv")
     for r in rows:
@@ -228,7 +237,6 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     import shutil
     shutil.copytree(out, edited, ignore=shutil.ignore_patterns("runs", "logs"))
     write_csv(rows, edited / "fig6_selection" / "fig6_metrics.csv")
-    from oceandiv.experiments.results_md import results_markdown
     assert "| OA | 777.2 ± 0 |" in results_markdown(edited, edited / "RESULTS.md")
     # the budget line states the share of the paper's frames; the caveat goes once the budget is the paper's
     assert "(0.0133 % of the paper's 300000)" in md and "expected to collect less" in md
