@@ -63,6 +63,19 @@ def quick(tmp_path_factory):
     return out, stdout
 
 
+def test_make_reproduce_runs_the_recipe_this_suite_runs():
+    """`make reproduce PRESET=quick` is the command the quick fixture runs (recipes/reproduce.py preset=quick)."""
+    import shutil
+
+    if shutil.which("make") is None:
+        pytest.skip("make is not installed")
+    out = subprocess.run(["make", "-n", "reproduce", "PRESET=quick"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    last = out.stdout.strip().splitlines()[-1].split()
+    assert last[0].endswith("/python") and last[1:] == ["recipes/reproduce.py", "preset=quick"], out.stdout
+
+
 # ----------------------------------------------------------------------------- the quick pipeline
 def test_quick_pipeline_trains_every_run_it_needs(quick):
     out, stdout = quick
