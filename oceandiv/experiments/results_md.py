@@ -356,8 +356,14 @@ def _fig4_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
         ratios = ", ".join(f"{SEA_NAMES.get(s, s)} {d / t:.2f}" if t else f"{SEA_NAMES.get(s, s)} n/a (TD3 0)"
                            for s, d, t in pairs)
         above = sum(d > t for _, d, t in pairs)
+        spread = ""
+        if not one_seed:  # the seeds' spread: a gap within two standard errors claims no order
+            cells = {s: {a: {**by[(s, a, m)], "n": by[(s, a, m)]["seeds"]} for a in ("diffusion_td3", "td3")}
+                     for s, _, _ in pairs}
+            beyond = sum(_ranked(c, max)[2] for c in cells.values())
+            spread = f", beyond two standard errors over the seeds in {beyond} of {len(pairs)}"
         notes.append(f"Fig. 4, end-of-training {_LABELS[m]}: diffusion-TD3 / TD3 = {ratios} (above TD3 in {above} of "
-                     f"{len(pairs)} sea states); the paper reports {want} for Diffusion+RL.")
+                     f"{len(pairs)} sea states{spread}); the paper reports {want} for Diffusion+RL.")
     return "\n".join(out) + "\n", notes
 
 
