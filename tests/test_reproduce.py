@@ -239,6 +239,10 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     from oceandiv.experiments.results_md import results_markdown
 
     again = results_markdown(data, tmp_path / "R.md")
+    from oceandiv.experiments.results_md import write_results_md
+
+    write_results_md(data, tmp_path / "R2.md", docs_dir=tmp_path / "docs")  # from the copies: they stay
+    assert (data / "manifest.json").read_bytes() == (out / "manifest.json").read_bytes()
     assert [ln for ln in again.splitlines() if "| S-Surface |" in ln] == [ln for ln in md2.splitlines()
                                                                           if "| S-Surface |" in ln]
     # a value changed in the CSV shows up in the regenerated file (nothing is cached or typed in)
@@ -312,6 +316,23 @@ def test_results_md_claims_an_order_only_beyond_ties_and_the_spread():
     assert _order_note("EC", cells(s=(10.0, 1.0), pid=(11.1, 1.0)), min, "s", name) == "EC: lowest ours S (10.0); paper S (agrees)."
     assert _order_note("EC", cells(s=(10.0, 1.0), pid=(10.9, 1.0)), min, "s", name).endswith("not distinguishable; paper S.")
     assert _order_note("EC", cells(s=(12.0, 1.0), pid=(10.0, 1.0)), min, "s", name).endswith("paper S (differs).")
+    one = {"a": {"mean": 1.0, "std": 0.0, "n": 1}, "b": {"mean": 1.01, "std": 0.0, "n": 1}}
+    assert "not distinguishable" in _order_note("X", one, max, "a", name)  # one value a cell: no spread
+
+
+def test_fig4_statements_count_the_separated_sea_states_by_direction(tmp_path):
+    from oceandiv.experiments.results_md import _fig4_section
+
+    rows = []
+    for sea, (d, t) in {"ideal": (10.0, 5.0), "es": (6.0, 6.5), "ves": (2.0, 9.0)}.items():
+        for agent, mean in (("diffusion_td3", d), ("td3", t)):
+            rows.append({"sea_state": sea, "agent": agent, "metric": "ssn", "episodes": 48, "last_episodes": 16,
+                         "mean": mean, "std": 1.0, "seeds": 3})
+    write_csv(rows, tmp_path / "fig4_training" / "fig4_final.csv")
+    _, notes = _fig4_section(tmp_path, lambda *a: "")
+    assert notes == ["Fig. 4, end-of-training SSN: diffusion-TD3 / TD3 = ideal 2.00, ES 0.92, VES 0.22 (above TD3 in "
+                     "1 of 3 sea states; beyond two standard errors over the seeds: above in 1, below in 1); the "
+                     "paper reports higher for Diffusion+RL."]
 
 
 def test_results_md_states_the_exploration_noise_where_training_stopped(tmp_path):
@@ -453,6 +474,12 @@ def test_ensure_trained_skips_resumes_and_refuses_another_config(tmp_path, monke
     more = ensure_trained(longer, tmp_path / "run", log=logs.append)
     assert more["status"] == "resumed" and more["episodes"] == 4
     assert more["code"] == read_run(tmp_path / "run")["code"] == ["aaaaaaaaaaaa", "bbbbbbbbbbbb"]
+    # an unfinished run that never checkpointed restarts from scratch: none of the old commits or time
+    (tmp_path / "stub").mkdir()
+    (tmp_path / "stub" / "run.json").write_text(json.dumps({**read_run(tmp_path / "run"), "config": cfg,
+                                                            "complete": False, "wall_s": 1e6}))
+    fresh = ensure_trained(cfg, tmp_path / "stub", log=logs.append)
+    assert fresh["status"] == "trained" and fresh["code"] == ["bbbbbbbbbbbb"] and fresh["wall_s"] < 1e6
     rows = read_csv(tmp_path / "run" / "training_curves.csv")
     assert [r["episode"] for r in rows] == [0, 1, 2, 3]
     # the resumed run equals one trained for 4 episodes at once (exact resume)

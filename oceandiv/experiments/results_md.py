@@ -103,7 +103,8 @@ def _ranked(stats: Mapping[str, Mapping], best) -> tuple[list[str], str | None, 
     """``(leaders, runner_up, separated)`` of ``{name: {"mean", "std", "n"}}`` under ``best`` (max or
     min of the means): all names tied at the best mean, the next best, and whether the leader is ahead
     of it by more than two standard errors of their difference (from each cell's population std over
-    its n values, SE = std / sqrt(n - 1)). A tie or a gap within that spread claims no order."""
+    its n values, SE = std / sqrt(n - 1)). A tie, a gap within that spread or a cell of a single value
+    claims no order."""
     means = {k: float(v["mean"]) for k, v in stats.items()}
     top = best(means.values())
     leaders = [k for k, m in means.items() if math.isclose(m, top, rel_tol=1e-9, abs_tol=1e-12)]
@@ -111,8 +112,8 @@ def _ranked(stats: Mapping[str, Mapping], best) -> tuple[list[str], str | None, 
     if not rest:
         return leaders, None, False
     runner = best(rest, key=means.get)
-    if len(leaders) > 1:
-        return leaders, runner, False
+    if len(leaders) > 1 or min(int(stats[k].get("n", 1)) for k in (leaders[0], runner)) < 2:
+        return leaders, runner, False  # a tie, or a cell of one value: no spread to judge a gap by
 
     def se(k):
         return float(stats[k].get("std", 0.0)) / math.sqrt(max(int(stats[k].get("n", 1)) - 1, 1))
@@ -360,8 +361,10 @@ def _fig4_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
         if not one_seed:  # the seeds' spread: a gap within two standard errors claims no order
             cells = {s: {a: {**by[(s, a, m)], "n": by[(s, a, m)]["seeds"]} for a in ("diffusion_td3", "td3")}
                      for s, _, _ in pairs}
-            beyond = sum(_ranked(c, max)[2] for c in cells.values())
-            spread = f", beyond two standard errors over the seeds in {beyond} of {len(pairs)}"
+            separated = [s for s, c in cells.items() if _ranked(c, max)[2]]
+            ahead = sum(by[(s, "diffusion_td3", m)]["mean"] > by[(s, "td3", m)]["mean"] for s in separated)
+            spread = (f"; beyond two standard errors over the seeds: above in {ahead}, below in "
+                      f"{len(separated) - ahead}")
         notes.append(f"Fig. 4, end-of-training {_LABELS[m]}: diffusion-TD3 / TD3 = {ratios} (above TD3 in {above} of "
                      f"{len(pairs)} sea states{spread}); the paper reports {want} for Diffusion+RL.")
     return "\n".join(out) + "\n", notes
@@ -573,17 +576,26 @@ def copy_report_inputs(results_dir: str | Path, data_dir: str | Path) -> list[Pa
     so a committed report's numbers can be checked and the report regenerated from the repository
     alone (``results_markdown(data_dir, ...)`` gives the same text except its figures)."""
     results, data = Path(results_dir), Path(data_dir)
+    if data.resolve() == results.resolve() or data.resolve() in results.resolve().parents:
+        return []  # a report regenerated from its committed inputs: they are already there
     man = results / "manifest.json"
     runs = json.loads(man.read_text()).get("runs", {}) if man.is_file() else {}
     names = [*REPORT_INPUTS, *(f"runs/{r}/run.json" for r in runs)]
-    if data.exists():
-        shutil.rmtree(data)  # a report's inputs only: nothing left from an earlier report
+    # written beside, then swapped in: nothing of an earlier report is left, and a failed copy keeps it
+    fresh = data.with_name(data.name + ".new")
+    if fresh.exists():
+        shutil.rmtree(fresh)
     copied = []
     for name in names:
         src = results / name
         if src.is_file():
-            (data / name).parent.mkdir(parents=True, exist_ok=True)
-            copied.append(Path(shutil.copyfile(src, data / name)))
+            (fresh / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src, fresh / name)
+            copied.append(data / name)
+    if data.exists():
+        shutil.rmtree(data)
+    if copied:
+        fresh.rename(data)
     return copied
 
 

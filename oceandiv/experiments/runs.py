@@ -131,7 +131,6 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
     run_dir = Path(run_dir)
     name = name or run_dir.name
     cfg = copy.deepcopy(dict(cfg))
-    want_episodes = int(cfg["train"]["episodes"])
     ckpt = run_dir / "checkpoints" / "last.pt"
     record = read_run(run_dir)
     if record is not None and force:
@@ -151,10 +150,11 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
             return {**record, "status": "skipped"}
         resume = ckpt.is_file()
     run_dir.mkdir(parents=True, exist_ok=True)
-    wall_before = float(record.get("wall_s", 0.0)) if record else 0.0
-    # Every commit that trained a part of the run, in order: a run resumed in a later session may
-    # have been started by other code than the one that finished it.
-    code = [*(record.get("code") or [None]), code_version()] if record else [code_version()]
+    # Time and commits of the earlier part only when this continues it (a run without a checkpoint
+    # restarts from scratch). Every commit that trained a part, in order: a run resumed in a later
+    # session may have been started by other code than the one that finished it.
+    wall_before = float(record.get("wall_s", 0.0)) if resume else 0.0
+    code = [*(record.get("code") or [None]), code_version()] if resume else [code_version()]
     code = [c for i, c in enumerate(code) if i == 0 or c != code[i - 1]]
     record = {"config": cfg, "complete": False, "episodes": 0, "frames": 0, "updates": 0, "wall_s": wall_before,
               "code": code, "started_at": time.strftime("%Y-%m-%d %H:%M:%S")}
@@ -162,9 +162,9 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
     trainer = Trainer(cfg, run_dir)
     if resume:
         trainer.load(ckpt)
-        log(f"[train] {name}: resuming from episode {trainer.progress.episodes} of {want_episodes}")
+        log(f"[train] {name}: resuming from episode {trainer.progress.episodes} of {trainer.episodes}")
     else:
-        log(f"[train] {name}: training {want_episodes} episodes ({trainer.total_frames} frames)")
+        log(f"[train] {name}: training {trainer.episodes} episodes ({trainer.total_frames} frames)")
     hook = TrainingRecorder.from_config(trainer)
     t0 = time.perf_counter()
     progress = trainer.run(on_episode=hook)

@@ -421,7 +421,11 @@ class Trainer:
                 # first batch): this collector's episodes start from its own reset, so returns
                 # accumulated before it do not belong to them.
                 p.returns = []
-            self._restore_runtime(collector)
+            try:
+                self._restore_runtime(collector)
+            except BaseException:
+                collector.shutdown()  # its workers must not outlive a failed resume either
+                raise
         bar = tqdm(total=self.total_frames, initial=p.frames, disable=not s.progress, unit="frame",
                    dynamic_ncols=True, desc=f"{a.name}")
         next_ckpt = (p.episodes // s.checkpoint_every + 1) * s.checkpoint_every if s.checkpoint_every else None
