@@ -69,11 +69,13 @@ def test_make_reproduce_runs_the_recipe_this_suite_runs():
 
     if shutil.which("make") is None:
         pytest.skip("make is not installed")
-    out = subprocess.run(["make", "-n", "reproduce", "PRESET=quick"], cwd=ROOT, capture_output=True, text=True,
-                         timeout=60)
+    # --no-print-directory: under `make test` this make is a sub-make, which would print directory lines
+    out = subprocess.run(["make", "--no-print-directory", "-n", "reproduce", "PRESET=quick"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    last = out.stdout.strip().splitlines()[-1].split()
-    assert last[0].endswith("/python") and last[1:] == ["recipes/reproduce.py", "preset=quick"], out.stdout
+    runs = [ln.split() for ln in out.stdout.splitlines() if "recipes/reproduce.py" in ln]
+    assert len(runs) == 1, out.stdout
+    assert runs[0][0].endswith("/python") and runs[0][1:] == ["recipes/reproduce.py", "preset=quick"], out.stdout
 
 
 # ----------------------------------------------------------------------------- the quick pipeline
