@@ -151,14 +151,22 @@ _DIFFUSION_SETTINGS = ("target", "precondition", "n_candidates", "n_steps", "met
                        "time_hidden")
 
 
+def _run_configs(runs: Mapping, results: Path) -> dict[str, dict]:
+    """The training config of each run of ``runs`` whose ``runs/<name>/run.json`` is there."""
+    out = {}
+    for name in runs:
+        rec = results / "runs" / name / "run.json"
+        cfg = json.loads(rec.read_text()).get("config") if rec.is_file() else None
+        if cfg:
+            out[name] = cfg
+    return out
+
+
 def _agent_settings(runs: Mapping, results: Path) -> str:
     """One line with the diffusion-TD3 settings of the runs, from their ``run.json`` configs."""
     seen: dict = {}
-    for name in runs:
-        rec = results / "runs" / name / "run.json"
-        if not rec.is_file():
-            continue
-        agent = (json.loads(rec.read_text()).get("config") or {}).get("agent", {})
+    for name, cfg in _run_configs(runs, results).items():
+        agent = cfg.get("agent", {})
         if agent.get("name") != "diffusion_td3":
             continue
         d = {**agent.get("diffusion", {})}
@@ -180,12 +188,9 @@ def _exploration_at_end(runs: Mapping, results: Path) -> str:
     from oceandiv.modules.diffusion_actor import NoiseScaleSchedule
 
     seen: dict[str, dict] = {}
-    for name, r in runs.items():
-        rec = results / "runs" / name / "run.json"
-        if not rec.is_file():
-            continue
-        a = (json.loads(rec.read_text()).get("config") or {}).get("agent", {})
-        frames = int(r.get("frames", 0))
+    for name, cfg in _run_configs(runs, results).items():
+        a = cfg.get("agent", {})
+        frames = int(runs[name].get("frames", 0))
         if a.get("name") == "diffusion_td3":
             d = a.get("diffusion", {})
             start, end, span = float(d["noise_scale_start"]), float(d["noise_scale_end"]), int(d["noise_decay_frames"])
@@ -474,12 +479,8 @@ def _differences(man: Mapping, results: Path, notes: Sequence[str]) -> str:
                      "less than its (SDR, SSN) — the comparisons below are between methods at equal budget, not "
                      "against the paper's converged numbers.")
         out.append(line)
-    cfg = None
-    for name in runs:
-        rec = results / "runs" / name / "run.json"
-        if rec.is_file():
-            cfg = json.loads(rec.read_text()).get("config")
-            break
+    configs = _run_configs(runs, results)
+    cfg = next(iter(configs.values()), None)
     if cfg is not None:
         env = cfg.get("env", {})
         ch = env.get("channel", {})
@@ -494,11 +495,8 @@ def _differences(man: Mapping, results: Path, notes: Sequence[str]) -> str:
                    f"{format_value(ch.get('frequency_khz', 0))} kHz, {ch.get('tx_power_w')} W; the predecessor "
                    "code's `legacy_linear` convention would inflate every rate about ten-fold.")
         seas = {}
-        for name, r in runs.items():
-            rec = results / "runs" / name / "run.json"
-            if rec.is_file():
-                s = json.loads(rec.read_text())["config"]["sea_state"]
-                seas.setdefault(s["name"], s)
+        for c in configs.values():
+            seas.setdefault(c["sea_state"]["name"], c["sea_state"])
         desc = "; ".join(f"{SEA_NAMES.get(n, n)}: Hs {format_value(s.get('hs_m', 0))} m, Tp "
                          f"{format_value(s.get('tp_s', 0))} s, mean current {format_value(s.get('current_mean_mps', 0))} m/s"
                          for n, s in seas.items() if n != "ideal")

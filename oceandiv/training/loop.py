@@ -411,27 +411,23 @@ class Trainer:
         collector = make_collector(self.env, a.policy, fpb, remaining,
                                    init_random_frames=random_frames, device=self.device,
                                    cfg=self.cfg, frames_done=p.frames, on_failure=self.checkpoint)
-        if collector._carrier is None:  # collector=process / ray: the workers start fresh episodes
-            p.returns = []
-        env_rows = getattr(collector, "env_rows", lambda batch: None)
-        num_envs = getattr(collector, "num_envs", None)
-        if self._runtime is not None:
-            if self._runtime["carrier"] is None:
-                # A checkpoint without the in-flight step (from collector=process / ray, or written before the
-                # first batch): this collector's episodes start from its own reset, so returns
-                # accumulated before it do not belong to them.
-                p.returns = []
-            try:
-                self._restore_runtime(collector)
-            except BaseException:
-                collector.shutdown()  # its workers must not outlive a failed resume either
-                raise
         bar = tqdm(total=self.total_frames, initial=p.frames, disable=not s.progress, unit="frame",
                    dynamic_ncols=True, desc=f"{a.name}")
-        next_ckpt = (p.episodes // s.checkpoint_every + 1) * s.checkpoint_every if s.checkpoint_every else None
-        losses: dict[str, float] = {}
-        t0 = time.perf_counter()
         try:
+            if collector._carrier is None:  # collector=process / ray: the workers start fresh episodes
+                p.returns = []
+            env_rows = getattr(collector, "env_rows", lambda batch: None)
+            num_envs = getattr(collector, "num_envs", None)
+            if self._runtime is not None:
+                if self._runtime["carrier"] is None:
+                    # A checkpoint without the in-flight step (from collector=process / ray, or written
+                    # before the first batch): this collector's episodes start from its own reset, so
+                    # returns accumulated before it do not belong to them.
+                    p.returns = []
+                self._restore_runtime(collector)
+            next_ckpt = (p.episodes // s.checkpoint_every + 1) * s.checkpoint_every if s.checkpoint_every else None
+            losses: dict[str, float] = {}
+            t0 = time.perf_counter()
             for batch in collector:
                 self._carrier = None if collector._carrier is None else collector._carrier.clone()
                 finished = self._episode_returns(batch, env_rows(batch), num_envs)
@@ -476,7 +472,7 @@ class Trainer:
                     self.checkpoint()
                     # from the episode count, as a resumed run computes it
                     next_ckpt = (p.episodes // s.checkpoint_every + 1) * s.checkpoint_every
-        finally:  # also on a stop (NaN guard, a failed worker, Ctrl-C): no worker outlives the run
+        finally:  # also on a stop (a failed resume, NaN guard, failed worker, Ctrl-C): no worker outlives it
             bar.close()
             collector.shutdown()
         self.checkpoint()

@@ -74,8 +74,8 @@ class TrainingRecorder:
     def __init__(self, trainer, settings: RecordSettings, out_dir: str | Path | None = None):
         if settings.every < 1:
             raise ValueError("TrainingRecorder needs record.every >= 1 (0 means off: use from_config)")
-        if not hasattr(type(trainer.base_env), "snapshot"):
-            raise ValueError("record.every > 0 needs env.name=data_collection (the recorder draws that scene)")
+        if trainer.cfg["env"]["name"] != RECORDED_ENV:
+            raise ValueError(f"record.every > 0 needs env.name={RECORDED_ENV} (the recorder draws that scene)")
         self.trainer, self.settings = trainer, settings
         self.out_dir = Path(out_dir) if out_dir is not None else Path(trainer.run_dir) / "recordings"
         self._env = None
@@ -87,13 +87,6 @@ class TrainingRecorder:
         settings = RecordSettings.from_config(trainer.cfg.get("record"))
         return cls(trainer, settings) if settings.every > 0 else None
 
-    def _make_env(self):
-        from oceandiv.training.builders import make_env, make_transformed_env
-
-        t = self.trainer
-        return make_transformed_env(make_env(t.cfg, n_envs=1, seed=self.settings.seed, device=t.device),
-                                    int(t.cfg["agent"]["history_length"]), t.keys)
-
     def __call__(self, row: Mapping) -> None:
         n = int(row["episode"]) + 1
         if n % self.settings.every == 0:
@@ -103,7 +96,7 @@ class TrainingRecorder:
         """Record now, to ``episode_<n>.rrd``; the agent's RNG states are left as they were."""
         agent = self.trainer.agent
         if self._env is None:
-            self._env = self._make_env()
+            self._env = _recording_env(self.trainer.cfg, self.settings.seed, self.trainer.device)
         gens = _generators(agent)
         saved = [g.get_state() for g in gens]
         cpu = torch.get_rng_state()
@@ -118,6 +111,14 @@ class TrainingRecorder:
         return path
 
 
+def _recording_env(cfg: Mapping, seed: int, device):
+    """One env of the run's config ``cfg`` with the agent's history encoding, to record on."""
+    from oceandiv.training.builders import keys_for, make_env, make_transformed_env
+
+    base = make_env(cfg, n_envs=1, seed=seed, device=device)
+    return make_transformed_env(base, int(cfg["agent"]["history_length"]), keys_for(base))
+
+
 def record_trained_episode(agent, cfg: Mapping, path: str | Path, *, seed: int, device=None) -> Path | None:
     """Record one deterministic episode of a trained ``agent`` to ``path``, on a fresh single env of
     its run's config ``cfg`` (seeded ``seed``, on ``device``) with the agent's history encoding.
@@ -125,13 +126,9 @@ def record_trained_episode(agent, cfg: Mapping, path: str | Path, *, seed: int, 
     Returns None, recording nothing, when ``cfg``'s env is not the data-collection task (e.g.
     ``env=tracking``): the recordings draw that task's scene.
     """
-    from oceandiv.training.builders import keys_for, make_env, make_transformed_env
-
     if cfg["env"]["name"] != RECORDED_ENV:
         return None
-    base = make_env(cfg, n_envs=1, seed=seed, device=device)
-    env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys_for(base))
-    return record_episode(env, agent.eval_policy, path)
+    return record_episode(_recording_env(cfg, seed, device), agent.eval_policy, path)
 
 
 def recording_summary(path: Path | None, cfg: Mapping, setting: str) -> str:
