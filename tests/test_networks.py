@@ -14,16 +14,18 @@ SA_KEYS = dict(action_key="action", reward_key="reward", done_key="done", termin
                state_action_value_key="state_action_value")
 
 
-def ma_batch(gen, terminated=None, dtype=torch.float32):
-    """Fake multi-agent transition batch [B] with root done flags, as a TorchRL env emits them."""
+def ma_batch(gen, terminated=None, dtype=torch.float32, truncated=None):
+    """Fake multi-agent transition batch [B] with root done flags, as a TorchRL env emits them
+    (done = terminated | truncated)."""
     term = torch.zeros(B, 1, dtype=torch.bool) if terminated is None else terminated
+    done = term if truncated is None else term | truncated
     td = TensorDict({
         "agents": TensorDict({"observation": torch.randn(B, N_AUV, OBS, generator=gen, dtype=dtype),
                               "action": torch.rand(B, N_AUV, ACT, generator=gen, dtype=dtype) * 2 - 1}, [B, N_AUV]),
         "next": TensorDict({
             "agents": TensorDict({"observation": torch.randn(B, N_AUV, OBS, generator=gen, dtype=dtype),
                                   "reward": torch.randn(B, N_AUV, 1, generator=gen, dtype=dtype)}, [B, N_AUV]),
-            "done": term.clone(), "terminated": term.clone()}, [B]),
+            "done": done.clone(), "terminated": term.clone()}, [B]),
     }, [B])
     return expand_done_to_group(td)
 
@@ -154,6 +156,30 @@ def test_critic_target_uses_clipped_policy_noise(gen, policy_noise, expected_lev
     r = data["next", "agents", "reward"].squeeze(-1)
     not_term = (~data["next", "agents", "terminated"]).squeeze(-1).float()
     torch.testing.assert_close(out["target_value"], r + 0.97 * not_term * nxt)
+
+
+def test_an_episode_cut_by_the_time_limit_still_bootstraps(gen):
+    """The env ends episodes at the time limit with truncated (done) but not terminated: the target
+    of such a step keeps gamma Q'(s', mu'(s')); only a terminated step drops it. mu'(s') = tanh(0.5)
+    in every component (zero weights, output bias 0.5) and Q = sum(a), so Q' = 3 tanh(0.5)."""
+    actor = make_td3_actor(OBS, ACT)
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.zero_()
+        [m for m in actor.modules() if isinstance(m, nn.Linear)][-1].bias.fill_(0.5)
+    critic = TensorDictModule(SumQ(), in_keys=[("agents", "observation"), ("agents", "action")],
+                              out_keys=[("agents", "state_action_value")])
+    loss, _ = make_td3_loss(actor, critic, policy_noise=0.0)
+    term, trunc = torch.zeros(B, 1, dtype=torch.bool), torch.zeros(B, 1, dtype=torch.bool)
+    term[1], trunc[0], trunc[2], term[2] = True, True, True, True
+    data = ma_batch(gen, terminated=term, truncated=trunc)
+    assert data["next", "agents", "done"][0].all() and not data["next", "agents", "terminated"][0].any()
+    out = loss(data)
+    r = data["next", "agents", "reward"].squeeze(-1)
+    q_next = 3 * torch.tanh(torch.tensor(0.5))
+    want = r + 0.97 * q_next
+    want[1], want[2] = r[1], r[2]  # terminated (row 2 also truncated): no bootstrap
+    torch.testing.assert_close(out["target_value"], want)
 
 
 def test_action_spec_composite_and_bad_arguments():

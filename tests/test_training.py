@@ -65,6 +65,53 @@ def test_random_warmup_is_whole_collector_batches_without_a_torchrl_warning(tmp_
     assert p.updates == 60  # from frame 40 on
 
 
+@pytest.mark.parametrize("agent", ["td3", "diffusion_td3"])
+def test_update_schedule_delayed_actor_and_targets_and_noise_decay_per_frame(agent, tmp_path, monkeypatch):
+    """4 batches of 20 frames, 40 of warm-up, 1 update per frame: 60 critic (and diffusion) updates,
+    the actor and the targets at every 2nd (policy_delay); the exploration / proposal noise decays
+    linearly in frames (100 here), not in updates or batches; diffusion-TD3 seeds its buffer with
+    its own proposals (no random warm-up), TD3 with random actions (Algorithm 1, line 1)."""
+    import oceandiv.training.loop as loop
+
+    asked = []
+    make_collector = loop.make_collector
+    monkeypatch.setattr(loop, "make_collector",
+                        lambda *a, **k: asked.append(k["init_random_frames"]) or make_collector(*a, **k))
+    extra = ["train.warmup_frames=40", "agent.policy_delay=2"]
+    extra += (["agent.exploration_anneal_frames=100", "agent.exploration_sigma=0.3", "agent.exploration_sigma_end=0.05"]
+              if agent == "td3" else
+              ["agent.diffusion.noise_decay_frames=100", "agent.diffusion.noise_scale_start=1.0",
+               "agent.diffusion.noise_scale_end=0.2"])
+    tr = Trainer(tiny_cfg(agent, episodes=4, extra=extra), tmp_path)
+    a = tr.agent
+    calls = {k: 0 for k in [*a.optimizers, "targets"]}
+
+    def counted(name, fn):
+        def step(*args, **kwargs):
+            calls[name] += 1
+            return fn(*args, **kwargs)
+        return step
+
+    for name, opt in a.optimizers.items():
+        monkeypatch.setattr(opt, "step", counted(name, opt.step))
+    monkeypatch.setattr(a.target_updater, "step", counted("targets", a.target_updater.step))
+    before = params(tr)
+    p = tr.run()
+    assert asked == ([40] if agent == "td3" else [0])
+    assert p.frames == 80 and p.updates == 60 and p.critic_updates == 60
+    want = {"critic": 60, "actor": 30, "targets": 30}
+    if agent == "diffusion_td3":
+        want["diffusion"] = 60
+    assert calls == want
+    after = params(tr)
+    for part in ("actor_network_params", "target_actor_network_params", "target_qvalue_network_params"):
+        assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith(f"td3.{part}.")), part
+    if agent == "td3":  # 80 frames of the 100: sigma 0.3 - 0.25 * 0.8
+        assert a.exploration.sigma.item() == pytest.approx(0.1, rel=1e-5)
+    else:  # 0.2 + 0.8 * (1 - 80 / 100)
+        assert a.diffusion_actor.noise_scale == pytest.approx(0.36, rel=1e-12)
+
+
 @pytest.mark.parametrize("backend, workers, expected", [("process", 2, 20), ("ray", 2, 40), ("process", 3, 20)])
 def test_worker_collectors_get_the_random_warmup_of_all_workers_together(backend, workers, expected):
     from oceandiv.training.distributed import CollectorSettings, RemoteCollection
