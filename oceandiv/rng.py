@@ -124,9 +124,10 @@ class BatchRNG:
     def uniform(self, *shape: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
         """Uniform draws in the open interval (0, 1), ``[*E, *shape]``."""
         b = self.bits(*shape)
+        # (m + 0.5) 2^-k with k = mantissa bits: m + 0.5 and both ends, 2^-(k+1) and 1 - 2^-(k+1),
+        # are exact (one more bit would round the top draw to 1.0).
         if dtype == torch.float64:
-            return (_shr(b, 11).to(dtype) + 0.5) * 2.0**-53
-        # 23 bits keep both ends exactly representable in float32: (2^-24, 1 - 2^-24).
+            return (_shr(b, 12).to(dtype) + 0.5) * 2.0**-52
         return (_shr(b, 41).to(dtype) + 0.5) * 2.0**-23
 
     def normal(self, *shape: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:

@@ -99,6 +99,7 @@ def test_runs_with_different_seeds_share_no_env():
 def test_set_seed_replays_the_episodes_of_a_fresh_env():
     fresh = make(2, "es", seed=5)
     first, second = _layout(fresh), _layout(fresh)
+    assert not torch.allclose(first, second)  # each reset draws a new layout, not the seed's again
     used = make(2, "es", seed=9)
     used.rollout(3, GreedyPolicy(SHORT))
     used.set_seed(5)

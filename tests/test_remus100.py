@@ -225,3 +225,22 @@ def test_water_acceleration_acts_at_the_centre_of_buoyancy():
     got = _acc(m, [0.0] * 6, water_vel=[0.0, 0, 0], water_acc=[1.0, 0, 0])
     torch.testing.assert_close(got, expected)
     assert got[4] < -0.01  # a pitch response: the rigid body's M [a_c; 0] alone would give none
+
+
+def test_a_turning_diving_vehicle_in_a_uniform_current_moves_as_in_still_water_plus_the_drift():
+    """Galilean invariance (Fossen 2021, §10.3: a constant irrotational current enters only through
+    nu_r): started with its still-water twin's velocity through the water, a vehicle in a uniform
+    current c follows the twin's path shifted by c t, with the same attitude, while it turns and
+    dives (R and vc_b x omega both matter). The residual is the integrator's (0.08 m at dt 0.05)."""
+    c = torch.tensor([0.4, -0.3, 0.05], dtype=F64)
+    sim = Remus100(dt=0.05, dtype=F64)
+    still, moving = sim.initial_state((1,), u=1.5, rpm=1200), sim.initial_state((1,), u=1.5, rpm=1200)
+    moving = VehicleState(moving.eta, moving.nu + torch.cat((c, torch.zeros(3, dtype=F64))), moving.actuators)
+    cmd = torch.tensor([[0.1, 0.05, 1200.0]], dtype=F64)
+    for _ in range(600):  # 30 s
+        still, _ = sim.step(still, cmd)
+        moving, _ = sim.step(moving, cmd, c.expand(1, 3))
+    assert abs(still.eta[0, 5].item()) > 1.0 and still.eta[0, 2].item() > 1.0  # it turned and dived
+    shifted = moving.eta[0, :3] - 30.0 * c
+    assert (shifted - still.eta[0, :3]).norm().item() < 0.15
+    assert wrap_angle(moving.eta[0, 3:] - still.eta[0, 3:]).abs().max().item() < 2e-3

@@ -55,3 +55,33 @@ def test_compiled_draws_match_eager_bit_for_bit():
     for e, c in zip(eager[1], compiled[1]):
         ulp = torch.finfo(e.dtype).eps
         torch.testing.assert_close(c, e, rtol=4 * ulp, atol=4 * ulp)
+
+
+def test_reseed_without_seeds_moves_every_stream_to_a_fresh_reproducible_one():
+    """What an env does at each reset after its first: new draws every episode, the same sequence
+    of episodes from the same seed."""
+    a, b = BatchRNG([7, 8]), BatchRNG([7, 8])
+    first = a.uniform(3)
+    a.reseed()
+    second = a.uniform(3)
+    a.reseed()
+    third = a.uniform(3)
+    assert not torch.equal(first, second) and not torch.equal(second, third) and not torch.equal(first, third)
+    assert torch.equal(b.uniform(3), first)
+    b.reseed()
+    assert torch.equal(b.uniform(3), second)
+    b.reseed()
+    assert torch.equal(b.uniform(3), third)
+
+
+def test_uniform_maps_the_extreme_bit_patterns_inside_the_open_interval():
+    """All-zero and all-one 64-bit draws (the ends a logical shift must keep apart from 0 and 1,
+    also in float32, whose spacing below 1 is 2^-24; log(u) follows in normal())."""
+    r = BatchRNG([0, 1])
+    r.bits = lambda *shape: torch.tensor([0, -1], dtype=torch.int64).view(2, 1).expand(2, *shape)
+    for dtype, step in ((torch.float32, 2.0**-23), (torch.float64, 2.0**-52)):
+        u = r.uniform(1, dtype=dtype)
+        assert u.dtype == dtype
+        assert u[0].item() == step / 2 and u[1].item() == 1 - step / 2
+        assert bool((u > 0).all() and (u < 1).all())
+    assert bool(torch.isfinite(r.normal(1)).all())

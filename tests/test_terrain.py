@@ -29,10 +29,13 @@ def test_depth_within_range_and_range_used(dtype):
     x, y, _ = dense_grid(len(seeds), dtype=dtype)
     h = sb.depth(x, y)
     assert h.dtype == dtype
-    assert h.min().item() >= 40.0 and h.max().item() <= 60.0
-    # The rescaling maps the seabed's own extremes to the range (up to a ~1 % margin).
+    # Strictly inside: depth() clamps to the range, so a value at a bound would be a clamped one
+    # (a fit that overshoots the range inside the area).
+    assert h.min().item() > 40.0 and h.max().item() < 60.0
+    # The rescaling maps the seabed's own extremes to the range, up to its small margin
+    # (measured: [40.01, 59.99] on this grid for these seeds).
     spread = h.amax(dim=(1, 2)) - h.amin(dim=(1, 2))
-    assert spread.min().item() > 18.0
+    assert spread.min().item() > 19.5
     # The range also holds outside the area.
     far = sb.depth(x - 500.0, y + 300.0)
     assert far.min().item() >= 40.0 and far.max().item() <= 60.0
@@ -44,7 +47,8 @@ def test_custom_range_and_area():
     g_y = torch.arange(0.0, 120.01, 1.0, dtype=F64)
     x, y = torch.meshgrid(g_x, g_y, indexing="ij")
     h = sb.depth(x.expand(3, *x.shape).contiguous(), y.expand(3, *y.shape).contiguous())
-    assert h.min().item() >= 10.0 and h.max().item() <= 15.0
+    assert h.min().item() > 10.0 and h.max().item() < 15.0  # not clamped: fitted to this area's sides
+    assert (h.amax(dim=(1, 2)) - h.amin(dim=(1, 2))).min().item() > 4.8
 
 
 def test_seabed_is_smooth():
