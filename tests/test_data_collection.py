@@ -412,10 +412,12 @@ def test_energy_reward_is_minus_weight_times_kilojoules_spent():
     env = _placed({"energy": 0.002})
     for _ in range(10):  # up to speed: propulsion power goes with the speed through the water cubed
         _step(env)
-    before = env.energy_j.clone()
+    before, v0 = env.energy_j.clone(), env.vehicles.nu[..., :3].norm(dim=-1)
     out = _step(env)
     spent = env.energy_j - before
-    assert (spent > 100.0).all()  # ~200 W over the 1-s step
+    # the propulsion model's power at the period-mean speed through the (still) water, over 1 s
+    speed = (v0 + env.vehicles.nu[..., :3].norm(dim=-1)) / 2
+    torch.testing.assert_close(spent, env.energy_model.moving_power_w(speed) * env.cfg.rl_dt_s, rtol=1e-3, atol=0)
     torch.testing.assert_close(out["agents", "reward"][..., 0], -0.002 * spent / 1000.0)
 
 
@@ -520,6 +522,51 @@ def test_observation_features_are_the_state_in_their_documented_units():
     torch.testing.assert_close(obs[..., L["heading_sin"]].squeeze(-1), eta[..., 5].sin())
     torch.testing.assert_close(obs[..., L["rpm_ref"]].squeeze(-1), env.rpm_ref / 1525.0)
     torch.testing.assert_close(obs[..., L["time"]], torch.full_like(obs[..., L["time"]], 5 / cfg.max_steps))
+    torch.testing.assert_close(obs[..., L["position"]] * scale, eta[..., :3])
+    torch.testing.assert_close(obs[..., L["heading_cos"]].squeeze(-1), eta[..., 5].cos())
+    torch.testing.assert_close(obs[..., L["current"]], env.ocean.current.velocity_n.unsqueeze(1).expand(2, 2, 3))
+    assert env.ocean.current.velocity_n.abs().max() > 0.01  # ES has a current to show
+    altitude = env.seabed.depth(eta[..., 0], eta[..., 1]) - eta[..., 2]  # positive above the seabed
+    torch.testing.assert_close(obs[..., L["altitude"]].squeeze(-1), altitude / cfg.start_altitude_m)
+    torch.testing.assert_close(obs[..., L["speed"]].squeeze(-1), env.vehicles.nu[..., 0] / 2.5)
+    torch.testing.assert_close(obs[..., L["depth_ref_err"]].squeeze(-1), (env.depth_ref - eta[..., 2]) / 10.0)
+    torch.testing.assert_close(obs[..., L["yaw_ref_err"]].squeeze(-1), wrap_angle(env.yaw_ref - eta[..., 5]))
+    fill = env.buffers.gather(1, env.target) / cfg.buffer_capacity
+    torch.testing.assert_close(obs[..., L["target_fill"]].squeeze(-1), fill)
+    torch.testing.assert_close(obs[..., L["hovering"]].squeeze(-1), (env.hover_left > 0).float())
+
+
+def test_each_action_channel_moves_its_own_reference():
+    """a0 -> depth reference (+ 0.8 m per unit, down), a1 -> yaw reference (+ 0.15 rad per unit,
+    wrapped), a2 -> propeller ((a2 + 3) x 380 rpm), module docstring."""
+    env = _placed({}, [(100.0, 100.0, None, 3.1), (100.0, 130.0, None, 0.0)])
+    z0, yaw0 = env.depth_ref.clone(), env.yaw_ref.clone()
+    _step(env, (0.5, 0.4, -0.5))
+    cfg = env.cfg
+    torch.testing.assert_close(env.depth_ref, z0 + 0.5 * cfg.depth_step_m)
+    torch.testing.assert_close(env.yaw_ref, wrap_angle(yaw0 + 0.4 * cfg.yaw_step_rad))
+    assert env.yaw_ref[0, 0].item() < 0  # 3.1 + 0.06 wrapped past pi
+    torch.testing.assert_close(env.rpm_ref, torch.full_like(env.rpm_ref, 2.5 * cfg.rpm_per_unit))
+    _step(env, (-1.0, -1.0, 1.0))
+    torch.testing.assert_close(env.depth_ref, z0 + (0.5 - 1.0) * cfg.depth_step_m)
+    torch.testing.assert_close(env.yaw_ref, wrap_angle(yaw0 + (0.4 - 1.0) * cfg.yaw_step_rad))
+    torch.testing.assert_close(env.rpm_ref, torch.full_like(env.rpm_ref, 4.0 * cfg.rpm_per_unit))
+
+
+def test_an_overflow_is_counted_once_when_a_buffer_fills():
+    """A buffer that reaches capacity counts one overflow, not one per step it stays full; the
+    observation's overflow slot is the fraction of full buffers."""
+    env = _placed({})
+    cap = env.cfg.buffer_capacity
+    env.poisson_cdf = torch.full_like(env.poisson_cdf, 2.0)  # no arrivals ...
+    env.buffers[0, 3] = cap - 1.0
+    env.poisson_cdf[0, 3] = -1.0  # ... except at SN 3, every step
+    outs = [_step(env) for _ in range(3)]
+    assert env.buffers[0, 3].item() == cap
+    assert [o["episode", "overflows"].item() for o in outs] == [1, 1, 1]
+    L = env.cfg.obs_layout
+    obs = outs[-1]["agents", "observation"][0, :, L["overflow"]]
+    torch.testing.assert_close(obs, torch.full_like(obs, 1.0 / env.cfg.n_sensors))
 
 
 def test_tracking_reward_is_minus_the_error_the_observation_shows():
