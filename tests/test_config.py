@@ -207,7 +207,11 @@ def test_agent_config_values_reach_the_built_modules():
         "agent.tau=0.01", "agent.diffusion.n_candidates=3", "agent.diffusion.n_steps=7",
         "agent.diffusion.method=ddim", "agent.diffusion.select_mode=softmax", "agent.diffusion.select_reduce=mean",
         "agent.diffusion.include_actor=true", "agent.diffusion.target=q_weighted", "agent.lr_critic=0.002",
-        "agent.diffusion.compile=true"]),
+        "agent.diffusion.compile=true", "agent.lr_actor=0.0007", "agent.diffusion.lr=0.0003",
+        "agent.diffusion.q_eta=0.02", "agent.diffusion.select_temperature=0.5", "agent.diffusion.prior_std=0.7",
+        "agent.diffusion.precondition=gaussian_prior", "agent.diffusion.noise_scale_start=0.9",
+        "agent.diffusion.noise_scale_end=0.3", "agent.diffusion.noise_decay_frames=5000",
+        "agent.diffusion.beta_start=0.0002", "agent.diffusion.beta_end=0.03", "agent.diffusion.train_steps=500"]),
         resolve=False)
     env = make_transformed_env(make_env(cfg, n_envs=1), int(cfg["agent"]["history_length"]))
     a = make_agent(cfg["agent"], env)
@@ -221,6 +225,29 @@ def test_agent_config_values_reach_the_built_modules():
     assert (sel.mode, sel.reduce) == ("softmax", "mean") and sel.actor is not None
     assert a.diffusion_loss.target == "q_weighted"
     assert a.optimizers["critic"].param_groups[0]["lr"] == pytest.approx(0.002)
+    assert a.optimizers["actor"].param_groups[0]["lr"] == pytest.approx(0.0007)
+    assert a.optimizers["diffusion"].param_groups[0]["lr"] == pytest.approx(0.0003)
+    assert {id(p) for g in a.optimizers["diffusion"].param_groups for p in g["params"]} == \
+        {id(p) for p in d.denoiser.parameters()}
+    assert (a.diffusion_loss.eta, sel.temperature) == pytest.approx((0.02, 0.5))
+    # q_weighted: V(s) = Q(s, mu(s)) with the TD3 actor being trained
+    base = a.diffusion_loss.baseline_actor
+    assert {p.data_ptr() for p in base.parameters()} == \
+        {p.data_ptr() for p in loss.actor_network_params.values(True, True)}
+    assert d.denoiser.prior_std == pytest.approx(0.7)
+    ns = a.noise_schedule
+    assert (ns.start, ns.end, ns.decay_steps) == (pytest.approx(0.9), pytest.approx(0.3), 5000)
+    assert d.noise_scale == pytest.approx(0.9)
+    sch = d.schedule
+    assert sch.num_train_steps == 500
+    assert (sch.betas[0].item(), sch.betas[-1].item()) == pytest.approx((0.0002, 0.03))
+
+    td3 = make_agent(OmegaConf.to_container(_compose([
+        "agent=td3", "device=cpu", "agent.exploration_sigma=0.4", "agent.exploration_sigma_end=0.1",
+        "agent.exploration_anneal_frames=1234"]), resolve=False)["agent"], env)
+    ex = td3.exploration
+    assert (ex.sigma.item(), ex.sigma_end.item(), ex.annealing_num_steps) == \
+        (pytest.approx(0.4), pytest.approx(0.1), 1234)
 
 
 def test_compiling_the_sampler_or_an_older_config_without_the_key_is_the_same_run():

@@ -77,11 +77,11 @@ def test_update_schedule_delayed_actor_and_targets_and_noise_decay_per_frame(age
     make_collector = loop.make_collector
     monkeypatch.setattr(loop, "make_collector",
                         lambda *a, **k: asked.append(k["init_random_frames"]) or make_collector(*a, **k))
-    extra = ["train.warmup_frames=40", "agent.policy_delay=2"]
+    extra = ["train.warmup_frames=40", "agent.policy_delay=2", "agent.batch_size=16"]
     extra += (["agent.exploration_anneal_frames=100", "agent.exploration_sigma=0.3", "agent.exploration_sigma_end=0.05"]
               if agent == "td3" else
               ["agent.diffusion.noise_decay_frames=100", "agent.diffusion.noise_scale_start=1.0",
-               "agent.diffusion.noise_scale_end=0.2"])
+               "agent.diffusion.noise_scale_end=0.2", "agent.diffusion.batch_size=24"])
     tr = Trainer(tiny_cfg(agent, episodes=4, extra=extra), tmp_path)
     a = tr.agent
     calls = {k: 0 for k in [*a.optimizers, "targets"]}
@@ -95,6 +95,9 @@ def test_update_schedule_delayed_actor_and_targets_and_noise_decay_per_frame(age
     for name, opt in a.optimizers.items():
         monkeypatch.setattr(opt, "step", counted(name, opt.step))
     monkeypatch.setattr(a.target_updater, "step", counted("targets", a.target_updater.step))
+    sizes = []
+    sample = tr.buffer.sample
+    monkeypatch.setattr(tr.buffer, "sample", lambda n: sizes.append(n) or sample(n))
     before = params(tr)
     p = tr.run()
     assert asked == ([40] if agent == "td3" else [0])
@@ -103,6 +106,8 @@ def test_update_schedule_delayed_actor_and_targets_and_noise_decay_per_frame(age
     if agent == "diffusion_td3":
         want["diffusion"] = 60
     assert calls == want
+    # the critic's (and actor's) batch, then the diffusion loss's own
+    assert sizes == ([16] * 60 if agent == "td3" else [16, 24] * 60)
     after = params(tr)
     for part in ("actor_network_params", "target_actor_network_params", "target_qvalue_network_params"):
         assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith(f"td3.{part}.")), part
