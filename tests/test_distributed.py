@@ -92,6 +92,14 @@ def test_synced_policy_holds_every_tensor_the_diffusion_policy_reads():
     assert len(sent) == len(set(sent))  # no tensor is sent twice
     agent.diffusion_actor.set_noise_scale(0.25)
     assert synced.advance() == 1 and float(synced.noise_scale) == 0.25
+    # a worker's copy: the sent weights carry the scale, and its forward applies it to its own actor
+    env, worker_agent = _env_and_agent(cfg)
+    worker = distributed.SyncedPolicy(worker_agent.policy, worker=1)
+    assert worker_agent.diffusion_actor.noise_scale != 0.25
+    TensorDict.from_module(synced).to_module(worker)
+    td = worker(make_transformed_env(env, int(cfg["agent"]["history_length"]), keys_for(env)).reset())
+    assert worker_agent.diffusion_actor.noise_scale == 0.25
+    assert int(td[distributed.POLICY_VERSION_KEY].unique()) == 1 and int(td[distributed.WORKER_KEY].unique()) == 1
 
 
 def two_batches_with_a_sync_between(cfg):

@@ -685,3 +685,37 @@ def test_every_preset_composes_each_run_it_plans(name, tmp_path):
         rc = run_config(spec, [*preset["train_overrides"], *preset["agent_overrides"].get(spec.agent, [])])
         TrainSettings(**rc["train"])
         assert (rc["agent"]["name"], rc["sea_state"]["name"], rc["seed"]) == (spec.agent, spec.sea_state, spec.seed)
+
+
+def test_fig4_combines_seeds_over_their_common_episodes(tmp_path):
+    """Two seeds of 5 and 4 episodes: the curves cover the 4 both have, mean and population std per
+    episode over the seeds; "end of training" is each seed's mean over its last ceil(0.5 x 4) = 2
+    episodes, then the mean and std of those over seeds."""
+    from oceandiv.experiments.fig4_training import training_curves_experiment
+
+    a = [1.0, 2.0, 3.0, 4.0, 100.0]  # the 5th episode is beyond the common length: never read
+    b = [3.0, 2.0, 7.0, 0.0]
+    dirs = []
+    for name, sdr in (("s0", a), ("s1", b)):
+        write_csv([{"episode": i, "sdr_mbps": v, "ssn": 2 * v, "ec_w": 300.0 + v} for i, v in enumerate(sdr)],
+                  tmp_path / name / "training_curves.csv")
+        dirs.append(tmp_path / name)
+    paths = training_curves_experiment({("es", "td3"): dirs}, tmp_path / "fig4", window=2, final_frac=0.5)
+    rows = [r for r in read_csv(paths["curves_csv"]) if r["metric"] == "sdr_mbps"]
+    assert [r["episode"] for r in rows] == [1, 2, 3, 4]
+    assert [r["mean"] for r in rows] == [2.0, 2.0, 5.0, 2.0]
+    assert [r["std"] for r in rows] == [1.0, 0.0, 2.0, 2.0]
+    assert [(r["min"], r["max"], r["seeds"]) for r in rows] == [(1.0, 3.0, 2), (2.0, 2.0, 2), (3.0, 7.0, 2),
+                                                                 (0.0, 4.0, 2)]
+    final = {r["metric"]: r for r in read_csv(paths["final_csv"])}
+    # per seed: (3 + 4) / 2 = 3.5 and (7 + 0) / 2 = 3.5; SSN doubles, EC shifts by 300
+    assert (final["sdr_mbps"]["mean"], final["sdr_mbps"]["std"]) == (3.5, 0.0)
+    assert (final["ssn"]["mean"], final["ec_w"]["mean"]) == (7.0, 303.5)
+    assert (final["sdr_mbps"]["episodes"], final["sdr_mbps"]["last_episodes"]) == (4, 2)
+    b[2] = 5.0  # seeds that end apart: std of the per-seed tails (3.5 and 2.5)
+    write_csv([{"episode": i, "sdr_mbps": v, "ssn": 2 * v, "ec_w": 300.0 + v} for i, v in enumerate(b)],
+              tmp_path / "s1" / "training_curves.csv")
+    paths = training_curves_experiment({("es", "td3"): dirs}, tmp_path / "fig4b", window=2, final_frac=0.5)
+    final = {r["metric"]: r for r in read_csv(paths["final_csv"])}
+    assert (final["sdr_mbps"]["mean"], final["sdr_mbps"]["std"]) == (3.0, 0.5)
+    assert paths["png"].stat().st_size > 0

@@ -182,8 +182,9 @@ def test_ddpm_stage_marginals(sched, gen):
     for j, i in enumerate(stages):
         a_s = ab[ts[i + 1]].item()
         xs = st["x"][j]
-        assert xs.mean().item() == pytest.approx(0.6 * math.sqrt(a_s), abs=0.03)
-        assert xs.var().item() == pytest.approx(1 - a_s, abs=0.03)
+        # 5 standard errors of the sample mean and variance (the late stages' variance is ~1e-4)
+        assert xs.mean().item() == pytest.approx(0.6 * math.sqrt(a_s), abs=5 * math.sqrt((1 - a_s) / n))
+        assert xs.var().item() == pytest.approx(1 - a_s, rel=5 * math.sqrt(2 / n))
 
 
 def test_noise_scale_multiplies_noise(sched, gen):
@@ -238,3 +239,33 @@ def test_bad_constructor_values():
         DDPMSchedule(0)
     with pytest.raises(ValueError, match="beta"):
         DDPMSchedule(beta_start=0.03, beta_end=0.02)
+
+
+F64 = torch.float64
+
+
+def test_ddim_with_partial_eta_follows_song_et_al_eq_12(sched, gen):
+    """0 < eta < 1: sigma = eta x the DDPM posterior std (Song et al. 2021, eq. 16), the direction
+    to x_t keeps sqrt(1 - abar_s - sigma^2) (eq. 12), and the sampler uses those coefficients."""
+    ab = abar_reference()
+    ts = [999, 888, 777, 666, 555, 444, 333, 222, 111, 0]
+    half = sched.step_coefficients(10, "ddim", eta=0.5)
+    ddpm = sched.step_coefficients(10, "ddpm")
+    torch.testing.assert_close(half["sigma"], 0.5 * ddpm["sigma"], rtol=1e-12, atol=0)
+    for i, t in enumerate(ts):
+        a_t, a_s = ab[t], (ab[ts[i + 1]] if i + 1 < len(ts) else torch.tensor(1.0, dtype=F64))
+        sig = 0.5 * ((1 - a_s) / (1 - a_t) * (1 - a_t / a_s)).sqrt()
+        direction = (1 - a_s - sig**2).clamp_min(0).sqrt()
+        torch.testing.assert_close(half["sigma"][i], sig, rtol=1e-9, atol=1e-15)
+        torch.testing.assert_close(half["coef_xt"][i], direction / (1 - a_t).sqrt(), rtol=1e-9, atol=1e-15)
+        torch.testing.assert_close(half["coef_x0"][i], a_s.sqrt() - direction * (a_t / (1 - a_t)).sqrt(),
+                                   rtol=1e-9, atol=1e-12)
+    # one step from a fixed x_T with a zero predictor: x0_hat = c_x x_T, then the eq. 12 update
+    z = torch.randn(10, 3, 1, 2, generator=gen, dtype=F64)  # x_T, then the ancestral noise of 9 steps
+    x = sched.sample(lambda x, t: torch.zeros_like(x), (3, 1, 2), 1, "ddim", eta=0.5, noise=z[:1], clip=None)
+    c = sched.step_coefficients(1, "ddim", eta=0.5)
+    x0 = c["c_x"][0] * z[0]
+    torch.testing.assert_close(x, c["coef_x0"][0] * x0 + c["coef_xt"][0] * z[0])  # the last step adds no noise
+    y = sched.sample(lambda x, t: torch.zeros_like(x), (3, 1, 2), 10, "ddim", eta=0.5, noise=z, clip=None)
+    y0 = sched.sample(lambda x, t: torch.zeros_like(x), (3, 1, 2), 10, "ddim", eta=0.0, noise=z[:1], clip=None)
+    assert not torch.allclose(y, y0)  # eta reaches the sampler
