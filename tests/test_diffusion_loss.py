@@ -326,3 +326,81 @@ def test_q_best_takes_the_better_of_replay_and_actor(gen):
     torch.testing.assert_close(out["loss_diffusion"], ref["loss_diffusion"])
     with pytest.raises(ValueError, match="baseline_actor"):
         DiffusionLoss(holder, target="q_best", critic=q)
+
+
+class ZeroEps(nn.Module):
+    def forward(self, x_t, t, state):
+        return torch.zeros_like(x_t)
+
+
+def test_q_weighted_falls_back_to_uniform_weights_when_no_sample_has_an_advantage(gen):
+    """A baseline actor at the critic's optimum leaves every advantage <= 0: the qadv weights are
+    all 0, and the loss falls back to the unweighted one (mean-1 weights of 1, no 0/0)."""
+    schedule = DDPMSchedule()
+    holder = Holder(ZeroEps(), schedule)
+
+    class Optimal(nn.Module):
+        def forward(self, obs):
+            return a_star(obs)
+
+    actor = TensorDictModule(Optimal(), in_keys=[OBS_KEY], out_keys=[ACT_KEY])
+    td = ma_batch(gen, action=torch.rand(B, N_AUV, ACT, generator=gen) * 2 - 1)
+    out = DiffusionLoss(holder, target="q_weighted", critic=critic(), baseline_actor=actor,
+                        generator=torch.Generator().manual_seed(8))(td.clone())
+    plain = DiffusionLoss(holder, generator=torch.Generator().manual_seed(8))(td.clone())
+    assert torch.isfinite(out["loss_diffusion"])
+    torch.testing.assert_close(out["loss_diffusion"], plain["loss_diffusion"])
+    assert out["weight_max"].item() == 1.0 and out["weight_ess"].item() == pytest.approx(1.0)
+
+
+def test_weight_ess_and_sum_reduction(gen):
+    """weight_ess = (sum w)^2 / (n sum w^2): 1 for equal weights, 1/k when k of n samples share the
+    weight; reduction='sum' is n x the mean."""
+    schedule = DDPMSchedule()
+    holder = Holder(ZeroEps(), schedule)
+    td = ma_batch(gen, action=torch.rand(B, N_AUV, ACT, generator=gen) * 2 - 1)
+    # Q = -|a - a*|^2 with one sample far better than the rest: with qadv against the batch mean,
+    # the weights are the positive advantages
+    act = td["agents", "action"].clone()
+    act[0, 0] = a_star(td["agents", "observation"])[0, 0]
+    td["agents", "action"] = act
+    out = DiffusionLoss(holder, target="q_weighted", critic=critic(), reduction="none",
+                        generator=torch.Generator().manual_seed(2))(td.clone())
+    q = -(act - a_star(td["agents", "observation"])).square().sum(-1)
+    w = (q - q.mean()).clamp_min(0)
+    w = w / w.mean()
+    torch.testing.assert_close(out["weight_ess"], w.sum().square() / w.square().sum() / w.numel())
+    assert 0 < out["weight_ess"].item() < 1
+    mean = DiffusionLoss(holder, generator=torch.Generator().manual_seed(2))(td.clone())["loss_diffusion"]
+    total = DiffusionLoss(holder, reduction="sum", generator=torch.Generator().manual_seed(2))(td.clone())
+    torch.testing.assert_close(total["loss_diffusion"], mean * B * N_AUV)
+
+
+def test_q_improved_on_chunks_replaces_only_the_first_action(gen):
+    """H = 4 chunks: the critic scores the first action; a' replaces it and the rest of the chunk
+    stays the replay's (the loss then equals a replay loss on that chunk, same draws)."""
+    schedule = DDPMSchedule()
+
+    class Recorder(nn.Module):  # eps = x_t: the loss sees the denoising target through x_t
+        def forward(self, x_t, t, state):
+            return x_t
+
+    holder = Holder(Recorder(), schedule)
+    H = 4
+    obs = torch.randn(B, OBS, generator=gen)
+    chunk = torch.rand(B, H, ACT, generator=gen) * 2 - 1
+    q = TensorDictModule(DistanceQ(), in_keys=["observation", "action"], out_keys=["q"])
+    td = TensorDict({"observation": obs, "chunk": chunk}, [B])
+    out = DiffusionLoss(holder, target="q_improved", critic=q, observation_key="observation", action_key="chunk",
+                        critic_action_key="action", improved_action_key="improved", eta=0.1,
+                        generator=torch.Generator().manual_seed(6))(td)
+    first = (chunk[:, 0] - 0.2 * (chunk[:, 0] - a_star(obs))).clamp(-1, 1)
+    torch.testing.assert_close(td["improved"], first)
+    expected = torch.cat([first.unsqueeze(1), chunk[:, 1:]], 1)
+    ref = DiffusionLoss(holder, observation_key="observation", action_key="chunk",
+                        generator=torch.Generator().manual_seed(6))(TensorDict({"observation": obs, "chunk": expected}, [B]))
+    torch.testing.assert_close(out["loss_diffusion"], ref["loss_diffusion"])
+    wrong = DiffusionLoss(holder, observation_key="observation", action_key="chunk",
+                          generator=torch.Generator().manual_seed(6))(
+        TensorDict({"observation": obs, "chunk": first.unsqueeze(1).expand(B, H, ACT).clone()}, [B]))
+    assert not torch.allclose(out["loss_diffusion"], wrong["loss_diffusion"])
