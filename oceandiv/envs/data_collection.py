@@ -18,6 +18,9 @@ Model (the predecessor task of Xu et al., see the paper's ref. [30]):
   buffer empties. SDR sums the per-collection rates R (Mbit/s), as the paper's tables do.
 - Action per AUV in [-1, 1]^3: depth reference += ``depth_step_m a0``; yaw reference +=
   ``yaw_step_rad a1``; propeller ``(a2 + 3) rpm_per_unit`` (760-1520 rpm by default).
+- Positioning noise (optional, ``positioning_noise_m``): Gaussian noise on the positions the
+  policy observes (USBL from the surface USV), from a stream of its own, so that it changes what
+  the policy sees and nothing of the task.
 - Reward per AUV (weights in :class:`RewardWeights`): approach to the target (m gained), collection
   bonus, energy (per kJ), AUV-AUV proximity inside ``proximity_m``, leaving the area, seabed or
   surface clearance violations.
@@ -43,7 +46,7 @@ from oceandiv.physics.kinematics import wrap_angle
 from oceandiv.physics.ocean import Ocean, SeaState, get_sea_state
 from oceandiv.physics.remus100 import Remus100, Remus100Params, VehicleState
 from oceandiv.physics.terrain import Seabed
-from oceandiv.rng import BatchRNG, env_seeds
+from oceandiv.rng import BatchRNG, env_seeds, splitmix64
 from oceandiv.simulation import ClosedLoop
 
 __all__ = ["RewardWeights", "DataCollectionConfig", "DataCollectionEnv", "EPISODE_METRICS"]
@@ -265,6 +268,9 @@ class DataCollectionEnv(EnvBase):
 
         self.first_env = int(first_env)
         self.rng = BatchRNG(env_seeds(seed, E, first_env), device=device)
+        # The positioning noise draws from a stream of its own, derived from the task stream's seed:
+        # with and without noise, the same seed gives the same task (layouts, arrivals, currents).
+        self.noise_rng = BatchRNG(_noise_seeds(self.rng.seed), device=device)
         self.seabed = Seabed((E,), size_m=(cfg.area_m, cfg.area_m), depth_range_m=cfg.seabed_depth_m,
                              device=device, dtype=dtype)
         self.ocean = Ocean(self.sea, (E,), water_depth_m=sum(cfg.seabed_depth_m) / 2, device=device, dtype=dtype)
@@ -363,6 +369,7 @@ class DataCollectionEnv(EnvBase):
     # checks that a restored env continues exactly, which catches a missing entry.
     _COMPONENT_STATE = {
         "rng": ("seed", "counter"),
+        "noise_rng": ("seed", "counter"),
         "seabed": ("_kx", "_ky", "_phase", "_amp", "_offset"),
         "current": ("_state", "velocity_n"),
         "waves": ("_omega", "_k", "_theta", "_amp", "_phase", "_depth"),
@@ -372,8 +379,8 @@ class DataCollectionEnv(EnvBase):
     }
 
     def _components(self):
-        return {"rng": self.rng, "seabed": self.seabed, "current": self.ocean.current,
-                "waves": self.ocean.waves, "autopilot": self.loop.autopilot,
+        return {"rng": self.rng, "noise_rng": self.noise_rng, "seabed": self.seabed,
+                "current": self.ocean.current, "waves": self.ocean.waves, "autopilot": self.loop.autopilot,
                 "controller": self.loop.autopilot.controller, "tracking": self.tracking}
 
     def snapshot(self) -> TensorDict:
@@ -403,6 +410,10 @@ class DataCollectionEnv(EnvBase):
         self.vehicles = VehicleState(v["eta"], v["nu"], v["actuators"])
         self.metrics = {k: snap["metrics", k] for k in EPISODE_METRICS}
         for name, obj in self._components().items():
+            if name == "noise_rng" and name not in snap.keys():
+                # a snapshot from before the noise had its own stream: derive it from the task's
+                obj.seed, obj.counter = _noise_seeds(self.rng.seed), torch.zeros_like(self.rng.counter)
+                continue
             for k, val in snap[name].items():
                 setattr(obj, k, val)
         if self.sea.has_waves:
@@ -414,6 +425,7 @@ class DataCollectionEnv(EnvBase):
         """Restart every env's stream from ``seed``: the next reset is the first episode of a fresh
         env built with that seed (whatever ran before)."""
         self.rng.reseed(env_seeds(0 if seed is None else int(seed), self.n_envs, self.first_env, self.device))
+        self.noise_rng.reseed(_noise_seeds(self.rng.seed))
         self._started = False
 
     # ------------------------------------------------------------------ reset
@@ -425,14 +437,16 @@ class DataCollectionEnv(EnvBase):
             mask = tensordict["_reset"].reshape(E)
             # Envs that do not reset keep their streams as they were: a batch then draws what its
             # envs would draw one by one, whenever the others reset
-            kept = self.rng.counter
+            kept, kept_noise = self.rng.counter, self.noise_rng.counter
             if not mask.any():
                 obs = self._observe()
-                self.rng.counter = kept
+                self.rng.counter, self.noise_rng.counter = kept, kept_noise
                 return obs
             self.rng.reseed(mask=mask)
+            self.noise_rng.reseed(_noise_seeds(self.rng.seed), mask=mask)
         elif self._started:
             self.rng.reseed()
+            self.noise_rng.reseed(_noise_seeds(self.rng.seed))
         self._started = True
         m = torch.ones(E, dtype=torch.bool, device=self.device) if mask is None else mask
         dt = self.sim_dtype
@@ -492,6 +506,7 @@ class DataCollectionEnv(EnvBase):
         obs = self._observe()
         if mask is not None:
             self.rng.counter = torch.where(mask, self.rng.counter, kept)
+            self.noise_rng.counter = torch.where(mask, self.noise_rng.counter, kept_noise)
         return obs
 
     _started = False
@@ -547,7 +562,7 @@ class DataCollectionEnv(EnvBase):
     def _position_noise(self) -> torch.Tensor | None:
         """Positioning noise ``[E, A, 3]`` (m) for the next observation, None without noise."""
         if self.cfg.positioning_noise_m > 0:
-            return self.cfg.positioning_noise_m * self.rng.normal(self.n_auv, 3, dtype=self.sim_dtype)
+            return self.cfg.positioning_noise_m * self.noise_rng.normal(self.n_auv, 3, dtype=self.sim_dtype)
         return None
 
     def _output(self, feats: torch.Tensor, metrics: dict, reward: torch.Tensor | None = None,
@@ -751,6 +766,14 @@ class DataCollectionEnv(EnvBase):
         feats, metrics = self._features(noise)
         flags = {"terminated": terminated, "truncated": truncated, "done": terminated | truncated}
         return feats, metrics, reward.unsqueeze(-1), flags
+
+
+_NOISE_SALT = 0x6A09E667F3BCC909  # the fraction bits of sqrt(2) (SHA-2's first constant)
+
+
+def _noise_seeds(task_seeds: torch.Tensor) -> torch.Tensor:
+    """Seeds of the positioning-noise streams of envs whose task streams have ``task_seeds``."""
+    return splitmix64(task_seeds ^ _NOISE_SALT)
 
 
 def repeat_snapshot(snap: TensorDictBase, k: int, index: int = 0) -> TensorDictBase:
