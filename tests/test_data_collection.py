@@ -576,3 +576,57 @@ def test_tracking_reward_is_minus_the_error_the_observation_shows():
     from_obs = -(torch.atan2(obs[..., 0], obs[..., 1]).abs() / math.pi + obs[..., 2].abs())
     torch.testing.assert_close(reward, from_obs)
     assert (reward < 0).all() and reward.std() > 0.01
+
+
+def test_reset_places_the_sensors_on_the_seabed_and_the_auvs_on_a_line_at_their_altitude():
+    """Over many envs: SNs inside the sensor margin, on the seabed, rates from data_rates, buffers
+    U{0..buffer_init_max}; AUVs start_separation_m apart on a straight line inside [10, area - 10],
+    start_altitude_m above the seabed, level, at rest, with their references on their start pose."""
+    cfg = dataclasses.replace(SHORT, n_auv=3)
+    env = make(64, "es", seed=11, cfg=cfg)
+    env.reset()
+    sp = env.sensor_pos
+    lo, hi = cfg.sensor_margin_m, cfg.area_m - cfg.sensor_margin_m
+    assert bool(((sp[..., :2] >= lo) & (sp[..., :2] <= hi)).all())
+    torch.testing.assert_close(sp[..., 2], env.seabed.depth(sp[..., 0], sp[..., 1]))
+    assert set(env.sensor_rate.unique().tolist()) == set(float(r) for r in cfg.data_rates)
+    b = env.buffers
+    assert bool((b == b.floor()).all() and (b >= 0).all() and (b <= cfg.buffer_init_max).all())
+    assert b.max().item() > 0.9 * cfg.buffer_init_max and b.min().item() < 0.1 * cfg.buffer_init_max
+    eta = env.vehicles.eta
+    xy = eta[..., :2]
+    assert bool(((xy >= 10.0) & (xy <= cfg.area_m - 10.0)).all())
+    gaps = (xy[:, 1:] - xy[:, :-1]).norm(dim=-1)
+    torch.testing.assert_close(gaps, torch.full_like(gaps, cfg.start_separation_m))
+    d1, d2 = xy[:, 1] - xy[:, 0], xy[:, 2] - xy[:, 1]
+    torch.testing.assert_close(d1, d2, rtol=0, atol=1e-4)  # one straight line (float32 positions ~100 m)
+    altitude = env.seabed.depth(xy[..., 0], xy[..., 1]) - eta[..., 2]
+    torch.testing.assert_close(altitude, torch.full_like(altitude, cfg.start_altitude_m))
+    assert torch.equal(eta[..., 3:5], torch.zeros_like(eta[..., 3:5]))
+    assert torch.equal(env.vehicles.nu, torch.zeros_like(env.vehicles.nu))
+    torch.testing.assert_close(env.depth_ref, eta[..., 2])
+    torch.testing.assert_close(env.yaw_ref, eta[..., 5])
+    assert env.yaw_ref.std().item() > 1.0  # headings spread over the circle
+
+
+def test_collisions_end_the_episode_when_asked():
+    cfg = dataclasses.replace(SHORT, terminate_on_collision=True)
+    env = make(1, "ideal", cfg=cfg)
+    env.reset()
+    eta = env.vehicles.eta.clone()
+    depth = (env.seabed.depth(torch.tensor([[100.0, 125.0]]), torch.tensor([[100.0, 100.0]])) - 10.0).min()
+    eta[0, 0, :] = torch.tensor([100.0, 100.0, depth, 0, 0, 0.0])
+    eta[0, 1, :] = torch.tensor([125.0, 100.0, depth, 0, 0, math.pi])
+    env.vehicles.eta = eta
+    env.yaw_ref, env.depth_ref = eta[..., 5].clone(), eta[..., 2].clone()
+    env.target_dist = env._target_distance()
+    ended = []
+    for _ in range(15):
+        td = env._observe()
+        td.set(("agents", "action"), torch.tensor([[[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]]))
+        out = env.step(td)["next"]
+        ended.append((out["episode", "collisions"].item(), out["terminated"].item(), out["done"].item()))
+        if out["done"].item():
+            break
+    assert ended[-1] == (1, True, True)  # the step of the collision ends it, terminated (no bootstrap)
+    assert all(e == (0, False, False) for e in ended[:-1])
