@@ -287,6 +287,32 @@ def test_autopilot_depth_rate_and_inner_pitch_term():
     assert cmd[0, 0].item() == 0.0
 
 
+def test_autopilot_error_rates_are_the_measured_yaw_and_heave_rates():
+    """e_dot = (-r, -z_dot) with z_dot = -u sin(theta) + cos(theta)(v sin(phi) + w cos(phi))
+    (third row of R(Theta) nu, Fossen 2021 eq. 2.18), at a general attitude and body velocity."""
+    seen = {}
+
+    class Spy:
+        dt = 0.05
+
+        def __call__(self, error, error_rate):
+            seen["e"], seen["e_dot"] = error.clone(), error_rate.clone()
+            return torch.zeros_like(error)
+
+        def reset(self, mask=None):
+            pass
+
+    ap = Autopilot(Spy(), pitch_gain=0.0, pitch_rate_gain=0.0)
+    st = _state(1, psi=3.0, z=20.0, theta=0.1, u=2.0, r=0.05)
+    phi, v, w = 0.2, 0.1, 0.3
+    st.eta[:, 3], st.nu[:, 1], st.nu[:, 2] = phi, v, w
+    ap(st, t(-3.0), t(22.0), t(1000.0))
+    z_dot = -2.0 * math.sin(0.1) + math.cos(0.1) * (v * math.sin(phi) + w * math.cos(phi))
+    torch.testing.assert_close(seen["e_dot"], torch.tensor([[-0.05, -z_dot]], dtype=D), rtol=1e-12, atol=1e-12)
+    # yaw error wrapped the short way round (-3 - 3 = -6 rad is +0.28 rad), depth error ref - z
+    torch.testing.assert_close(seen["e"], torch.tensor([[2 * math.pi - 6.0, 2.0]], dtype=D), rtol=1e-12, atol=1e-12)
+
+
 def test_autopilot_rpm_rate_limit_clip_and_reset():
     ap = Autopilot(make_controller("pid"), rpm_rate_limit=500.0, rpm_limits=(0.0, 1525.0))
     st = _state(2, rpm=1000.0)

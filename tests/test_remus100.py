@@ -244,3 +244,24 @@ def test_a_turning_diving_vehicle_in_a_uniform_current_moves_as_in_still_water_p
     shifted = moving.eta[0, :3] - 30.0 * c
     assert (shifted - still.eta[0, :3]).norm().item() < 0.15
     assert wrap_angle(moving.eta[0, 3:] - still.eta[0, 3:]).abs().max().item() < 2e-3
+
+
+def test_actuators_follow_first_order_lags_to_the_saturated_command():
+    """Fins and propeller are first-order lags, discretised exactly: a step from rest reaches
+    cmd (1 - exp(-n dt / T)) after n steps (T = t_fin_s, t_rpm_s), and settles on the saturated
+    command (fins +-15 deg, propeller 0-1525 rpm)."""
+    sim = Remus100(dt=0.05, dtype=F64)
+    p = sim.params
+    s = sim.initial_state((1,))
+    cmd = torch.tensor([[0.1, -0.1, 1000.0]], dtype=F64)
+    for n in range(1, 4):
+        s, _ = sim.step(s, cmd)
+        want = torch.tensor([[0.1 * (1 - math.exp(-n * 0.05 / p.t_fin_s)), -0.1 * (1 - math.exp(-n * 0.05 / p.t_fin_s)),
+                              1000.0 * (1 - math.exp(-n * 0.05 / p.t_rpm_s))]], dtype=F64)
+        torch.testing.assert_close(s.actuators, want, rtol=1e-12, atol=1e-12)
+    big = torch.tensor([[1.0, -1.0, 3000.0]], dtype=F64)
+    for _ in range(600):
+        s, sat = sim.step(s, big)
+    torch.testing.assert_close(s.actuators, torch.tensor([[15 * DEG, -15 * DEG, 1525.0]], dtype=F64),
+                               rtol=0, atol=1e-9)
+    assert sat.all()
