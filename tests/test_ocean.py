@@ -286,6 +286,43 @@ def test_es_current_statistics_over_a_long_run():
     rho = ((ds[:-lag] * ds[lag:]).mean() / ds.var()).item()
     assert rho == pytest.approx(math.exp(-1.0), abs=0.08)
     assert torch.allclose(cur.direction_rad, torch.atan2(vel[-1, :, 1], vel[-1, :, 0]))
+    # the direction wanders with its own std around the mean, the vertical part with half its bound
+    # (clipped at the bound, 2 std: a few % less)
+    beta = torch.atan2(vel[..., 1], vel[..., 0])
+    dev = torch.remainder(beta - sea.current_direction_rad + math.pi, 2 * math.pi) - math.pi
+    assert dev.std().item() == pytest.approx(sea.current_direction_std_rad, rel=0.15)
+    assert vel[..., 2].std().item() == pytest.approx(0.5 * sea.current_vertical_max_mps, rel=0.15)
+    assert abs(vel[..., 2].mean().item()) < 0.1 * sea.current_vertical_max_mps
+
+
+def test_current_resets_draw_from_the_stationary_law():
+    """A reset starts each env's current from the stationary distribution (not from the mean), so
+    the first step of an episode is as varied as its last."""
+    sea = get_sea_state("ves")
+    cur = GaussMarkovCurrent(sea, (4000,), dtype=F64)
+    cur.reset(BatchRNG(torch.arange(4000) + 7))
+    v = cur.velocity_n
+    speed = v[..., :2].norm(dim=-1)
+    assert speed.mean().item() == pytest.approx(sea.current_mean_mps, abs=0.02)
+    assert speed.std().item() == pytest.approx(sea.current_std_mps, rel=0.1)
+    beta = torch.atan2(v[..., 1], v[..., 0])
+    dev = torch.remainder(beta - sea.current_direction_rad + math.pi, 2 * math.pi) - math.pi
+    assert dev.std().item() == pytest.approx(sea.current_direction_std_rad, rel=0.1)
+
+
+def test_the_water_is_the_uniform_current_plus_the_wave_orbital_motion():
+    sea = get_sea_state("es")
+    oc = Ocean(sea, (3,), 50.0, dtype=F64)
+    rng = BatchRNG(torch.arange(3) + 40)
+    oc.reset(rng)
+    oc.step(1.0, rng)
+    pos = torch.tensor([[[10.0, 20.0, 5.0], [50.0, 60.0, 30.0]]], dtype=F64).expand(3, 2, 3)
+    t = torch.tensor([3.0, 4.0, 5.0], dtype=F64)
+    vel, acc = oc.water(pos, t)
+    orb_v, orb_a = oc.waves.orbital(pos, t)
+    assert orb_v.abs().max() > 0.05 and oc.current.velocity_n.abs().max() > 0.05
+    torch.testing.assert_close(vel - orb_v, oc.current.velocity_n.unsqueeze(1).expand(3, 2, 3))
+    torch.testing.assert_close(acc, orb_a)  # the current changes over minutes: no acceleration term
 
 
 # --------------------------------------------------------------------- batch and precision -----
