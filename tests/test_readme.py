@@ -15,8 +15,8 @@ def test_readme_has_exactly_two_setup_commands():
     assert [c.split("#")[0].strip() for c in commands] == ["make demo", "make test"]
 
 
-@pytest.mark.parametrize("index", [i for i, b in enumerate(BLOCKS) if "record_episode(env, policy" not in b
-                                   and not b.lstrip().startswith("from oceandiv.training.builders import")])
+# the one block left out is a call on an env and policy the README only names
+@pytest.mark.parametrize("index", [i for i, b in enumerate(BLOCKS) if "record_episode(env, policy" not in b])
 def test_readme_python_block_runs(index, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     exec(compile(BLOCKS[index], f"README block {index}", "exec"), {})

@@ -265,6 +265,23 @@ def test_checkpoints_are_written_every_n_episodes_and_atomically(tmp_path, monke
     assert sorted(p.name for p in last.parent.iterdir()) == ["last.pt"]  # no partial file left behind
 
 
+def test_a_checkpoint_without_the_buffer_resumes_with_an_empty_one_and_refills_it(tmp_path):
+    """train.checkpoint_buffer=false: small checkpoints; the resumed run starts from an empty
+    replay buffer, collects again, and updates once it holds a batch (not an exact resume)."""
+    extra = ["train.checkpoint_buffer=false"]
+    half = Trainer(tiny_cfg("td3", episodes=4, extra=extra), tmp_path)
+    half.run()
+    ck = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    assert ck["buffer"] is None and ck["progress"]["frames"] == 80
+    resumed = Trainer(tiny_cfg("td3", episodes=6, extra=extra), tmp_path)
+    resumed.load(tmp_path / "checkpoints" / "last.pt")
+    assert len(resumed.buffer) == 0
+    updates = resumed.progress.updates
+    resumed.run()
+    assert len(resumed.buffer) == 40  # only the 40 frames collected after the resume
+    assert resumed.progress.updates == updates + 40  # 1 per frame: the 16-row batch is there from the first batch
+
+
 def test_bad_checkpoint_files_are_rejected_clearly(tmp_path):
     with pytest.raises(CheckpointError, match="no checkpoint file"):
         load_checkpoint(tmp_path / "missing.pt")
