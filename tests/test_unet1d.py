@@ -160,7 +160,9 @@ def test_group_norm_mish_rows_matches_aten(gen, channels, groups):
     want = F.mish(F.group_norm(x, groups, w, b))
     got = group_norm_mish_rows(x, groups, w, b)
     torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
-    assert torch.isfinite(group_norm_mish_rows(x * 1e3, groups, w * 30, b)).all()
+    # large pre-activations (|h| up to ~100): the clamp inside the exponent must keep Mish(h) = h
+    big = group_norm_mish_rows(x * 1e3, groups, w * 30, b)
+    torch.testing.assert_close(big, F.mish(F.group_norm(x * 1e3, groups, w * 30, b)), rtol=1e-5, atol=1e-5)
 
 
 def test_sampler_takes_the_rows_path_for_large_batches(gen, monkeypatch):
@@ -175,11 +177,15 @@ def test_sampler_takes_the_rows_path_for_large_batches(gen, monkeypatch):
     with torch.no_grad():
         net(torch.randn(small, 1, 3), torch.zeros(small, dtype=torch.long), torch.randn(small, 5))
         assert calls == []
-        net(torch.randn(big, 1, 3), torch.zeros(big, dtype=torch.long), torch.randn(big, 5))
+        inputs = (torch.randn(big, 1, 3, generator=gen), torch.randint(0, 1000, (big,), generator=gen),
+                  torch.randn(big, 5, generator=gen))
+        fast = net(*inputs)
         assert len(calls) == 11 and all(shape[0] == big for shape in calls)  # 5 blocks x 2 + head
     calls.clear()
-    net(torch.randn(big, 1, 3), torch.zeros(big, dtype=torch.long), torch.randn(big, 5)).sum().backward()
+    slow = net(*inputs)  # with autograd: the ATen kernels, the same numbers
+    slow.sum().backward()
     assert calls == []
+    torch.testing.assert_close(fast, slow.detach(), rtol=1e-4, atol=1e-5)
 
 
 @pytest.mark.parametrize("horizon", [1, 4])
