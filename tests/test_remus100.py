@@ -265,3 +265,33 @@ def test_actuators_follow_first_order_lags_to_the_saturated_command():
     torch.testing.assert_close(s.actuators, torch.tensor([[15 * DEG, -15 * DEG, 1525.0]], dtype=F64),
                                rtol=0, atol=1e-9)
     assert sat.all()
+
+
+def _crossflow_wrench(nu):
+    """The cross-flow part of the body wrench at nu: M (nu'(Cd) - nu'(Cd = 0)), rest unchanged."""
+    with_cf, without = Remus100(dtype=F64), Remus100(Remus100Params(crossflow_cd_2d=0.0), dtype=F64)
+    d = with_cf.params.derived()
+    mass = torch.tensor(d["mrb"], dtype=F64) + torch.diag(torch.tensor(d["added"], dtype=F64))
+    return mass @ (_acc(with_cf, nu) - _acc(without, nu))
+
+
+def test_crossflow_drag_is_hoerners_strip_integral_and_damps_rotation():
+    """Per metre of hull, -1/2 rho D Cd |l| l on the local cross velocities l_v = v + x r and
+    l_w = w - x q (the strip theory of Fossen's REMUS 100 model; the sign of x q is this module's
+    documented departure from the reference code):
+    Y = int f_v, Z = int f_w, N = int x f_v, M = -int x f_w over the 1.6-m hull."""
+    p = Remus100Params()
+    k = 0.5 * p.rho_kg_m3 * p.diameter_m * p.crossflow_cd_2d
+    x = torch.linspace(-0.8, 0.8, 160001, dtype=F64)
+    nu = [1.0, 0.1, 0.2, 0.0, 0.3, -0.2]
+    lv, lw = nu[1] + x * nu[5], nu[2] - x * nu[4]
+    fv, fw = -k * lv.abs() * lv, -k * lw.abs() * lw
+    want = [torch.trapezoid(f, x).item() for f in (fv, fw, x * fv, -x * fw)]
+    got = _crossflow_wrench(nu)
+    assert got[[0, 3]].abs().max().item() < 1e-9  # no surge force, no roll moment
+    for g, w in zip(got[[1, 2, 5, 4]].tolist(), want):
+        assert g == pytest.approx(w, rel=0.01)  # 20 midpoint strips against the integral
+    # pure rotation: the moments oppose the rates (the stern swings through the water)
+    assert _crossflow_wrench([1.0, 0, 0, 0, 0, 0.3])[5] < 0  # r > 0: N < 0
+    assert _crossflow_wrench([1.0, 0, 0, 0, 0.3, 0])[4] < 0  # q > 0 (nose up): M < 0
+    assert _crossflow_wrench([1.0, 0.2, 0, 0, 0, 0])[1] < 0 and _crossflow_wrench([1.0, 0, 0.2, 0, 0, 0])[2] < 0
