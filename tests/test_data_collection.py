@@ -630,3 +630,27 @@ def test_collisions_end_the_episode_when_asked():
             break
     assert ended[-1] == (1, True, True)  # the step of the collision ends it, terminated (no bootstrap)
     assert all(e == (0, False, False) for e in ended[:-1])
+
+
+def test_sensor_data_arrive_as_poisson_counts_at_each_sensors_rate():
+    """Per step, an SN's buffer grows by a Poisson(rate x rl_dt_s) count: per rate, the mean and
+    the variance of the growth both equal rate x dt (4 standard errors); SNs being collected
+    (their buffer drops) are left out."""
+    env = make(128, "es", seed=8)
+    td = env.reset()
+    policy = GreedyPolicy(env.cfg)
+    growth, rates = [], []
+    for _ in range(4):
+        before = env.buffers.clone()
+        td = env.step(policy(td))["next"].clone()
+        kept = (env.buffers >= before) & (env.buffers < env.cfg.buffer_capacity)
+        growth.append((env.buffers - before)[kept])
+        rates.append(env.sensor_rate[kept])
+    growth, rates = torch.cat(growth), torch.cat(rates)
+    assert bool((growth == growth.round()).all())  # whole packets
+    for r in env.cfg.data_rates:
+        g = growth[rates == r].double()
+        lam = r * env.cfg.rl_dt_s
+        assert g.numel() > 1000
+        assert abs(g.mean().item() - lam) < 4 * math.sqrt(lam / g.numel())
+        assert g.var().item() == pytest.approx(lam, rel=4 * math.sqrt(2 / g.numel()) + 0.02)
