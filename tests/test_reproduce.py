@@ -131,6 +131,18 @@ def test_csvs_hold_the_expected_shapes(quick):
     # the controller override acts: the same policy's fins move differently under each autopilot
     fin_tv = {r["controller"]: r["mean"] for r in errors if r["metric"] == "fin_tv"}
     assert len(set(fin_tv.values())) == 3, fin_tv
+    # each episode's MSEs are those of its 1 Hz samples (the trajectories CSV holds episode 0):
+    # yaw errors wrapped, mean over the steps and the fleet
+    traj = read_csv(out / "fig5_controllers" / "fig5_trajectories.csv")
+    first = [r for r in read_csv(out / "fig5_controllers" / "fig5_episodes.csv") if r["episode"] == 0]
+    assert first
+    for r in first:
+        rows = [t for t in traj if (t["controller"], t["env"]) == (r["controller"], r["env"])]
+        yaw_e = np.array([t["yaw_ref_rad"] - t["yaw_rad"] for t in rows])
+        yaw_e = (yaw_e + np.pi) % (2 * np.pi) - np.pi
+        depth_e = np.array([t["depth_ref_m"] - t["depth_m"] for t in rows])
+        assert r["yaw_mse"] == pytest.approx(float((yaw_e ** 2).mean()), rel=1e-5)
+        assert r["depth_mse"] == pytest.approx(float((depth_e ** 2).mean()), rel=1e-5)
     metrics = read_csv(out / "fig6_selection" / "fig6_metrics.csv")
     assert {r["strategy"] for r in metrics} == {"OA", "CA1", "CA2", "CA3", "CA4", "TD3"}
     eq = {r["strategy"]: r["mean"] for r in metrics if r["metric"] == "expected_q"}

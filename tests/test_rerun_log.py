@@ -335,6 +335,16 @@ def test_record_episode_steps_env_index_and_transformed_env(tmp_path):
     assert np.abs(last - view(env.vehicles.eta[0, 1, :3].numpy())).max() > 1.0  # env 0 is elsewhere
 
 
+def test_record_episode_stops_at_the_end_of_the_recorded_envs_episode(tmp_path):
+    """More steps asked than the episode has: the recording ends with the episode (20 steps), with
+    no frame of the next one."""
+    env = DataCollectionEnv(CFG, seed=3)
+    path = record_episode(env, GreedyPolicy(CFG), tmp_path / "long.rrd", steps=3 * STEPS)
+    _, rows = read_rrd(path)
+    assert [r["step"] for r in rows["/world/auv/0"]] == list(range(STEPS + 1))
+    assert int(env.steps[0]) == STEPS  # the env was not stepped past its end
+
+
 def test_bad_arguments_raise(tmp_path):
     env = DataCollectionEnv(CFG)
     env.reset()
