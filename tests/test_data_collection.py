@@ -654,3 +654,18 @@ def test_sensor_data_arrive_as_poisson_counts_at_each_sensors_rate():
         assert g.numel() > 1000
         assert abs(g.mean().item() - lam) < 4 * math.sqrt(lam / g.numel())
         assert g.var().item() == pytest.approx(lam, rel=4 * math.sqrt(2 / g.numel()) + 0.02)
+
+
+def test_fin_saturation_is_the_fraction_of_fin_commands_at_their_limit():
+    """Counted per fin and 20-Hz period: 2 fins x 2 AUVs x 20 periods = 80 commands a step. A PID
+    autopilot told to turn by 1.5 rad holds both rudders at the limit through the first step."""
+    env = DataCollectionEnv(SHORT, sea_state="ideal", seed=0, controller={"name": "pid"})
+    env.reset()
+    env.yaw_ref = env.vehicles.eta[..., 5] + 1.5
+    for k in range(1, 5):
+        out = _step(env, (0.0, 0.0, 0.0))
+        frac, count = out["episode", "fin_saturation_frac"].item(), env.sat_count.item()
+        assert frac == pytest.approx(count / (80 * k))
+        if k == 1:
+            assert count >= 40  # both rudders, every period
+    assert 0 < frac < 1
