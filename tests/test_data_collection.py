@@ -18,6 +18,7 @@ from oceandiv.envs.tracking import TrackingEnv
 from oceandiv.physics.kinematics import wrap_angle
 
 SHORT = DataCollectionConfig(episode_s=200.0)
+NOISY = dataclasses.replace(SHORT, positioning_noise_m=2.0)  # exercises the noise stream too
 
 
 def make(n=2, sea="ideal", seed=0, cfg=SHORT, **kw):
@@ -108,15 +109,44 @@ def test_set_seed_replays_the_episodes_of_a_fresh_env():
 
 
 def test_a_partial_reset_leaves_the_other_envs_streams_alone():
-    env = make(3, "es", seed=2)
+    env = make(3, "es", seed=2, cfg=NOISY)
     td = env.reset()
     td = env.step(env.rand_action(td))
-    before = env.rng.counter.clone()
+    before, noise_before = env.rng.counter.clone(), env.noise_rng.counter.clone()
+    noise_seeds = env.noise_rng.seed.clone()
     reset = torch.tensor([True, False, False]).reshape(3, 1)
     env.reset(td["next"].clone().set("_reset", reset))
     assert (env.rng.counter[1:] == before[1:]).all() and env.rng.counter[0] != before[0]
+    assert (env.noise_rng.counter[1:] == noise_before[1:]).all() and torch.equal(env.noise_rng.seed[1:],
+                                                                                 noise_seeds[1:])
+    assert env.noise_rng.seed[0] != noise_seeds[0] and env.noise_rng.counter[0] == 1  # restarted, one draw
     env.reset(td["next"].clone().set("_reset", torch.zeros_like(reset)))  # nothing resets
-    assert (env.rng.counter[1:] == before[1:]).all()
+    assert (env.rng.counter[1:] == before[1:]).all() and (env.noise_rng.counter[1:] == noise_before[1:]).all()
+
+
+def test_a_batch_with_partial_resets_and_noise_equals_single_envs():
+    """Env 0 of 3 resets after 2 steps: every env, its observation noise included, continues as
+    the same env run alone (stream (seed, i), first_env=i)."""
+    from torchrl.envs.utils import step_mdp
+
+    kw = dict(sea="es", seed=2, cfg=NOISY, dtype=torch.float64)
+    policy = GreedyPolicy(NOISY)
+    batch, singles = make(3, **kw), [make(1, first_env=i, **kw) for i in range(3)]
+    tdb, tds = batch.reset(), [s.reset() for s in singles]
+
+    def advance(tdb, tds):
+        tdb = step_mdp(batch.step(policy(tdb)))
+        return tdb, [step_mdp(s.step(policy(t))) for s, t in zip(singles, tds)]
+
+    for _ in range(2):
+        tdb, tds = advance(tdb, tds)
+    tdb = batch.reset(tdb.clone().set("_reset", torch.tensor([True, False, False]).reshape(3, 1)))
+    tds[0] = singles[0].reset()
+    for step in range(3):
+        for i in range(3):
+            torch.testing.assert_close(tdb["agents", "observation"][i], tds[i]["agents", "observation"][0],
+                                       rtol=1e-9, atol=1e-9, msg=f"env {i}, step {step}")
+        tdb, tds = advance(tdb, tds)
 
 
 def test_greedy_collects_and_random_collects_clearly_less():
@@ -155,7 +185,7 @@ def test_collision_is_counted_when_two_auvs_are_driven_together():
 
 
 def test_snapshot_restore_reproduces_the_continuation_exactly():
-    env = make(2, "es", seed=21)
+    env = make(2, "es", seed=21, cfg=NOISY)
     policy = RandomPolicy(seed=1)
     td = env.reset()
     for _ in range(5):
@@ -177,7 +207,7 @@ def test_snapshot_restore_reproduces_the_continuation_exactly():
     assert torch.equal(first, second)
 
     # one env's state cloned K times: every clone continues like the original under one action
-    k_env = make(3, "es", seed=999)
+    k_env = make(3, "es", seed=999, cfg=NOISY)
     k_env.reset()
     k_env.restore(repeat_snapshot(snap, 3, index=1))
     action = torch.tensor([0.2, -0.3, 0.5]).expand(3, 2, 3)
@@ -653,7 +683,8 @@ def test_sensor_data_arrive_as_poisson_counts_at_each_sensors_rate():
         lam = r * env.cfg.rl_dt_s
         assert g.numel() > 1000
         assert abs(g.mean().item() - lam) < 4 * math.sqrt(lam / g.numel())
-        assert g.var().item() == pytest.approx(lam, rel=4 * math.sqrt(2 / g.numel()) + 0.02)
+        # the sample variance of Poisson counts has relative standard error sqrt((2 + 1 / lam) / n)
+        assert g.var().item() == pytest.approx(lam, rel=4 * math.sqrt((2 + 1 / lam) / g.numel()))
 
 
 def test_fin_saturation_is_the_fraction_of_fin_commands_at_their_limit():

@@ -3,7 +3,7 @@ the true ones, and the noise has a random stream of its own."""
 
 import torch
 
-from oceandiv.envs.data_collection import DataCollectionConfig, DataCollectionEnv
+from oceandiv.envs.data_collection import DataCollectionConfig, DataCollectionEnv, _noise_seeds
 
 SCALE = torch.tensor([200.0, 200.0, 60.0])  # the position slots' normalisation (area, area, max depth)
 
@@ -55,9 +55,11 @@ def test_the_noise_stream_is_reseeded_with_the_task_and_restored_with_a_snapshot
     env, first = run(3.0, 5, episode_s=5.0)  # the 5th step ends the episode
     again, second = run(3.0, 5, episode_s=5.0)
     assert torch.equal(first["obs"], second["obs"])  # same seed, same noise
-    a = env.reset()["agents", "observation"]
-    b = again.reset()["agents", "observation"]
-    assert torch.equal(a, b)
+    seeds = env.noise_rng.seed.clone()
+    a = env.reset()["agents", "observation"]  # the next episode: a new noise stream from the new task seed
+    assert not torch.equal(env.noise_rng.seed, seeds)
+    assert torch.equal(env.noise_rng.seed, _noise_seeds(env.rng.seed)) and env.noise_rng.counter.item() == 1
+    assert torch.equal(a, again.reset()["agents", "observation"])
     env.set_seed(4)  # the first episode of a fresh env again, noise included
     fresh = DataCollectionEnv(env.cfg, sea_state="es", seed=4)
     assert torch.equal(env.reset()["agents", "observation"], fresh.reset()["agents", "observation"])
@@ -69,3 +71,4 @@ def test_the_noise_stream_is_reseeded_with_the_task_and_restored_with_a_snapshot
     old = snap.exclude("noise_rng")  # a snapshot from before the stream existed still restores
     env.restore(old)
     assert torch.equal(env.noise_rng.counter, torch.zeros_like(env.noise_rng.counter))
+    assert torch.equal(env.noise_rng.seed, _noise_seeds(snap["rng", "seed"]))

@@ -366,7 +366,8 @@ class DataCollectionEnv(EnvBase):
 
     # Per-env state tensors of the components, named explicitly: constants (gains, spectra
     # tables) are not state and must not be tiled by repeat_snapshot. tests/test_data_collection.py
-    # checks that a restored env continues exactly, which catches a missing entry.
+    # checks that a restored env (with positioning noise) continues exactly, which catches a
+    # missing entry.
     _COMPONENT_STATE = {
         "rng": ("seed", "counter"),
         "noise_rng": ("seed", "counter"),
@@ -412,7 +413,7 @@ class DataCollectionEnv(EnvBase):
         for name, obj in self._components().items():
             if name == "noise_rng" and name not in snap.keys():
                 # a snapshot from before the noise had its own stream: derive it from the task's
-                obj.seed, obj.counter = _noise_seeds(self.rng.seed), torch.zeros_like(self.rng.counter)
+                obj.seed, obj.counter = _noise_seeds(snap["rng", "seed"]), torch.zeros_like(snap["rng", "counter"])
                 continue
             for k, val in snap[name].items():
                 setattr(obj, k, val)
@@ -768,7 +769,7 @@ class DataCollectionEnv(EnvBase):
         return feats, metrics, reward.unsqueeze(-1), flags
 
 
-_NOISE_SALT = 0x6A09E667F3BCC909  # the fraction bits of sqrt(2) (SHA-2's first constant)
+_NOISE_SALT = 0x6A09E667F3BCC908  # SHA-512's first initial hash word (sqrt(2)'s fraction, truncated)
 
 
 def _noise_seeds(task_seeds: torch.Tensor) -> torch.Tensor:
