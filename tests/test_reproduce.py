@@ -731,3 +731,24 @@ def test_fig4_combines_seeds_over_their_common_episodes(tmp_path):
     final = {r["metric"]: r for r in read_csv(paths["final_csv"])}
     assert (final["sdr_mbps"]["mean"], final["sdr_mbps"]["std"]) == (3.0, 0.5)
     assert paths["png"].stat().st_size > 0
+
+
+def test_the_report_names_the_commit_that_computed_each_stage(quick):
+    """An invocation that skips every stage records its own machine but must not relabel the
+    stages: each stage keeps the commit that computed it, and the report names those."""
+    from oceandiv.experiments.results_md import _experiments_code
+
+    out, _ = quick
+    man = json.loads((out / "manifest.json").read_text())
+    computed = {name: st.get("code") for name, st in man["stages"].items() if name != "results"}
+    assert computed and len(set(computed.values())) == 1
+    assert set(computed.values()) == {man["machine"]["code"]}
+    stages = {"fig3": {"status": "skipped", "code": "aaaa"}, "fig4": {"status": "done", "code": "aaaa"},
+              "table2": {"status": "done", "code": "bbbb"}, "results": {"status": "done"}}
+    assert _experiments_code(stages, {"code": "cccc"}) == \
+        "- Code of the experiments: commit `aaaa` (fig3, fig4); commit `bbbb` (table2)"
+    assert _experiments_code({k: stages[k] for k in ("fig3", "fig4")}, {"code": "cccc"}) == \
+        "- Code of the experiments: commit `aaaa`"
+    # manifests from before the per-stage record: the machine's commit, as they always said
+    assert _experiments_code({"fig3": {"status": "done"}}, {"code": "cccc"}) == "- Code of the experiments: commit `cccc`"
+    assert _experiments_code({}, {}) == "- Code of the experiments: commit not recorded"

@@ -389,8 +389,11 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
         outputs = {k: str(v) for k, v in outputs.items()}
         (stage_dir / "stage.json").write_text(json.dumps({"spec": spec, "outputs": outputs, "wall_s": wall},
                                                          indent=2, default=str))
+        # the commit that computed this stage: `machine` describes the latest invocation, which may
+        # have skipped every stage
         man.data["stages"][stage] = {"status": "done", "wall_s": wall, "outputs": outputs,
-                                     "finished_at": time.strftime("%Y-%m-%d %H:%M:%S")}
+                                     "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"),
+                                     "code": man.data["machine"].get("code")}
         man.save()
         log(f"[{stage}] done in {wall:.0f} s: " + ", ".join(sorted(Path(v).name for v in outputs.values())))
 

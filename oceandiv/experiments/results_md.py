@@ -235,6 +235,25 @@ def _training_code(runs: Mapping) -> str:
                                                        for key, names in by_code.items())
 
 
+def _experiments_code(stages: Mapping, machine: Mapping) -> str:
+    """Which commits computed the stages (each stage's ``code``); stages recorded before the
+    pipeline kept it per stage are attributed to the manifest's ``machine.code`` (the latest
+    invocation's, which is theirs unless a later invocation skipped them)."""
+    by_code: dict[str, list[str]] = {}
+    for name, st in stages.items():
+        if name == "results" or st.get("status") not in ("done", "skipped"):
+            continue
+        by_code.setdefault(st.get("code") or machine.get("code") or "", []).append(name)
+    if not by_code:
+        return (f"- Code of the experiments: commit `{machine['code']}`" if machine.get("code")
+                else "- Code of the experiments: commit not recorded")
+    if len(by_code) == 1:
+        (code, _), = by_code.items()
+        return f"- Code of the experiments: commit `{code}`" if code else "- Code of the experiments: commit not recorded"
+    return "- Code of the experiments: " + "; ".join(
+        (f"commit `{code}`" if code else "not recorded") + f" ({', '.join(names)})" for code, names in by_code.items())
+
+
 def _setup(man: Mapping, results: Path) -> str:
     if not man:
         return f"*No usable `manifest.json` in `{results}`: setup unknown.*\n"
@@ -251,8 +270,7 @@ def _setup(man: Mapping, results: Path) -> str:
                f"{m.get('python')}, torch {m.get('torch')}, {m.get('torch_threads')} torch thread(s), device "
                f"`{m.get('device')}`" + (f", GPU {m['cuda']}" if m.get("cuda") else "")
                + (f"; load average at start {m['load_average_at_start']}" if m.get("load_average_at_start") else ""))
-    out.append(f"- Code of the experiments: commit `{m['code']}`" if m.get("code")
-               else "- Code of the experiments: commit not recorded")
+    out.append(_experiments_code(stages, m))
     out.append(_training_code(runs))
     out.append(f"- Started {man.get('started')}, last finished {man.get('finished')}")
     out.append(f"- Compute: training {_hours(train_s)} over {len(runs)} run(s) (each run's wall time, summed over "
