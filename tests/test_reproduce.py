@@ -10,6 +10,7 @@ configs against independent references.
 import dataclasses
 import json
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -503,6 +504,40 @@ def test_ensure_trained_skips_resumes_and_refuses_another_config(tmp_path, monke
     other = compose_config([*TINY, "agent=td3", "seed=3", "sea_state=ves"])
     with pytest.raises(ValueError, match="sea_state"):
         ensure_trained(other, tmp_path / "run", log=logs.append)
+
+
+def test_a_run_resumed_after_an_interruption_keeps_the_time_of_its_first_part(tmp_path):
+    """run.json gets its wall time only when a part completes; a run stopped after a checkpoint
+    resumes from the checkpoint's own count (Progress.wall_s), or, for a checkpoint from before
+    that count, from the first part's logged fps at the checkpoint's frame (recorded as an estimate)."""
+    from oceandiv.training.checkpoint import load_checkpoint, save_checkpoint
+
+    cfg = compose_config([*TINY, "agent=td3", "seed=3"])
+    longer = compose_config([*TINY, "agent=td3", "seed=3", "train.episodes=4"])
+    run, ck = tmp_path / "run", tmp_path / "run" / "checkpoints" / "last.pt"
+    first = ensure_trained(cfg, run)
+    part1, frames = load_checkpoint(ck)["progress"]["wall_s"], load_checkpoint(ck)["progress"]["frames"]
+    assert 0 < part1 <= first["wall_s"]
+    interrupted = {**read_run(run), "complete": False, "episodes": 0, "wall_s": 0.0}  # as a killed run leaves it
+    (run / "run.json").write_text(json.dumps(interrupted))
+    snapshot = load_checkpoint(ck)
+    more = ensure_trained(longer, run)
+    assert more["status"] == "resumed" and "wall_s_estimated_to_frame" not in more
+    total = load_checkpoint(ck)["progress"]["wall_s"]  # the first part's time plus this part's loop
+    assert total > part1 and more["wall_s"] >= total  # (run.json adds the collector's start and stop)
+
+    # the same interruption with a checkpoint written before Progress.wall_s existed
+    old = tmp_path / "old"
+    shutil.copytree(run, old, ignore=shutil.ignore_patterns("last.pt"))
+    snapshot["progress"].pop("wall_s")
+    save_checkpoint(old / "checkpoints" / "last.pt", snapshot)
+    (old / "run.json").write_text(json.dumps(interrupted))
+    fps = [ln.split(",") for ln in (old / "train" / "scalars" / "train" / "fps.csv").read_text().splitlines()]
+    logged = next(float(f) for step, f in fps if int(step) == frames)
+    estimated = ensure_trained(longer, old)
+    assert estimated["wall_s_estimated_to_frame"] == frames
+    total = load_checkpoint(old / "checkpoints" / "last.pt")["progress"]["wall_s"]
+    assert total > frames / logged and estimated["wall_s"] >= total
 
 
 def test_recording_during_training_writes_rrds_and_leaves_training_unchanged(tmp_path):

@@ -154,6 +154,7 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
     # restarts from scratch). Every commit that trained a part, in order: a run resumed in a later
     # session may have been started by other code than the one that finished it.
     wall_before = float(record.get("wall_s", 0.0)) if resume else 0.0
+    estimated = None
     code = [*(record.get("code") or [None]), code_version()] if resume else [code_version()]
     code = [c for i, c in enumerate(code) if i == 0 or c != code[i - 1]]
     record = {"config": cfg, "complete": False, "episodes": 0, "frames": 0, "updates": 0, "wall_s": wall_before,
@@ -162,7 +163,17 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
     trainer = Trainer(cfg, run_dir)
     if resume:
         trainer.load(ckpt)
-        log(f"[train] {name}: resuming from episode {trainer.progress.episodes} of {trainer.episodes}")
+        p = trainer.progress
+        if p.wall_s > 0:  # the checkpoint's own count of the time up to it
+            wall_before = p.wall_s
+        elif wall_before == 0.0:
+            # a checkpoint from before Progress.wall_s, of a run whose parts never completed
+            estimated = _wall_from_fps_log(run_dir, p.frames)
+            wall_before = estimated or 0.0
+        p.wall_s = wall_before
+        record.update(wall_s=wall_before, **({"wall_s_estimated_to_frame": p.frames} if estimated else {}))
+        _write_run(run_dir, record)
+        log(f"[train] {name}: resuming from episode {p.episodes} of {trainer.episodes}")
     else:
         log(f"[train] {name}: training {trainer.episodes} episodes ({trainer.total_frames} frames)")
     hook = TrainingRecorder.from_config(trainer)
@@ -178,6 +189,19 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
     shown = ", ".join(f"{k} {last[k]:.3g}" for k in ("sdr_mbps", "ssn", "ec_w") if k in last)
     log(f"[train] {name}: {progress.episodes} episodes, {progress.frames} frames in {wall:.0f} s; last episode: {shown}")
     return {**record, "status": "resumed" if resume else "trained"}
+
+
+def _wall_from_fps_log(run_dir: Path, frames: int) -> float | None:
+    """Training time up to ``frames`` of a run's first part, from its logged ``train/fps``
+    (frames / seconds since its start) at that frame, or None without such a row."""
+    path = Path(run_dir) / "train" / "scalars" / "train" / "fps.csv"
+    if not path.is_file():
+        return None
+    for line in path.read_text().splitlines():
+        step, _, fps = line.partition(",")
+        if step.strip() == str(int(frames)) and float(fps) > 0:
+            return int(frames) / float(fps)  # the first such row: a later part's rows come after it
+    return None
 
 
 def _train_in_worker(index: int, cfg: Mapping, run_dir: Path, force: bool, name: str, results) -> None:

@@ -100,6 +100,7 @@ class Progress:
     update_credit: float = 0.0  # fractional updates owed (updates_per_step x frames not yet spent)
     episode_rows: list = field(default_factory=list)  # per finished episode: metrics + episode index
     returns: list = field(default_factory=list)  # running return of each env's current episode
+    wall_s: float = 0.0  # seconds spent in run() up to this state, over all resumes (0 in older checkpoints)
 
 
 #: What may change when a run continues from its checkpoint: the keys that do not change what it
@@ -427,7 +428,7 @@ class Trainer:
                 self._restore_runtime(collector)
             next_ckpt = (p.episodes // s.checkpoint_every + 1) * s.checkpoint_every if s.checkpoint_every else None
             losses: dict[str, float] = {}
-            t0 = time.perf_counter()
+            t0, frames0, wall0 = time.perf_counter(), p.frames, p.wall_s
             for batch in collector:
                 self._carrier = None if collector._carrier is None else collector._carrier.clone()
                 finished = self._episode_returns(batch, env_rows(batch), num_envs)
@@ -466,7 +467,10 @@ class Trainer:
                     bar.set_postfix(ep=p.episodes, q=f"{losses.get('loss_qvalue', float('nan')):.3g}", **shown)
                 for k, v in losses.items():
                     self.logger.log_scalar(f"train/{k}", v, step=p.frames)
-                self.logger.log_scalar("train/fps", p.frames / max(time.perf_counter() - t0, 1e-9), step=p.frames)
+                elapsed = time.perf_counter() - t0
+                p.wall_s = wall0 + elapsed
+                # frames of this run() call: a resumed run's earlier frames took earlier time
+                self.logger.log_scalar("train/fps", (p.frames - frames0) / max(elapsed, 1e-9), step=p.frames)
                 bar.update(n)
                 if next_ckpt is not None and p.episodes >= next_ckpt:
                     self.checkpoint()
