@@ -5,7 +5,7 @@
 #   python recipes/reproduce.py preset=quick stages=[fig4,table2]     # some stages only
 #   python recipes/reproduce.py preset=paper plan_only=true            # list the runs and their budget
 #   python recipes/reproduce.py preset=large train_jobs=2              # two runs at a time (2 cores)
-#   python recipes/reproduce.py preset=paper_es train_jobs=2           # the paper's 300 episodes, ES, 1 seed (about 1.5 h)
+#   python recipes/reproduce.py preset=paper_es train_jobs=2           # the paper's 300 episodes, ES, 2 seeds (1.3-1.9 h per seed)
 #   python recipes/reproduce.py preset=paper_ves train_jobs=2          # the same in VES
 # Training runs a stage needs are trained first; finished runs and up-to-date stages are skipped,
 # so an interrupted reproduction continues where it stopped. See oceandiv/experiments/pipeline.py.
