@@ -313,6 +313,9 @@ def test_results_md_names_the_commits_that_trained_each_run():
     assert _training_code(runs) == ("- Code of the training runs: `111111111111` (a, b); "
                                     "`111111111111` then `222222222222` (c); not recorded (old)")
     assert _training_code({"a": {"code": ["111111111111"]}}) == "- Code of the training runs: `111111111111` (all 1)"
+    assert _training_code({"a": {}, "b": {"code": []}}) == (
+        "- Code of the training runs: not recorded (all 2 were trained before `run.json` recorded it)")
+    assert _training_code({}) == "- Code of the training runs: no runs"
 
 
 def test_results_md_claims_an_order_only_beyond_ties_and_the_spread():

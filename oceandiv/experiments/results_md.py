@@ -215,43 +215,43 @@ def _exploration_at_end(runs: Mapping, results: Path) -> str:
     return ("- Exploration noise where training stopped: " + ", ".join(parts)) if parts else ""
 
 
+def _code_line(what: str, groups: Mapping[str, list[str]], count_one: bool) -> str:
+    """``- Code of the <what>: ...`` from ``{commit label: names}``, in first-seen order: one group is
+    named alone (with its count when ``count_one``), several each list their names."""
+    if len(groups) == 1:
+        (label, names), = groups.items()
+        return f"- Code of the {what}: {label}" + (f" (all {len(names)})" if count_one else "")
+    return f"- Code of the {what}: " + "; ".join(f"{label} ({', '.join(sorted(names))})"
+                                                 for label, names in groups.items())
+
+
 def _training_code(runs: Mapping) -> str:
     """Which commits trained the runs (``run.json`` ``code``, in order when a run was resumed by
     other code); runs from before the pipeline recorded it say so."""
     by_code: dict[str, list[str]] = {}
     for name, r in runs.items():
-        codes = r.get("code") or [None]
-        key = " then ".join(f"`{c}`" if c else "not recorded" for c in codes)
+        key = " then ".join(f"`{c}`" if c else "not recorded" for c in (r.get("code") or [None]))
         by_code.setdefault(key, []).append(name)
     if not by_code:
         return "- Code of the training runs: no runs"
-    if len(by_code) == 1:
-        (key, names), = by_code.items()
-        if key == "not recorded":
-            return (f"- Code of the training runs: not recorded (all {len(names)} were trained before `run.json` "
-                    "recorded it)")
-        return f"- Code of the training runs: {key} (all {len(names)})"
-    return "- Code of the training runs: " + "; ".join(f"{key} ({', '.join(sorted(names))})"
-                                                       for key, names in by_code.items())
+    if list(by_code) == ["not recorded"]:
+        return (f"- Code of the training runs: not recorded (all {len(runs)} were trained before `run.json` "
+                "recorded it)")
+    return _code_line("training runs", by_code, count_one=True)
 
 
 def _experiments_code(stages: Mapping, machine: Mapping) -> str:
     """Which commits computed the stages (each stage's ``code``); stages recorded before the
     pipeline kept it per stage are attributed to the manifest's ``machine.code`` (the latest
     invocation's, which is theirs unless a later invocation skipped them)."""
+    def label(code: str | None) -> str:
+        return f"commit `{code}`" if code else "commit not recorded"
+
     by_code: dict[str, list[str]] = {}
     for name, st in stages.items():
-        if name == "results" or st.get("status") not in ("done", "skipped"):
-            continue
-        by_code.setdefault(st.get("code") or machine.get("code") or "", []).append(name)
-    if not by_code:
-        return (f"- Code of the experiments: commit `{machine['code']}`" if machine.get("code")
-                else "- Code of the experiments: commit not recorded")
-    if len(by_code) == 1:
-        (code, _), = by_code.items()
-        return f"- Code of the experiments: commit `{code}`" if code else "- Code of the experiments: commit not recorded"
-    return "- Code of the experiments: " + "; ".join(
-        (f"commit `{code}`" if code else "not recorded") + f" ({', '.join(names)})" for code, names in by_code.items())
+        if name != "results" and st.get("status") in ("done", "skipped"):
+            by_code.setdefault(label(st.get("code") or machine.get("code")), []).append(name)
+    return _code_line("experiments", by_code or {label(machine.get("code")): []}, count_one=False)
 
 
 def _setup(man: Mapping, results: Path) -> str:
