@@ -102,6 +102,21 @@ def test_synced_policy_holds_every_tensor_the_diffusion_policy_reads():
     assert int(td[distributed.POLICY_VERSION_KEY].unique()) == 1 and int(td[distributed.WORKER_KEY].unique()) == 1
 
 
+def test_a_worker_copy_receives_the_annealed_td3_exploration_sigma():
+    """The loop writes TD3's sigma in place (``fill_`` from the schedule), so the weights sent to a
+    worker carry it and the worker's noise module draws with it."""
+    cfg = tiny_cfg(agent="td3")
+    env, agent = _env_and_agent(cfg)
+    synced = distributed.SyncedPolicy(agent.policy)
+    agent.exploration.sigma.fill_(agent.noise_schedule.value(150_000))
+    assert agent.exploration.sigma.item() == pytest.approx(0.3 - 0.25 * 0.75, rel=1e-6)
+    _, worker_agent = _env_and_agent(cfg)
+    worker = distributed.SyncedPolicy(worker_agent.policy, worker=0)
+    assert worker_agent.exploration.sigma.item() == pytest.approx(0.3)
+    TensorDict.from_module(synced).to_module(worker)
+    assert worker_agent.exploration.sigma.item() == agent.exploration.sigma.item()
+
+
 def two_batches_with_a_sync_between(cfg):
     """Collect 2 batches of 2 workers x 2 envs x 10 steps and, between them, zero the critics (a
     learner update that only a weight sync carries to the workers); checks what every backend must

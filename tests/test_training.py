@@ -112,7 +112,7 @@ def test_update_schedule_delayed_actor_and_targets_and_noise_decay_per_frame(age
     for part in ("actor_network_params", "target_actor_network_params", "target_qvalue_network_params"):
         assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith(f"td3.{part}.")), part
     if agent == "td3":  # 80 frames of the 100: sigma 0.3 - 0.25 * 0.8
-        assert a.exploration.sigma.item() == pytest.approx(0.1, rel=1e-5)
+        assert a.exploration.sigma.item() == pytest.approx(0.1, rel=1e-7)
     else:  # 0.2 + 0.8 * (1 - 80 / 100)
         assert a.diffusion_actor.noise_scale == pytest.approx(0.36, rel=1e-12)
 

@@ -183,8 +183,8 @@ def _agent_settings(runs: Mapping, results: Path) -> str:
 def _exploration_at_end(runs: Mapping, results: Path) -> str:
     """The exploration noise each agent had reached when its runs stopped, from the runs' configs and
     frames: diffusion-TD3's proposal noise scale sigma (``NoiseScaleSchedule``) and TD3's Gaussian
-    exploration sigma (TorchRL's ``AdditiveGaussianModule``: linear, floored at its end value). Both
-    schedules count frames, so a run shorter than their decay stops before their end values."""
+    exploration sigma (the same linear law). Both schedules count frames, so a run shorter than their
+    decay stops before their end values."""
     from oceandiv.modules.diffusion_actor import NoiseScaleSchedule
 
     seen: dict[str, dict] = {}
@@ -199,7 +199,7 @@ def _exploration_at_end(runs: Mapping, results: Path) -> str:
         elif a.get("name") == "td3":
             start, end = float(a["exploration_sigma"]), float(a["exploration_sigma_end"])
             span = int(a["exploration_anneal_frames"])
-            value = max(end, start - (start - end) * frames / span)
+            value = NoiseScaleSchedule(start, end, span).value(frames)
             what = "exploration sigma"
         else:
             continue

@@ -31,6 +31,8 @@ class NoiseScaleSchedule:
 
     ``value(step) = end + (start - end) * max(0, 1 - step / decay_steps)`` (constant ``end`` afterwards).
     The paper (§II-B) only states that ``sigma_t`` decreases over time; linear is the simplest such law.
+    TD3's exploration sigma follows the same law (TorchRL's ``AdditiveGaussianModule`` annealing, in
+    closed form).
     """
 
     def __init__(self, start: float = 1.0, end: float = 0.1, decay_steps: int = 100_000):

@@ -120,6 +120,8 @@ class Agent:
     diffusion_loss: the diffusion ``LossModule`` (None for plain TD3).
     optimizers: name -> optimizer (``critic``, ``actor``, ``diffusion``).
     diffusion_actor: the proposal module (None for TD3); exploration: the Gaussian noise module (TD3).
+    noise_schedule: the linear decay over collected frames of diffusion-TD3's proposal noise scale or
+    of TD3's exploration sigma.
     """
 
     name: str
@@ -200,7 +202,10 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
                                        annealing_num_steps=int(a["exploration_anneal_frames"]),
                                        action_key=keys.action, device=device)
         policy = TensorDictSequential(actor, noise)
-        return Agent(name, policy, actor, td3_loss, updater, optim, exploration=noise, cfg=a)
+        # the loop sets sigma from this closed form: the module's own step(frames) loops once per frame
+        sched = NoiseScaleSchedule(float(a["exploration_sigma"]), float(a["exploration_sigma_end"]),
+                                   int(a["exploration_anneal_frames"]))
+        return Agent(name, policy, actor, td3_loss, updater, optim, exploration=noise, noise_schedule=sched, cfg=a)
 
     d = a["diffusion"]
     if int(d["horizon"]) != 1:

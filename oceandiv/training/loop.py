@@ -438,7 +438,7 @@ class Trainer:
                 if a.diffusion_actor is not None:
                     a.diffusion_actor.set_noise_scale(a.noise_schedule.value(p.frames))
                 if a.exploration is not None:
-                    a.exploration.step(n)
+                    a.exploration.sigma.fill_(a.noise_schedule.value(p.frames))
                 if p.frames >= s.warmup_frames and len(self.buffer) >= int(a.cfg["batch_size"]):
                     # Fractional ratios carry over between batches: exactly updates_per_step per frame
                     p.update_credit += n * s.updates_per_step
