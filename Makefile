@@ -56,7 +56,7 @@ bench-ray: $(DIST_STAMP)
 	$(BIN)/python benchmarks/bench_ray.py
 
 # The paper's Figs. 3-7 and Table II (recipes/reproduce.py): PRESET=paper (default, the paper's
-# budget), paper_es (the paper's 300 episodes for both agents in ES, one seed: about 1.5 h on 2 cores
+# budget), paper_es (the paper's 300 episodes for both agents in ES, two seeds: 1.3-1.9 h per seed on 2 cores
 # with REPRODUCE_ARGS=train_jobs=2; docs/RESULTS_paper_es.md), paper_ves (the same in VES;
 # docs/RESULTS_paper_ves.md), large (about 2 h on 2 cores with
 # REPRODUCE_ARGS=train_jobs=2; RESULTS.md), medium (about

@@ -1,4 +1,4 @@
-# oceandiv top-level config (recipes/train.py, recipes/evaluate.py). Pick groups on the command line:
+# oceandiv top-level config (recipes/train.py, oceandiv.config.compose_config; recipes/record.py without a checkpoint). Pick groups on the command line:
 #   python recipes/train.py sea_state=ves controller=pid agent=td3
 #   python recipes/train.py -m agent=diffusion_td3,td3 sea_state=es,ves seed=0,1
 defaults:
@@ -30,10 +30,10 @@ train:
 eval:
   episodes: 1             # evaluation episodes per seed after training (0: skip)
   seeds: 2
-  record: true            # write a rerun .rrd of the last evaluation episode
+  record: true            # after evaluation, record one more deterministic episode (the first evaluation env's task) to a rerun .rrd
 
 record:                   # rerun recordings during training (oceandiv.viz.recording.TrainingRecorder)
-  every: 0                # every N training episodes, one deterministic episode -> <run_dir>/recordings/episode_<N>.rrd; 0: off (no hook at all)
+  every: 0                # every N training episodes, one deterministic episode -> <run_dir>/recordings/episode_<NNNNN>.rrd (zero-padded); 0: off (no hook at all)
   steps: null             # steps per recording (null: a full episode)
   seed: 20000             # seed of the recording env
 

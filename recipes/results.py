@@ -1,4 +1,8 @@
-"""Generate RESULTS.md from a reproduction's results directory (its manifest.json and CSVs).
+"""Generate a reproduction's RESULTS.md again from its results directory (manifest.json and CSVs).
+
+By default the report and its figures go where the reproduction's preset writes them (the
+manifest's ``preset.results_md`` and ``preset.docs_dir``: e.g. docs/RESULTS_paper_es.md and
+docs/figures/paper_es/ for results/paper_es); ``out`` and ``docs_dir`` send them elsewhere.
 
     python recipes/results.py results_dir=results/medium                 # -> RESULTS.md, figures -> docs/figures
     python recipes/results.py results_dir=results/quick out=/tmp/R.md docs_dir=null
@@ -6,16 +10,29 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import hydra
 from omegaconf import DictConfig
 
 from oceandiv.config import CONF_DIR
-from oceandiv.experiments.results_md import write_results_md
+from oceandiv.experiments.results_md import report_targets, write_results_md
+
+PRESET_DOCS = "preset"
 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="results", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    path = write_results_md(cfg.results_dir, cfg.out, docs_dir=cfg.docs_dir)
+    man = Path(cfg.results_dir) / "manifest.json"
+    try:
+        preset = json.loads(man.read_text()).get("preset", {}) if man.is_file() else {}
+    except (OSError, json.JSONDecodeError):
+        preset = {}  # write_results_md says what is wrong with the manifest in the report itself
+    md, docs = report_targets(preset, cfg.results_dir)
+    if cfg.docs_dir != PRESET_DOCS:
+        docs = cfg.docs_dir
+    path = write_results_md(cfg.results_dir, cfg.out or md, docs_dir=docs)
     print(f"wrote {path}")
 
 

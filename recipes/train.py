@@ -10,7 +10,7 @@
 
 Writes under the Hydra run dir: CSV logs, checkpoints/last.pt, training_curves.png/.csv, and after
 training an evaluation table (CSV + JSON, compared with the greedy baseline) and a rerun recording
-of the last evaluation episode (episode.rrd).
+of one more deterministic episode on the first evaluation env's task (episode.rrd).
 """
 
 from __future__ import annotations

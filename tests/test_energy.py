@@ -1,4 +1,4 @@
-"""Propulsion/hover power model (DESIGN §4.5) and the batched energy meter."""
+"""Propulsion/hover power model (docs/DESIGN.md §4.5) and the batched energy meter."""
 import pytest
 import torch
 

@@ -258,6 +258,16 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
 
     write_results_md(data, tmp_path / "R2.md", docs_dir=tmp_path / "docs")  # from the copies: they stay
     assert (data / "manifest.json").read_bytes() == (out / "manifest.json").read_bytes()
+    # by default the recipe writes where the reproduction's preset does (manifest preset.results_md,
+    # preset.docs_dir), not over the root RESULTS.md
+    own = tmp_path / "own"
+    shutil.copytree(data, own)
+    man_own = json.loads((own / "manifest.json").read_text())
+    man_own["preset"].update(results_md=str(tmp_path / "own_report.md"), docs_dir=str(tmp_path / "own_docs"))
+    (own / "manifest.json").write_text(json.dumps(man_own))
+    run_recipe("results.py", f"results_dir={own}", cwd=tmp_path)
+    assert (tmp_path / "own_report.md").is_file() and not (tmp_path / "RESULTS.md").exists()
+    assert json.loads((tmp_path / "own_docs" / "data" / "manifest.json").read_text()) == man_own
     assert [ln for ln in again.splitlines() if "| S-Surface |" in ln] == [ln for ln in md2.splitlines()
                                                                           if "| S-Surface |" in ln]
     # a value changed in the CSV shows up in the regenerated file (nothing is cached or typed in)

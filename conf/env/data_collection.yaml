@@ -4,7 +4,7 @@
 name: data_collection
 n_envs: 1            # batched envs per process (TorchRL batch_size=[n_envs])
 dtype: float32       # float32 | float64
-compile_physics: false  # torch.compile the 20 Hz closed-loop step (about 3x faster after 10-20 s of compiling)
+compile_physics: false  # torch.compile the 20 Hz closed-loop step (~3x faster at large batches, 9-16x at batch 1, after 22-40 s of compiling)
 n_auv: 2
 n_sensors: 60
 area_m: 200.0
@@ -21,7 +21,7 @@ buffer_capacity: 5000.0
 priority_alpha: 0.05
 collect_radius_m: 18.0
 packet_mbit: 2.0     # Q: Mbit in a full buffer
-min_collect_fill: 0.05  # targets/collections need this buffer fraction (no re-collecting an emptied SN)
+min_collect_fill: 0.05  # collections need this buffer fraction and emptier SNs are targeted last (no re-collecting an emptied SN)
 depth_step_m: 0.8    # action a0 scale
 yaw_step_rad: 0.15   # action a1 scale
 rpm_per_unit: 380.0  # rpm = (a2 + 3) * rpm_per_unit

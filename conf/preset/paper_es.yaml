@@ -1,5 +1,5 @@
 # The paper's training budget for one sea state: both agents trained for 300 episodes x 1000 s
-# (300,000 frames; the paper gives the 300 episodes, DESIGN.md §5 the 1000 s) in ES, two training
+# (300,000 frames; the paper gives the 300 episodes, docs/DESIGN.md §5 the 1000 s) in ES, two training
 # seeds, and the ES experiments (Figs. 3-6, Table II's ES rows) on those runs. What fits working
 # sessions on the project's 2-core CPU: 30 envs side by side in a collector worker process
 # (collector=process: collection overlaps the updates) and 0.5 updates per frame (the paper: one
@@ -13,7 +13,7 @@ defaults:
   - _self_
 
 name: paper_es
-description: 4 runs of 300 episodes x 1000 s in ES (30 envs in a worker process, 0.5 updates per frame), 2 seeds; 1.3-2.6 h per seed with train_jobs=2 on 2 cores (VM-dependent, BENCHMARKS.md)
+description: 4 runs of 300 episodes x 1000 s in ES (30 envs in a worker process, 0.5 updates per frame), 2 seeds; 1.3-1.9 h per seed with train_jobs=2 on 2 cores (VM-dependent, BENCHMARKS.md)
 seeds: [0, 1]
 sea_states: [es]
 train_overrides: [experiment=paper, device=cpu, env.n_envs=30, collector=process, train.updates_per_step=0.5,

@@ -33,11 +33,11 @@ PAPER_FIG6: dict[str, dict[str, float]] = {
 }
 
 #: §III-A: the paper's training budget and machine. The paper states the 300 episodes, about 7 h and
-#: the machine; the 1000-s episode is DESIGN.md §5's reading of the task (the paper gives no episode
+#: the machine; the 1000-s episode is docs/DESIGN.md §5's reading of the task (the paper gives no episode
 #: length), and RESULTS files say so.
 PAPER_BUDGET: dict[str, object] = {
     "episodes": 300,
-    "episode_s": 1000.0,  # not in the paper: DESIGN.md §5
+    "episode_s": 1000.0,  # not in the paper: docs/DESIGN.md §5
     "wall_h": 7.0,
     "machine": "Ryzen 9 5950X CPU + RTX 3060 GPU, Python 3.12",
 }

@@ -401,11 +401,9 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     man.data["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")
     man.save()
     if "results" in stages:
-        from oceandiv.experiments.results_md import write_results_md
+        from oceandiv.experiments.results_md import report_targets, write_results_md
 
-        md = Path(preset.get("results_md") or out / "RESULTS.md")
-        docs = preset.get("docs_dir")
-        path = write_results_md(out, md, docs_dir=Path(docs) if docs else None)
+        path = write_results_md(out, *report_targets(preset, out))
         man.data["stages"]["results"] = {"status": "done", "outputs": {"md": str(path)}}
         man.save()
         log(f"[results] wrote {path}")

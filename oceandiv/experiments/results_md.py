@@ -303,7 +303,7 @@ def _setup(man: Mapping, results: Path) -> str:
     out.append("")
     out.append(f"The paper: {PAPER_BUDGET['episodes']} episodes per run, about {format_value(PAPER_BUDGET['wall_h'])} h "
                f"on {PAPER_BUDGET['machine']}. It gives no episode length or update rate: episodes of "
-               f"{format_value(PAPER_BUDGET['episode_s'])} s ({pf} frames, DESIGN.md §5) and 1 update per frame "
+               f"{format_value(PAPER_BUDGET['episode_s'])} s ({pf} frames, docs/DESIGN.md §5) and 1 update per frame "
                "(Algorithm 1 updates at every step) are this repository's reading, used as \"the paper's\" below.")
     return "\n".join(out) + "\n"
 
@@ -613,6 +613,14 @@ def copy_report_inputs(results_dir: str | Path, data_dir: str | Path) -> list[Pa
     if copied:
         fresh.rename(data)
     return copied
+
+
+def report_targets(preset: Mapping, results_dir: str | Path) -> tuple[Path, Path | None]:
+    """Where a reproduction of ``preset`` (a preset config or a manifest's ``preset``) writes its report
+    and copies its figures: ``preset.results_md`` (default ``<results_dir>/RESULTS.md``) and
+    ``preset.docs_dir`` (default none: the report links the figures inside ``results_dir``)."""
+    docs = preset.get("docs_dir")
+    return Path(preset.get("results_md") or Path(results_dir) / "RESULTS.md"), (Path(docs) if docs else None)
 
 
 def write_results_md(results_dir: str | Path, md_path: str | Path, docs_dir: str | Path | None = None) -> Path:

@@ -1,6 +1,6 @@
 """AUV power draw (propulsion + hotel load, or hovering) and a batched energy meter.
 
-The model is the one of DESIGN §4.5, itself taken from the predecessor code of the Ocean Diviner
+The model is the one of docs/DESIGN.md §4.5, itself taken from the predecessor code of the Ocean Diviner
 paper's authors: while moving at speed V (m/s)
 
     F = 0.5 Cd S V^2,   eta(V) = c3 V^3 + c2 V^2 + c1 V + c0,   P = F V / eta(V) + P_hotel,
@@ -28,7 +28,7 @@ P = F V / eta away from the division blow-up a fitted polynomial reaches past it
 
 @dataclass(frozen=True)
 class PropulsionEnergy:
-    """Electrical power of a REMUS-class AUV, moving or hovering (DESIGN §4.5; predecessor code).
+    """Electrical power of a REMUS-class AUV, moving or hovering (docs/DESIGN.md §4.5; predecessor code).
 
     Fields (validated; ValueError names the field):
     - `drag_coefficient` Cd (> 0), default 0.7.

@@ -203,7 +203,7 @@ SEA_STATES: dict[str, SeaState] = {
         current_direction_rad=math.pi / 4, current_direction_std_rad=0.3,
         current_vertical_max_mps=0.06),
 }
-"""Preset sea states. The paper names ES and VES without numbers; these are ours (DESIGN §4.2):
+"""Preset sea states. The paper names ES and VES without numbers; these are ours (docs/DESIGN.md §4.2):
 wave heights inside the WMO sea-state code bands (WMO-No. 306, Manual on Codes, code table 3700:
 7 "high" 6-9 m, 8 "very high" 9-14 m), peak periods typical of such storm seas, and mean currents
 of 0.3 and 0.6 m/s."""

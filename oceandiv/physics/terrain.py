@@ -1,4 +1,4 @@
-"""Smooth, seeded procedural seabed, one per environment (DESIGN §4.3).
+"""Smooth, seeded procedural seabed, one per environment (docs/DESIGN.md §4.3).
 
 The seabed depth (m, positive down, NED) over the operating area [0, Lx] x [0, Ly] is a sum of a
 few low-wavenumber plane cosine modes,
