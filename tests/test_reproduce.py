@@ -276,7 +276,6 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
         if (r["strategy"], r["metric"]) == ("OA", "expected_q"):
             r["mean"], r["std"] = 777.25, 0.0
     edited = tmp_path / "edited"
-    import shutil
     shutil.copytree(out, edited, ignore=shutil.ignore_patterns("runs", "logs"))
     write_csv(rows, edited / "fig6_selection" / "fig6_metrics.csv")
     assert "| OA | 777.2 ± 0 |" in results_markdown(edited, edited / "RESULTS.md")
