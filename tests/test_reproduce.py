@@ -9,6 +9,7 @@ configs against independent references.
 
 import dataclasses
 import json
+import math
 import re
 import shutil
 import subprocess
@@ -337,14 +338,19 @@ def test_results_md_claims_an_order_only_beyond_ties_and_the_spread():
     tie = _order_note("SSN", cells(pid=(64 / 9, 1.0), smc=(64 / 9, 1.0), s=(6.0, 1.0)), max, "s", name)
     assert tie == "SSN: ours tied, PID and SMC at 7.11; paper S (no order to compare)."
     close = _order_note("SDR", cells(pid=(0.221, 0.15), smc=(0.219, 0.15)), max, "s", name)
-    assert close.startswith("SDR: highest ours PID (0.221), within two standard errors of SMC (0.219): "
+    assert close.startswith("SDR: highest ours PID (0.221), not separated from SMC (0.219) by the t-test: "
                             "not distinguishable")
-    # 2 SE of the difference: sqrt(2) * 2 * 1 / sqrt(8) = 1.0
+    # Welch: SE of the difference sqrt(2 / 8) = 0.5 on 16 degrees of freedom, t_0.975 = 2.120: gaps above 1.06
     assert _order_note("EC", cells(s=(10.0, 1.0), pid=(11.1, 1.0)), min, "s", name) == "EC: lowest ours S (10.0); paper S (agrees)."
     assert _order_note("EC", cells(s=(10.0, 1.0), pid=(10.9, 1.0)), min, "s", name).endswith("not distinguishable; paper S.")
     assert _order_note("EC", cells(s=(12.0, 1.0), pid=(10.0, 1.0)), min, "s", name).endswith("paper S (differs).")
     one = {"a": {"mean": 1.0, "std": 0.0, "n": 1}, "b": {"mean": 1.01, "std": 0.0, "n": 1}}
     assert "not distinguishable" in _order_note("X", one, max, "a", name)  # one value a cell: no spread
+    # two seeds a side: 2 SE (0.024) is exceeded by the gap (0.0268), Welch's t-test (t = 2.2 on 1.4 df) is not
+    two = {"d": {"mean": 0.792, "std": 0.01092, "n": 2}, "t": {"mean": 0.8188, "std": 0.00493, "n": 2}}
+    assert "not distinguishable" in _order_note("SDR", two, max, "d", name)
+    assert _order_note("SDR", {k: {**v, "n": 20} for k, v in two.items()}, max, "d", name) == \
+        "SDR: highest ours T (0.819); paper D (differs)."
 
 
 def test_fig4_statements_count_the_separated_sea_states_by_direction(tmp_path):
@@ -357,8 +363,9 @@ def test_fig4_statements_count_the_separated_sea_states_by_direction(tmp_path):
                          "mean": mean, "std": 1.0, "seeds": 3})
     write_csv(rows, tmp_path / "fig4_training" / "fig4_final.csv")
     _, notes = _fig4_section(tmp_path, lambda *a: "")
-    assert notes == ["Fig. 4, end-of-training SSN: diffusion-TD3 / TD3 = ideal 2.00, ES 0.92, VES 0.22 (above TD3 in "
-                     "1 of 3 sea states; beyond two standard errors over the seeds: above in 1, below in 1); the "
+    # Welch on 3 seeds a side (std 1): the gap must exceed t_0.975(4 df) x 1 = 2.78, so ES's 0.5 is no order
+    assert notes == ["Fig. 4, end-of-training SSN: diffusion-TD3 / TD3 = ideal 2.00, ES 0.92, VES 0.22 (mean above "
+                     "TD3's in 1 of 3 sea states; separated by the t-test over the seeds: above in 1, below in 1); the "
                      "paper reports higher for Diffusion+RL."]
 
 
@@ -778,6 +785,72 @@ def test_fig4_combines_seeds_over_their_common_episodes(tmp_path):
     final = {r["metric"]: r for r in read_csv(paths["final_csv"])}
     assert (final["sdr_mbps"]["mean"], final["sdr_mbps"]["std"]) == (3.0, 0.5)
     assert paths["png"].stat().st_size > 0
+
+
+def test_fig4_end_window_is_the_exact_fraction_of_the_episodes(tmp_path):
+    from oceandiv.experiments.fig4_training import training_curves_experiment
+
+    write_csv([{"episode": i, "sdr_mbps": float(i), "ssn": 0.0, "ec_w": 0.0} for i in range(100)],
+              tmp_path / "s0" / "training_curves.csv")
+    paths = training_curves_experiment({("es", "td3"): [tmp_path / "s0"]}, tmp_path / "fig4", final_frac=0.07)
+    final = {r["metric"]: r for r in read_csv(paths["final_csv"])}["sdr_mbps"]
+    # 0.07 x 100 is 7.000000000000001 in floating point: its ceiling must still be 7 episodes, 93..99
+    assert (final["last_episodes"], final["mean"]) == (7, 96.0)
+
+
+def test_table2_orders_are_tested_over_training_seeds_not_episodes(tmp_path):
+    """Two training seeds x 3 envs a controller: the envs of a seed share its policy, so a gap that is
+    large against the spread within seeds but small against the seeds' spread claims no order."""
+    from oceandiv.experiments.results_md import _table2_section
+
+    eps, table = [], []
+    for ctrl, shift in (("s_surface", 0.0), ("pid", 2.0)):
+        vals = []
+        for seed, offset in ((0, 0.0), (1, 2.0)):
+            for env in range(3):
+                v = 10.0 + offset + shift + 0.01 * env
+                vals.append(v)
+                eps.append({"controller": ctrl, "sea_state": "es", "train_seed": seed, "env": env,
+                            "sdr_mbps": v, "ec_w": 300.0 + v, "ssn": v})
+        mean = sum(vals) / len(vals)
+        std = math.sqrt(sum((v - mean) ** 2 for v in vals) / len(vals))
+        for m, mu in (("sdr_mbps", mean), ("ec_w", 300.0 + mean), ("ssn", mean)):
+            table.append({"controller": ctrl, "sea_state": "es", "metric": m, "mean": mu, "std": std, "n": 6,
+                          "paper_mean": 1.0, "paper_std": 0.1})
+    write_csv(table, tmp_path / "table2" / "table2.csv")
+    man = {"preset": {"table2": {"seeds": 3, "episodes": 1}}}
+    write_csv(eps, tmp_path / "table2" / "table2_episodes.csv")
+    _, notes = _table2_section(tmp_path, man)
+    assert notes and all("(t-test over the 2 training seeds' means)" in n and "not distinguishable" in n
+                         for n in notes), notes
+    # (over the 6 episodes, Welch would separate the 2.0 gap: 2.0 > t(10 df) x sqrt(2 / 5) = 1.41; over the
+    # seeds it needs > t(2 df) x sqrt(2) = 6.1.) One training seed with a small spread: the gap separates
+    write_csv([{**r, "train_seed": 0} for r in eps], tmp_path / "table2" / "table2_episodes.csv")
+    for r in table:
+        r["std"] = 0.01
+    write_csv(table, tmp_path / "table2" / "table2.csv")
+    _, notes = _table2_section(tmp_path, man)
+    assert notes[0] == "ES, SDR (Mbit/s): highest ours PID (13.0); paper S-Surface (differs).", notes
+
+
+def test_fig6_statements_claim_orders_by_the_t_test(tmp_path):
+    from oceandiv.experiments.results_md import _fig6_section
+
+    rows = []
+    for s, (q, sdr) in {"OA": (0.49, 0.80), "CA1": (0.52, 0.70), "CA2": (0.5, 0.7), "CA3": (0.6, 0.7),
+                        "CA4": (0.74, 0.7), "TD3": (0.1, 0.81)}.items():
+        rows += [{"strategy": s, "metric": "expected_q", "mean": q, "std": 0.5, "n": 2},
+                 {"strategy": s, "metric": "sdr_mbps", "mean": sdr, "std": 0.01, "n": 2},
+                 {"strategy": s, "metric": "ssn", "mean": 27.0, "std": 0.0, "n": 2},
+                 {"strategy": s, "metric": "ec_w", "mean": 390.0, "std": 5.0, "n": 2}]
+    write_csv(rows, tmp_path / "fig6_selection" / "fig6_metrics.csv")
+    _, notes = _fig6_section(tmp_path, lambda *a: "")
+    text = " ".join(notes)
+    assert "by construction" not in text and "(differs)" not in text
+    assert notes[0].startswith("Fig. 6, E[Q] among the diffusion candidates: highest ours CA4 (0.74), not separated")
+    assert notes[1].startswith("Fig. 6, E[Q] among the diffusion candidates: lowest ours OA (0.49), not separated")
+    assert notes[2].startswith("Fig. 6, SDR (Mbit/s), OA vs TD3: highest ours TD3 (0.81), not separated from OA (0.8)")
+    assert notes[3] == "Fig. 6, SSN, OA vs TD3: ours tied, OA and TD3 at 27.0; paper OA (no order to compare)."
 
 
 def test_the_report_names_the_commit_that_computed_each_stage(quick):

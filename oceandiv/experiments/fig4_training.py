@@ -63,7 +63,7 @@ def training_curves_experiment(runs: Mapping[tuple[str, str], Sequence[str | Pat
                     rows.append({"sea_state": sea, "agent": agent, "metric": m, "episode": e + 1,
                                  "mean": float(col.mean()), "std": float(col.std()), "min": float(col.min()),
                                  "max": float(col.max()), "seeds": arr.shape[0]})
-                tail = max(1, math.ceil(final_frac * n))
+                tail = max(1, math.ceil(round(final_frac * n, 9)))  # 0.07 x 100 is 7.000000000000001
                 per_seed = arr[:, -tail:].mean(1)
                 final.append({"sea_state": sea, "agent": agent, "metric": m, "episodes": n, "last_episodes": tail,
                               "mean": float(per_seed.mean()), "std": float(per_seed.std()), "seeds": arr.shape[0]})

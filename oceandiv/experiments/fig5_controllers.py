@@ -91,13 +91,13 @@ def controller_experiment(checkpoint: str | Path, controllers: Mapping[str, Mapp
         plot_traj[name] = {"t_s": t[:, 0], "yaw": eta[0, :, 0, 0, 5], "yaw_ref": arr["yaw_ref"][:steps, 0, 0],
                            "depth": eta[0, :, 0, 0, 2], "depth_ref": arr["depth_ref"][:steps, 0, 0]}
         s = summarize([r for r in ep_rows if r["controller"] == name], FIG5_METRICS)
-        stats[name] = {m: (v["mean"], v["std"]) for m, v in s.items()}
-    summary = [{"controller": name, "metric": m, "mean": v[0], "std": v[1], "n": seeds * episodes}
+        stats[name] = {m: (v["mean"], v["std"], v["n"]) for m, v in s.items()}
+    summary = [{"controller": name, "metric": m, "mean": v[0], "std": v[1], "n": v[2]}
                for name, st in stats.items() for m, v in st.items()]
     paths = {"episodes_csv": write_csv(ep_rows, out / "fig5_episodes.csv"),
              "errors_csv": write_csv(summary, out / "fig5_errors.csv"),
              "trajectories_csv": write_csv(traj_rows, out / "fig5_trajectories.csv")}
     title = (f"same {agent.name} policy (trained with {cfg['controller']['name']}), "
-             f"{cfg['sea_state']['name']} sea, {seeds} seeds x {episodes} episodes")
+             f"{cfg['sea_state']['name']} sea, {seeds} evaluation envs x {episodes} episodes")
     paths["png"] = plot_controller_comparison(plot_traj, stats, out / "fig5_tracking.png", title=title, pdf=True)
     return paths

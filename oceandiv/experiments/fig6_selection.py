@@ -77,7 +77,8 @@ def selection_experiment(diffusion_checkpoint: str | Path, td3_checkpoint: str |
         _check_same_task(cfg, cfg_td3, str(diffusion_checkpoint), str(td3_checkpoint))
         keys = td3.td3_loss.tensor_keys
         critic = TwinQ.from_loss(td3.td3_loss)
-        pol = TensorDictSequential(td3.eval_policy, ExecutedQ(critic, action_key=keys.action, q_key=q_key))
+        pol = TensorDictSequential(td3.eval_policy, ExecutedQ(critic, action_key=keys.action, q_key=q_key,
+                                                                reduce=selector.reduce))
         runs["td3"] = (shared_start(cfg_td3, n_starts, 1, seed, device), pol, ["TD3"])
     ep_rows, traj_rows, plot_traj = [], [], {}
     for st, policy, names in runs.values():

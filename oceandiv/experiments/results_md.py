@@ -22,6 +22,7 @@ from pathlib import Path
 from oceandiv.config import time_hidden_of
 from oceandiv.experiments.io import read_csv
 from oceandiv.experiments.paper import PAPER_BUDGET, PAPER_FIG5_S_SURFACE, PAPER_FIG6, PAPER_SOURCE, PAPER_TABLE2
+from oceandiv.experiments.stats import welch_separated
 from oceandiv.experiments.table2 import CONTROLLER_NAMES, SEA_NAMES, format_value, table2_markdown
 
 __all__ = ["write_results_md", "results_markdown", "FIGURES"]
@@ -71,6 +72,14 @@ def _by(rows: Sequence[Mapping], *keys: str) -> dict:
     return {tuple(r[k] for k in keys): r for r in rows}
 
 
+def _by_list(rows: Sequence[Mapping], *keys: str) -> dict:
+    """Rows grouped (in first-seen order) by the values of ``keys``."""
+    out: dict = {}
+    for r in rows:
+        out.setdefault(tuple(r[k] for k in keys) if len(keys) > 1 else r[keys[0]], []).append(r)
+    return out
+
+
 class _Fig:
     def __init__(self, results: Path, md_path: Path, docs_dir: Path | None):
         self.results, self.md_dir, self.docs = results, md_path.parent, docs_dir
@@ -101,9 +110,9 @@ def _shown_path(path: Path, md_dir: Path) -> str:
 
 def _ranked(stats: Mapping[str, Mapping], best) -> tuple[list[str], str | None, bool]:
     """``(leaders, runner_up, separated)`` of ``{name: {"mean", "std", "n"}}`` under ``best`` (max or
-    min of the means): all names tied at the best mean, the next best, and whether the leader is ahead
-    of it by more than two standard errors of their difference (from each cell's population std over
-    its n values, SE = std / sqrt(n - 1)). A tie, a gap within that spread or a cell of a single value
+    min of the means): all names tied at the best mean, the next best, and whether Welch's t-test at
+    5 % separates the leader from it (:func:`oceandiv.experiments.stats.welch_separated`, from each
+    cell's population std over its n values). A tie, an unseparated gap or a cell of a single value
     claims no order."""
     means = {k: float(v["mean"]) for k, v in stats.items()}
     top = best(means.values())
@@ -112,13 +121,13 @@ def _ranked(stats: Mapping[str, Mapping], best) -> tuple[list[str], str | None, 
     if not rest:
         return leaders, None, False
     runner = best(rest, key=means.get)
-    if len(leaders) > 1 or min(int(stats[k].get("n", 1)) for k in (leaders[0], runner)) < 2:
-        return leaders, runner, False  # a tie, or a cell of one value: no spread to judge a gap by
+    if len(leaders) > 1:
+        return leaders, runner, False
 
-    def se(k):
-        return float(stats[k].get("std", 0.0)) / math.sqrt(max(int(stats[k].get("n", 1)) - 1, 1))
+    def cell(k):
+        return means[k], float(stats[k].get("std", 0.0)), int(stats[k].get("n", 1))
 
-    return leaders, runner, abs(means[leaders[0]] - means[runner]) > 2.0 * math.hypot(se(leaders[0]), se(runner))
+    return leaders, runner, welch_separated(*cell(leaders[0]), *cell(runner))
 
 
 def _order_note(prefix: str, stats: Mapping[str, Mapping], best, paper_choice: str | None, name) -> str:
@@ -131,8 +140,9 @@ def _order_note(prefix: str, stats: Mapping[str, Mapping], best, paper_choice: s
     if len(leaders) > 1:
         return f"{prefix}: ours tied, {' and '.join(name(k) for k in leaders)} at {value}{paper} (no order to compare)."
     if not separated:
-        return (f"{prefix}: {word} ours {name(leaders[0])} ({value}), within two standard errors of "
-                f"{name(runner)} ({format_value(float(stats[runner]['mean']))}): not distinguishable{paper}.")
+        return (f"{prefix}: {word} ours {name(leaders[0])} ({value}), not separated from "
+                f"{name(runner)} ({format_value(float(stats[runner]['mean']))}) by the t-test: not "
+                f"distinguishable{paper}.")
     agrees = "" if not paper_choice else (" (agrees)" if leaders[0] == paper_choice else " (differs)")
     return f"{prefix}: {word} ours {name(leaders[0])} ({value}){paper}{agrees}."
 
@@ -279,8 +289,9 @@ def _setup(man: Mapping, results: Path) -> str:
     out.append(f"- Seeds: training {p.get('seeds')}; evaluation envs seeded from {ev.get('seed')} "
                f"(env i of a batch draws from stream ({ev.get('seed')}, i))")
     out.append("- Spreads: ± is the population standard deviation over a cell's n values (seeds, envs or "
-               "episodes, as each table says); an order between cells is claimed below only where the gap "
-               "exceeds two standard errors of the difference")
+               "episodes, as each table says); an order between cells is claimed below only where Welch's "
+               "two-sided t-test separates them at 5 % (`oceandiv/experiments/stats.py`; with values from "
+               "several training seeds, over the seeds' means)")
     out.append(f"- Training overrides of `conf/config.yaml` for every run: `{' '.join(p.get('train_overrides', []))}`"
                + "".join(f"; {a}: `{' '.join(o)}`" for a, o in (p.get("agent_overrides") or {}).items() if o))
     for line in (_agent_settings(runs, results), _exploration_at_end(runs, results)):
@@ -337,14 +348,38 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
     if ratio_rows:
         out += ["", "Ours / paper, ratio of the means:", "",
                 _table(["controller", "sea", "SDR", "EC", "SSN"], ratio_rows)]
+    units = _table2_seed_units(results / "table2" / "table2_episodes.csv")
     for sea in ("es", "ves"):
         for m, best in (("sdr_mbps", max), ("ssn", max), ("ec_w", min)):
-            ours = {c: r for (c, s, mm), r in by.items() if s == sea and mm == m}
+            ours = {c: units.get((c, s, mm), r) for (c, s, mm), r in by.items() if s == sea and mm == m}
             paper = {c: v[m][0] for (c, s), v in PAPER_TABLE2.items() if s == sea and m in v and c in ours}
             if len(ours) >= 2 and len(paper) == len(ours):
-                notes.append(_order_note(f"{SEA_NAMES[sea]}, {_LABELS[m]}", ours, best, best(paper, key=paper.get),
-                                         lambda c: CONTROLLER_NAMES.get(c, c)))
+                over = (f" (t-test over the {next(iter(ours.values()))['n']} training seeds' means)"
+                        if all((c, sea, m) in units for c in ours) else "")
+                notes.append(_order_note(f"{SEA_NAMES[sea]}, {_LABELS[m]}{over}", ours, best,
+                                         best(paper, key=paper.get), lambda c: CONTROLLER_NAMES.get(c, c)))
     return "\n".join(out) + "\n", notes
+
+
+def _table2_seed_units(path: Path) -> dict:
+    """``(controller, sea_state, metric) -> {"mean", "std", "n"}`` over the training seeds' means of a
+    Table II cell, for the cells evaluated with more than one training seed (read from
+    ``table2_episodes.csv``; empty without it). A cell's envs share one policy per seed, so its
+    episodes cluster by seed: the seeds, not the episodes, are the independent values."""
+    rows = _read(path) if path.is_file() else None
+    out: dict = {}
+    if not rows or "train_seed" not in rows[0]:
+        return out
+    for (ctrl, sea), cell in _by_list(rows, "controller", "sea_state").items():
+        per_seed = _by_list(cell, "train_seed")
+        if len(per_seed) < 2:
+            continue
+        for m in ("sdr_mbps", "ec_w", "ssn"):
+            means = [sum(float(r[m]) for r in rs) / len(rs) for rs in per_seed.values()]
+            mu = sum(means) / len(means)
+            out[(ctrl, sea, m)] = {"mean": mu, "std": math.sqrt(sum((v - mu) ** 2 for v in means) / len(means)),
+                                   "n": len(means)}
+    return out
 
 
 def _fig4_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
@@ -381,15 +416,15 @@ def _fig4_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
                            for s, d, t in pairs)
         above = sum(d > t for _, d, t in pairs)
         spread = ""
-        if not one_seed:  # the seeds' spread: a gap within two standard errors claims no order
+        if not one_seed:  # the seeds' spread: an order only where the t-test separates the agents
             cells = {s: {a: {**by[(s, a, m)], "n": by[(s, a, m)]["seeds"]} for a in ("diffusion_td3", "td3")}
                      for s, _, _ in pairs}
             separated = [s for s, c in cells.items() if _ranked(c, max)[2]]
             ahead = sum(by[(s, "diffusion_td3", m)]["mean"] > by[(s, "td3", m)]["mean"] for s in separated)
-            spread = (f"; beyond two standard errors over the seeds: above in {ahead}, below in "
+            spread = (f"; separated by the t-test over the seeds: above in {ahead}, below in "
                       f"{len(separated) - ahead}")
-        notes.append(f"Fig. 4, end-of-training {_LABELS[m]}: diffusion-TD3 / TD3 = {ratios} (above TD3 in {above} of "
-                     f"{len(pairs)} sea states{spread}); the paper reports {want} for Diffusion+RL.")
+        notes.append(f"Fig. 4, end-of-training {_LABELS[m]}: diffusion-TD3 / TD3 = {ratios} (mean above TD3's in {above} "
+                     f"of {len(pairs)} sea states{spread}); the paper reports {want} for Diffusion+RL.")
     return "\n".join(out) + "\n", notes
 
 
@@ -439,18 +474,14 @@ def _fig6_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
     out.append(_table(["strategy", *[_LABELS[m] for m in metrics]], table_rows))
     notes = []
     diff = [s for s in strategies if s != "TD3" and (s, "expected_q") in by]
-    if diff:
-        best = max(diff, key=lambda s: by[(s, "expected_q")]["mean"])
-        worst = min(diff, key=lambda s: by[(s, "expected_q")]["mean"])
-        notes.append(f"Fig. 6, E[Q] among the diffusion candidates: highest ours {best}, paper OA"
-                     + (" (agrees)" if best == "OA" else " (differs)") + f"; lowest ours {worst}, paper CA4"
-                     + (" (agrees)" if worst == "CA4" else " (differs)") + ". Largely by construction: OA is the "
-                     "critic's top-ranked candidate at every step and CA4 its bottom-ranked, and E[Q] is that "
-                     "critic's value.")
+    if len(diff) >= 2:  # E[Q] is the selecting critic's value along each strategy's own episode
+        q = {s: by[(s, "expected_q")] for s in diff}
+        notes.append(_order_note("Fig. 6, E[Q] among the diffusion candidates", q, max, "OA", str))
+        notes.append(_order_note("Fig. 6, E[Q] among the diffusion candidates", q, min, "CA4", str))
     for m in ("sdr_mbps", "ssn"):
         if ("OA", m) in by and ("TD3", m) in by:
-            notes.append(f"Fig. 6, {_LABELS[m]}: OA {format_value(by[('OA', m)]['mean'])} vs TD3 "
-                         f"{format_value(by[('TD3', m)]['mean'])} (the paper reports OA better than RL alone).")
+            notes.append(_order_note(f"Fig. 6, {_LABELS[m]}, OA vs TD3", {s: by[(s, m)] for s in ("OA", "TD3")}, max,
+                                     "OA", str))
     return "\n".join(out) + "\n", notes
 
 
@@ -475,8 +506,8 @@ def _fig3_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
     if len(rows) >= 2:
         a, b = rows[0]["spread_end_m"], rows[-1]["spread_end_m"]
         notes.append(f"Figs. 3/7: end-point spread {format_value(a)} m at the first stage, {format_value(b)} m at the "
-                     f"last ({'narrower' if b < a else 'not narrower'}; the paper describes scattered candidates that "
-                     "converge).")
+                     f"last ({'narrower' if b < a else 'not narrower'}, from one state: no spread to test the gap "
+                     "by; the paper describes scattered candidates that converge).")
     return "\n".join(out) + "\n", notes
 
 
@@ -581,7 +612,7 @@ def results_markdown(results_dir: str | Path, md_path: str | Path, docs_dir: str
 
 
 #: The files of a results directory a report reads its numbers from (besides ``runs/*/run.json``).
-REPORT_INPUTS = ("manifest.json", "table2/table2.csv", "fig4_training/fig4_final.csv",
+REPORT_INPUTS = ("manifest.json", "table2/table2.csv", "table2/table2_episodes.csv", "fig4_training/fig4_final.csv",
                  "fig5_controllers/fig5_errors.csv", "fig6_selection/fig6_metrics.csv",
                  "fig3_candidates/fig3_stages.csv")
 

@@ -99,7 +99,7 @@ def run_episodes(env, policy: Callable[[TensorDictBase], TensorDictBase], n_epis
 
 
 def summarize(rows: Sequence[Mapping[str, float]], metrics: Sequence[str] = TABLE_METRICS) -> dict:
-    """metric -> {"mean", "std", "n"} over rows (population std)."""
+    """metric -> {"mean", "std", "n"} over the rows that have it (population std; ``n`` counts them)."""
     out = {}
     for m in metrics:
         vals = [r[m] for r in rows if m in r]
