@@ -36,6 +36,25 @@ def test_every_image_the_docs_show_is_committed(doc):
     assert not missing, f"{doc} links images that are not in the repository: {missing}"
 
 
+@pytest.mark.parametrize("data", ["docs/figures/data", "docs/figures/paper_es/data", "docs/figures/paper_ves/data"])
+def test_committed_reports_presets_compose_as_their_manifests_recorded(data):
+    """The README's `make reproduce PRESET=<name>` reruns what a committed report measured: the preset
+    composes today to the settings its manifest recorded (seeds, overrides, stages), description aside.
+    paper_ves once inherited paper_es's second seed while its report and description said one."""
+    import json
+
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from oceandiv.config import CONF_DIR
+
+    recorded = json.loads((README.parent / data / "manifest.json").read_text())["preset"]
+    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        now = OmegaConf.to_container(compose("reproduce", overrides=[f"preset={recorded['name']}"]).preset)
+    keys = (set(recorded) | set(now)) - {"description"}
+    assert {k: now.get(k) for k in keys} == {k: recorded.get(k) for k in keys}
+
+
 @pytest.mark.parametrize("report, data", [("RESULTS.md", "docs/figures/data"),
                                           ("docs/RESULTS_paper_es.md", "docs/figures/paper_es/data"),
                                           ("docs/RESULTS_paper_ves.md", "docs/figures/paper_ves/data")])
