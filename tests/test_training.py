@@ -603,3 +603,32 @@ def test_logger_group_keys_are_checked_and_reach_the_backend(tmp_path, monkeypat
     monkeypatch.setattr(builders, "get_logger", missing)
     with pytest.raises(ImportError, match=r"logger=tensorboard needs the tensorboard package.*pip install tensorboard"):
         builders.make_logger({"backend": "tensorboard"}, str(tmp_path), "train")
+
+
+def test_each_batch_logs_the_losses_of_its_last_update(tmp_path, monkeypatch):
+    """The losses stay on the device through a batch's updates and its last update's values are
+    logged once, at the batch's frame count (a batch without updates logs the previous ones again)."""
+    import csv
+
+    returned = []
+    update = Trainer._update
+
+    def spy(self):
+        out = update(self)
+        returned.append((self.progress.frames, {k: float(v) for k, v in out.items()}))
+        assert all(isinstance(v, torch.Tensor) and not v.requires_grad for v in out.values())
+        return out
+
+    monkeypatch.setattr(Trainer, "_update", spy)
+    cfg = tiny_cfg("diffusion_td3", episodes=4, extra=["agent.policy_delay=2", "train.updates_per_step=0.3"])
+    Trainer(cfg, tmp_path).run()
+    last = {}
+    for frames, out in returned:
+        last[frames] = out  # later updates of a batch overwrite earlier ones
+    for name in ("loss_qvalue", "loss_diffusion"):
+        path = next(tmp_path.rglob(f"{name}.csv"))
+        with path.open() as f:
+            rows = [r for r in csv.reader(f) if r and r[0].lstrip("-").replace(".", "").isdigit()]
+        logged = {int(float(r[0])): float(r[1]) for r in rows}
+        assert logged, f"{path} holds no rows"
+        assert {f: logged[f] for f in last} == pytest.approx({f: v[name] for f, v in last.items()}, rel=1e-6)

@@ -321,8 +321,10 @@ class Trainer:
         self._runtime = None
 
     # ------------------------------------------------------------------ updates
-    def _update(self) -> dict[str, float]:
-        """One gradient update: critic; actor + targets every ``policy_delay``; diffusion."""
+    def _update(self) -> dict[str, torch.Tensor]:
+        """One gradient update: critic; actor + targets every ``policy_delay``; diffusion. Returns the
+        detached losses as tensors: the run reads only a batch's last update's values, so a host copy
+        per update would stall CUDA for nothing (the finiteness checks are the only syncs)."""
         a, p = self.agent, self.progress
         where = f"at update {p.updates}; last good checkpoint: {self.last_checkpoint}"
         sample = self.buffer.sample(int(a.cfg["batch_size"]))
@@ -331,7 +333,7 @@ class Trainer:
         a.optimizers["critic"].zero_grad(set_to_none=True)
         q_loss.backward()
         a.optimizers["critic"].step()
-        out = {"loss_qvalue": q_loss.item()}
+        out = {"loss_qvalue": q_loss.detach()}
         p.critic_updates += 1
         if p.critic_updates % int(a.cfg["policy_delay"]) == 0:
             actor_loss, _ = a.td3_loss.actor_loss(sample)
@@ -340,7 +342,7 @@ class Trainer:
             actor_loss.backward()
             a.optimizers["actor"].step()
             a.target_updater.step()
-            out["loss_actor"] = actor_loss.item()
+            out["loss_actor"] = actor_loss.detach()
         if a.diffusion_loss is not None:
             dsample = self.buffer.sample(int(a.cfg["diffusion"]["batch_size"]))
             d_loss = a.diffusion_loss(dsample)["loss_diffusion"]
@@ -348,7 +350,7 @@ class Trainer:
             a.optimizers["diffusion"].zero_grad(set_to_none=True)
             d_loss.backward()
             a.optimizers["diffusion"].step()
-            out["loss_diffusion"] = d_loss.item()
+            out["loss_diffusion"] = d_loss.detach()
         p.updates += 1
         return out
 
@@ -427,7 +429,7 @@ class Trainer:
                     p.returns = []
                 self._restore_runtime(collector)
             next_ckpt = (p.episodes // s.checkpoint_every + 1) * s.checkpoint_every if s.checkpoint_every else None
-            losses: dict[str, float] = {}
+            losses: dict[str, torch.Tensor] = {}
             t0, frames0, wall0 = time.perf_counter(), p.frames, p.wall_s
             for batch in collector:
                 self._carrier = None if collector._carrier is None else collector._carrier.clone()
@@ -444,8 +446,10 @@ class Trainer:
                     p.update_credit += n * s.updates_per_step
                     due = int(p.update_credit + 1e-9)
                     p.update_credit -= due
-                    for _ in range(due):
-                        losses = self._update()
+                    if due:
+                        for _ in range(due):
+                            last_losses = self._update()
+                        losses = {k: v.item() for k, v in last_losses.items()}
                 done = batch["next", "done"].reshape(-1)
                 if bool(done.any()):
                     has_metrics = "episode" in batch["next"].keys()
