@@ -766,7 +766,8 @@ def test_fig4_combines_seeds_over_their_common_episodes(tmp_path):
         write_csv([{"episode": i, "sdr_mbps": v, "ssn": 2 * v, "ec_w": 300.0 + v} for i, v in enumerate(sdr)],
                   tmp_path / name / "training_curves.csv")
         dirs.append(tmp_path / name)
-    paths = training_curves_experiment({("es", "td3"): dirs}, tmp_path / "fig4", window=2, final_frac=0.5)
+    with pytest.warns(UserWarning, match=r"es / td3: seeds of \[5, 4\] episodes are cut to their common 4.*1 episodes out"):
+        paths = training_curves_experiment({("es", "td3"): dirs}, tmp_path / "fig4_training", window=2, final_frac=0.5)
     rows = [r for r in read_csv(paths["curves_csv"]) if r["metric"] == "sdr_mbps"]
     assert [r["episode"] for r in rows] == [1, 2, 3, 4]
     assert [r["mean"] for r in rows] == [2.0, 2.0, 5.0, 2.0]
@@ -777,11 +778,17 @@ def test_fig4_combines_seeds_over_their_common_episodes(tmp_path):
     # per seed: (3 + 4) / 2 = 3.5 and (7 + 0) / 2 = 3.5; SSN doubles, EC shifts by 300
     assert (final["sdr_mbps"]["mean"], final["sdr_mbps"]["std"]) == (3.5, 0.0)
     assert (final["ssn"]["mean"], final["ec_w"]["mean"]) == (7.0, 303.5)
-    assert (final["sdr_mbps"]["episodes"], final["sdr_mbps"]["last_episodes"]) == (4, 2)
+    assert (final["sdr_mbps"]["episodes"], final["sdr_mbps"]["last_episodes"], final["sdr_mbps"]["episodes_cut"]) \
+        == (4, 2, 1)
+    from oceandiv.experiments.results_md import _fig4_section
+
+    text, _ = _fig4_section(tmp_path, lambda *a: "")
+    assert "leaving out 1 episodes of ES td3" in text
     b[2] = 5.0  # seeds that end apart: std of the per-seed tails (3.5 and 2.5)
     write_csv([{"episode": i, "sdr_mbps": v, "ssn": 2 * v, "ec_w": 300.0 + v} for i, v in enumerate(b)],
               tmp_path / "s1" / "training_curves.csv")
-    paths = training_curves_experiment({("es", "td3"): dirs}, tmp_path / "fig4b", window=2, final_frac=0.5)
+    with pytest.warns(UserWarning, match="cut to their common 4"):
+        paths = training_curves_experiment({("es", "td3"): dirs}, tmp_path / "fig4b", window=2, final_frac=0.5)
     final = {r["metric"]: r for r in read_csv(paths["final_csv"])}
     assert (final["sdr_mbps"]["mean"], final["sdr_mbps"]["std"]) == (3.0, 0.5)
     assert paths["png"].stat().st_size > 0

@@ -9,11 +9,16 @@ Reads each run's ``training_curves.csv`` (one row per finished training episode,
   mean, std, min and max over seeds;
 - ``fig4_final.csv``: per sea state, agent and metric the mean and std over seeds of each seed's
   mean over its last ``final_frac`` of episodes (what "by the end of training" compares).
+
+Seeds of one condition are compared over the episodes they all have: a longer run is cut to the
+shortest one's length (equal budgets; its end window is then not its own end), with a warning and
+the number of episodes left out in ``fig4_final.csv``'s ``episodes_cut``.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -57,6 +62,11 @@ def training_curves_experiment(runs: Mapping[tuple[str, str], Sequence[str | Pat
         for agent, per_metric in per_agent.items():
             for m, seeds in per_metric.items():
                 n = min(len(s) for s in seeds)
+                cut = sum(len(s) - n for s in seeds)
+                if cut and m == metrics[0]:
+                    warnings.warn(f"Fig. 4, {sea} / {agent}: seeds of {[len(s) for s in seeds]} episodes are cut to "
+                                  f"their common {n}; curves and end-of-training means leave {cut} episodes out",
+                                  stacklevel=2)
                 arr = np.stack([s[:n] for s in seeds])
                 for e in range(n):
                     col = arr[:, e]
@@ -65,7 +75,7 @@ def training_curves_experiment(runs: Mapping[tuple[str, str], Sequence[str | Pat
                                  "max": float(col.max()), "seeds": arr.shape[0]})
                 tail = max(1, math.ceil(round(final_frac * n, 9)))  # 0.07 x 100 is 7.000000000000001
                 per_seed = arr[:, -tail:].mean(1)
-                final.append({"sea_state": sea, "agent": agent, "metric": m, "episodes": n, "last_episodes": tail,
+                final.append({"sea_state": sea, "agent": agent, "metric": m, "episodes": n, "episodes_cut": cut, "last_episodes": tail,
                               "mean": float(per_seed.mean()), "std": float(per_seed.std()), "seeds": arr.shape[0]})
     paths = {"curves_csv": write_csv(rows, out / "fig4_training_curves.csv"),
              "final_csv": write_csv(final, out / "fig4_final.csv")}

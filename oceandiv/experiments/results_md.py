@@ -397,9 +397,14 @@ def _fig4_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
     budgets = sorted({(int(float(r["last_episodes"])), int(float(r["episodes"]))) for r in rows})
     span = (f"the last {budgets[0][0]} of {budgets[0][1]} episodes" if len(budgets) == 1 else
             "the last episodes of each condition (" + ", ".join(f"{t} of {e}" for t, e in budgets) + ")")
+    cut = {f"{SEA_NAMES.get(r['sea_state'], r['sea_state'])} {r['agent']}": int(float(r["episodes_cut"]))
+           for r in rows if int(float(r.get("episodes_cut") or 0))}
     out.append(f"End of training: the mean over {span} of "
-               + ("the one training seed (no spread over seeds to show).\n" if one_seed else
-                  "each seed, then mean ± std over seeds.\n"))
+               + ("the one training seed (no spread over seeds to show)" if one_seed else
+                  "each seed, then mean ± std over seeds")
+               + ("" if not cut else "; seeds of unequal length are cut to their common episodes, leaving out "
+                  + ", ".join(f"{n} episodes of {c}" for c, n in cut.items()))
+               + ".\n")
 
     def cell(r):
         return format_value(float(r["mean"])) if one_seed else _pm(r["mean"], r["std"])
