@@ -25,7 +25,7 @@ from oceandiv.physics.ocean import SeaState
 
 __all__ = ["CONF_DIR", "compose_config", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against", "time_hidden_of",
            "group_overrides", "RUN_INDEPENDENT_KEYS", "config_differences", "config_get", "config_set",
-           "config_pop", "under", "int_setting", "float_setting"]
+           "config_pop", "under", "int_setting", "float_setting", "run_seed"]
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 """The repository's ``conf/`` directory (for ``hydra.initialize_config_dir``)."""
@@ -199,11 +199,17 @@ def set_threads(n: int | None) -> None:
     One thread is the default: these workloads are many small tensor ops, most below ATen's
     parallel grain size, so a second thread does not speed a gradient update up (BENCHMARKS.md)
     and only competes with other processes (a collector worker, a second run) for the cores."""
-    if n is None or int(n) == 0:
+    if n is None:
         return
-    if int(n) < 0:
-        raise ValueError(f"threads must be >= 0 (0 keeps torch's default), got {n}")
-    torch.set_num_threads(int(n))
+    n = int_setting({"threads": n}, "threads", minimum=0)  # 0 keeps torch's default
+    if n:
+        torch.set_num_threads(n)
+
+
+def run_seed(cfg: Mapping[str, Any]) -> int:
+    """The run's top-level ``seed`` (default 0) as an int >= 0; a fraction, bool or string raises a
+    ValueError naming ``seed`` (``int()`` would turn ``seed=1.5`` into seed 1 without a word)."""
+    return int_setting({"seed": cfg.get("seed", 0)}, "seed", minimum=0)
 
 
 def time_hidden_of(diffusion_cfg: Mapping[str, Any]) -> int:

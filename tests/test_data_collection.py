@@ -14,7 +14,7 @@ import oceandiv  # noqa: F401  (registers the gymnasium ids)
 from oceandiv.envs.baselines import GreedyPolicy, RandomPolicy, make_baseline
 from oceandiv.envs.data_collection import (EPISODE_METRICS, DataCollectionConfig, DataCollectionEnv,
                                            RewardWeights, repeat_snapshot)
-from oceandiv.envs.tracking import TrackingEnv
+from oceandiv.envs.tracking import TrackingConfig, TrackingEnv
 from oceandiv.physics.kinematics import wrap_angle
 
 SHORT = DataCollectionConfig(episode_s=200.0)
@@ -184,6 +184,33 @@ def test_collision_is_counted_when_two_auvs_are_driven_together():
     assert (td["agents", "observation"].shape[-1]) == SHORT.obs_dim
 
 
+def test_a_tracking_env_restored_into_another_continues_exactly():
+    """VES (waves and current) under PID (an integrator): a fresh env of another seed, given the
+    snapshot, steps like the original, targets, references and returns included."""
+    make_t = lambda seed: TrackingEnv(TrackingConfig(episode_steps=40, segment_s=5.0), sea_state="ves",
+                                      controller={"name": "pid"}, batch_size=2, seed=seed)
+    env, gen = make_t(3), torch.Generator().manual_seed(0)
+    td = env.reset()
+    actions = (torch.rand(15, 2, 2, generator=gen) * 2.4 - 1.2)
+    for a in actions[:7]:
+        td = env.step(td.set("action", a))["next"].clone()
+
+    def continue_(env, td):
+        out = []
+        for a in actions[7:]:
+            td = env.step(td.set("action", a))["next"].clone()
+            out.append(torch.cat((td["observation"], td["reward"], td["actions_clipped"].unsqueeze(-1)), -1))
+        return torch.stack(out)
+
+    snap, before = env.snapshot(), td.clone()
+    first = continue_(env, td)
+    other = make_t(99)
+    other.reset()
+    other.restore(snap)
+    torch.testing.assert_close(other._obs(), before["observation"], rtol=0, atol=0)
+    assert torch.equal(continue_(other, before), first)
+
+
 def test_snapshot_restore_reproduces_the_continuation_exactly():
     env = make(2, "es", seed=21, cfg=NOISY)
     policy = RandomPolicy(seed=1)
@@ -251,7 +278,36 @@ def test_nan_action_raises_and_out_of_range_is_clipped_and_counted():
     td.set(("agents", "action"), torch.tensor([[[2.0, 0.0, -3.0], [0.5, 0.0, 0.0]]]))
     out = env.step(td)["next"]
     assert out["episode", "actions_clipped"].item() == 2
+    assert out["episode", "depth_ref_limited"].item() == 0
     assert env.rpm_ref[0, 0].item() == pytest.approx(2 * 380.0)  # a2 = -3 clipped to -1
+
+
+@pytest.mark.parametrize("key", ["dt", "fin_limit_rad", "pitch_gian"])
+def test_autopilot_settings_the_env_owns_or_does_not_know_are_refused_by_name(key):
+    with pytest.raises(ValueError, match=rf"autopilot setting\(s\) \['{key}'\] cannot be set here; allowed: "
+                                         r"\['rpm_rate_limit', 'pitch_gain', 'pitch_rate_gain'\]"):
+        make(1, autopilot={key: 1.0})
+    assert make(1, autopilot={"pitch_gain": 2.0}).loop.autopilot.pitch_gain == 2.0
+
+
+def test_a_depth_reference_held_at_its_bound_is_counted():
+    """a0 = 1 every step pushes AUV 0's reference down depth_step_m a step until it is held at the
+    deepest seabed; each step that asks for more is counted (AUV 1, a0 = 0, never), and the count
+    restarts with the episode."""
+    env = make(1, "ideal", seed=3)
+    td = env.reset()
+    asked, deepest, expected = env.depth_ref[0, 0].clone(), env.cfg.seabed_depth_m[1], 0
+    for _ in range(80):
+        td.set(("agents", "action"), torch.tensor([[[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]]))
+        moving = bool(env.hover_left[0, 0] == 0)
+        td = env.step(td)["next"].clone()
+        if moving:
+            asked = asked + env.cfg.depth_step_m
+            expected += int(asked > deepest)
+            asked = asked.clamp(max=deepest)
+    assert env.depth_ref[0, 0].item() == deepest and expected > 10
+    assert td["episode", "depth_ref_limited"].item() == expected
+    assert env.reset()["episode", "depth_ref_limited"].item() == 0
 
 
 def test_wrong_action_shape_raises():

@@ -162,15 +162,37 @@ def test_state_where_and_clone():
     assert isinstance(d, VehicleState)
 
 
+@pytest.mark.parametrize("r_bg, pitch, roll", [((0.02, 0.0, 0.02), -math.pi / 4, 0.0),
+                                                ((-0.01, 0.0, 0.02), math.atan(0.5), 0.0),
+                                                ((0.0, 0.01, 0.02), 0.0, math.atan(0.5))])
+def test_a_vehicle_at_rest_settles_where_its_cg_hangs_below_the_cb(r_bg, pitch, roll):
+    """Fossen's g(eta) with W = B, CB at the CO: a CG forward (x_g > 0) pitches the nose down to
+    tan(theta) = -x_g / z_g; a CG to starboard (y_g > 0) rolls to tan(phi) = y_g / z_g."""
+    sim = Remus100(Remus100Params(r_bg_m=r_bg), dt=0.05, dtype=F64)
+    s = sim.initial_state((1,), u=0.0, rpm=0.0)
+    for _ in range(int(60 / 0.05)):
+        s, _ = sim.step(s, torch.zeros(1, 3, dtype=F64))
+    assert s.eta[0, 4].item() == pytest.approx(pitch, abs=1e-3)
+    assert s.eta[0, 3].item() == pytest.approx(roll, abs=1e-3)
+    assert s.nu[0, 3:].abs().max().item() < 1e-4  # at rest there
+
+
 @pytest.mark.parametrize("kwargs, key", [
     (dict(length_m=-1.0), "length_m"),
     (dict(t_rpm_s=0.0), "t_rpm_s"),
     (dict(rho_kg_m3=float("nan")), "rho_kg_m3"),
     (dict(crossflow_strips=0), "crossflow_strips"),
+    (dict(crossflow_strips=2.5), "crossflow_strips must be an integer"),
+    (dict(cl_rudder=-0.5), "cl_rudder must be > 0"),
+    (dict(r_bg_m=(0.02,)), "r_bg_m must be"),
 ])
 def test_bad_parameters_are_rejected_with_the_key(kwargs, key):
     with pytest.raises(ValueError, match=key):
         Remus100Params(**kwargs)
+
+
+def test_a_list_cg_offset_is_taken_as_a_tuple():
+    assert Remus100Params(r_bg_m=[0, 0, 0.02]).r_bg_m == (0.0, 0.0, 0.02)
 
 
 @pytest.mark.parametrize("dt", [0.0, -0.05, float("inf")])

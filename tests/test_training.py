@@ -166,6 +166,53 @@ def test_resume_from_a_checkpoint_written_mid_episode_continues_exactly(agent, t
     assert [r["return"] for r in full.progress.episode_rows] == [r["return"] for r in resumed.progress.episode_rows]
 
 
+TRACKING = ["env=tracking", "env.n_envs=2", "env.episode_steps=25", "sea_state=ves", "controller=pid",
+            "train.warmup_frames=20", "train.steps_per_batch=10", "train.checkpoint_every=2", "train.buffer_size=2000",
+            "train.progress=false", "device=cpu", "eval.episodes=0", "agent.batch_size=16"]
+
+
+@pytest.mark.parametrize("agent", ["td3", "diffusion_td3"])
+def test_a_tracking_run_resumed_mid_episode_continues_exactly(agent, tmp_path):
+    """The tracking env snapshots its state too: a resume 5 steps into the second episodes is exact."""
+    def cfg(episodes):
+        return compose_config([f"agent={agent}", f"train.episodes={episodes}", *TRACKING,
+                               *(TINY_DIFFUSION if agent == "diffusion_td3" else [])])
+
+    full = Trainer(cfg(4), tmp_path / "full")
+    full.run()
+    half = Trainer(cfg(2), tmp_path / "half")
+    half.run()
+    assert half.progress.frames == 60 and torch.equal(half.base_env.steps, torch.tensor([5, 5]))
+    resumed = Trainer(cfg(4), tmp_path / "half")
+    resumed.load(tmp_path / "half" / "checkpoints" / "last.pt")
+    resumed.run()
+    a, b = params(full), params(resumed)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert [r["return"] for r in full.progress.episode_rows] == [r["return"] for r in resumed.progress.episode_rows]
+
+
+def test_an_env_without_snapshot_resumes_from_new_episodes_and_still_runs_all_of_them(tmp_path, monkeypatch):
+    """Without env state the checkpoint keeps no in-flight step: the resumed run starts new
+    episodes, does not add the old partial returns to them, and runs to train.episodes (the frames of
+    the episodes cut short are not counted against it)."""
+    from oceandiv.envs.snapshot import SnapshotMixin
+
+    monkeypatch.delattr(SnapshotMixin, "snapshot")
+    cfg = lambda episodes: compose_config(["agent=td3", f"train.episodes={episodes}", *TRACKING])
+    half = Trainer(cfg(2), tmp_path)
+    half.run()
+    ck = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    assert ck["env"] is None and ck["carrier"] is None and half.progress.frames == 60
+    resumed = Trainer(cfg(4), tmp_path)
+    resumed.load(tmp_path / "checkpoints" / "last.pt")
+    p = resumed.run()
+    # one more round of 25-step episodes for the 2 envs, 50 frames, in whole batches of 20 (the old
+    # frame budget, 100 - 60 = 40, would have stopped 5 steps short of them)
+    assert p.episodes == 4 and p.frames == 60 + 60
+    # each new episode's return is 25 steps of reward in [-2, 0]: no 5-step remainder added on
+    assert all(-2 * 25 <= r["return"] <= 0 for r in p.episode_rows[2:])
+
+
 def test_a_float64_simulation_trains_float32_networks_through_a_cast(tmp_path):
     from torchrl.envs import check_env_specs
 
@@ -336,6 +383,10 @@ def test_resume_config_keeps_the_run_and_takes_only_what_may_change(tmp_path):
     ("train.episodes=2.5", r"train.episodes: Value '2.5' of type 'float' could not be converted"),
     ("eval.seeds=0", r"eval.seeds must be an integer >= 1, got 0"),
     ("+eval.sedes=3", r"eval.sedes: Key 'sedes' not in"),
+    ("seed=1.5", r"seed must be an integer >= 0, got 1.5"),  # int() made it seed 1
+    ("seed=abc", r"seed must be an integer >= 0, got 'abc'"),
+    ("seed=true", r"seed must be an integer >= 0, got True"),
+    ("threads=1.5", r"threads must be an integer >= 0, got 1.5"),
 ])
 def test_bad_train_and_eval_keys_are_refused_before_training(override, message, tmp_path):
     extra = [override, "collector.num_workers=2", "train.episodes=3"] if override.startswith("collector") else [override]

@@ -16,8 +16,10 @@ Model (the predecessor task of Xu et al., see the paper's ref. [30]):
   just emptied every step and inflates SSN and SDR, which sum per collection), an AUV hovers for
   ``ceil(Q b_i / capacity / R)`` RL steps, with ``R`` the acoustic link rate at that distance; the
   buffer empties. SDR sums the per-collection rates R (Mbit/s), as the paper's tables do.
-- Action per AUV in [-1, 1]^3: depth reference += ``depth_step_m a0``; yaw reference +=
-  ``yaw_step_rad a1``; propeller ``(a2 + 3) rpm_per_unit`` (760-1520 rpm by default).
+- Action per AUV in [-1, 1]^3: depth reference += ``depth_step_m a0``, held in
+  [``min_depth_m`` / 2, ``seabed_depth_m[1]``] (the AUV-steps it meets a bound are counted in the
+  episode metric ``depth_ref_limited``); yaw reference += ``yaw_step_rad a1``; propeller
+  ``(a2 + 3) rpm_per_unit`` (760-1520 rpm by default).
 - Positioning noise (optional, ``positioning_noise_m``): Gaussian noise on the positions the
   policy observes (USBL from the surface USV), from a stream of its own, so that it changes what
   the policy sees and nothing of the task.
@@ -39,6 +41,7 @@ from torchrl.envs import EnvBase
 from oceandiv.compiling import compile_step
 from oceandiv.control.autopilot import Autopilot, build_controller
 from oceandiv.control.metrics import TrackingStats
+from oceandiv.envs.snapshot import SnapshotMixin
 from oceandiv.envs.specs import done_spec
 from oceandiv.physics.acoustics import AcousticChannel
 from oceandiv.physics.energy import PropulsionEnergy
@@ -66,7 +69,7 @@ SMALL_BATCH_PERIODS = 2
 EPISODE_METRICS = (
     "sdr_mbps", "data_mbit", "ec_w", "energy_j", "ssn", "collisions", "border_violations",
     "seabed_violations", "surface_violations", "overflows", "yaw_err_mean", "yaw_err_std",
-    "depth_err_mean", "depth_err_std", "fin_tv", "actions_clipped", "fin_saturation_frac",
+    "depth_err_mean", "depth_err_std", "fin_tv", "actions_clipped", "depth_ref_limited", "fin_saturation_frac",
 )
 
 
@@ -214,7 +217,7 @@ class DataCollectionConfig:
         return self.obs_layout["time"].stop
 
 
-class DataCollectionEnv(EnvBase):
+class DataCollectionEnv(SnapshotMixin, EnvBase):
     """Batched multi-AUV IoUT data-collection env (TorchRL ``EnvBase``).
 
     Keys (``A = n_auv``): ``("agents", "observation") [E, A, obs_dim]``, ``("agents", "action")
@@ -280,6 +283,12 @@ class DataCollectionEnv(EnvBase):
             _fail("rpm_per_unit", f"<= rpm_max / 4 = {vehicle_model.params.rpm_max / 4} (a2 = 1 asks for "
                   "4 rpm_per_unit)", cfg.rpm_per_unit)
         ctrl = build_controller({**self.controller_cfg, "dt": cfg.physics_dt_s})
+        # the vehicle's limits and the physics step are the env's; the rest may be tuned
+        tunable = ("rpm_rate_limit", "pitch_gain", "pitch_rate_gain")
+        bad = sorted(set(autopilot or {}) - set(tunable))
+        if bad:
+            raise ValueError(f"autopilot setting(s) {bad} cannot be set here; allowed: {list(tunable)} "
+                             "(fin and rpm limits come from the vehicle, dt from env.physics_dt_s)")
         pilot = Autopilot(ctrl, fin_limit_rad=vehicle_model.params.fin_limit_rad,
                           rpm_limits=(0.0, vehicle_model.params.rpm_max), dt=cfg.physics_dt_s,
                           **(autopilot or {}))
@@ -384,42 +393,19 @@ class DataCollectionEnv(EnvBase):
                 "current": self.ocean.current, "waves": self.ocean.waves, "autopilot": self.loop.autopilot,
                 "controller": self.loop.autopilot.controller, "tracking": self.tracking}
 
-    def snapshot(self) -> TensorDict:
-        """Full dynamic state as a TensorDict ``[n_envs]`` (cloned): vehicles, references, sensor
-        buffers, targets, metrics, RNG streams, ocean, seabed and controller internals.
+    def _snapshot_extra(self) -> dict:
+        return {"metrics": dict(self.metrics)}
 
-        :meth:`restore` puts it back; together they let one state be cloned and rolled out K times
-        (see :func:`repeat_snapshot`)."""
-        E = self.n_envs
-        out = {k: getattr(self, k) for k in self._STATE_ATTRS}
-        out["vehicles"] = {"eta": self.vehicles.eta, "nu": self.vehicles.nu, "actuators": self.vehicles.actuators}
-        out["metrics"] = dict(self.metrics)
-        for name, obj in self._components().items():
-            out[name] = {k: getattr(obj, k) for k in self._COMPONENT_STATE[name]
-                         if isinstance(getattr(obj, k, None), torch.Tensor)}
-        return TensorDict(out, batch_size=[E], device=self.device).clone()
+    def _restore_extra(self, snap: TensorDictBase) -> None:
+        m = snap["metrics"]
+        # snapshots from before a metric existed start it at zero
+        self.metrics = {k: m[k] if k in m.keys() else torch.zeros_like(m["ssn"]) for k in EPISODE_METRICS}
 
-    def restore(self, snap: TensorDictBase) -> None:
-        """Load a state written by :meth:`snapshot` (same config, same ``n_envs``)."""
-        if tuple(snap.batch_size) != (self.n_envs,):
-            raise ValueError(f"snapshot has batch size {list(snap.batch_size)}, env has [{self.n_envs}]; "
-                             "use repeat_snapshot() to tile one env's state")
-        snap = snap.clone()
-        for k in self._STATE_ATTRS:
-            setattr(self, k, snap[k])
-        v = snap["vehicles"]
-        self.vehicles = VehicleState(v["eta"], v["nu"], v["actuators"])
-        self.metrics = {k: snap["metrics", k] for k in EPISODE_METRICS}
-        for name, obj in self._components().items():
-            if name == "noise_rng" and name not in snap.keys():
-                # a snapshot from before the noise had its own stream: derive it from the task's
-                obj.seed, obj.counter = _noise_seeds(snap["rng", "seed"]), torch.zeros_like(snap["rng", "counter"])
-                continue
-            for k, val in snap[name].items():
-                setattr(obj, k, val)
-        if self.sea.has_waves:
-            self.ocean.waves._pack()  # the orbital-velocity constants derive from the components
-        self._started = True  # a snapshot is of running episodes: the next reset starts new ones
+    def _restore_missing_component(self, name: str, obj, snap: TensorDictBase) -> None:
+        if name != "noise_rng":
+            super()._restore_missing_component(name, obj, snap)
+        # a snapshot from before the noise had its own stream: derive it from the task's
+        obj.seed, obj.counter = _noise_seeds(snap["rng", "seed"]), torch.zeros_like(snap["rng", "counter"])
 
     # ------------------------------------------------------------------ seeding
     def _set_seed(self, seed: int | None) -> None:
@@ -655,8 +641,10 @@ class DataCollectionEnv(EnvBase):
         clipped = action.clamp(-1.0, 1.0)
         self.metrics["actions_clipped"] = self.metrics["actions_clipped"] + (clipped != action).sum((-1, -2))
         moving = ~hovering
-        self.depth_ref = torch.where(moving, (self.depth_ref + cfg.depth_step_m * clipped[..., 0]).clamp(
-            cfg.min_depth_m * 0.5, cfg.seabed_depth_m[1]), self.depth_ref)
+        asked = self.depth_ref + cfg.depth_step_m * clipped[..., 0]
+        held = asked.clamp(cfg.min_depth_m * 0.5, cfg.seabed_depth_m[1])
+        self.metrics["depth_ref_limited"] = self.metrics["depth_ref_limited"] + (moving & (held != asked)).sum(-1)
+        self.depth_ref = torch.where(moving, held, self.depth_ref)
         self.yaw_ref = torch.where(moving, wrap_angle(self.yaw_ref + cfg.yaw_step_rad * clipped[..., 1]), self.yaw_ref)
         self.rpm_ref = torch.where(moving, (clipped[..., 2] + 3.0) * cfg.rpm_per_unit, torch.zeros_like(self.rpm_ref))
         return hovering

@@ -22,6 +22,7 @@ from oceandiv.physics.kinematics import wrap_angle
 from oceandiv.physics.ocean import Ocean, SeaState, get_sea_state
 from oceandiv.physics.remus100 import Remus100, Remus100Params
 from oceandiv.rng import BatchRNG, env_seeds
+from oceandiv.envs.snapshot import SnapshotMixin
 from oceandiv.envs.specs import done_spec
 from oceandiv.simulation import ClosedLoop
 
@@ -72,13 +73,14 @@ class TrackingConfig:
         return int(round(self.rl_dt_s / self.physics_dt_s))
 
 
-class TrackingEnv(EnvBase):
+class TrackingEnv(SnapshotMixin, EnvBase):
     """Batched single-AUV reference-tracking env with plain ``observation`` / ``action`` keys.
 
     Observation (10): sin/cos of the heading error to the desired heading, depth error / scale,
     heading error of the reference, depth error of the reference / scale, desired minus reference
     heading / pi and depth / scale (what the action has to close), yaw rate, heave rate, surge
     speed / 2.5. ``actions_clipped`` counts the action entries clipped to [-1, 1] since the reset.
+    :meth:`snapshot` / :meth:`restore` hold its full dynamic state (a run resumes exactly).
     """
 
     obs_dim = 10
@@ -106,12 +108,31 @@ class TrackingEnv(EnvBase):
         self.t_s, self.yaw_ref, self.depth_ref, self.yaw_des, self.depth_des = z, z, z, z, z
         self.steps = torch.zeros(E, dtype=torch.long, device=device)
         self.clipped = torch.zeros(E, dtype=torch.long, device=device)
+        # The autopilot's internal state is lazy: allocate it now so snapshots always hold it and a
+        # restore into a fresh env is not undone by the first step's allocation.
+        z1 = torch.zeros(E, 1, device=device, dtype=dtype)
+        self.loop.autopilot(self.vehicles, z1, z1, z1)
+        self.loop.autopilot.reset()
         self.observation_spec = Composite(observation=Unbounded((E, self.obs_dim), device=device, dtype=dtype),
                                           actions_clipped=Unbounded((E,), device=device, dtype=torch.long),
                                           shape=(E,), device=device)
         self.action_spec = Bounded(-1.0, 1.0, (E, 2), device=device, dtype=dtype)
         self.reward_spec = Unbounded((E, 1), device=device, dtype=dtype)
         self.done_spec = done_spec(E, device)
+
+    _STATE_ATTRS = ("t_s", "yaw_ref", "depth_ref", "yaw_des", "depth_des", "steps", "clipped")
+    _COMPONENT_STATE = {
+        "rng": ("seed", "counter"),
+        "current": ("_state", "velocity_n"),
+        "waves": ("_omega", "_k", "_theta", "_amp", "_phase", "_depth"),
+        "autopilot": ("_rpm",),
+        "controller": ("_du", "_integral"),
+    }
+
+    def _components(self):
+        ocean, pilot = self.loop.ocean, self.loop.autopilot
+        return {"rng": self.rng, "current": ocean.current, "waves": ocean.waves, "autopilot": pilot,
+                "controller": pilot.controller}
 
     def _set_seed(self, seed: int | None) -> None:
         self.rng.reseed(env_seeds(0 if seed is None else int(seed), self.n_envs, device=self.device))

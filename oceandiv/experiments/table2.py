@@ -18,6 +18,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from oceandiv.config import run_seed
 from oceandiv.experiments.io import read_csv, write_csv
 from oceandiv.experiments.paper import PAPER_TABLE2
 from oceandiv.training.evaluation import summarize
@@ -71,7 +72,7 @@ def evaluate_table2(cells: Sequence[Table2Cell], out_dir: str | Path, *, seeds: 
             for r in ev[agent.name]:
                 rows.append({"controller": cell.controller, "sea_state": cell.sea_state, "agent": agent.name,
                              "trained_with": cell.trained_with or cell.controller,
-                             "train_seed": int(cfg.get("seed", 0)), **r})
+                             "train_seed": run_seed(cfg), **r})
     paths = {"episodes_csv": write_csv(rows, out / "table2_episodes.csv")}
     paths["csv"] = write_csv(summarize_table2(rows), out / "table2.csv")
     paths["md"] = write_table2_markdown(paths["csv"], out / "table2.md")

@@ -91,6 +91,11 @@ class Remus100Params:
     t_rpm_s: float = 1.0
 
     def __post_init__(self):
+        r = self.r_bg_m
+        if not (isinstance(r, (list, tuple)) and len(r) == 3
+                and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in r)):
+            raise ValueError(f"remus100.r_bg_m must be [x_g, y_g, z_g] (m, the CG w.r.t. the CO), got {r!r}")
+        object.__setattr__(self, "r_bg_m", tuple(float(x) for x in r))
         for f in fields(self):
             v = getattr(self, f.name)
             vals = v if isinstance(v, tuple) else (v,)
@@ -104,8 +109,13 @@ class Remus100Params:
                 raise ValueError(f"remus100.{name} must be > 0, got {getattr(self, name)!r}")
         if self.diameter_m >= self.length_m:
             raise ValueError("remus100.diameter_m must be smaller than remus100.length_m")
-        if self.crossflow_strips < 1:
-            raise ValueError(f"remus100.crossflow_strips must be >= 1, got {self.crossflow_strips}")
+        if isinstance(self.crossflow_strips, bool) or not isinstance(self.crossflow_strips, int) \
+                or self.crossflow_strips < 1:
+            # a fraction would give strips that cover more than the hull
+            raise ValueError(f"remus100.crossflow_strips must be an integer >= 1, got {self.crossflow_strips!r}")
+        for name in ("cl_rudder", "cl_stern"):
+            if getattr(self, name) <= 0:  # a negative lift slope reverses the fin silently
+                raise ValueError(f"remus100.{name} must be > 0 (lift slope per rad), got {getattr(self, name)!r}")
         if self.r_bg_m[2] <= 0:
             raise ValueError("remus100.r_bg_m[2] must be > 0 (CG below CB) for a stable vehicle")
 
@@ -213,8 +223,9 @@ class Remus100:
         lin = torch.tensor(d["lin_damp"], **kw)
         fade = torch.tensor([1.0, 1.0, 0.0, 0.0, 0.0, 1.0], **kw)
         self._damp_const, self._damp_fade = lin * (1 - fade), lin * fade
-        # Restoring: only the pitch/roll righting moment survives with W = B and CB at the CO.
-        self._righting = d["weight"] * p.r_bg_m[2]
+        # Restoring (W = B, CB at the CO): the moments of the weight at r_g only (Fossen's g(eta)).
+        w = d["weight"]
+        self._w_xg, self._w_yg, self._righting = w * p.r_bg_m[0], w * p.r_bg_m[1], w * p.r_bg_m[2]
         q = 0.5 * p.rho_kg_m3
         self._q_area = q * d["area"]
         self._cd0, self._cl_alpha, self._induced = d["cd0"], d["cl_alpha"], d["induced"]
@@ -344,10 +355,17 @@ class Remus100:
         x_prop = self._t_n2 * n_rps * n_rps + self._t_nv * speed_r * n_rps
         k_prop = self._q_n2 * n_rps * n_rps + self._q_nv * speed_r * n_rps
 
-        # Restoring moments (W = B, CG below CB)
+        # Restoring moments (W = B, CB at the CO), Fossen (2021) §4.1 g(eta) with r_b = 0:
+        # K = W (z_g cth sphi - y_g cth cphi), M = W (z_g sth + x_g cth cphi), N = -W (x_g cth sphi + y_g sth)
         cth = cos[..., 1]
         k_g = self._righting * cth * sin[..., 0]
         m_g = self._righting * sin[..., 1]
+        n_g = 0.0
+        if self._w_xg or self._w_yg:  # a CG off the centre line (constant per simulator)
+            cth_cphi, cth_sphi = cth * cos[..., 0], cth * sin[..., 0]
+            k_g = k_g - self._w_yg * cth_cphi
+            m_g = m_g + self._w_xg * cth_cphi
+            n_g = -(self._w_xg * cth_sphi + self._w_yg * sin[..., 1])
 
         x_fin_m = self.params.fin_x_m
         tau = torch.stack((
@@ -356,7 +374,7 @@ class Remus100:
             z_s + z_cf + z_ld,
             k_prop - k_g,
             -x_fin_m * z_s + m_cf - m_g,
-            x_fin_m * y_r + n_cf,
+            x_fin_m * y_r + n_cf - n_g,
         ), -1) - coriolis - damp
         if fk_wrench is not None:
             tau = tau - fk_wrench

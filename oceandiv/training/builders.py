@@ -19,7 +19,7 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.record.loggers import get_logger
 
 from oceandiv.config import (check_against, controller_from_cfg, resolve_device, sea_state_from_cfg, time_hidden_of,
-                             to_dict)
+                             run_seed, to_dict)
 from oceandiv.envs.data_collection import DataCollectionEnv, config_from_dict
 from oceandiv.envs.tracking import TrackingConfig, TrackingEnv
 from oceandiv.envs.transforms import HistoryEncoding
@@ -96,7 +96,7 @@ def make_env(cfg: Mapping[str, Any], n_envs: int | None = None, seed: int | None
     if name == "tracking" and compile_:
         raise ValueError("env.compile_physics is only available for env.name=data_collection")
     common = dict(sea_state=sea_state_from_cfg(cfg["sea_state"]), batch_size=(n,),
-                  seed=int(cfg.get("seed", 0) if seed is None else seed),
+                  seed=run_seed(cfg) if seed is None else int(seed),
                   device=resolve_device(cfg.get("device", "auto") if device is None else device), dtype=dtype)
     if name == "tracking":
         if first_env:

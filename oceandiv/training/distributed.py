@@ -61,7 +61,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
-from oceandiv.config import check_against, set_threads, to_dict
+from oceandiv.config import check_against, run_seed, set_threads, to_dict
 from oceandiv.rng import env_seeds
 
 __all__ = ["EXTRA_HINT", "BACKENDS", "POLICY_VERSION_KEY", "WORKER_KEY", "CollectorSettings",
@@ -360,7 +360,7 @@ class RemoteCollection:
         # Two CPU copies used in turn, so a send never overwrites the copy a worker may still read.
         self._snapshots = ([self._weights.to("cpu") if not self._weights_on_cpu else self._weights.clone()
                             for _ in range(2)] if settings.backend == "process" else [])
-        seed = int(cfg.get("seed", 0))
+        seed = run_seed(cfg)
         first = int(frames_done) * self.num_envs
         self.worker_first_envs = [first + i * self.n_envs for i in range(w)]
         base = int(env_seeds(seed, 1)[0]) & (2**62 - 1)  # room for make_agent's seed + 1, + 2

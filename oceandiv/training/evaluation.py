@@ -179,7 +179,7 @@ def load_trained_agent(path, device=None, overrides: Mapping | None = None):
     in other conditions. A diffusion agent gets the proposal noise scale sigma the run had reached
     (as after training). Returns ``(agent, cfg)`` with the (overridden) config. ``device``: where
     the agent and its env are built (default CPU, whatever device the run trained on)."""
-    from oceandiv.config import resolve_device
+    from oceandiv.config import resolve_device, run_seed
     from oceandiv.training.builders import keys_for, make_agent, make_env, make_transformed_env
     from oceandiv.training.checkpoint import load_checkpoint, restore_part
 
@@ -190,7 +190,7 @@ def load_trained_agent(path, device=None, overrides: Mapping | None = None):
     base = make_env(cfg, n_envs=1, device=device)
     keys = keys_for(base)
     env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys)
-    agent = make_agent(cfg["agent"], env, keys, seed=int(cfg.get("seed", 0)))
+    agent = make_agent(cfg["agent"], env, keys, seed=run_seed(cfg))
     for name, module in agent.modules().items():
         restore_part(path, "module", name, module.load_state_dict, data["modules"].get(name))
     if agent.diffusion_actor is not None and data.get("noise_scale") is not None:

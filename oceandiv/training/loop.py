@@ -29,7 +29,7 @@ from tensordict import TensorDict
 from tqdm import tqdm
 
 from oceandiv.config import (RUN_INDEPENDENT_KEYS, check_against, config_differences, config_get, config_pop,
-                             config_set, resolve_device, set_threads, to_dict, under)
+                             config_set, resolve_device, run_seed, set_threads, to_dict, under)
 from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.training.builders import (Agent, Keys, keys_for, make_agent, make_collector, make_env,
                                         make_logger, make_replay_buffer, make_transformed_env)
@@ -165,7 +165,7 @@ class Trainer:
         self.settings = TrainSettings(**check_against(TrainSettings, self.cfg.get("train", {}), "train"))
         # checked here, before hours of training, though only the recipe's evaluation afterwards reads it
         self.eval_settings = EvalSettings(**check_against(EvalSettings, self.cfg.get("eval", {}), "eval"))
-        self.seed = int(self.cfg.get("seed", 0))
+        self.seed = run_seed(self.cfg)
         set_threads(self.cfg.get("threads", 1))
         torch.manual_seed(self.seed)
         self.device = resolve_device(self.cfg.get("device", "auto"))
@@ -243,6 +243,7 @@ class Trainer:
                     raise NonFiniteError(f"non-finite parameter {mod_name}.{k}; not overwriting the last good "
                                          f"checkpoint {self.last_checkpoint}")
         modules = {k: m.state_dict() for k, m in a.modules().items()}
+        env_state = self.base_env.snapshot() if hasattr(type(self.base_env), "snapshot") else None
         if a.exploration is not None:
             modules["exploration"] = a.exploration.state_dict()
         payload = {
@@ -251,9 +252,10 @@ class Trainer:
             "optimizers": {k: o.state_dict() for k, o in a.optimizers.items()},
             "rng": self._rng_state(),
             "progress": vars(self.progress).copy(),
-            # envs without snapshot() (the tracking task) resume from a fresh reset instead
-            "env": self.base_env.snapshot() if hasattr(type(self.base_env), "snapshot") else None,
-            "carrier": self._carrier,
+            # envs without snapshot() (a plain TorchRL env) resume from a fresh reset instead, and
+            # the in-flight step belongs to the state it came from
+            "env": env_state,
+            "carrier": self._carrier if env_state is not None else None,
             "buffer": buffer_state(self.buffer) if self.settings.checkpoint_buffer else None,
             "noise_scale": None if a.diffusion_actor is None else a.diffusion_actor.noise_scale,
         }
@@ -403,6 +405,12 @@ class Trainer:
         if self.logger is None:
             self.logger = make_logger(self.cfg.get("logger", {}), str(self.run_dir), "train")
         remaining = self.total_frames - p.frames
+        if p.frames and (collector_settings(self.cfg).backend != "local"
+                         or self._runtime is not None and self._runtime["carrier"] is None):
+            # The envs start new episodes (workers from their own reset; a checkpoint without the
+            # in-flight step): the episodes cut short are not counted, so the frames left are those of
+            # the episodes left, or the run would end short of train.episodes.
+            remaining = max(0, self.episodes - p.episodes) * self.steps_per_episode
         if remaining <= 0:
             return p
         warm = s.warmup_frames if a.cfg.get("warmup") == "random" else 0
@@ -414,7 +422,7 @@ class Trainer:
         collector = make_collector(self.env, a.policy, fpb, remaining,
                                    init_random_frames=random_frames, device=self.device,
                                    cfg=self.cfg, frames_done=p.frames, on_failure=self.checkpoint)
-        bar = tqdm(total=self.total_frames, initial=p.frames, disable=not s.progress, unit="frame",
+        bar = tqdm(total=p.frames + remaining, initial=p.frames, disable=not s.progress, unit="frame",
                    dynamic_ncols=True, desc=f"{a.name}")
         try:
             if collector._carrier is None:  # collector=process / ray: the workers start fresh episodes
