@@ -879,3 +879,12 @@ def test_the_report_names_the_commit_that_computed_each_stage(quick):
     # manifests from before the per-stage record: the machine's commit, as they always said
     assert _experiments_code({"fig3": {"status": "done"}}, {"code": "cccc"}) == "- Code of the experiments: commit `cccc`"
     assert _experiments_code({}, {}) == "- Code of the experiments: commit not recorded"
+
+
+def test_shared_starts_refuse_another_task_by_name():
+    """The tracking env snapshots too, but shared starts step the data-collection task's episode."""
+    from oceandiv.config import compose_config
+    from oceandiv.experiments.rollouts import start_state
+
+    with pytest.raises(ValueError, match=r"data-collection task \(env.name=data_collection\), got env 'tracking'"):
+        start_state(compose_config(["env=tracking", "device=cpu"]), 1, 0)

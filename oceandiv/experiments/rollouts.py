@@ -17,6 +17,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
+from oceandiv.envs.data_collection import DataCollectionEnv
 from oceandiv.envs.transforms import unwrap
 from oceandiv.training.builders import keys_for, make_env, make_transformed_env
 
@@ -57,9 +58,9 @@ def start_state(cfg: Mapping, n_starts: int, seed: int, device=None,
     if (start_steps or until is not None) and start_policy is None:
         raise ValueError("start_steps > 0 or until needs a start_policy")
     base = make_env(cfg, n_envs=n_starts, seed=seed, device=device)
-    if not hasattr(base, "snapshot"):
-        raise ValueError(f"env {cfg['env'].get('name')!r} has no snapshot(); shared starts need "
-                         "env.name=data_collection")
+    if not isinstance(base, DataCollectionEnv):
+        raise ValueError(f"shared starts are of the data-collection task (env.name=data_collection), "
+                         f"got env {cfg['env'].get('name')!r}")
     env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys_for(base))
     td = env.reset()
     with set_exploration_type(ExplorationType.DETERMINISTIC):
