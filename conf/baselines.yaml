@@ -5,6 +5,7 @@ defaults:
   - controller: s_surface
   - env: data_collection
   - _self_
+  - override hydra/job_logging: disabled
 
 threads: 1          # torch intra-op threads (0: torch default); 1 is fastest for these small ops
 seed: 0          # env i of the batch runs stream (seed, i)
@@ -13,3 +14,9 @@ episodes: 1      # episodes per seed
 policies: [greedy, random]
 device: cpu
 out_dir: results/baselines
+
+# Results go to out_dir; Hydra leaves no outputs/<date>/<time> folder behind.
+hydra:
+  output_subdir: null
+  run:
+    dir: .

@@ -3,8 +3,9 @@
 #   python recipes/evaluate.py checkpoint=... sea_state=ves controller=pid   # other conditions
 defaults:
   - _self_
-  - optional sea_state: null
-  - optional controller: null
+  - sea_state: null
+  - controller: null
+  - override hydra/job_logging: disabled
 
 checkpoint: ???        # required: <run_dir>/checkpoints/last.pt
 episodes: 1            # per seed
@@ -16,3 +17,9 @@ record: true           # rerun .rrd of one episode
 threads: 1
 device: cpu
 out_dir: null          # default: <run_dir>/eval
+
+# Results go to out_dir; Hydra leaves no outputs/<date>/<time> folder behind.
+hydra:
+  output_subdir: null
+  run:
+    dir: .

@@ -5,8 +5,8 @@
 #   python recipes/record.py sea_state=es                         # no checkpoint: the greedy baseline
 defaults:
   - _self_
-  - optional sea_state: null
-  - optional controller: null
+  - sea_state: null
+  - controller: null
   - override hydra/job_logging: disabled
 
 checkpoint: null        # a training checkpoint (<run_dir>/checkpoints/last.pt); null: the greedy baseline

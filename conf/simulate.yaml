@@ -3,6 +3,7 @@ defaults:
   - sea_state: es
   - controller: s_surface
   - _self_
+  - override hydra/job_logging: disabled
 
 threads: 1          # torch intra-op threads (0: torch default); 1 is fastest for these small ops
 seed: 0
@@ -16,3 +17,9 @@ rpm: 1200.0
 step_at_s: 10.0     # 30 deg heading step and 10 m dive
 second_at_s: 70.0   # reversal: to -15 deg and back up 5 m
 out_dir: demo_out/simulate
+
+# Results go to out_dir; Hydra leaves no outputs/<date>/<time> folder behind.
+hydra:
+  output_subdir: null
+  run:
+    dir: .

@@ -25,7 +25,8 @@ from oceandiv.physics.ocean import SeaState
 
 __all__ = ["CONF_DIR", "compose_config", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against", "time_hidden_of",
            "group_overrides", "RUN_INDEPENDENT_KEYS", "config_differences", "config_get", "config_set",
-           "config_pop", "under", "int_setting", "float_setting", "run_seed"]
+           "config_pop", "under", "int_setting", "float_setting", "bool_setting", "names_setting",
+           "run_seed"]
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 """The repository's ``conf/`` directory (for ``hydra.initialize_config_dir``)."""
@@ -140,6 +141,30 @@ def int_setting(cfg: Mapping[str, Any], key: str, minimum: int | None = None) ->
     if minimum is not None and v < minimum:
         raise ValueError(f"{key} must be {allowed}, got {v!r}")
     return int(v)
+
+
+def bool_setting(cfg: Mapping[str, Any], key: str, default: bool | None = None) -> bool:
+    """A recipe's own top-level ``cfg[key]`` (``default`` when absent) as a bool; anything but true
+    or false raises a ValueError naming ``key`` (``bool("no")`` is True: ``force=no`` would force)."""
+    v = cfg.get(key, default)
+    if not isinstance(v, bool):
+        raise ValueError(f"{key} must be true or false, got {v!r}")
+    return v
+
+
+def names_setting(cfg: Mapping[str, Any], key: str, default: Sequence[str] = ()) -> list[str]:
+    """A recipe's own top-level ``cfg[key]`` as a list of names: one name (``stages=fig4``) or a
+    list (``stages=[fig4,table2]``); empty or absent gives ``default``. Else a ValueError naming ``key``."""
+    v = cfg.get(key)
+    if v is None:
+        return list(default)
+    if isinstance(v, str):
+        return [v]
+    if isinstance(v, Sequence):  # list, tuple, OmegaConf ListConfig
+        names = list(v)
+        if all(isinstance(n, str) for n in names):
+            return names or list(default)
+    raise ValueError(f"{key} must be a name or a list of names, e.g. {key}=[a,b], got {v!r}")
 
 
 def float_setting(cfg: Mapping[str, Any], key: str, above: float | None = None) -> float:

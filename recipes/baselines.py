@@ -11,7 +11,7 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
-from oceandiv.config import CONF_DIR, int_setting, set_threads
+from oceandiv.config import CONF_DIR, int_setting, names_setting, set_threads
 from oceandiv.envs.baselines import make_baseline
 from oceandiv.training.builders import make_env
 from oceandiv.training.evaluation import format_table, run_episodes, summarize, write_table
@@ -21,9 +21,13 @@ from oceandiv.training.evaluation import format_table, run_episodes, summarize, 
 def main(cfg: DictConfig) -> dict:
     set_threads(cfg.threads)
     seeds, episodes, seed = int_setting(cfg, "seeds", 1), int_setting(cfg, "episodes", 1), int_setting(cfg, "seed")
+    policies = names_setting(cfg, "policies")
+    if cfg.env.name != "data_collection":
+        raise ValueError(f"the scripted baselines drive the data-collection task (env=data_collection), got "
+                         f"env={cfg.env.name}")
     env = make_env(cfg, n_envs=seeds)
     rows, summaries = {}, {}
-    for name in cfg.policies:
+    for name in policies:
         policy = make_baseline(str(name), env.cfg, seed=seed)
         rows[name] = run_episodes(env, policy, episodes, seed=seed)
         summaries[name] = summarize(rows[name])

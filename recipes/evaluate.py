@@ -14,7 +14,8 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from oceandiv.config import CONF_DIR, float_setting, group_overrides, int_setting, resolve_device, set_threads
+from oceandiv.config import (CONF_DIR, bool_setting, float_setting, group_overrides, int_setting, resolve_device,
+                             set_threads)
 from oceandiv.training.evaluation import evaluate_agent, format_table, load_trained_agent, write_table
 from oceandiv.viz.recording import record_trained_episode, recording_summary
 
@@ -26,19 +27,20 @@ def main(cfg: DictConfig) -> dict:
     # checked before the checkpoint is loaded
     episodes, seeds, seed = int_setting(cfg, "episodes", 1), int_setting(cfg, "seeds", 1), int_setting(cfg, "seed")
     episode_s = None if cfg.episode_s is None else float_setting(cfg, "episode_s", above=0.0)
+    baseline, record = bool_setting(cfg, "baseline"), bool_setting(cfg, "record")
     overrides = group_overrides(cfg)
     agent, train_cfg = load_trained_agent(cfg.checkpoint, device=device, overrides=overrides)
     if episode_s is not None:
         train_cfg["env"] = {**train_cfg["env"], "episode_s": episode_s}
     summaries, rows = evaluate_agent(agent, train_cfg, episodes, seeds, seed=seed,
-                                     baseline=bool(cfg.baseline), device=device)
+                                     baseline=baseline, device=device)
     print(f"checkpoint {cfg.checkpoint}: agent={agent.name} sea_state={train_cfg['sea_state']['name']} "
           f"controller={train_cfg['controller']['name']} seeds={seeds} episodes={episodes}")
     print(format_table(summaries))
     out = Path(cfg.out_dir) if cfg.out_dir else Path(cfg.checkpoint).resolve().parent.parent / "eval"
     paths = write_table(summaries, rows, out, name="evaluation")
     print(f"wrote {paths['csv']} and {paths['json']}")
-    if cfg.record:
+    if record:
         rrd = record_trained_episode(agent, train_cfg, out / "episode.rrd", seed=seed, device=device)
         print(recording_summary(rrd, train_cfg, "record"))
     return summaries

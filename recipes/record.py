@@ -13,8 +13,8 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
-from oceandiv.config import (CONF_DIR, compose_config, float_setting, group_overrides, int_setting, resolve_device,
-                             set_threads)
+from oceandiv.config import (CONF_DIR, bool_setting, compose_config, float_setting, group_overrides, int_setting,
+                             resolve_device, set_threads)
 from oceandiv.envs.baselines import GreedyPolicy
 from oceandiv.training.builders import make_env, make_transformed_env
 from oceandiv.training.evaluation import load_trained_agent
@@ -28,7 +28,8 @@ def main(cfg: DictConfig) -> None:
     device = resolve_device(cfg.device)
     # checked before the checkpoint is loaded
     seed, candidate_steps = int_setting(cfg, "seed"), int_setting(cfg, "candidate_steps", 1)
-    steps = None if cfg.steps is None else int_setting(cfg, "steps", 0)
+    steps = None if cfg.steps is None else int_setting(cfg, "steps", 1)  # 0 would record nothing
+    png = bool_setting(cfg, "png")
     candidates_at = None if cfg.candidates_at is None else int_setting(cfg, "candidates_at", 0)
     episode_s = None if cfg.episode_s is None else float_setting(cfg, "episode_s", above=0.0)
     groups = group_overrides(cfg)
@@ -53,7 +54,7 @@ def main(cfg: DictConfig) -> None:
                                 candidates_at=candidates_at, candidate_steps=candidate_steps,
                                 stages=list(cfg.stages), stage_output=cfg.stage_output, device=device)
     print(f"recording: {path}  (open with: rerun {path})")
-    if cfg.png:
+    if png:
         print(f"picture: {plot_recording(path)}")
 
 

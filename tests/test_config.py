@@ -97,6 +97,38 @@ def test_recipe_settings_take_whole_numbers_and_refuse_the_rest_by_name():
             float_setting(cfg, key)
 
 
+def test_recipe_flags_and_name_lists_refuse_what_they_would_misread_by_name():
+    from omegaconf import OmegaConf
+
+    from oceandiv.config import bool_setting, names_setting
+
+    cfg = OmegaConf.create({"force": "no", "on": True, "stages": "fig4", "many": ["fig4", "table2"], "num": 3,
+                            "mixed": ["a", 1]})
+    with pytest.raises(ValueError, match=r"^force must be true or false, got 'no'$"):  # bool("no") is True
+        bool_setting(cfg, "force")
+    assert bool_setting(cfg, "on") is True and bool_setting(cfg, "absent", False) is False
+    assert names_setting(cfg, "stages") == ["fig4"]  # list("fig4") was ['f', 'i', 'g', '4']
+    assert names_setting(cfg, "many") == ["fig4", "table2"] and names_setting(cfg, "absent", ("x",)) == ["x"]
+    for key in ("num", "mixed"):
+        with pytest.raises(ValueError, match=rf"^{key} must be a name or a list of names"):
+            names_setting(cfg, key)
+
+
+@pytest.mark.parametrize("recipe", ["evaluate", "record"])
+def test_recipes_that_take_a_checkpoint_list_the_sea_states_for_an_unknown_one(recipe):
+    """Their sea_state / controller groups were optional, so a misspelt option was dropped silently."""
+    from hydra import compose, initialize_config_dir
+
+    from oceandiv.config import CONF_DIR
+
+    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        assert compose(recipe, overrides=["checkpoint=x"]).get("sea_state") is None
+        with pytest.raises(MissingConfigException, match="sea_state/rough"):
+            compose(recipe, overrides=["checkpoint=x", "sea_state=rough"])
+        with pytest.raises(MissingConfigException, match="controller/lqr"):
+            compose(recipe, overrides=["checkpoint=x", "controller=lqr"])
+
+
 def test_simulate_config_composes():
     cfg = _compose(["sea_state=ves", "controller=smc"], name="simulate")
     assert cfg.sea_state.name == "ves" and cfg.controller.name == "smc"

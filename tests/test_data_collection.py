@@ -4,6 +4,7 @@ import dataclasses
 import math
 
 import gymnasium
+import numpy as np
 import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
@@ -49,6 +50,15 @@ def test_gymnasium_make_forwards_options():
     assert obs.shape == (2, SHORT.obs_dim)
     assert env.unwrapped.env.sea.name == "es"
     assert set(info["episode"]) == set(EPISODE_METRICS)
+
+
+def test_the_tracking_gym_env_reports_its_clipped_actions():
+    env = gymnasium.make("oceandiv/Tracking-v0")
+    _, info = env.reset(seed=0)
+    assert info == {"episode": {"actions_clipped": 0.0}}
+    env.step(np.array([9.0, 0.5], dtype=np.float32))
+    _, _, _, _, info = env.step(np.array([-2.0, 3.0], dtype=np.float32))
+    assert info["episode"]["actions_clipped"] == 3.0  # summed over the episode's steps
 
 
 def test_seeded_episodes_are_identical():
@@ -280,6 +290,13 @@ def test_nan_action_raises_and_out_of_range_is_clipped_and_counted():
     assert out["episode", "actions_clipped"].item() == 2
     assert out["episode", "depth_ref_limited"].item() == 0
     assert env.rpm_ref[0, 0].item() == pytest.approx(2 * 380.0)  # a2 = -3 clipped to -1
+
+
+def test_a_controller_may_be_given_by_name_and_a_wrong_kind_is_named():
+    assert type(make(1, controller="pid").loop.autopilot.controller).__name__ == "PIDController"
+    assert type(TrackingEnv(controller="smc").loop.autopilot.controller).__name__ == "SMCController"
+    with pytest.raises(ValueError, match=r"controller must be a name \['pid', 's_surface', 'smc'\] or a mapping"):
+        make(1, controller=3)
 
 
 @pytest.mark.parametrize("key", ["dt", "fin_limit_rad", "pitch_gian"])

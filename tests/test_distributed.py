@@ -369,3 +369,21 @@ def test_missing_launcher_plugin_names_the_extra(monkeypatch):
     with pytest.raises(SystemExit, match="hydra_submitit_launcher"):
         distributed.check_launcher(["hydra/launcher=submitit_slurm"])
     distributed.check_launcher(["-m", "seed=0,1", "hydra/launcher=basic", "agent=td3"])  # no plugin needed
+
+
+def test_missing_launcher_plugin_package_names_the_extra(monkeypatch):
+    """Without any Hydra plugin installed, find_spec("hydra_plugins.x") raises instead of returning None."""
+    import importlib.util
+
+    from oceandiv.training import distributed
+
+    real = importlib.util.find_spec
+
+    def find_spec(name, *a):
+        if name.startswith("hydra_plugins."):
+            raise ModuleNotFoundError("No module named 'hydra_plugins'", name="hydra_plugins")
+        return real(name, *a)
+
+    monkeypatch.setattr(importlib.util, "find_spec", find_spec)
+    with pytest.raises(SystemExit, match=r"hydra/launcher=oceandiv_local needs .*pip install -e '\.\[distributed\]'"):
+        distributed.check_launcher(["-m", "hydra/launcher=oceandiv_local", "experiment=quick", "seed=0,1"])

@@ -595,6 +595,17 @@ def test_record_recipe_draws_the_candidates_of_every_stage(quick, tmp_path):
     assert "/world/paths/auv1" in entities
 
 
+def test_reproduce_refuses_a_flag_it_would_misread_and_takes_one_stage_by_name(tmp_path):
+    """force=no was bool("no") = True: it retrained every finished run and emptied the stage folders."""
+    cfg = compose_config(["preset=quick", f"out_dir={tmp_path}", "plan_only=true"], config_name="reproduce")
+    for key in ("force", "train", "plan_only"):
+        with pytest.raises(ValueError, match=rf"^{key} must be true or false, got 'no'$"):
+            reproduce({**cfg, key: "no"}, log=lambda m: None)
+    assert not list(tmp_path.iterdir())  # refused before anything was written
+    one = reproduce({**cfg, "stages": "fig6"}, log=lambda m: None)["plan"]
+    assert [r["run"] for r in one] == ["diffusion_td3_es_s_surface_s0", "td3_es_s_surface_s0"]
+
+
 def test_plan_lists_each_needed_run_once_and_presets_are_checked(tmp_path):
     cfg = compose_config(["preset=quick", f"out_dir={tmp_path}", "plan_only=true"], config_name="reproduce")
     logs = []

@@ -166,6 +166,28 @@ def test_resume_from_a_checkpoint_written_mid_episode_continues_exactly(agent, t
     assert [r["return"] for r in full.progress.episode_rows] == [r["return"] for r in resumed.progress.episode_rows]
 
 
+def test_a_checkpoint_from_before_an_episode_metric_resumes_with_it_from_zero(tmp_path):
+    """Older code's mid-episode checkpoint lacks ("episode", "depth_ref_limited") in its env state and
+    in-flight step: the resumed run warns, starts that metric at zero and continues exactly."""
+    from oceandiv.training.checkpoint import save_checkpoint
+
+    extra = ["env.episode_s=25"]
+    full = Trainer(tiny_cfg("td3", episodes=4, extra=extra), tmp_path / "full")
+    full.run()
+    half = Trainer(tiny_cfg("td3", episodes=2, extra=extra), tmp_path / "half")
+    half.run()
+    path = tmp_path / "half" / "checkpoints" / "last.pt"
+    data = load_checkpoint(path)
+    del data["carrier"]["episode", "depth_ref_limited"]
+    del data["env"]["metrics", "depth_ref_limited"]
+    save_checkpoint(path, data)
+    resumed = Trainer(tiny_cfg("td3", episodes=4, extra=extra), tmp_path / "half")
+    resumed.load(path)
+    with pytest.warns(UserWarning, match=r"in-flight step lacks \[\('episode', 'depth_ref_limited'\)\]"):
+        resumed.run()
+    assert [r["return"] for r in full.progress.episode_rows] == [r["return"] for r in resumed.progress.episode_rows]
+
+
 TRACKING = ["env=tracking", "env.n_envs=2", "env.episode_steps=25", "sea_state=ves", "controller=pid",
             "train.warmup_frames=20", "train.steps_per_batch=10", "train.checkpoint_every=2", "train.buffer_size=2000",
             "train.progress=false", "device=cpu", "eval.episodes=0", "agent.batch_size=16"]

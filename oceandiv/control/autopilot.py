@@ -38,7 +38,7 @@ from oceandiv.control.smc import SMCConfig, SMCController
 from oceandiv.physics.kinematics import wrap_angle
 from oceandiv.physics.remus100 import VehicleState
 
-__all__ = ["CONTROLLERS", "Autopilot", "make_controller", "build_controller", "build_autopilot"]
+__all__ = ["CONTROLLERS", "Autopilot", "make_controller", "build_controller", "build_autopilot", "controller_config"]
 
 CONTROLLERS: dict[str, tuple[type[nn.Module], type]] = {
     "s_surface": (SSurfaceController, SSurfaceConfig),
@@ -62,6 +62,19 @@ def make_controller(name: str, **cfg: Any) -> nn.Module:
     if unknown:
         raise ValueError(f"controller.{unknown[0]} is not a {name} setting; allowed: {sorted(allowed)}")
     return module_cls(config_cls(**cfg))
+
+
+def controller_config(controller: str | Mapping[str, Any] | None) -> dict:
+    """A controller given as a name (``"pid"``), a mapping with ``name`` and fields, or None (the
+    S-surface controller), as a plain dict."""
+    if controller is None:
+        return {"name": "s_surface"}
+    if isinstance(controller, str):
+        return {"name": controller}
+    if not isinstance(controller, Mapping):
+        raise ValueError(f"controller must be a name {sorted(CONTROLLERS)} or a mapping like "
+                         f"{{'name': 'pid', ...}}, got {controller!r}")
+    return dict(controller)
 
 
 def build_controller(cfg: Mapping[str, Any]) -> nn.Module:

@@ -39,7 +39,7 @@ from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from oceandiv.compiling import compile_step
-from oceandiv.control.autopilot import Autopilot, build_controller
+from oceandiv.control.autopilot import Autopilot, build_controller, controller_config
 from oceandiv.control.metrics import TrackingStats
 from oceandiv.envs.snapshot import SnapshotMixin
 from oceandiv.envs.specs import done_spec
@@ -228,7 +228,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
     Args:
         config: task configuration.
         sea_state: a :class:`SeaState` or a preset name (``ideal``, ``es``, ``ves``).
-        controller: low-level controller config mapping with ``name`` (``s_surface``, ``pid``,
+        controller: low-level controller: a name or a config mapping with ``name`` (``s_surface``, ``pid``,
             ``smc``) and its gains, e.g. ``{"name": "pid"}``.
         channel: acoustic channel model.
         energy: propulsion energy model.
@@ -249,7 +249,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
     """
 
     def __init__(self, config: DataCollectionConfig | None = None, sea_state: SeaState | str = "ideal",
-                 controller: dict | None = None, channel: AcousticChannel | None = None,
+                 controller: str | dict | None = None, channel: AcousticChannel | None = None,
                  energy: PropulsionEnergy | None = None, vehicle: Remus100Params | None = None,
                  batch_size=(1,), seed: int = 0, device=None, dtype: torch.dtype = torch.float32,
                  autopilot: dict | None = None, compile_physics: bool = False, first_env: int = 0):
@@ -263,7 +263,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         self.channel = channel or AcousticChannel()
         self.energy_model = energy or PropulsionEnergy()
         self.sim_dtype = dtype
-        self.controller_cfg = dict(controller or {"name": "s_surface"})
+        self.controller_cfg = controller_config(controller)
         E, A = batch_size[0], cfg.n_auv
         self.n_envs, self.n_auv = E, A
         kw = dict(device=device, dtype=dtype)

@@ -26,7 +26,8 @@ class TorchRLGymAdapter(gymnasium.Env):
     Args:
         env: a TorchRL env with ``batch_size=[1]``.
         obs_key, action_key, reward_key: its keys.
-        info_key: optional key whose entries are returned in ``info`` (e.g. episode metrics).
+        info_key: optional key whose entries are returned in ``info["episode"]`` (e.g. episode
+            metrics), or a tuple of the env's root entries to return there.
     """
 
     metadata = {"render_modes": []}
@@ -45,7 +46,8 @@ class TorchRLGymAdapter(gymnasium.Env):
     def _info(self, td) -> dict[str, Any]:
         if self.info_key is None:
             return {}
-        return {"episode": {k: float(v[0]) for k, v in td[self.info_key].items()}}
+        entries = (td.select(*self.info_key) if isinstance(self.info_key, tuple) else td[self.info_key]).items()
+        return {"episode": {k: float(v[0]) for k, v in entries}}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -89,7 +91,7 @@ class TrackingGym(TorchRLGymAdapter):
         from oceandiv.envs.tracking import TrackingEnv
 
         kwargs.setdefault("batch_size", (1,))
-        super().__init__(TrackingEnv(**kwargs), "observation", "action", "reward")
+        super().__init__(TrackingEnv(**kwargs), "observation", "action", "reward", info_key=("actions_clipped",))
 
 
 def register_envs() -> None:

@@ -17,7 +17,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from oceandiv.control.autopilot import Autopilot, build_controller
+from oceandiv.control.autopilot import Autopilot, build_controller, controller_config
 from oceandiv.physics.kinematics import wrap_angle
 from oceandiv.physics.ocean import Ocean, SeaState, get_sea_state
 from oceandiv.physics.remus100 import Remus100, Remus100Params
@@ -86,7 +86,7 @@ class TrackingEnv(SnapshotMixin, EnvBase):
     obs_dim = 10
 
     def __init__(self, config: TrackingConfig | None = None, sea_state: SeaState | str = "ideal",
-                 controller: dict | None = None, batch_size=(1,), seed: int = 0, device=None,
+                 controller: str | dict | None = None, batch_size=(1,), seed: int = 0, device=None,
                  dtype: torch.dtype = torch.float32):
         device = torch.device(device) if device is not None else torch.device("cpu")
         batch_size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
@@ -100,7 +100,7 @@ class TrackingEnv(SnapshotMixin, EnvBase):
         self.sim_dtype = dtype
         self.rng = BatchRNG(env_seeds(seed, E), device=device)
         ocean = Ocean(self.sea, (E,), water_depth_m=cfg.water_depth_m, device=device, dtype=dtype)
-        ctrl = build_controller({**(controller or {"name": "s_surface"}), "dt": cfg.physics_dt_s})
+        ctrl = build_controller({**controller_config(controller), "dt": cfg.physics_dt_s})
         vehicle = Remus100(dt=cfg.physics_dt_s, device=device, dtype=dtype)
         self.loop = ClosedLoop(vehicle, Autopilot(ctrl, dt=cfg.physics_dt_s), ocean)
         self.vehicles = vehicle.initial_state((E, 1))  # one AUV per env: [E, A=1]

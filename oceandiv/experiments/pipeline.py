@@ -308,17 +308,18 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     (retrain and recompute everything in ``out_dir``), ``plan_only`` (only list the runs),
     ``device``, ``threads``. Returns the manifest (also written to
     ``<out_dir>/manifest.json``)."""
-    from oceandiv.config import resolve_device, set_threads
+    from oceandiv.config import bool_setting, names_setting, resolve_device, set_threads
 
     preset = copy.deepcopy(dict(cfg["preset"]))
-    stages = list(cfg.get("stages") or STAGES)
+    stages = names_setting(cfg, "stages", STAGES)
     bad = [s for s in stages if s not in STAGES]
     if bad:
         raise ValueError(f"unknown stage(s) {bad}; stages: {list(STAGES)}")
     _check_preset(preset, stages)
     out = Path(cfg["out_dir"])
-    force = bool(cfg.get("force", False))
-    if cfg.get("plan_only", False):
+    force = bool_setting(cfg, "force", False)
+    train = bool_setting(cfg, "train", True)
+    if bool_setting(cfg, "plan_only", False):
         return _print_plan(stages, preset, out, log)
     jobs = cfg.get("train_jobs", 1)
     if not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1:
@@ -356,7 +357,7 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
                                        "diffusion_steps": r["config"]["agent"].get("diffusion", {}).get("n_steps")}
         man.save()
 
-    if not cfg.get("train", True):
+    if not train:
         for spec in specs:
             rec = read_run(run_dirs[spec])
             why = unusable_because(rec, configs[spec], run_dirs[spec])

@@ -116,7 +116,11 @@ def check_launcher(argv) -> None:
     for arg in argv:
         key, _, name = arg.lstrip("+~").partition("=")
         if key == "hydra/launcher" and name in LAUNCHER_PLUGINS:
-            if importlib.util.find_spec(LAUNCHER_PLUGINS[name]) is None:
+            try:
+                found = importlib.util.find_spec(LAUNCHER_PLUGINS[name]) is not None
+            except ModuleNotFoundError:  # the parent package (hydra_plugins) is missing too
+                found = False
+            if not found:
                 raise SystemExit(f"hydra/launcher={name} needs {LAUNCHER_PLUGINS[name]}, which is not "
                                  f"installed: {EXTRA_HINT}")
 

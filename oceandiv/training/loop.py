@@ -319,8 +319,24 @@ class Trainer:
         if rt["env"] is not None:
             self.base_env.restore(rt["env"].to(self.device))
         if rt["carrier"] is not None:
-            collector._carrier = rt["carrier"].to(self.device).clone()
+            collector._carrier = self._carrier_for(rt["carrier"].to(self.device).clone(), collector._carrier)
         self._runtime = None
+
+    def _carrier_for(self, saved: TensorDict, fresh: TensorDict | None) -> TensorDict:
+        """The checkpoint's in-flight step with the entries of this code's: an entry it lacks (an
+        episode metric added since it was written) takes the collector's reset value, as the restored
+        env's state does, and an entry this code no longer writes is dropped, with a warning."""
+        if fresh is None:
+            return saved
+        now, then = set(fresh.keys(True, True)), set(saved.keys(True, True))
+        if now == then:
+            return saved
+        for k in sorted(now - then, key=str):
+            saved.set(k, fresh.get(k).clone())
+        warnings.warn(f"resume: the checkpoint's in-flight step lacks {sorted(now - then, key=str)} and has "
+                      f"{sorted(then - now, key=str)} beyond this code's entries (written by other code); the "
+                      "missing ones start from their reset values, the others are dropped", stacklevel=3)
+        return saved.select(*now)
 
     # ------------------------------------------------------------------ updates
     def _update(self) -> dict[str, torch.Tensor]:
