@@ -16,6 +16,7 @@ from omegaconf import DictConfig
 from oceandiv.config import (CONF_DIR, bool_setting, compose_config, float_setting, group_overrides, int_setting,
                              resolve_device, set_threads)
 from oceandiv.envs.baselines import GreedyPolicy
+from oceandiv.experiments.candidates import STAGE_OUTPUTS
 from oceandiv.training.builders import make_env, make_transformed_env
 from oceandiv.training.evaluation import load_trained_agent
 from oceandiv.viz.recording import RECORDED_ENV, record_agent_episode
@@ -32,9 +33,14 @@ def main(cfg: DictConfig) -> None:
     png = bool_setting(cfg, "png")
     candidates_at = None if cfg.candidates_at is None else int_setting(cfg, "candidates_at", 0)
     episode_s = None if cfg.episode_s is None else float_setting(cfg, "episode_s", above=0.0)
+    if cfg.stage_output not in STAGE_OUTPUTS:
+        raise ValueError(f"stage_output must be one of {list(STAGE_OUTPUTS)}, got {cfg.stage_output!r}")
     groups = group_overrides(cfg)
     if cfg.checkpoint:
         agent, run_cfg = load_trained_agent(cfg.checkpoint, device=device, overrides=groups)
+        if candidates_at is not None and agent.diffusion_actor is None:
+            raise ValueError(f"candidates_at needs a diffusion_td3 checkpoint; checkpoint={cfg.checkpoint} is a "
+                             f"{agent.name} run")
     else:
         agent, run_cfg = None, {**compose_config(), **groups}
         if candidates_at is not None:

@@ -86,6 +86,13 @@ def test_resume_continues_the_run_with_its_own_config_and_refuses_another(tmp_pa
     ("simulate.py", ["rpm=2000"], r"rpm must be in (0, 1525.0] (remus100.rpm_max), got 2000.0"),
     ("simulate.py", ["duration_s=60"], "step_at_s=10.0, second_at_s=70.0 and duration_s=60.0 must satisfy"),
     ("simulate.py", ["step_at_s=0.01"], "must satisfy physics_dt_s=0.05 <= step_at_s"),
+    ("record.py", ["steps=0"], "steps must be an integer >= 1, got 0"),
+    ("record.py", ["png=maybe"], "png must be true or false, got 'maybe'"),
+    ("record.py", ["stage_output=foo"], "stage_output must be one of ['x', 'x0'], got 'foo'"),
+    ("evaluate.py", ["checkpoint=none.pt", "baseline=no"], "baseline must be true or false, got 'no'"),
+    ("baselines.py", ["env=tracking"], "the scripted baselines drive the data-collection task (env=data_collection)"),
+    ("baselines.py", ["policies=greedy", "episodes=0"], "episodes must be an integer >= 1, got 0"),
+    ("reproduce.py", ["force=no", "plan_only=true"], "force must be true or false, got 'no'"),
 ])
 def test_recipes_refuse_bad_values_of_their_own_keys_by_name(recipe, overrides, message, tmp_path):
     cmd = [sys.executable, str(ROOT / "recipes" / recipe), *overrides, f"hydra.run.dir={tmp_path}/hydra"]

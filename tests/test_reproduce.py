@@ -602,6 +602,8 @@ def test_reproduce_refuses_a_flag_it_would_misread_and_takes_one_stage_by_name(t
         with pytest.raises(ValueError, match=rf"^{key} must be true or false, got 'no'$"):
             reproduce({**cfg, key: "no"}, log=lambda m: None)
     assert not list(tmp_path.iterdir())  # refused before anything was written
+    with pytest.raises(ValueError, match=r"^train_jobs must be an integer >= 1"):  # also when only planning
+        reproduce({**cfg, "train_jobs": 0}, log=lambda m: None)
     one = reproduce({**cfg, "stages": "fig6"}, log=lambda m: None)["plan"]
     assert [r["run"] for r in one] == ["diffusion_td3_es_s_surface_s0", "td3_es_s_surface_s0"]
 
@@ -646,6 +648,17 @@ def test_every_stage_setting_is_checked_before_any_training(stage, key, value, m
         reproduce({**cfg, "preset": missing}, log=lambda m: None)
     # a stage that does not run needs no settings
     assert reproduce({**cfg, "preset": missing, "stages": ["fig4"], "plan_only": True}, log=lambda m: None)["plan"]
+
+
+def test_record_recipe_refuses_candidates_of_a_td3_checkpoint_by_name(quick, tmp_path):
+    out, _ = quick
+    ckpt = out / "runs" / "td3_es_s_surface_s0" / "checkpoints" / "last.pt"
+    bad = subprocess.run([sys.executable, str(ROOT / "recipes" / "record.py"), f"checkpoint={ckpt}",
+                          f"out={tmp_path}/ep.rrd", "candidates_at=2"], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=900)
+    assert bad.returncode != 0
+    assert f"candidates_at needs a diffusion_td3 checkpoint; checkpoint={ckpt} is a td3 run" in bad.stderr
+    assert not (tmp_path / "ep.rrd").exists()
 
 
 def test_record_recipe_without_checkpoint_records_the_greedy_baseline(tmp_path):

@@ -409,6 +409,8 @@ def test_resume_config_keeps_the_run_and_takes_only_what_may_change(tmp_path):
     ("seed=abc", r"seed must be an integer >= 0, got 'abc'"),
     ("seed=true", r"seed must be an integer >= 0, got True"),
     ("threads=1.5", r"threads must be an integer >= 0, got 1.5"),
+    ("+collector.num_workers=3", r"collector.num_workers applies to collector=process or collector=ray, not to "
+                                 r"collector=local"),
 ])
 def test_bad_train_and_eval_keys_are_refused_before_training(override, message, tmp_path):
     extra = [override, "collector.num_workers=2", "train.episodes=3"] if override.startswith("collector") else [override]

@@ -319,13 +319,13 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     out = Path(cfg["out_dir"])
     force = bool_setting(cfg, "force", False)
     train = bool_setting(cfg, "train", True)
-    if bool_setting(cfg, "plan_only", False):
-        return _print_plan(stages, preset, out, log)
     jobs = cfg.get("train_jobs", 1)
     if not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1:
         raise ValueError(f"train_jobs must be an integer >= 1 (training runs in parallel processes), got {jobs!r}")
     set_threads(cfg.get("threads", 1))
     device = resolve_device(cfg.get("device", "cpu"))
+    if bool_setting(cfg, "plan_only", False):  # after the checks: a plan is of a run that could start
+        return _print_plan(stages, preset, out, log)
     man = _Manifest(out)
     if force:
         man.data = {}

@@ -207,7 +207,12 @@ def collector_settings(cfg: Mapping[str, Any] | None) -> CollectorSettings:
 
     Unknown keys and wrong types fail naming ``collector.<key>``; bad values name the key too."""
     group = to_dict((cfg or {}).get("collector")) or {"backend": "local"}
-    return CollectorSettings(**check_against(CollectorSettings, group, "collector"))
+    settings = CollectorSettings(**check_against(CollectorSettings, group, "collector"))
+    extra = sorted(set(group) - {"backend"})
+    if settings.backend == "local" and extra:  # they would be ignored: one in-process collector
+        raise ValueError(f"collector.{extra[0]} applies to collector=process or collector=ray, not to "
+                         f"collector=local (which takes only backend); got {extra}")
+    return settings
 
 
 # ----------------------------------------------------------------------------------------- workers
