@@ -369,6 +369,14 @@ def test_bad_tracking_config_values_name_the_key(kwargs, key):
         TrackingConfig(**kwargs)
 
 
+def test_an_experiment_preset_on_the_tracking_task_says_which_key_to_drop():
+    from oceandiv.config import compose_config
+    from oceandiv.training.builders import make_env
+
+    with pytest.raises(ValueError, match=r"env.episode_s is the data-collection task's episode length \(experiment="):
+        make_env(compose_config(["experiment=quick", "env=tracking", "device=cpu"]))
+
+
 def test_tracking_refuses_non_finite_actions_and_counts_the_clipped_ones_per_episode():
     env = TrackingEnv(batch_size=2, sea_state="ideal")
     td = env.reset()

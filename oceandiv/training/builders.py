@@ -101,6 +101,10 @@ def make_env(cfg: Mapping[str, Any], n_envs: int | None = None, seed: int | None
     if name == "tracking":
         if first_env:
             raise ValueError(f"first_env is only available for env.name=data_collection, got {first_env}")
+        if "episode_s" in env_cfg:  # the experiment presets (demo, quick, paper) set it for data collection
+            raise ValueError("env.episode_s is the data-collection task's episode length (experiment=demo, quick "
+                             "and paper set it); env=tracking counts env.episode_steps instead: drop the "
+                             "experiment preset or the key")
         tcfg = TrackingConfig(**check_against(TrackingConfig, env_cfg, "env"))
         return TrackingEnv(tcfg, controller=controller_from_cfg(cfg["controller"], dt=tcfg.physics_dt_s), **common)
     channel = AcousticChannel(**check_against(AcousticChannel, env_cfg.pop("channel", {}) or {}, "env.channel"))
