@@ -26,9 +26,10 @@ PRESET_DOCS = "preset"
 def main(cfg: DictConfig) -> None:
     man = Path(cfg.results_dir) / "manifest.json"
     try:
-        preset = json.loads(man.read_text()).get("preset", {}) if man.is_file() else {}
+        data = json.loads(man.read_text()) if man.is_file() else {}
     except (OSError, json.JSONDecodeError):
-        preset = {}  # write_results_md says what is wrong with the manifest in the report itself
+        data = {}  # write_results_md refuses it, naming the file
+    preset = data.get("preset", {}) if isinstance(data, dict) else {}
     md, docs = report_targets(preset, cfg.results_dir)
     if cfg.docs_dir != PRESET_DOCS:
         docs = cfg.docs_dir

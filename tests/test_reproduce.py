@@ -395,6 +395,12 @@ def test_results_md_refuses_a_directory_that_is_not_a_reproduction(tmp_path):
         write_results_md(tmp_path / "mediun", md)
     with pytest.raises(FileNotFoundError, match=r"has no manifest.json"):
         write_results_md(tmp_path, md)
+    (tmp_path / "manifest.json").write_text('{"preset": ')
+    with pytest.raises(ValueError, match=r"manifest.json could not be read \(JSONDecodeError.*nothing was written"):
+        write_results_md(tmp_path, md)
+    (tmp_path / "manifest.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match=r"must hold a JSON object"):
+        write_results_md(tmp_path, md)
     assert md.read_text() == "the committed report"
 
 

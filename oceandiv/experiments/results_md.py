@@ -573,11 +573,14 @@ def results_markdown(results_dir: str | Path, md_path: str | Path, docs_dir: str
         what = "is not a directory" if not results.is_dir() else "has no manifest.json"
         raise FileNotFoundError(f"results_dir={str(results_dir)!r} {what}; it must be a results directory written "
                                 "by recipes/reproduce.py (results/<preset>)")
-    problems = []
     try:
         man = json.loads(man_path.read_text())
     except (OSError, json.JSONDecodeError) as e:
-        man, problems = {}, [f"*`{man_path}` could not be read ({type(e).__name__}: {e}); setup unknown.*\n"]
+        # refused too: without the manifest the report knows neither its setup nor where its preset
+        # writes it (recipes/results.py would fall back to the root RESULTS.md)
+        raise ValueError(f"{man_path} could not be read ({type(e).__name__}: {e}); nothing was written") from None
+    if not isinstance(man, dict):
+        raise ValueError(f"{man_path} must hold a JSON object (the reproduction's manifest), got {type(man).__name__}")
     fig = _Fig(results, md_path, Path(docs_dir) if docs_dir is not None else None)
 
     def safe(section, *args):
@@ -598,7 +601,7 @@ def results_markdown(results_dir: str | Path, md_path: str | Path, docs_dir: str
             f"Figures 3-7 and Table II of {PAPER_SOURCE}, §III-B, as measured by this repository. Every number below "
             "is read from the CSVs of the results directory; the paper's values come from "
             "`oceandiv/experiments/paper.py` (transcribed from the paper) and are labelled as the paper's.", ""]
-    parts, notes = list(problems), []
+    parts, notes = [], []
     t2, n = safe(_table2_section, results, man)
     parts.append(t2)
     notes += n
