@@ -32,6 +32,21 @@ CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 """The repository's ``conf/`` directory (for ``hydra.initialize_config_dir``)."""
 
 
+def _hydra_run_dir(resume: str | None, fresh: str, stamp: str) -> str:
+    """``hydra.run.dir`` of ``recipes/train.py`` (``conf/config.yaml``): ``fresh`` for a new run; for
+    ``resume=<run>/checkpoints/<name>`` the invocation's Hydra files go to ``<run>/resumes/<stamp>``,
+    beside the run it continues (a fresh-run folder would be named after the command line's defaults,
+    not the run's). A path that is no run's checkpoint keeps ``fresh``: train.py then refuses it by name."""
+    if not resume:
+        return fresh
+    path = Path(str(resume)).resolve()
+    return str(path.parent.parent / "resumes" / stamp) if path.parent.name == "checkpoints" else fresh
+
+
+if not OmegaConf.has_resolver("oceandiv_run_dir"):
+    OmegaConf.register_new_resolver("oceandiv_run_dir", _hydra_run_dir)
+
+
 def to_dict(cfg: Mapping[str, Any] | DictConfig | None) -> dict:
     """A plain, resolved dict from a DictConfig or mapping (None -> {})."""
     if cfg is None:

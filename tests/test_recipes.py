@@ -68,8 +68,15 @@ def test_resume_continues_the_run_with_its_own_config_and_refuses_another(tmp_pa
         "eval.record=false", f"hydra.run.dir={tmp_path}/run", cwd=tmp_path)
     ckpt = tmp_path / "run" / "checkpoints" / "last.pt"
     # no experiment / sea_state on the command line: the run's own (quick, ideal) continue, 2 -> 4 episodes
-    out = run("train.py", f"resume={ckpt}", "train.episodes=4", "eval.episodes=0", "eval.record=false", cwd=tmp_path)
-    assert "trained 4 episodes" in out
+    # without hydra.run.dir: Hydra's files of this call go beside the run, not to a new outputs/ folder
+    done = subprocess.run([sys.executable, str(ROOT / "recipes" / "train.py"), f"resume={ckpt}", "train.episodes=4",
+                           "eval.episodes=0", "eval.record=false"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "trained 4 episodes" in done.stdout
+    resumes = list((tmp_path / "run" / "resumes").iterdir())
+    assert len(resumes) == 1 and (resumes[0] / ".hydra" / "overrides.yaml").is_file()
+    assert not (tmp_path / "outputs").exists()
     from oceandiv.training.checkpoint import load_checkpoint
     cfg = load_checkpoint(ckpt)["config"]
     assert cfg["sea_state"]["name"] == "ideal" and cfg["train"]["episodes"] == 4 and cfg["env"]["n_envs"] == 2

@@ -183,7 +183,7 @@ def test_a_checkpoint_from_before_an_episode_metric_resumes_with_it_from_zero(tm
     save_checkpoint(path, data)
     resumed = Trainer(tiny_cfg("td3", episodes=4, extra=extra), tmp_path / "half")
     resumed.load(path)
-    with pytest.warns(UserWarning, match=r"in-flight step lacks \[\('episode', 'depth_ref_limited'\)\]"):
+    with pytest.warns(UserWarning, match=r"in-flight step lacks \[\('episode', 'depth_ref_limited'\)\] \(written by older code\)"):
         resumed.run()
     assert [r["return"] for r in full.progress.episode_rows] == [r["return"] for r in resumed.progress.episode_rows]
 

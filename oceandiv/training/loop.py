@@ -323,20 +323,19 @@ class Trainer:
         self._runtime = None
 
     def _carrier_for(self, saved: TensorDict, fresh: TensorDict | None) -> TensorDict:
-        """The checkpoint's in-flight step with the entries of this code's: an entry it lacks (an
-        episode metric added since it was written) takes the collector's reset value, as the restored
-        env's state does, and an entry this code no longer writes is dropped, with a warning."""
+        """The checkpoint's in-flight step, completed with the entries this code's env writes that
+        it lacks (an episode metric added since it was written): they take the collector's reset
+        value, as the restored env's state does, with a warning. Its other entries (the policy's
+        outputs, which a fresh carrier has not yet) stay."""
         if fresh is None:
             return saved
-        now, then = set(fresh.keys(True, True)), set(saved.keys(True, True))
-        if now == then:
-            return saved
-        for k in sorted(now - then, key=str):
-            saved.set(k, fresh.get(k).clone())
-        warnings.warn(f"resume: the checkpoint's in-flight step lacks {sorted(now - then, key=str)} and has "
-                      f"{sorted(then - now, key=str)} beyond this code's entries (written by other code); the "
-                      "missing ones start from their reset values, the others are dropped", stacklevel=3)
-        return saved.select(*now)
+        missing = sorted(set(fresh.keys(True, True)) - set(saved.keys(True, True)), key=str)
+        if missing:
+            for k in missing:
+                saved.set(k, fresh.get(k).clone())
+            warnings.warn(f"resume: the checkpoint's in-flight step lacks {missing} (written by older code); they "
+                          "start from their reset values", stacklevel=3)
+        return saved
 
     # ------------------------------------------------------------------ updates
     def _update(self) -> dict[str, torch.Tensor]:
