@@ -186,7 +186,7 @@ def test_channel_parameters_change_rates_in_the_expected_direction():
     ],
 )
 def test_bad_values_rejected(field_name, value):
-    with pytest.raises(ValueError, match=field_name):
+    with pytest.raises(ValueError, match=rf"^env.channel.{field_name} \(AcousticChannel.{field_name}\) must be"):
         AcousticChannel(**{field_name: value})
 
 

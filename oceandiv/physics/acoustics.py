@@ -158,10 +158,12 @@ class AcousticChannel:
         for name, ok, allowed in checks:
             value = getattr(self, name)
             if not (ok and math.isfinite(value)):
-                raise ValueError(f"AcousticChannel.{name} must be finite and {allowed}, got {value!r}")
+                raise ValueError(f"env.channel.{name} (AcousticChannel.{name}) must be finite and {allowed}, "
+                                 f"got {value!r}")
         if self.snr_convention not in SNR_CONVENTIONS:
             raise ValueError(
-                f"AcousticChannel.snr_convention must be one of {SNR_CONVENTIONS}, got {self.snr_convention!r}"
+                f"env.channel.snr_convention (AcousticChannel.snr_convention) must be one of {SNR_CONVENTIONS}, "
+                f"got {self.snr_convention!r}"
             )
         sl = source_level_db(self.tx_power_w).item()
         nl = noise_level_db(
