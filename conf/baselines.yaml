@@ -14,6 +14,8 @@ episodes: 1      # episodes per seed
 policies: [greedy, random]
 device: cpu
 out_dir: results/baselines
+env:
+  n_envs: ${seeds}  # the batch is the seeds (recipes/baselines.py refuses another env.n_envs)
 
 # Results go to out_dir; Hydra leaves no outputs/<date>/<time> folder behind.
 hydra:

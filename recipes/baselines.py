@@ -25,6 +25,9 @@ def main(cfg: DictConfig) -> dict:
     if cfg.env.name != "data_collection":
         raise ValueError(f"the scripted baselines drive the data-collection task (env=data_collection), got "
                          f"env={cfg.env.name}")
+    if cfg.env.n_envs != seeds:
+        raise ValueError(f"env.n_envs={cfg.env.n_envs} is not used here: the batch is one env per seed, "
+                         f"seeds={seeds}; set seeds instead")
     env = make_env(cfg, n_envs=seeds)
     rows, summaries = {}, {}
     for name in policies:
