@@ -59,7 +59,9 @@ def main(cfg: DictConfig) -> None:
     path = record_agent_episode(env, policy, cfg.out, steps=steps, agent=agent, cfg=run_cfg,
                                 candidates_at=candidates_at, candidate_steps=candidate_steps,
                                 stages=list(cfg.stages), stage_output=cfg.stage_output, device=device)
-    print(f"recording: {path}  (open with: rerun {path})")
+    who = "greedy baseline" if agent is None else f"agent={agent.name}"
+    print(f"recording: {path}  (open with: rerun {path}); {who} sea_state={run_cfg['sea_state']['name']} "
+          f"controller={run_cfg['controller']['name']}")
     if png:
         print(f"picture: {plot_recording(path)}")
 

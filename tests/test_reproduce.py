@@ -671,7 +671,8 @@ def test_record_recipe_without_checkpoint_records_the_greedy_baseline(tmp_path):
     from rerun.chunk import RrdReader
 
     rrd = tmp_path / "greedy.rrd"
-    run_recipe("record.py", "sea_state=es", f"out={rrd}", "steps=4", cwd=tmp_path)
+    out = run_recipe("record.py", "sea_state=ves", "controller=pid", f"out={rrd}", "steps=4", cwd=tmp_path)
+    assert "greedy baseline sea_state=ves controller=pid" in out  # what was recorded, as asked
     entities = {c.entity_path for c in RrdReader(rrd).stream()}
     assert "/world/auv/0" in entities and "/plots/reward" in entities
     assert (tmp_path / "greedy.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # the still drawn from it
