@@ -37,10 +37,14 @@ def _hydra_run_dir(resume: str | None, fresh: str, stamp: str) -> str:
     ``resume=<run>/checkpoints/<name>`` the invocation's Hydra files go to ``<run>/resumes/<stamp>``,
     beside the run it continues (a fresh-run folder would be named after the command line's defaults,
     not the run's). A path that is no run's checkpoint keeps ``fresh``: train.py then refuses it by name."""
+    from oceandiv.training.checkpoint import CheckpointError, run_dir_of
+
     if not resume:
         return fresh
-    path = Path(str(resume)).resolve()
-    return str(path.parent.parent / "resumes" / stamp) if path.parent.name == "checkpoints" else fresh
+    try:
+        return str(run_dir_of(str(resume)) / "resumes" / stamp)
+    except CheckpointError:
+        return fresh
 
 
 if not OmegaConf.has_resolver("oceandiv_run_dir"):

@@ -181,6 +181,7 @@ class Trainer:
         self.frames_per_batch = self.base_env.n_envs * self.settings.steps_per_batch
         coll = collector_settings(self.cfg)
         workers = 1 if coll.backend == "local" else coll.num_workers
+        self._workers_reset_envs = coll.backend != "local"  # remote workers start from their own reset
         envs = self.base_env.n_envs * workers
         where = f"env.n_envs={self.base_env.n_envs}" + (f" x collector.num_workers={workers}" if workers > 1 else "")
         episodes = self.settings.episodes
@@ -420,8 +421,7 @@ class Trainer:
         if self.logger is None:
             self.logger = make_logger(self.cfg.get("logger", {}), str(self.run_dir), "train")
         remaining = self.total_frames - p.frames
-        if p.frames and (collector_settings(self.cfg).backend != "local"
-                         or self._runtime is not None and self._runtime["carrier"] is None):
+        if p.frames and (self._workers_reset_envs or self._runtime is not None and self._runtime["carrier"] is None):
             # The envs start new episodes (workers from their own reset; a checkpoint without the
             # in-flight step): the episodes cut short are not counted, so the frames left are those of
             # the episodes left, or the run would end short of train.episodes.
@@ -452,7 +452,7 @@ class Trainer:
                     p.returns = []
                 self._restore_runtime(collector)
             next_ckpt = (p.episodes // s.checkpoint_every + 1) * s.checkpoint_every if s.checkpoint_every else None
-            losses: dict[str, torch.Tensor] = {}
+            losses: dict[str, float] = {}
             t0, frames0, wall0 = time.perf_counter(), p.frames, p.wall_s
             for batch in collector:
                 self._carrier = None if collector._carrier is None else collector._carrier.clone()
