@@ -1,0 +1,25 @@
+# paper_es's budget in the ideal sea (no waves, no current): both agents trained for 300 episodes x
+# 1000 s (300,000 frames), one training seed, and the ideal-sea experiments (Figs. 3, 5, 6 and a
+# Table II row set the paper does not give: it reports ES and VES only) on those runs. Same settings
+# as paper_es (30 envs in a collector worker, 0.5 updates per frame). With paper_es and paper_ves it
+# covers Fig. 4's three sea states at the paper's episode budget.
+# Its RESULTS file is docs/RESULTS_paper_ideal.md, its figures docs/figures/paper_ideal/.
+# `preset=paper_ideal preset.seeds=[0,1]` adds a second seed, resuming seed 0's runs where they are trained.
+defaults:
+  - paper_es
+  - _self_
+
+name: paper_ideal
+seeds: [0]
+description: 2 runs of 300 episodes x 1000 s in the ideal sea (30 envs in a worker process, 0.5 updates per frame), 1 seed; 1.3-2.6 h with train_jobs=2 on 2 cores (VM-dependent, BENCHMARKS.md)
+sea_states: [ideal]
+fig3:
+  sea_state: ideal
+fig5:
+  sea_state: ideal
+fig6:
+  sea_state: ideal
+table2:
+  sea_states: [ideal]
+results_md: docs/RESULTS_paper_ideal.md
+docs_dir: docs/figures/paper_ideal
