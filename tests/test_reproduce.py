@@ -252,6 +252,9 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     data = tmp_path / "docs" / "data"
     assert (data / "manifest.json").read_bytes() == (out / "manifest.json").read_bytes()
     assert len(list((data / "runs").glob("*/run.json"))) == 10 and not list(data.rglob("*.pt"))
+    for run in (out / "runs").iterdir():  # Fig. 4's raw per-episode data too
+        assert (data / "runs" / run.name / "training_curves.csv").read_bytes() == \
+            (run / "training_curves.csv").read_bytes()
     from oceandiv.experiments.results_md import results_markdown
 
     again = results_markdown(data, tmp_path / "R.md")
@@ -281,13 +284,13 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     write_csv(rows, edited / "fig6_selection" / "fig6_metrics.csv")
     assert "| OA | 777.2 ± 0 |" in results_markdown(edited, edited / "RESULTS.md")
     # the budget line states the share of the paper's frames; the caveat goes once the budget is the paper's
-    assert "(0.0133 % of the paper's 300000)" in md and "expected to collect less" in md
+    assert "(0.0133 % of the paper's 300000)" in md and "may be less converged than its" in md
     man = json.loads((edited / "manifest.json").read_text())
     for r in man["runs"].values():
         r["frames"], r["train"]["updates_per_step"] = 300000, 1.0
     (edited / "manifest.json").write_text(json.dumps(man))
     full = results_markdown(edited, edited / "RESULTS.md")
-    assert "(100 % of the paper's 300000)" in full and "expected to collect less" not in full
+    assert "(100 % of the paper's 300000)" in full and "may be less converged" not in full
     # a missing stage is reported, not fatal
     shutil.rmtree(edited / "fig5_controllers")
     assert "Not in this reproduction" in results_markdown(edited, edited / "RESULTS.md")
@@ -351,6 +354,13 @@ def test_results_md_claims_an_order_only_beyond_ties_and_the_spread():
     assert "not distinguishable" in _order_note("SDR", two, max, "d", name)
     assert _order_note("SDR", {k: {**v, "n": 20} for k, v in two.items()}, max, "d", name) == \
         "SDR: highest ours T (0.819); paper D (differs)."
+    # the leader against every cell: the next best is separated (11.1 vs 10.0), a third with a wide spread
+    # (9.5 +- 4) is not, so no order is claimed and the unseparated cell is named
+    wide = cells(s=(11.1, 1.0), pid=(10.0, 1.0), smc=(9.5, 4.0))
+    assert _order_note("SSN", wide, max, "s", name) == ("SSN: highest ours S (11.1), not separated from SMC (9.5) "
+                                                       "by the t-test: not distinguishable; paper S.")
+    assert _order_note("SSN", {**wide, "smc": {**wide["smc"], "std": 1.0, "mean": 8.0}}, max, "s", name) == \
+        "SSN: highest ours S (11.1); paper S (agrees)."
 
 
 def test_fig4_statements_count_the_separated_sea_states_by_direction(tmp_path):
@@ -642,6 +652,7 @@ def test_plan_lists_each_needed_run_once_and_presets_are_checked(tmp_path):
     ("fig3", "stages", [0, 5], r"preset.fig3.stages: step index 5 outside \[0, 4\] for n_steps=5"),  # quick: 5 steps
     ("fig5", "n_startz", 3, r"unknown preset.fig5 key\(s\) \['n_startz'\]"),
     ("eval", "episode_s", -5.0, r"preset.eval.episode_s must be null or a number > 0"),
+    ("eval", "seed", 0, r"preset.eval.seed=0 is one of preset.seeds \[0\]: the experiments would evaluate on "),
 ])
 def test_every_stage_setting_is_checked_before_any_training(stage, key, value, message, tmp_path):
     cfg = compose_config(["preset=quick", f"out_dir={tmp_path}"], config_name="reproduce")
@@ -868,7 +879,20 @@ def test_table2_orders_are_tested_over_training_seeds_not_episodes(tmp_path):
         r["std"] = 0.01
     write_csv(table, tmp_path / "table2" / "table2.csv")
     _, notes = _table2_section(tmp_path, man)
-    assert notes[0] == "ES, SDR (Mbit/s): highest ours PID (13.0); paper S-Surface (differs).", notes
+    assert notes[0] == ("ES, SDR (Mbit/s) (t-test over each cell's 6 episodes, one training seed's policy): "
+                        "highest ours PID (13.0); paper S-Surface (differs)."), notes
+    # without per-seed episodes (older results), over the cells' episodes pooled over the manifest's seeds
+    (tmp_path / "table2" / "table2_episodes.csv").unlink()
+    _, notes = _table2_section(tmp_path, {"preset": {**man["preset"], "seeds": [0, 1]}})
+    assert notes[0].startswith("ES, SDR (Mbit/s) (t-test over each cell's 6 episodes, pooled over training seeds): "), notes
+    # a sea the paper's Table II has no row for (ideal): ordered all the same, with no paper to agree with
+    write_csv([{**r, "train_seed": 0, "sea_state": "ideal"} for r in eps], tmp_path / "table2" / "table2_episodes.csv")
+    write_csv([{**r, "sea_state": "ideal", "paper_mean": "", "paper_std": ""} for r in table],
+              tmp_path / "table2" / "table2.csv")
+    text, notes = _table2_section(tmp_path, man)
+    assert text.startswith("## Table II — controllers under ideal") and "Ours / paper" not in text
+    assert notes[0] == ("ideal, SDR (Mbit/s) (t-test over each cell's 6 episodes, one training seed's policy): "
+                        "highest ours PID (13.0)."), notes
 
 
 def test_fig6_statements_claim_orders_by_the_t_test(tmp_path):
@@ -919,3 +943,15 @@ def test_shared_starts_refuse_another_task_by_name():
 
     with pytest.raises(ValueError, match=r"data-collection task \(env.name=data_collection\), got env 'tracking'"):
         start_state(compose_config(["env=tracking", "device=cpu"]), 1, 0)
+
+
+def test_table2_refuses_two_cells_for_one_controller_and_sea(tmp_path):
+    """Their episodes would be pooled into one row (e.g. a policy trained with PID and one trained with
+    S-surface, both evaluated with PID): refused before any checkpoint is loaded."""
+    from oceandiv.experiments.table2 import Table2Cell, evaluate_table2
+
+    cells = [Table2Cell("pid", "es", [tmp_path / "a.pt"]), Table2Cell("pid", "es", [tmp_path / "b.pt"], trained_with="s_surface"),
+             Table2Cell("smc", "es", [tmp_path / "c.pt"])]
+    with pytest.raises(ValueError, match=r"more than one cell for \(controller, sea_state\) \[\('pid', 'es'\)\]"):
+        evaluate_table2(cells, tmp_path)
+    assert not list(tmp_path.iterdir())

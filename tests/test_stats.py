@@ -36,7 +36,9 @@ def test_welch_separation_follows_the_t_quantile():
     # equal cells of n = 9, std 1: SE of the difference 0.5 on 16 df, t = 2.1199: threshold 1.05996
     assert welch_separated(0.0, 1.0, 9, 1.061, 1.0, 9) and not welch_separated(0.0, 1.0, 9, 1.059, 1.0, 9)
     assert not welch_separated(0.0, 1.0, 1, 100.0, 1.0, 9)  # one value: no spread to judge by
-    assert welch_separated(1.0, 0.0, 3, 1.001, 0.0, 3) and not welch_separated(1.0, 0.0, 3, 1.0, 0.0, 3)
+    # two cells without spread: nothing to scale the gap by, however large (SSN 27, 27 vs 26, 26)
+    assert not welch_separated(27.0, 0.0, 2, 26.0, 0.0, 2) and not welch_separated(1.0, 0.0, 3, 1.0, 0.0, 3)
+    assert welch_separated(27.0, 0.0, 2, 20.0, 0.5, 2)  # one cell with spread: the test scales by it
     # unequal spreads: the Welch-Satterthwaite df (not n1 + n2 - 2) sets the quantile
     v1, v2 = 4.0 / 4, 0.01 / 4
     df = (v1 + v2) ** 2 / (v1 ** 2 / 4 + v2 ** 2 / 4)

@@ -81,6 +81,10 @@ def _check_preset(p: Mapping, stages: Sequence[str] = STAGES) -> None:
                 _check_value(f"preset.{stage}.{key}", section[key], ok, allowed)
             elif required:
                 raise ValueError(f"preset.{stage}.{key} is required ({allowed})")
+    eval_seed = (p.get("eval") or {}).get("seed", 10_000)
+    if eval_seed in seeds:  # env i of a batch seeded s draws stream splitmix64(s) + i (oceandiv.rng.env_seeds)
+        raise ValueError(f"preset.eval.seed={eval_seed} is one of preset.seeds {list(seeds)}: the experiments "
+                         "would evaluate on that run's training envs; pick an eval seed outside the training seeds")
     if "fig3" in stages:
         from oceandiv.experiments.candidates import stage_steps
 

@@ -110,9 +110,11 @@ def _shown_path(path: Path, md_dir: Path) -> str:
 
 def _ranked(stats: Mapping[str, Mapping], best) -> tuple[list[str], str | None, bool]:
     """``(leaders, runner_up, separated)`` of ``{name: {"mean", "std", "n"}}`` under ``best`` (max or
-    min of the means): all names tied at the best mean, the next best, and whether Welch's t-test at
-    5 % separates the leader from it (:func:`oceandiv.experiments.stats.welch_separated`, from each
-    cell's population std over its n values). A tie, an unseparated gap or a cell of a single value
+    min of the means): all names tied at the best mean, the closest cell Welch's t-test at 5 % does
+    not separate from the leader (the next best when it separates them all), and whether it
+    separates the leader from every other cell (:func:`oceandiv.experiments.stats.welch_separated`,
+    from each cell's population std over its n values: a third cell with a wide spread can stay
+    unseparated where the next best is). A tie, an unseparated gap or a cell of a single value
     claims no order."""
     means = {k: float(v["mean"]) for k, v in stats.items()}
     top = best(means.values())
@@ -127,7 +129,9 @@ def _ranked(stats: Mapping[str, Mapping], best) -> tuple[list[str], str | None, 
     def cell(k):
         return means[k], float(stats[k].get("std", 0.0)), int(stats[k].get("n", 1))
 
-    return leaders, runner, welch_separated(*cell(leaders[0]), *cell(runner))
+    unseparated = [k for k in sorted(rest, key=means.get, reverse=best is max)
+                   if not welch_separated(*cell(leaders[0]), *cell(k))]
+    return leaders, (unseparated[0] if unseparated else runner), not unseparated
 
 
 def _order_note(prefix: str, stats: Mapping[str, Mapping], best, paper_choice: str | None, name) -> str:
@@ -348,17 +352,31 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
     if ratio_rows:
         out += ["", "Ours / paper, ratio of the means:", "",
                 _table(["controller", "sea", "SDR", "EC", "SSN"], ratio_rows)]
-    units = _table2_seed_units(results / "table2" / "table2_episodes.csv")
-    for sea in ("es", "ves"):
+    episodes_csv = results / "table2" / "table2_episodes.csv"
+    units = _table2_seed_units(episodes_csv)
+    ep_rows = _read(episodes_csv) if episodes_csv.is_file() else None
+    n_seeds = (len({r["train_seed"] for r in ep_rows}) if ep_rows and "train_seed" in ep_rows[0]
+               else len((man.get("preset") or {}).get("seeds") or []))
+    for sea in seas:  # a sea the paper has no row for (ideal) is ordered without the paper's choice
         for m, best in (("sdr_mbps", max), ("ssn", max), ("ec_w", min)):
             ours = {c: units.get((c, s, mm), r) for (c, s, mm), r in by.items() if s == sea and mm == m}
             paper = {c: v[m][0] for (c, s), v in PAPER_TABLE2.items() if s == sea and m in v and c in ours}
-            if len(ours) >= 2 and len(paper) == len(ours):
-                over = (f" (t-test over the {next(iter(ours.values()))['n']} training seeds' means)"
-                        if all((c, sea, m) in units for c in ours) else "")
-                notes.append(_order_note(f"{SEA_NAMES[sea]}, {_LABELS[m]}{over}", ours, best,
-                                         best(paper, key=paper.get), lambda c: CONTROLLER_NAMES.get(c, c)))
+            if len(ours) >= 2 and len(paper) in (0, len(ours)):
+                over = _table2_unit(list(ours), sea, m, ours, units, n_seeds)
+                notes.append(_order_note(f"{SEA_NAMES.get(sea, sea)}, {_LABELS[m]}{over}", ours, best,
+                                         best(paper, key=paper.get) if paper else None,
+                                         lambda c: CONTROLLER_NAMES.get(c, c)))
     return "\n".join(out) + "\n", notes
+
+
+def _table2_unit(ctrls, sea: str, m: str, ours: Mapping, units: Mapping, n_seeds: int) -> str:
+    """What a Table II order note's t-test ran over: the training seeds' means, or (one training seed,
+    or an older results directory without per-seed episodes) each cell's episodes."""
+    if all((c, sea, m) in units for c in ctrls):
+        return f" (t-test over the {units[(ctrls[0], sea, m)]['n']} training seeds' means)"
+    ns = sorted({int(ours[c].get("n", 1)) for c in ctrls})
+    each = f"each cell's {ns[0]} episodes" if len(ns) == 1 else f"the cells' {'/'.join(map(str, ns))} episodes"
+    return f" (t-test over {each}, " + ("one training seed's policy)" if n_seeds == 1 else "pooled over training seeds)")
 
 
 def _table2_seed_units(path: Path) -> dict:
@@ -404,7 +422,11 @@ def _fig4_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
                   "each seed, then mean ± std over seeds")
                + ("" if not cut else "; seeds of unequal length are cut to their common episodes, leaving out "
                   + ", ".join(f"{n} episodes of {c}" for c, n in cut.items()))
-               + ".\n")
+               + ". These are training episodes, as the paper's Fig. 4 plots: each agent acts with its own "
+               "exploration noise (Setup, \"Exploration noise where training stopped\"), so the two agents are "
+               "not compared noise-free here. Table II and Figs. 5-6 run the policies in evaluation mode (TD3 without "
+               "action noise; diffusion-TD3 the critic's best of its candidates, sampled at the noise scale "
+               "training reached).\n")
 
     def cell(r):
         return format_value(float(r["mean"])) if one_seed else _pm(r["mean"], r["std"])
@@ -445,7 +467,10 @@ def _fig5_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
     by = _by(rows, "controller", "metric")
     ctrls = list(dict.fromkeys(r["controller"] for r in rows))
     out.append("Mean ± std over evaluation episodes; `*_err_mean` / `*_err_std` are the mean and std of |e| within an "
-               "episode (20 Hz, fleet mean), MSE from the 1 Hz samples.\n")
+               "episode (20 Hz, fleet mean), MSE from the 1 Hz samples. The paper's S-Surface row is its text's "
+               "μ / σ (" + ", ".join(f"{k} {format_value(mu)} / {format_value(sd)}" for k, (mu, sd) in PAPER_FIG5_S_SURFACE.items())
+               + "), set under our |e| mean and std: its Fig. 5(b) is "
+               "labelled MSE, but a μ and σ read as an error's mean and spread, which is our reading.\n")
     table_rows = [[CONTROLLER_NAMES.get(c, c), *[_pm(by[(c, m)]["mean"], by[(c, m)]["std"]) for m in metrics]]
                   for c in ctrls]
     table_rows.append(["paper, S-Surface", *[format_value(PAPER_FIG5_S_SURFACE[m.split("_")[0]][0 if m.endswith("mean") else 1])
@@ -529,9 +554,9 @@ def _differences(man: Mapping, results: Path, notes: Sequence[str]) -> str:
                 f"paper's {int(pf)}), with {', '.join(format_value(u) for u in ups)} gradient update(s) per frame "
                 f"(Algorithm 1: 1), and {seeds} training seed(s).")
         if max(frames) < pf or max(ups) < 1.0:
-            line += (" Policies trained on less data or fewer updates than the paper's are expected to collect "
-                     "less than its (SDR, SSN) — the comparisons below are between methods at equal budget, not "
-                     "against the paper's converged numbers.")
+            line += (" Policies trained on less data or with fewer updates than the paper's may be less converged "
+                     "than its — the comparisons below are between methods at equal budget, not against the "
+                     "paper's converged numbers (whose scale also differs by the task model, below).")
         out.append(line)
     configs = _run_configs(runs, results)
     cfg = next(iter(configs.values()), None)
@@ -626,16 +651,18 @@ REPORT_INPUTS = ("manifest.json", "table2/table2.csv", "table2/table2_episodes.c
 
 
 def copy_report_inputs(results_dir: str | Path, data_dir: str | Path) -> list[Path]:
-    """Copy what :func:`results_markdown` reads (:data:`REPORT_INPUTS` and the runs' ``run.json``, a
-    few hundred kB; not checkpoints or trajectories) to ``data_dir``, laid out as a results directory,
-    so a committed report's numbers can be checked and the report regenerated from the repository
-    alone (``results_markdown(data_dir, ...)`` gives the same text except its figures)."""
+    """Copy what :func:`results_markdown` reads (:data:`REPORT_INPUTS` and the runs' ``run.json``) and
+    the runs' per-episode ``training_curves.csv`` (Fig. 4's raw data; a few hundred kB in all, not
+    checkpoints or trajectories) to ``data_dir``, laid out as a results directory, so a committed
+    report's numbers can be checked, Fig. 4 redrawn (or combined with other reports' runs) and the
+    report regenerated from the repository alone (``results_markdown(data_dir, ...)`` gives the same
+    text except its figures)."""
     results, data = Path(results_dir), Path(data_dir)
     if data.resolve() == results.resolve() or data.resolve() in results.resolve().parents:
         return []  # a report regenerated from its committed inputs: they are already there
     man = results / "manifest.json"
     runs = json.loads(man.read_text()).get("runs", {}) if man.is_file() else {}
-    names = [*REPORT_INPUTS, *(f"runs/{r}/run.json" for r in runs)]
+    names = [*REPORT_INPUTS, *(f"runs/{r}/{f}" for r in runs for f in ("run.json", "training_curves.csv"))]
     # written beside, then swapped in: nothing of an earlier report is left, and a failed copy keeps it
     fresh = data.with_name(data.name + ".new")
     if fresh.exists():

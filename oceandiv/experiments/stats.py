@@ -80,12 +80,13 @@ def student_t_quantile(p: float, df: float) -> float:
 def welch_separated(m1: float, std1: float, n1: int, m2: float, std2: float, n2: int, alpha: float = 0.05) -> bool:
     """Whether Welch's two-sided t-test at level ``alpha`` separates two cells given as mean,
     population std and count. A cell of fewer than two values has no spread: never separated.
-    Two cells without spread (std 0) are separated by any gap."""
+    Neither are two cells without spread (std 0): the test has nothing to scale their gap by, and
+    few integer counts (SSN over two start states) often repeat a value by chance."""
     if min(n1, n2) < 2:
         return False
     v1, v2 = std1 ** 2 / (n1 - 1), std2 ** 2 / (n2 - 1)  # squared standard errors
     gap = abs(m1 - m2)
     if v1 + v2 == 0.0:
-        return gap > 0.0
+        return False
     df = (v1 + v2) ** 2 / (v1 ** 2 / (n1 - 1) + v2 ** 2 / (n2 - 1))
     return gap > student_t_quantile(1.0 - alpha / 2.0, df) * math.sqrt(v1 + v2)

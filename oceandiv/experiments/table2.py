@@ -57,6 +57,11 @@ def evaluate_table2(cells: Sequence[Table2Cell], out_dir: str | Path, *, seeds: 
 
     if not cells:
         raise ValueError("evaluate_table2 needs at least one cell")
+    keys = [(c.controller, c.sea_state) for c in cells]
+    dupes = sorted({k for k in keys if keys.count(k) > 1})
+    if dupes:  # their episodes would be pooled into one table row
+        raise ValueError(f"evaluate_table2: more than one cell for (controller, sea_state) {dupes}; give each "
+                         "cell's training seeds as its checkpoints instead")
     out = Path(out_dir)
     rows = []
     for cell in cells:
