@@ -36,7 +36,12 @@ def test_every_image_the_docs_show_is_committed(doc):
     assert not missing, f"{doc} links images that are not in the repository: {missing}"
 
 
-@pytest.mark.parametrize("data", ["docs/figures/data", "docs/figures/paper_es/data", "docs/figures/paper_ves/data"])
+REPORTS = [("RESULTS.md", "docs/figures/data"), ("docs/RESULTS_paper_es.md", "docs/figures/paper_es/data"),
+           ("docs/RESULTS_paper_ves.md", "docs/figures/paper_ves/data"),
+           ("docs/RESULTS_paper_ideal.md", "docs/figures/paper_ideal/data")]
+
+
+@pytest.mark.parametrize("data", [d for _, d in REPORTS])
 def test_committed_reports_presets_compose_as_their_manifests_recorded(data):
     """The README's `make reproduce PRESET=<name>` reruns what a committed report measured: the preset
     composes today to the settings its manifest recorded (seeds, overrides, stages), description aside.
@@ -55,9 +60,7 @@ def test_committed_reports_presets_compose_as_their_manifests_recorded(data):
     assert {k: now.get(k) for k in keys} == {k: recorded.get(k) for k in keys}
 
 
-@pytest.mark.parametrize("report, data", [("RESULTS.md", "docs/figures/data"),
-                                          ("docs/RESULTS_paper_es.md", "docs/figures/paper_es/data"),
-                                          ("docs/RESULTS_paper_ves.md", "docs/figures/paper_ves/data")])
+@pytest.mark.parametrize("report, data", REPORTS)
 def test_committed_reports_are_what_their_committed_inputs_say(report, data):
     """Every table and statement of a committed report regenerates from the CSVs and manifest committed
     beside its figures (the figures themselves, and the header naming the source, aside)."""
@@ -70,3 +73,27 @@ def test_committed_reports_are_what_their_committed_inputs_say(report, data):
         return [ln for ln in md.splitlines() if ln.strip() and not ln.startswith(("![", "*Fig", "<!--"))]
 
     assert text_lines(regenerated) == text_lines((root / report).read_text())
+
+
+# the reports committed since their runs' per-episode data is copied beside them
+@pytest.mark.parametrize("data", ["docs/figures/paper_ideal/data"])
+def test_committed_fig4_numbers_are_what_the_committed_training_curves_give(data, tmp_path):
+    """Fig. 4's end-of-training means and stds (fig4_final.csv, which the report quotes) recompute from
+    the runs' committed training_curves.csv with the preset's window: nothing between a run's
+    episodes and the report is lost or edited."""
+    import csv
+    import json
+
+    from oceandiv.experiments.fig4_training import training_curves_experiment
+    from oceandiv.experiments.pipeline import stage_runs
+
+    root = README.parent / data
+    preset = json.loads((root / "manifest.json").read_text())["preset"]
+    runs: dict = {}
+    for spec in stage_runs("fig4", preset):
+        assert (root / "runs" / spec.name / "training_curves.csv").is_file(), spec.name
+        runs.setdefault((spec.sea_state, spec.agent), []).append(root / "runs" / spec.name)
+    out = training_curves_experiment(runs, tmp_path, window=int(preset["fig4"]["window"]),
+                                     final_frac=float(preset["fig4"]["final_frac"]))
+    read = lambda p: list(csv.DictReader(open(p)))  # noqa: E731
+    assert read(out["final_csv"]) == read(root / "fig4_training" / "fig4_final.csv")
