@@ -252,6 +252,8 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     data = tmp_path / "docs" / "data"
     assert (data / "manifest.json").read_bytes() == (out / "manifest.json").read_bytes()
     assert len(list((data / "runs").glob("*/run.json"))) == 10 and not list(data.rglob("*.pt"))
+    for name in ("fig5_controllers/fig5_episodes.csv", "fig6_selection/fig6_episodes.csv"):  # per-episode data
+        assert (data / name).read_bytes() == (out / name).read_bytes()
     for run in (out / "runs").iterdir():  # Fig. 4's raw per-episode data too
         assert (data / "runs" / run.name / "training_curves.csv").read_bytes() == \
             (run / "training_curves.csv").read_bytes()

@@ -648,11 +648,15 @@ def results_markdown(results_dir: str | Path, md_path: str | Path, docs_dir: str
 REPORT_INPUTS = ("manifest.json", "table2/table2.csv", "table2/table2_episodes.csv", "fig4_training/fig4_final.csv",
                  "fig5_controllers/fig5_errors.csv", "fig6_selection/fig6_metrics.csv",
                  "fig3_candidates/fig3_stages.csv")
+#: Per-episode data committed beside them, which the report does not read: Figs. 5 and 6 evaluate on
+#: shared env seeds / start states, so a paired comparison can be redone from the repository.
+EPISODE_INPUTS = ("fig5_controllers/fig5_episodes.csv", "fig6_selection/fig6_episodes.csv")
 
 
 def copy_report_inputs(results_dir: str | Path, data_dir: str | Path) -> list[Path]:
-    """Copy what :func:`results_markdown` reads (:data:`REPORT_INPUTS` and the runs' ``run.json``) and
-    the runs' per-episode ``training_curves.csv`` (Fig. 4's raw data; a few hundred kB in all, not
+    """Copy what :func:`results_markdown` reads (:data:`REPORT_INPUTS` and the runs' ``run.json``),
+    :data:`EPISODE_INPUTS` and the runs' per-episode ``training_curves.csv`` (Fig. 4's raw data; a few
+    hundred kB in all, not
     checkpoints or trajectories) to ``data_dir``, laid out as a results directory, so a committed
     report's numbers can be checked, Fig. 4 redrawn (or combined with other reports' runs) and the
     report regenerated from the repository alone (``results_markdown(data_dir, ...)`` gives the same
@@ -662,7 +666,8 @@ def copy_report_inputs(results_dir: str | Path, data_dir: str | Path) -> list[Pa
         return []  # a report regenerated from its committed inputs: they are already there
     man = results / "manifest.json"
     runs = json.loads(man.read_text()).get("runs", {}) if man.is_file() else {}
-    names = [*REPORT_INPUTS, *(f"runs/{r}/{f}" for r in runs for f in ("run.json", "training_curves.csv"))]
+    names = [*REPORT_INPUTS, *EPISODE_INPUTS,
+             *(f"runs/{r}/{f}" for r in runs for f in ("run.json", "training_curves.csv"))]
     # written beside, then swapped in: nothing of an earlier report is left, and a failed copy keeps it
     fresh = data.with_name(data.name + ".new")
     if fresh.exists():
