@@ -84,16 +84,13 @@ def test_committed_fig4_numbers_are_what_the_committed_training_curves_give(data
     import csv
     import json
 
-    from oceandiv.experiments.fig4_training import training_curves_experiment
-    from oceandiv.experiments.pipeline import stage_runs
+    from oceandiv.experiments.pipeline import _run_stage, stage_runs
 
     root = README.parent / data
     preset = json.loads((root / "manifest.json").read_text())["preset"]
-    runs: dict = {}
-    for spec in stage_runs("fig4", preset):
-        assert (root / "runs" / spec.name / "training_curves.csv").is_file(), spec.name
-        runs.setdefault((spec.sea_state, spec.agent), []).append(root / "runs" / spec.name)
-    out = training_curves_experiment(runs, tmp_path, window=int(preset["fig4"]["window"]),
-                                     final_frac=float(preset["fig4"]["final_frac"]))
+    run_dirs = {spec: root / "runs" / spec.name for spec in stage_runs("fig4", preset)}
+    for spec, d in run_dirs.items():
+        assert (d / "training_curves.csv").is_file(), spec.name
+    out = _run_stage("fig4", preset, tmp_path, run_dirs, "cpu")  # the reproduction's own Fig. 4 stage
     read = lambda p: list(csv.DictReader(open(p)))  # noqa: E731
     assert read(out["final_csv"]) == read(root / "fig4_training" / "fig4_final.csv")

@@ -353,8 +353,8 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
         out += ["", "Ours / paper, ratio of the means:", "",
                 _table(["controller", "sea", "SDR", "EC", "SSN"], ratio_rows)]
     episodes_csv = results / "table2" / "table2_episodes.csv"
-    units = _table2_seed_units(episodes_csv)
     ep_rows = _read(episodes_csv) if episodes_csv.is_file() else None
+    units = _table2_seed_units(ep_rows)
     n_seeds = (len({r["train_seed"] for r in ep_rows}) if ep_rows and "train_seed" in ep_rows[0]
                else len((man.get("preset") or {}).get("seeds") or []))
     for sea in seas:  # a sea the paper has no row for (ideal) is ordered without the paper's choice
@@ -362,16 +362,18 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
             ours = {c: units.get((c, s, mm), r) for (c, s, mm), r in by.items() if s == sea and mm == m}
             paper = {c: v[m][0] for (c, s), v in PAPER_TABLE2.items() if s == sea and m in v and c in ours}
             if len(ours) >= 2 and len(paper) in (0, len(ours)):
-                over = _table2_unit(list(ours), sea, m, ours, units, n_seeds)
+                over = _table2_unit(sea, m, ours, units, n_seeds)
                 notes.append(_order_note(f"{SEA_NAMES.get(sea, sea)}, {_LABELS[m]}{over}", ours, best,
                                          best(paper, key=paper.get) if paper else None,
                                          lambda c: CONTROLLER_NAMES.get(c, c)))
     return "\n".join(out) + "\n", notes
 
 
-def _table2_unit(ctrls, sea: str, m: str, ours: Mapping, units: Mapping, n_seeds: int) -> str:
-    """What a Table II order note's t-test ran over: the training seeds' means, or (one training seed,
-    or an older results directory without per-seed episodes) each cell's episodes."""
+def _table2_unit(sea: str, m: str, ours: Mapping, units: Mapping, n_seeds: int) -> str:
+    """What a Table II order note's t-test over the cells ``ours`` (controller -> stats) ran over: the
+    training seeds' means, or (one training seed, or an older results directory without per-seed
+    episodes) each cell's episodes."""
+    ctrls = list(ours)
     if all((c, sea, m) in units for c in ctrls):
         return f" (t-test over the {units[(ctrls[0], sea, m)]['n']} training seeds' means)"
     ns = sorted({int(ours[c].get("n", 1)) for c in ctrls})
@@ -379,12 +381,11 @@ def _table2_unit(ctrls, sea: str, m: str, ours: Mapping, units: Mapping, n_seeds
     return f" (t-test over {each}, " + ("one training seed's policy)" if n_seeds == 1 else "pooled over training seeds)")
 
 
-def _table2_seed_units(path: Path) -> dict:
+def _table2_seed_units(rows: Sequence[Mapping] | None) -> dict:
     """``(controller, sea_state, metric) -> {"mean", "std", "n"}`` over the training seeds' means of a
-    Table II cell, for the cells evaluated with more than one training seed (read from
-    ``table2_episodes.csv``; empty without it). A cell's envs share one policy per seed, so its
+    Table II cell, for the cells evaluated with more than one training seed (from the rows of
+    ``table2_episodes.csv``; empty without them). A cell's envs share one policy per seed, so its
     episodes cluster by seed: the seeds, not the episodes, are the independent values."""
-    rows = _read(path) if path.is_file() else None
     out: dict = {}
     if not rows or "train_seed" not in rows[0]:
         return out
@@ -656,8 +657,7 @@ EPISODE_INPUTS = ("fig5_controllers/fig5_episodes.csv", "fig6_selection/fig6_epi
 def copy_report_inputs(results_dir: str | Path, data_dir: str | Path) -> list[Path]:
     """Copy what :func:`results_markdown` reads (:data:`REPORT_INPUTS` and the runs' ``run.json``),
     :data:`EPISODE_INPUTS` and the runs' per-episode ``training_curves.csv`` (Fig. 4's raw data; a few
-    hundred kB in all, not
-    checkpoints or trajectories) to ``data_dir``, laid out as a results directory, so a committed
+    hundred kB in all, not checkpoints or trajectories) to ``data_dir``, laid out as a results directory, so a committed
     report's numbers can be checked, Fig. 4 redrawn (or combined with other reports' runs) and the
     report regenerated from the repository alone (``results_markdown(data_dir, ...)`` gives the same
     text except its figures)."""
