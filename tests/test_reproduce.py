@@ -649,6 +649,7 @@ def test_plan_lists_each_needed_run_once_and_presets_are_checked(tmp_path):
     ("fig5", "controllers", ["s_surface", "lqr"], r"preset.fig5.controllers must be a non-empty list of \['pid', "),
     ("table2", "seeds", 0, r"preset.table2.seeds must be an integer >= 1, got 0"),
     ("fig4", "final_frac", 1.5, r"preset.fig4.final_frac must be a fraction in \(0, 1\], got 1.5"),
+    ("fig4", "settle_tol", 0, r"preset.fig4.settle_tol must be a number > 0 \(the settling band"),
     ("fig6", "sea_state", "calm", r"preset.fig6.sea_state must be one of \['es', 'ideal', 'ves'\], got 'calm'"),
     ("fig3", "stages", [0, 0.5, 1], r"preset.fig3.stages \[0, 0.5, 1\] mixes step indices"),
     ("fig3", "stages", [0, 5], r"preset.fig3.stages: step index 5 outside \[0, 4\] for n_steps=5"),  # quick: 5 steps
@@ -838,6 +839,64 @@ def test_fig4_combines_seeds_over_their_common_episodes(tmp_path):
     assert paths["png"].stat().st_size > 0
 
 
+def test_settling_episode_is_where_the_trailing_mean_last_leaves_the_band():
+    from oceandiv.experiments.fig4_training import settling_episode
+
+    step = np.array([0.0] * 4 + [10.0] * 6)
+    # start 0, end 10, band 1; trailing means over 2 ending at episodes 2..10: 0 0 0 5 10 10 10 10 10
+    got = settling_episode(step, window=2, tail=2, tol=0.1)
+    assert got == {"start": 0.0, "end": 10.0, "band": 1.0, "settled_episode": 6}
+    assert settling_episode(step, window=2, tail=2, tol=0.6)["settled_episode"] == 5  # 5 is within 6 of 10
+    late = np.array([0.0, 0.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 3.0, 10.0])
+    # the dip at episode 9 leaves the trailing mean at 6.5 through episode 10: not settled in the budget
+    assert settling_episode(late, window=2, tail=1, tol=0.1)["settled_episode"] == 11
+    falling = 100.0 - step  # the band is of |end - start|: a falling curve settles where the rising one did
+    assert settling_episode(falling, window=2, tail=2, tol=0.1)["settled_episode"] == 6
+    assert settling_episode(np.full(7, 0.1), window=3, tail=2, tol=0.1)["settled_episode"] == 3  # flat: at once
+    with pytest.raises(ValueError, match=r"window \(11\) and tail \(2\) must be in \[1, 10\]"):
+        settling_episode(step, window=11, tail=2, tol=0.1)
+    with pytest.raises(ValueError, match="settle_tol must be > 0, got -0.1"):
+        settling_episode(step, window=2, tail=2, tol=-0.1)
+
+
+def test_fig4_convergence_table_and_notes_come_from_each_seeds_settling_episode(tmp_path):
+    """Two seeds an agent: diffusion-TD3's curves jump at episode 3 and 5, TD3's at 7 and 9, so with a
+    window of 2 they settle at 4 / 6 and 8 / 10; the report shows mean ± std over seeds and the
+    TD3 / diffusion-TD3 ratio 9 / 5 = 1.8, and a seed still moving at the end as not settled."""
+    from oceandiv.experiments.fig4_training import training_curves_experiment
+    from oceandiv.experiments.results_md import _fig4_section
+
+    runs = {}
+    for agent, jumps in (("diffusion_td3", (2, 4)), ("td3", (6, 8))):
+        for seed, j in enumerate(jumps):
+            d = tmp_path / "runs" / f"{agent}_es_s{seed}"
+            write_csv([{"episode": i, "sdr_mbps": float(i >= j), "ssn": 10.0 * (i >= j), "ec_w": 300.0}
+                       for i in range(10)], d / "training_curves.csv")
+            runs.setdefault(("es", agent), []).append(d)
+    paths = training_curves_experiment(runs, tmp_path / "fig4_training", window=2, final_frac=0.2)
+    rows = read_csv(paths["convergence_csv"])
+    settled = {(r["agent"], r["run"]): r["settled_episode"] for r in rows if r["metric"] == "ssn"}
+    assert settled == {("diffusion_td3", "diffusion_td3_es_s0"): 4, ("diffusion_td3", "diffusion_td3_es_s1"): 6,
+                       ("td3", "td3_es_s0"): 8, ("td3", "td3_es_s1"): 10}
+    assert {r["settled_episode"] for r in rows if r["metric"] == "ec_w"} == {2}  # flat: settled at the first window
+    text, notes = _fig4_section(tmp_path, lambda *a: "")
+    assert "| ES | diffusion_td3 | 5 ± 1 | 5 ± 1 | 2 ± 0 |" in text
+    assert "| ES | td3 | 9 ± 1 | 9 ± 1 | 2 ± 0 |" in text
+    conv = [n for n in notes if n.startswith("Fig. 4, convergence of SSN")]
+    assert conv == ["Fig. 4, convergence of SSN: TD3's / diffusion-TD3's settling episode = ES 1.80 (diffusion-TD3 "
+                    "settles earlier in 1 of 1 sea states; separated by the t-test over the seeds: earlier in 0, later "
+                    "in 0); the paper reports about 2 (\"almost twice as fast\")."]  # 4 +- 1 apart at 2 seeds: not separated
+    write_csv([{"episode": i, "sdr_mbps": float(i == 9), "ssn": 10.0 * (i == 9), "ec_w": 300.0} for i in range(10)],
+              runs[("es", "td3")][1] / "training_curves.csv")  # jumps in its last episode: outside to the end
+    training_curves_experiment(runs, tmp_path / "fig4_training", window=2, final_frac=0.1)
+    text, notes = _fig4_section(tmp_path, lambda *a: "")
+    assert "| ES | td3 | 9.5 ± 1.5 (1 not settled) |" in text
+    assert "ES 1.90 (a lower bound: not all seeds settled)" in next(n for n in notes if "convergence of SSN" in n)
+    (tmp_path / "fig4_training" / "fig4_convergence.csv").unlink()  # a report made before the file existed
+    text, notes = _fig4_section(tmp_path, lambda *a: "")
+    assert "Convergence" not in text and not any("convergence" in n for n in notes)
+
+
 def test_fig4_end_window_is_the_exact_fraction_of_the_episodes(tmp_path):
     from oceandiv.experiments.fig4_training import training_curves_experiment
 
@@ -895,6 +954,51 @@ def test_table2_orders_are_tested_over_training_seeds_not_episodes(tmp_path):
     assert text.startswith("## Table II — controllers under ideal") and "Ours / paper" not in text
     assert notes[0] == ("ideal, SDR (Mbit/s) (t-test over each cell's 6 episodes, one training seed's policy): "
                         "highest ours PID (13.0)."), notes
+
+
+def test_fig5_and_table2_pair_the_cells_on_their_shared_episodes(tmp_path):
+    """Controllers measured on the same env seeds: a gap smaller than the envs' spread but steady
+    from env to env is an order under the paired test (Welch's would not claim it); per-episode rows
+    that do not average to the summary are refused; rows that cannot be paired fall back to Welch."""
+    from oceandiv.experiments.results_md import _fig5_section, _table2_section
+
+    per_env = {"s_surface": [1.0, 2.0, 3.0], "pid": [1.1, 2.12, 3.1], "smc": [1.3, 2.3, 3.35]}
+    eps, summary = [], []
+    for c, vals in per_env.items():
+        eps += [{"controller": c, "episode": 0, "env": e, "yaw_err_mean": v, "depth_err_mean": v} for e, v in
+                enumerate(vals)]
+        mu = sum(vals) / 3
+        std = math.sqrt(sum((v - mu) ** 2 for v in vals) / 3)
+        summary += [{"controller": c, "metric": m, "mean": mu, "std": std, "n": 3} for m in ("yaw_err_mean", "depth_err_mean")]
+    write_csv(summary, tmp_path / "fig5_controllers" / "fig5_errors.csv")
+    _, notes = _fig5_section(tmp_path, lambda *a: "")
+    assert notes[0].startswith("Fig. 5, yaw mean abs err (rad): lowest ours S-Surface (2), not separated"), notes
+    write_csv(eps, tmp_path / "fig5_controllers" / "fig5_episodes.csv")
+    _, notes = _fig5_section(tmp_path, lambda *a: "")
+    assert notes[0] == ("Fig. 5, yaw mean abs err (rad) (paired t-test over the 3 shared episodes): lowest ours "
+                        "S-Surface (2); paper S-Surface (agrees)."), notes
+    write_csv([{**r, "env": r["env"] + (r["controller"] == "smc")} for r in eps],
+              tmp_path / "fig5_controllers" / "fig5_episodes.csv")  # SMC on other envs: nothing to pair
+    _, notes = _fig5_section(tmp_path, lambda *a: "")
+    assert "paired" not in notes[0] and "not separated" in notes[0], notes
+    write_csv([{**r, "yaw_err_mean": r["yaw_err_mean"] + 0.5 * (r["controller"] == "pid")} for r in eps],
+              tmp_path / "fig5_controllers" / "fig5_episodes.csv")
+    with pytest.raises(ValueError, match=r"fig5_episodes.csv: pid's yaw_err_mean averages 2.60.* over its 3 episodes, "
+                                         r"but the summary it belongs to says 2.10"):
+        _fig5_section(tmp_path, lambda *a: "")
+    # Table II, one training seed: each controller's own policy on the same evaluation envs
+    t_eps = [{"controller": r["controller"], "sea_state": "es", "train_seed": 0, "episode": 0, "env": r["env"],
+              "sdr_mbps": r["yaw_err_mean"], "ssn": r["yaw_err_mean"], "ec_w": 300.0 + r["yaw_err_mean"]} for r in eps]
+    table = [{"controller": r["controller"], "sea_state": "es", "metric": m, "mean": r["mean"] + (300.0 if m == "ec_w" else 0.0),
+              "std": r["std"], "n": 3, "paper_mean": 1.0, "paper_std": 0.1}
+             for r in summary if r["metric"] == "yaw_err_mean" for m in ("sdr_mbps", "ec_w", "ssn")]
+    write_csv(table, tmp_path / "table2" / "table2.csv")
+    write_csv(t_eps, tmp_path / "table2" / "table2_episodes.csv")
+    _, notes = _table2_section(tmp_path, {"preset": {"seeds": [0], "table2": {"seeds": 3, "episodes": 1}}})
+    assert notes[0] == ("ES, SDR (Mbit/s) (paired t-test over the 3 evaluation episodes the cells share, one training "
+                        "seed's policy): highest ours SMC (2.32); paper S-Surface (differs)."), notes
+    assert notes[2].startswith("ES, EC (W) (paired t-test over the 3 evaluation episodes the cells share, one training "
+                               "seed's policy): lowest ours S-Surface (302.0); paper"), notes
 
 
 def test_fig6_statements_claim_orders_by_the_t_test(tmp_path):

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from oceandiv.experiments.stats import betainc, student_t_cdf, student_t_quantile, welch_separated
+from oceandiv.experiments.stats import betainc, paired_separated, student_t_cdf, student_t_quantile, welch_separated
 
 
 @pytest.mark.parametrize("df, q", [(1, 12.7062047), (2, 4.3026527), (3, 3.1824463), (10, 2.2281389),
@@ -44,3 +44,19 @@ def test_welch_separation_follows_the_t_quantile():
     df = (v1 + v2) ** 2 / (v1 ** 2 / 4 + v2 ** 2 / 4)
     edge = student_t_quantile(0.975, df) * math.sqrt(v1 + v2)
     assert welch_separated(0.0, 2.0, 5, edge * 1.0001, 0.1, 5) and not welch_separated(0.0, 2.0, 5, edge * 0.9999, 0.1, 5)
+
+
+def test_paired_separation_tests_the_mean_difference_against_its_own_spread():
+    # differences 1, 2, 3: mean 2, sd 1, se 1/sqrt(3) on 2 df: t = 3.46 < 4.303
+    assert not paired_separated([1.0, 2.0, 3.0])
+    edge = student_t_quantile(0.975, 2) / math.sqrt(3)  # the mean of d at which t reaches the quantile, sd 1
+    assert paired_separated([edge * 1.0001 - 1, edge * 1.0001, edge * 1.0001 + 1])
+    assert not paired_separated([edge * 0.9999 - 1, edge * 0.9999, edge * 0.9999 + 1])
+    assert paired_separated([-1.0, -1.1, -0.9])  # the sign does not matter: two-sided
+    assert not paired_separated([5.0])  # one unit: no spread
+    assert not paired_separated([1.0, 1.0, 1.0])  # equal differences: nothing to scale by (as Welch's zero spread)
+    # a gap the units' shared variation hides from Welch's test: cells 1, 2, 3 and 1.1, 2.12, 3.1
+    a, b = [1.0, 2.0, 3.0], [1.1, 2.12, 3.1]
+    pop_std = lambda x: math.sqrt(sum((v - sum(x) / 3) ** 2 for v in x) / 3)  # noqa: E731
+    assert not welch_separated(sum(a) / 3, pop_std(a), 3, sum(b) / 3, pop_std(b), 3)
+    assert paired_separated([y - x for x, y in zip(a, b)])

@@ -133,7 +133,9 @@ def _stage_schema(seas: Sequence[str], ctrls: Sequence[str]) -> dict:
                  "stage_output": (lambda v: v in STAGE_OUTPUTS, f"one of {list(STAGE_OUTPUTS)}", False)},
         "fig4": {"window": (*_int_at_least(1), False),
                  "final_frac": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1,
-                                "a fraction in (0, 1]", False)},
+                                "a fraction in (0, 1]", False),
+                 "settle_tol": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0,
+                                "a number > 0 (the settling band, a fraction of the curve's change)", False)},
         "fig5": {"sea_state": (*sea, True), "controllers": (*_names(ctrls), True),
                  "seeds": (*_int_at_least(1), True), "episodes": (*_int_at_least(1), True)},
         "fig6": {"sea_state": (*sea, True), "n_starts": (*_int_at_least(1), True)},
@@ -255,6 +257,7 @@ def _run_stage(stage: str, preset: Mapping, out: Path, run_dirs: Mapping[RunSpec
             runs.setdefault((spec.sea_state, spec.agent), []).append(run_dirs[spec])
         return training_curves_experiment(runs, stage_dir, window=int(f.get("window", 10)),
                                           final_frac=float(f.get("final_frac", 0.1)),
+                                          settle_tol=float(f.get("settle_tol", 0.1)),
                                           title=f"training curves ({preset['controller']}), "
                                                 + (f"mean ± std over {len(preset['seeds'])} seeds"
                                                    if len(preset["seeds"]) > 1 else "one seed"))

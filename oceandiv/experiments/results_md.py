@@ -22,7 +22,7 @@ from pathlib import Path
 from oceandiv.config import time_hidden_of
 from oceandiv.experiments.io import read_csv
 from oceandiv.experiments.paper import PAPER_BUDGET, PAPER_FIG5_S_SURFACE, PAPER_FIG6, PAPER_SOURCE, PAPER_TABLE2
-from oceandiv.experiments.stats import welch_separated
+from oceandiv.experiments.stats import paired_separated, welch_separated
 from oceandiv.experiments.table2 import CONTROLLER_NAMES, SEA_NAMES, format_value, table2_markdown
 
 __all__ = ["write_results_md", "results_markdown", "FIGURES"]
@@ -108,14 +108,18 @@ def _shown_path(path: Path, md_dir: Path) -> str:
     return str(path)
 
 
-def _ranked(stats: Mapping[str, Mapping], best) -> tuple[list[str], str | None, bool]:
+def _ranked(stats: Mapping[str, Mapping], best, units: Mapping[str, Mapping] | None = None
+            ) -> tuple[list[str], str | None, bool]:
     """``(leaders, runner_up, separated)`` of ``{name: {"mean", "std", "n"}}`` under ``best`` (max or
-    min of the means): all names tied at the best mean, the closest cell Welch's t-test at 5 % does
+    min of the means): all names tied at the best mean, the closest cell the t-test at 5 % does
     not separate from the leader (the next best when it separates them all), and whether it
-    separates the leader from every other cell (:func:`oceandiv.experiments.stats.welch_separated`,
-    from each cell's population std over its n values: a third cell with a wide spread can stay
-    unseparated where the next best is). A tie, an unseparated gap or a cell of a single value
-    claims no order."""
+    separates the leader from every other cell (a third cell with a wide spread can stay
+    unseparated where the next best is). The test is Welch's
+    (:func:`oceandiv.experiments.stats.welch_separated`, from each cell's population std over its n
+    values), or with ``units`` (``name -> {unit: value}``, the cells measured on the same units:
+    :func:`_shared_units`) the paired test over the units' differences
+    (:func:`oceandiv.experiments.stats.paired_separated`). A tie, an unseparated gap or a cell of a
+    single value claims no order."""
     means = {k: float(v["mean"]) for k, v in stats.items()}
     top = best(means.values())
     leaders = [k for k, m in means.items() if math.isclose(m, top, rel_tol=1e-9, abs_tol=1e-12)]
@@ -129,15 +133,21 @@ def _ranked(stats: Mapping[str, Mapping], best) -> tuple[list[str], str | None, 
     def cell(k):
         return means[k], float(stats[k].get("std", 0.0)), int(stats[k].get("n", 1))
 
-    unseparated = [k for k in sorted(rest, key=means.get, reverse=best is max)
-                   if not welch_separated(*cell(leaders[0]), *cell(k))]
+    def apart(a, b):
+        if units is not None:
+            return paired_separated([units[a][u] - units[b][u] for u in units[a]])
+        return welch_separated(*cell(a), *cell(b))
+
+    unseparated = [k for k in sorted(rest, key=means.get, reverse=best is max) if not apart(leaders[0], k)]
     return leaders, (unseparated[0] if unseparated else runner), not unseparated
 
 
-def _order_note(prefix: str, stats: Mapping[str, Mapping], best, paper_choice: str | None, name) -> str:
+def _order_note(prefix: str, stats: Mapping[str, Mapping], best, paper_choice: str | None, name,
+                units: Mapping[str, Mapping] | None = None) -> str:
     """A Table II / Fig. 5 statement: which of ``stats`` is best (``best``: max or min), said only as far
-    as ties and the spread allow, and whether it agrees with the paper's ``paper_choice``."""
-    leaders, runner, separated = _ranked(stats, best)
+    as ties and the spread allow (``units``: paired, see :func:`_ranked`), and whether it agrees with
+    the paper's ``paper_choice``."""
+    leaders, runner, separated = _ranked(stats, best, units)
     word = "lowest" if best is min else "highest"
     paper = f"; paper {name(paper_choice)}" if paper_choice else ""
     value = format_value(float(stats[leaders[0]]["mean"]))
@@ -149,6 +159,33 @@ def _order_note(prefix: str, stats: Mapping[str, Mapping], best, paper_choice: s
                 f"distinguishable{paper}.")
     agrees = "" if not paper_choice else (" (agrees)" if leaders[0] == paper_choice else " (differs)")
     return f"{prefix}: {word} ours {name(leaders[0])} ({value}){paper}{agrees}."
+
+
+def _shared_units(rows: Sequence[Mapping] | None, name, unit, metric: str, stats: Mapping[str, Mapping],
+                  source: str) -> dict | None:
+    """``cell -> {unit: value}`` of ``metric`` from per-episode ``rows`` for the cells of ``stats``
+    (``name(row)`` a row's cell, ``unit(row)`` its unit: an env seed and episode, a start state),
+    when every cell was measured once on each of the same two or more units; else None (Welch's
+    test then). Each cell's mean over its units must be its ``stats`` mean: per-episode rows of
+    another run than the summary's raise instead of pairing the wrong values (``source`` names them)."""
+    if not rows or any(metric not in r for r in rows[:1]):
+        return None
+    per: dict = {}
+    for r in rows:
+        k = name(r)
+        if k in stats:
+            u = unit(r)
+            if u in per.setdefault(k, {}):
+                return None  # a unit measured twice: no one-to-one pairing
+            per[k][u] = float(r[metric])
+    if set(per) != set(stats) or len({frozenset(v) for v in per.values()}) != 1 or len(next(iter(per.values()))) < 2:
+        return None
+    for k, v in per.items():
+        mean, want = sum(v.values()) / len(v), float(stats[k]["mean"])
+        if not math.isclose(mean, want, rel_tol=1e-6, abs_tol=1e-9):
+            raise ValueError(f"{source}: {k}'s {metric} averages {mean!r} over its {len(v)} episodes, but the summary "
+                             f"it belongs to says {want!r}: the per-episode file is from another run")
+    return per
 
 
 def _ratio(x: float) -> str:
@@ -362,20 +399,27 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
             ours = {c: units.get((c, s, mm), r) for (c, s, mm), r in by.items() if s == sea and mm == m}
             paper = {c: v[m][0] for (c, s), v in PAPER_TABLE2.items() if s == sea and m in v and c in ours}
             if len(ours) >= 2 and len(paper) in (0, len(ours)):
-                over = _table2_unit(sea, m, ours, units, n_seeds)
+                pairs = None if any((c, sea, m) in units for c in ours) else _shared_units(
+                    [r for r in ep_rows or [] if r["sea_state"] == sea], lambda r: r["controller"],
+                    lambda r: (r.get("train_seed"), r.get("episode"), r.get("env")), m, ours, str(episodes_csv))
+                over = _table2_unit(sea, m, ours, units, n_seeds, pairs)
                 notes.append(_order_note(f"{SEA_NAMES.get(sea, sea)}, {_LABELS[m]}{over}", ours, best,
                                          best(paper, key=paper.get) if paper else None,
-                                         lambda c: CONTROLLER_NAMES.get(c, c)))
+                                         lambda c: CONTROLLER_NAMES.get(c, c), pairs))
     return "\n".join(out) + "\n", notes
 
 
-def _table2_unit(sea: str, m: str, ours: Mapping, units: Mapping, n_seeds: int) -> str:
+def _table2_unit(sea: str, m: str, ours: Mapping, units: Mapping, n_seeds: int, pairs: Mapping | None = None) -> str:
     """What a Table II order note's t-test over the cells ``ours`` (controller -> stats) ran over: the
-    training seeds' means, or (one training seed, or an older results directory without per-seed
-    episodes) each cell's episodes."""
+    training seeds' means, the evaluation episodes the cells share (``pairs``, one training seed),
+    or (an older results directory without per-episode rows) each cell's episodes."""
     ctrls = list(ours)
     if all((c, sea, m) in units for c in ctrls):
         return f" (t-test over the {units[(ctrls[0], sea, m)]['n']} training seeds' means)"
+    if pairs:
+        n = len(next(iter(pairs.values())))
+        return (f" (paired t-test over the {n} evaluation episodes the cells share, "
+                + ("one training seed's policy)" if n_seeds == 1 else "pooled over training seeds)"))
     ns = sorted({int(ours[c].get("n", 1)) for c in ctrls})
     each = f"each cell's {ns[0]} episodes" if len(ns) == 1 else f"the cells' {'/'.join(map(str, ns))} episodes"
     return f" (t-test over {each}, " + ("one training seed's policy)" if n_seeds == 1 else "pooled over training seeds)")
@@ -453,7 +497,77 @@ def _fig4_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
                       f"{len(separated) - ahead}")
         notes.append(f"Fig. 4, end-of-training {_LABELS[m]}: diffusion-TD3 / TD3 = {ratios} (mean above TD3's in {above} "
                      f"of {len(pairs)} sea states{spread}); the paper reports {want} for Diffusion+RL.")
+    conv = results / "fig4_training" / "fig4_convergence.csv"
+    if conv.is_file():  # reports made before the stage wrote it have no convergence part
+        man = results / "manifest.json"
+        envs = {int((r.get("env") or {}).get("n_envs") or 1)
+                for r in (json.loads(man.read_text()).get("runs", {}) if man.is_file() else {}).values()}
+        text, more = _fig4_convergence(read_csv(conv), metrics, envs.pop() if len(envs) == 1 else None)
+        out.append(text)
+        notes += more
     return "\n".join(out) + "\n", notes
+
+
+def _fig4_convergence(rows: Sequence[Mapping], metrics: Sequence[str], n_envs: int | None) -> tuple[str, list[str]]:
+    """Fig. 4's settling episodes (``fig4_convergence.csv``, one row per seed; see
+    :func:`oceandiv.experiments.fig4_training.settling_episode`): a table per sea state and agent
+    and, per metric the paper's convergence claim is about (SDR, SSN), how TD3's settling episode
+    compares with diffusion-TD3's. ``n_envs``: the runs' envs side by side (their episodes end
+    in rounds of that many), when all runs have the same."""
+    by = _by_list(rows, "sea_state", "agent", "metric")
+    conds = list(dict.fromkeys((r["sea_state"], r["agent"]) for r in rows))
+    n_eps = sorted({int(r["episodes"]) for r in rows})
+    r0 = rows[0]
+    n_seeds = max(len(v) for v in by.values())
+
+    def stats(rs):
+        vals = [float(r["settled_episode"]) for r in rs]
+        mu = sum(vals) / len(vals)
+        return {"mean": mu, "std": math.sqrt(sum((v - mu) ** 2 for v in vals) / len(vals)), "n": len(vals),
+                "unsettled": sum(int(r["settled_episode"]) > int(r["episodes"]) for r in rs),
+                "episodes": int(rs[0]["episodes"])}
+
+    cells = {k: stats(v) for k, v in by.items()}
+
+    def show(c):
+        if c["unsettled"] == c["n"]:
+            return f"> {c['episodes']}"
+        v = str(int(c["mean"])) if c["n"] == 1 else _pm(c["mean"], c["std"])
+        return v + (f" ({c['unsettled']} not settled)" if c["unsettled"] else "")
+
+    text = [f"\nConvergence: the episode from which a seed's trailing mean over {r0['window']} episodes stays within "
+            f"{float(r0['tol']):.0%} of its change (its first {r0['window']} episodes to its end-of-training level) "
+            "around the end-of-training level; \"> N\": still outside at the last episode (a seed not settled counts as "
+            f"N + 1 in a mean). {'One seed' if n_seeds == 1 else 'Mean ± std over seeds'}; the curves have "
+            f"{'/'.join(map(str, n_eps))} episodes"
+            + ("" if not n_envs or n_envs < 2 else
+               f", ending in rounds of {n_envs} (the {n_envs} envs run side by side): settling episodes less than "
+               f"{n_envs} apart are about the same point in training")
+            + ". The paper: Diffusion+RL reaches stability within about 300 episodes, "
+            "\"almost twice as fast\" as RL.\n",
+            _table(["sea", "agent", *[f"{_LABELS.get(m, m)} settled at" for m in metrics]],
+                   [[SEA_NAMES.get(s, s), a, *[show(cells[(s, a, m)]) for m in metrics]] for s, a in conds])]
+    notes = []
+    seas = list(dict.fromkeys(s for s, _ in conds))
+    for m in ("sdr_mbps", "ssn"):
+        pairs = [(s, cells[(s, "diffusion_td3", m)], cells[(s, "td3", m)]) for s in seas
+                 if (s, "diffusion_td3", m) in cells and (s, "td3", m) in cells]
+        if not pairs:
+            continue
+        said = []
+        for s, d, t in pairs:
+            censored = " (a lower bound: not all seeds settled)" if d["unsettled"] or t["unsettled"] else ""
+            said.append(f"{SEA_NAMES.get(s, s)} {_ratio(t['mean'] / d['mean'])}{censored}")
+        earlier = sum(d["mean"] < t["mean"] for _, d, t in pairs)
+        spread = ""
+        if n_seeds > 1:
+            separated = [s for s, d, t in pairs if _ranked({"d": d, "t": t}, min)[2]]
+            ahead = sum(cells[(s, "diffusion_td3", m)]["mean"] < cells[(s, "td3", m)]["mean"] for s in separated)
+            spread = f"; separated by the t-test over the seeds: earlier in {ahead}, later in {len(separated) - ahead}"
+        notes.append(f"Fig. 4, convergence of {_LABELS[m]}: TD3's / diffusion-TD3's settling episode = "
+                     f"{', '.join(said)} (diffusion-TD3 settles earlier in {earlier} of {len(pairs)} sea states{spread}); "
+                     "the paper reports about 2 (\"almost twice as fast\").")
+    return "\n".join(text) + "\n", notes
 
 
 def _fig5_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
@@ -478,10 +592,17 @@ def _fig5_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
                                              if m.endswith(("err_mean", "err_std")) else "" for m in metrics]])
     out.append(_table(["controller", *[_LABELS.get(m, m) for m in metrics]], table_rows))
     notes = []
+    episodes_csv = results / "fig5_controllers" / "fig5_episodes.csv"
+    ep_rows = _read(episodes_csv) if episodes_csv.is_file() else None
     for m in ("yaw_err_mean", "depth_err_mean"):
         if len(ctrls) >= 2 and all((c, m) in by for c in ctrls):
-            notes.append(_order_note(f"Fig. 5, {_LABELS[m]}", {c: by[(c, m)] for c in ctrls}, min, "s_surface",
-                                     lambda c: CONTROLLER_NAMES.get(c, c)))
+            cells = {c: by[(c, m)] for c in ctrls}
+            # the controllers run the same env seeds and proposal noise: paired where the episodes are kept
+            pairs = _shared_units(ep_rows, lambda r: r["controller"], lambda r: (r["episode"], r["env"]), m, cells,
+                                  str(episodes_csv))
+            over = f" (paired t-test over the {len(next(iter(pairs.values())))} shared episodes)" if pairs else ""
+            notes.append(_order_note(f"Fig. 5, {_LABELS[m]}{over}", cells, min, "s_surface",
+                                     lambda c: CONTROLLER_NAMES.get(c, c), pairs))
     return "\n".join(out) + "\n", notes
 
 
@@ -504,15 +625,22 @@ def _fig6_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
         table_rows.append([f"paper, {s}", *[format_value(v[m]) if m in v else "" for m in metrics]])
     out.append(_table(["strategy", *[_LABELS[m] for m in metrics]], table_rows))
     notes = []
+    episodes_csv = results / "fig6_selection" / "fig6_episodes.csv"
+    ep_rows = _read(episodes_csv) if episodes_csv.is_file() else None
+
+    def note(prefix, cells, m, best, paper_choice):  # the strategies share their start states: paired
+        pairs = _shared_units(ep_rows, lambda r: r["strategy"], lambda r: r["start"], m, cells, str(episodes_csv))
+        over = f" (paired t-test over the {len(next(iter(pairs.values())))} shared starts)" if pairs else ""
+        return _order_note(prefix + over, cells, best, paper_choice, str, pairs)
+
     diff = [s for s in strategies if s != "TD3" and (s, "expected_q") in by]
     if len(diff) >= 2:  # E[Q] is the selecting critic's value along each strategy's own episode
         q = {s: by[(s, "expected_q")] for s in diff}
-        notes.append(_order_note("Fig. 6, E[Q] among the diffusion candidates", q, max, "OA", str))
-        notes.append(_order_note("Fig. 6, E[Q] among the diffusion candidates", q, min, "CA4", str))
+        notes.append(note("Fig. 6, E[Q] among the diffusion candidates", q, "expected_q", max, "OA"))
+        notes.append(note("Fig. 6, E[Q] among the diffusion candidates", q, "expected_q", min, "CA4"))
     for m in ("sdr_mbps", "ssn"):
         if ("OA", m) in by and ("TD3", m) in by:
-            notes.append(_order_note(f"Fig. 6, {_LABELS[m]}, OA vs TD3", {s: by[(s, m)] for s in ("OA", "TD3")}, max,
-                                     "OA", str))
+            notes.append(note(f"Fig. 6, {_LABELS[m]}, OA vs TD3", {s: by[(s, m)] for s in ("OA", "TD3")}, m, max, "OA"))
     return "\n".join(out) + "\n", notes
 
 
@@ -647,6 +775,7 @@ def results_markdown(results_dir: str | Path, md_path: str | Path, docs_dir: str
 
 #: The files of a results directory a report reads its numbers from (besides ``runs/*/run.json``).
 REPORT_INPUTS = ("manifest.json", "table2/table2.csv", "table2/table2_episodes.csv", "fig4_training/fig4_final.csv",
+                 "fig4_training/fig4_convergence.csv",
                  "fig5_controllers/fig5_errors.csv", "fig6_selection/fig6_metrics.csv",
                  "fig3_candidates/fig3_stages.csv")
 #: Per-episode data committed beside them, which the report does not read: Figs. 5 and 6 evaluate on

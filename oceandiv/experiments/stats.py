@@ -1,4 +1,4 @@
-"""Welch's t-test, the rule by which the generated reports claim an order between two cells.
+"""Welch's and the paired t-test, the rules by which the generated reports claim an order between two cells.
 
 A report's cells hold a mean, the population standard deviation ``std`` over their ``n`` values and
 ``n``. Two cells are *separated* when Welch's two-sided t-test rejects equal means at ``alpha``
@@ -8,6 +8,14 @@ Welch-Satterthwaite degrees of freedom ``nu = (se1^2 + se2^2)^2 / (se1^4 / (n1 -
 (Welch 1947, Biometrika 34, 28-35). With few values the quantile is large (12.7 at nu = 1, 4.30 at
 nu = 2), so two seeds a side rarely separate: a fixed two-standard-error rule would claim orders
 at about 70-80 % confidence there.
+
+Where two cells were measured on the same units (Fig. 5's controllers and Table II's cells on the
+same evaluation env seeds, Fig. 6's strategies from the same start states) the paired test is the
+right one: it tests the mean of the per-unit differences ``d`` against its own spread,
+``|mean(d)| > t_{1 - alpha/2, n - 1} * sd(d) / sqrt(n)`` with the sample std ``sd`` (Student 1908;
+any textbook, e.g. Rice, Mathematical Statistics and Data Analysis, §11.3). Variation the units share
+(a hard start state, a rough sea draw) cancels in ``d``, so it separates gaps Welch's test, which
+counts that variation twice, cannot.
 
 The Student t distribution function is ``F(t) = 1 - I_x(nu/2, 1/2) / 2`` for ``t >= 0`` with
 ``x = nu / (nu + t^2)`` and the regularised incomplete beta function ``I`` evaluated by its continued
@@ -19,7 +27,7 @@ from __future__ import annotations
 import math
 from statistics import NormalDist
 
-__all__ = ["betainc", "student_t_cdf", "student_t_quantile", "welch_separated"]
+__all__ = ["betainc", "student_t_cdf", "student_t_quantile", "welch_separated", "paired_separated"]
 
 
 def betainc(a: float, b: float, x: float) -> float:
@@ -90,3 +98,19 @@ def welch_separated(m1: float, std1: float, n1: int, m2: float, std2: float, n2:
         return False
     df = (v1 + v2) ** 2 / (v1 ** 2 / (n1 - 1) + v2 ** 2 / (n2 - 1))
     return gap > student_t_quantile(1.0 - alpha / 2.0, df) * math.sqrt(v1 + v2)
+
+
+def paired_separated(diffs, alpha: float = 0.05) -> bool:
+    """Whether the paired two-sided t-test at level ``alpha`` rejects a zero mean of the per-unit
+    differences ``diffs`` (one value per shared unit). Fewer than two differences, or differences
+    without spread (all equal: nothing to scale their mean by, as in :func:`welch_separated`), are
+    never separated."""
+    d = [float(v) for v in diffs]
+    n = len(d)
+    if n < 2:
+        return False
+    mu = sum(d) / n
+    var = sum((v - mu) ** 2 for v in d) / (n - 1)
+    if var <= 1e-24 * max(1.0, mu * mu):  # equal differences up to rounding
+        return False
+    return abs(mu) > student_t_quantile(1.0 - alpha / 2.0, n - 1) * math.sqrt(var / n)
