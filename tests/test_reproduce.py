@@ -298,13 +298,19 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     assert "Not in this reproduction" in results_markdown(edited, edited / "RESULTS.md")
 
 
-def test_fig5_refuses_a_policy_whose_episodes_may_end_early(tmp_path):
+def test_fig5_and_table2_refuse_a_policy_whose_episodes_may_end_early(tmp_path):
     from oceandiv.experiments.fig5_controllers import controller_experiment
     from oceandiv.training.loop import Trainer
 
     ckpt = Trainer(compose_config([*TINY, "agent=td3", "env.terminate_on_collision=true"]), tmp_path).checkpoint()
     with pytest.raises(ValueError, match=r"trained with env.terminate_on_collision=true; Fig. 5 needs episodes"):
         controller_experiment(ckpt, {"pid": {"name": "pid"}}, tmp_path / "fig5")
+    from oceandiv.experiments.table2 import Table2Cell, evaluate_table2
+
+    with pytest.raises(ValueError, match=r"Table II cell \(pid, es\): .* trained with env.terminate_on_collision=true; "
+                                         r"Table II compares episodes that run to their full length"):
+        evaluate_table2([Table2Cell("pid", "es", [ckpt])], tmp_path / "t2")
+    assert not (tmp_path / "t2").exists()  # refused before any file is written
 
 
 def test_stage_steps_reads_fractions_or_indices_and_refuses_a_mix():

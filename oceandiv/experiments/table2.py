@@ -69,6 +69,12 @@ def evaluate_table2(cells: Sequence[Table2Cell], out_dir: str | Path, *, seeds: 
             raise ValueError(f"Table II cell ({cell.controller}, {cell.sea_state}) has no checkpoint")
         for ckpt in cell.checkpoints:
             agent, cfg = load_trained_agent(ckpt, device=device, overrides=dict(cell.overrides))
+            if cfg["env"].get("terminate_on_collision", False):
+                # a cell's SSN and energy are per-episode sums: episodes cut at a collision would
+                # compare controllers over unequal lengths (the cell that collides more, less time)
+                raise ValueError(f"Table II cell ({cell.controller}, {cell.sea_state}): {ckpt} was trained with "
+                                 "env.terminate_on_collision=true; Table II compares episodes that run to their "
+                                 "full length (train with env.terminate_on_collision=false)")
             if episode_s is not None:
                 cfg["env"] = {**cfg["env"], "episode_s": float(episode_s)}
             if agent.diffusion_actor is not None:
