@@ -861,6 +861,8 @@ def test_settling_episode_is_where_the_trailing_mean_last_leaves_the_band():
     assert settling_episode(np.full(7, 0.1), window=3, tail=2, tol=0.1)["settled_episode"] == 3  # flat: at once
     with pytest.raises(ValueError, match=r"window \(11\) and tail \(2\) must be in \[1, 10\]"):
         settling_episode(step, window=11, tail=2, tol=0.1)
+    with pytest.raises(ValueError, match=r"non-finite values at episodes \[3\]"):
+        settling_episode(np.where(np.arange(10) == 2, np.nan, step), window=2, tail=2, tol=0.1)
     with pytest.raises(ValueError, match="settle_tol must be > 0, got -0.1"):
         settling_episode(step, window=2, tail=2, tol=-0.1)
 
@@ -897,7 +899,12 @@ def test_fig4_convergence_table_and_notes_come_from_each_seeds_settling_episode(
     training_curves_experiment(runs, tmp_path / "fig4_training", window=2, final_frac=0.1)
     text, notes = _fig4_section(tmp_path, lambda *a: "")
     assert "| ES | td3 | 9.5 ± 1.5 (1 not settled) |" in text
-    assert "ES 1.90 (a lower bound: not all seeds settled)" in next(n for n in notes if "convergence of SSN" in n)
+    assert "ES 1.90 (a lower bound: not all TD3 seeds settled)" in next(n for n in notes if "convergence of SSN" in n)
+    write_csv([{"episode": i, "sdr_mbps": float(i == 9), "ssn": 10.0 * (i == 9), "ec_w": 300.0} for i in range(10)],
+              runs[("es", "diffusion_td3")][0] / "training_curves.csv")  # now diffusion-TD3 too: no bound either way
+    training_curves_experiment(runs, tmp_path / "fig4_training", window=2, final_frac=0.1)
+    _, notes = _fig4_section(tmp_path, lambda *a: "")
+    assert "(no bound: seeds of both agents not settled)" in next(n for n in notes if "convergence of SSN" in n)
     (tmp_path / "fig4_training" / "fig4_convergence.csv").unlink()  # a report made before the file existed
     text, notes = _fig4_section(tmp_path, lambda *a: "")
     assert "Convergence" not in text and not any("convergence" in n for n in notes)
@@ -989,7 +996,7 @@ def test_fig5_and_table2_pair_the_cells_on_their_shared_episodes(tmp_path):
     assert "paired" not in notes[0] and "not separated" in notes[0], notes
     write_csv([{**r, "yaw_err_mean": r["yaw_err_mean"] + 0.5 * (r["controller"] == "pid")} for r in eps],
               tmp_path / "fig5_controllers" / "fig5_episodes.csv")
-    with pytest.raises(ValueError, match=r"fig5_episodes.csv: pid's yaw_err_mean averages 2.60.* over its 3 episodes, "
+    with pytest.raises(ValueError, match=r"fig5_episodes.csv: pid's yaw_err_mean averages 2.60.* over its 3 rows, "
                                          r"but the summary it belongs to says 2.10"):
         _fig5_section(tmp_path, lambda *a: "")
     # Table II, one training seed: each controller's own policy on the same evaluation envs

@@ -1,17 +1,17 @@
 # paper_es's budget in the ideal sea (no waves, no current): both agents trained for 300 episodes x
-# 1000 s (300,000 frames), one training seed, and the ideal-sea experiments (Figs. 3, 5, 6 and a
+# 1000 s (300,000 frames), two training seeds, and the ideal-sea experiments (Figs. 3, 5, 6 and a
 # Table II row set the paper does not give: it reports ES and VES only) on those runs. Same settings
 # as paper_es (30 envs in a collector worker, 0.5 updates per frame). With paper_es and paper_ves it
 # covers Fig. 4's three sea states at the paper's episode budget.
 # Its RESULTS file is docs/RESULTS_paper_ideal.md, its figures docs/figures/paper_ideal/.
-# `preset=paper_ideal preset.seeds=[0,1]` adds a second seed, resuming seed 0's runs where they are trained.
+# Seed 0 trained at 47fc5b6, seed 1 at dfb1bd5 (`preset.seeds=[0,1]`, seed 0's runs skipped as done).
 defaults:
   - paper_es
   - _self_
 
 name: paper_ideal
-seeds: [0]
-description: 2 runs of 300 episodes x 1000 s in the ideal sea (30 envs in a worker process, 0.5 updates per frame), 1 seed; 1.3-2.6 h with train_jobs=2 on 2 cores (VM-dependent, BENCHMARKS.md)
+seeds: [0, 1]
+description: 4 runs of 300 episodes x 1000 s in the ideal sea (30 envs in a worker process, 0.5 updates per frame), 2 seeds; 1.3-2.6 h a seed with train_jobs=2 on 2 cores (VM-dependent, BENCHMARKS.md)
 sea_states: [ideal]
 fig3:
   sea_state: ideal

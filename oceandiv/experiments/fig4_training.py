@@ -65,6 +65,9 @@ def settling_episode(x: np.ndarray, window: int, tail: int, tol: float) -> dict[
     if not tol > 0:
         raise ValueError(f"settle_tol must be > 0, got {tol!r}")
     x = np.asarray(x, dtype=float)
+    bad = np.nonzero(~np.isfinite(x))[0]
+    if len(bad):  # NaN compares as inside any band: it would read as settled
+        raise ValueError(f"settling_episode: non-finite values at episodes {(bad + 1).tolist()[:10]}")
     trailing = np.convolve(x, np.ones(window) / window, mode="valid")  # [i]: episodes i+1 .. i+window
     start, end = float(x[:window].mean()), float(x[-tail:].mean())
     band = tol * abs(end - start)

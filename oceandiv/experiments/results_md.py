@@ -177,13 +177,16 @@ def _shared_units(rows: Sequence[Mapping] | None, name, unit, metric: str, stats
             u = unit(r)
             if u in per.setdefault(k, {}):
                 return None  # a unit measured twice: no one-to-one pairing
-            per[k][u] = float(r[metric])
+            v = r[metric]
+            if not isinstance(v, (int, float)) or not math.isfinite(v):
+                return None  # a missing or non-finite value: nothing to pair it with (Welch's from the summary)
+            per[k][u] = float(v)
     if set(per) != set(stats) or len({frozenset(v) for v in per.values()}) != 1 or len(next(iter(per.values()))) < 2:
         return None
     for k, v in per.items():
         mean, want = sum(v.values()) / len(v), float(stats[k]["mean"])
         if not math.isclose(mean, want, rel_tol=1e-6, abs_tol=1e-9):
-            raise ValueError(f"{source}: {k}'s {metric} averages {mean!r} over its {len(v)} episodes, but the summary "
+            raise ValueError(f"{source}: {k}'s {metric} averages {mean!r} over its {len(v)} rows, but the summary "
                              f"it belongs to says {want!r}: the per-episode file is from another run")
     return per
 
@@ -412,14 +415,13 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
 def _table2_unit(sea: str, m: str, ours: Mapping, units: Mapping, n_seeds: int, pairs: Mapping | None = None) -> str:
     """What a Table II order note's t-test over the cells ``ours`` (controller -> stats) ran over: the
     training seeds' means, the evaluation episodes the cells share (``pairs``, one training seed),
-    or (an older results directory without per-episode rows) each cell's episodes."""
+    or each cell's episodes (Welch's: an older results directory without per-episode rows, or rows
+    that do not pair one to one)."""
     ctrls = list(ours)
     if all((c, sea, m) in units for c in ctrls):
         return f" (t-test over the {units[(ctrls[0], sea, m)]['n']} training seeds' means)"
-    if pairs:
-        n = len(next(iter(pairs.values())))
-        return (f" (paired t-test over the {n} evaluation episodes the cells share, "
-                + ("one training seed's policy)" if n_seeds == 1 else "pooled over training seeds)"))
+    if pairs:  # the units carry the training seed: paired cells share one seed's evaluation envs
+        return f" (paired t-test over the {len(next(iter(pairs.values())))} evaluation episodes the cells share, one training seed's policy)"
     ns = sorted({int(ours[c].get("n", 1)) for c in ctrls})
     each = f"each cell's {ns[0]} episodes" if len(ns) == 1 else f"the cells' {'/'.join(map(str, ns))} episodes"
     return f" (t-test over {each}, " + ("one training seed's policy)" if n_seeds == 1 else "pooled over training seeds)")
@@ -514,10 +516,12 @@ def _fig4_convergence(rows: Sequence[Mapping], metrics: Sequence[str], n_envs: i
     and, per metric the paper's convergence claim is about (SDR, SSN), how TD3's settling episode
     compares with diffusion-TD3's. ``n_envs``: the runs' envs side by side (their episodes end
     in rounds of that many), when all runs have the same."""
+    if not rows:
+        return "", []
     by = _by_list(rows, "sea_state", "agent", "metric")
     conds = list(dict.fromkeys((r["sea_state"], r["agent"]) for r in rows))
     n_eps = sorted({int(r["episodes"]) for r in rows})
-    r0 = rows[0]
+    r0 = rows[0]  # window and tol are the stage's settings (the window shrinks only for curves shorter than it)
     n_seeds = max(len(v) for v in by.values())
 
     def stats(rs):
@@ -536,7 +540,7 @@ def _fig4_convergence(rows: Sequence[Mapping], metrics: Sequence[str], n_envs: i
         return v + (f" ({c['unsettled']} not settled)" if c["unsettled"] else "")
 
     text = [f"\nConvergence: the episode from which a seed's trailing mean over {r0['window']} episodes stays within "
-            f"{float(r0['tol']):.0%} of its change (its first {r0['window']} episodes to its end-of-training level) "
+            f"{format_value(100 * float(r0['tol']))} % of its change (its first {r0['window']} episodes to its end-of-training level) "
             "around the end-of-training level; \"> N\": still outside at the last episode (a seed not settled counts as "
             f"N + 1 in a mean). {'One seed' if n_seeds == 1 else 'Mean ± std over seeds'}; the curves have "
             f"{'/'.join(map(str, n_eps))} episodes"
@@ -556,7 +560,12 @@ def _fig4_convergence(rows: Sequence[Mapping], metrics: Sequence[str], n_envs: i
             continue
         said = []
         for s, d, t in pairs:
-            censored = " (a lower bound: not all seeds settled)" if d["unsettled"] or t["unsettled"] else ""
+            # a seed not settled counts as N + 1, below its true settling episode: TD3's pushes the
+            # ratio down, diffusion-TD3's up
+            censored = {(False, False): "", (False, True): " (a lower bound: not all TD3 seeds settled)",
+                        (True, False): " (an upper bound: not all diffusion-TD3 seeds settled)",
+                        (True, True): " (no bound: seeds of both agents not settled)"}[(bool(d["unsettled"]),
+                                                                                       bool(t["unsettled"]))]
             said.append(f"{SEA_NAMES.get(s, s)} {_ratio(t['mean'] / d['mean'])}{censored}")
         earlier = sum(d["mean"] < t["mean"] for _, d, t in pairs)
         spread = ""
@@ -774,18 +783,18 @@ def results_markdown(results_dir: str | Path, md_path: str | Path, docs_dir: str
 
 
 #: The files of a results directory a report reads its numbers from (besides ``runs/*/run.json``).
+#: The per-episode CSVs among them give the paired tests their units (Figs. 5, 6 and Table II evaluate
+#: on shared env seeds / start states).
 REPORT_INPUTS = ("manifest.json", "table2/table2.csv", "table2/table2_episodes.csv", "fig4_training/fig4_final.csv",
                  "fig4_training/fig4_convergence.csv",
-                 "fig5_controllers/fig5_errors.csv", "fig6_selection/fig6_metrics.csv",
+                 "fig5_controllers/fig5_errors.csv", "fig5_controllers/fig5_episodes.csv",
+                 "fig6_selection/fig6_metrics.csv", "fig6_selection/fig6_episodes.csv",
                  "fig3_candidates/fig3_stages.csv")
-#: Per-episode data committed beside them, which the report does not read: Figs. 5 and 6 evaluate on
-#: shared env seeds / start states, so a paired comparison can be redone from the repository.
-EPISODE_INPUTS = ("fig5_controllers/fig5_episodes.csv", "fig6_selection/fig6_episodes.csv")
 
 
 def copy_report_inputs(results_dir: str | Path, data_dir: str | Path) -> list[Path]:
     """Copy what :func:`results_markdown` reads (:data:`REPORT_INPUTS` and the runs' ``run.json``),
-    :data:`EPISODE_INPUTS` and the runs' per-episode ``training_curves.csv`` (Fig. 4's raw data; a few
+    and the runs' per-episode ``training_curves.csv`` (Fig. 4's raw data; a few
     hundred kB in all, not checkpoints or trajectories) to ``data_dir``, laid out as a results directory, so a committed
     report's numbers can be checked, Fig. 4 redrawn (or combined with other reports' runs) and the
     report regenerated from the repository alone (``results_markdown(data_dir, ...)`` gives the same
@@ -795,7 +804,7 @@ def copy_report_inputs(results_dir: str | Path, data_dir: str | Path) -> list[Pa
         return []  # a report regenerated from its committed inputs: they are already there
     man = results / "manifest.json"
     runs = json.loads(man.read_text()).get("runs", {}) if man.is_file() else {}
-    names = [*REPORT_INPUTS, *EPISODE_INPUTS,
+    names = [*REPORT_INPUTS,
              *(f"runs/{r}/{f}" for r in runs for f in ("run.json", "training_curves.csv"))]
     # written beside, then swapped in: nothing of an earlier report is left, and a failed copy keeps it
     fresh = data.with_name(data.name + ".new")
