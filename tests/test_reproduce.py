@@ -298,7 +298,7 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     assert "Not in this reproduction" in results_markdown(edited, edited / "RESULTS.md")
 
 
-def test_fig5_and_table2_refuse_a_policy_whose_episodes_may_end_early(tmp_path):
+def test_fig5_and_table2_refuse_a_policy_whose_episodes_may_end_early(tmp_path, monkeypatch):
     from oceandiv.experiments.fig5_controllers import controller_experiment
     from oceandiv.training.loop import Trainer
 
@@ -310,6 +310,13 @@ def test_fig5_and_table2_refuse_a_policy_whose_episodes_may_end_early(tmp_path):
     with pytest.raises(ValueError, match=r"Table II cell \(pid, es\): .* trained with env.terminate_on_collision=true; "
                                          r"Table II compares episodes that run to their full length"):
         evaluate_table2([Table2Cell("pid", "es", [ckpt])], tmp_path / "t2")
+    good = Trainer(compose_config([*TINY, "agent=td3"]), tmp_path / "good").checkpoint()
+
+    def evaluated(*a, **k):
+        raise AssertionError("a cell was evaluated before every cell's checkpoints were checked")
+    monkeypatch.setattr("oceandiv.training.evaluation.load_trained_agent", evaluated)
+    with pytest.raises(ValueError, match=r"Table II cell \(smc, es\): "):  # the second cell's second seed
+        evaluate_table2([Table2Cell("pid", "es", [good]), Table2Cell("smc", "es", [good, ckpt])], tmp_path / "t2")
     assert not (tmp_path / "t2").exists()  # refused before any file is written
 
 

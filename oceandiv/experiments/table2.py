@@ -53,6 +53,7 @@ def format_value(v: float) -> str:
 def evaluate_table2(cells: Sequence[Table2Cell], out_dir: str | Path, *, seeds: int = 3, episodes: int = 1,
                     seed: int = 10_000, episode_s: float | None = None, device=None) -> dict[str, Path]:
     """Evaluate every cell's checkpoints; write ``table2_episodes.csv``, ``table2.csv`` and ``table2.md``."""
+    from oceandiv.training.checkpoint import load_checkpoint
     from oceandiv.training.evaluation import evaluate_agent, load_trained_agent
 
     if not cells:
@@ -62,19 +63,22 @@ def evaluate_table2(cells: Sequence[Table2Cell], out_dir: str | Path, *, seeds: 
     if dupes:  # their episodes would be pooled into one table row
         raise ValueError(f"evaluate_table2: more than one cell for (controller, sea_state) {dupes}; give each "
                          "cell's training seeds as its checkpoints instead")
-    out = Path(out_dir)
-    rows = []
-    for cell in cells:
+    for cell in cells:  # every cell checked before any is evaluated (mapped, not read: only the config)
         if not cell.checkpoints:
             raise ValueError(f"Table II cell ({cell.controller}, {cell.sea_state}) has no checkpoint")
         for ckpt in cell.checkpoints:
-            agent, cfg = load_trained_agent(ckpt, device=device, overrides=dict(cell.overrides))
-            if cfg["env"].get("terminate_on_collision", False):
+            env = {**load_checkpoint(ckpt, mmap=True)["config"], **dict(cell.overrides)}["env"]
+            if env.get("terminate_on_collision", False):
                 # a cell's SSN and energy are per-episode sums: episodes cut at a collision would
                 # compare controllers over unequal lengths (the cell that collides more, less time)
                 raise ValueError(f"Table II cell ({cell.controller}, {cell.sea_state}): {ckpt} was trained with "
                                  "env.terminate_on_collision=true; Table II compares episodes that run to their "
                                  "full length (train with env.terminate_on_collision=false)")
+    out = Path(out_dir)
+    rows = []
+    for cell in cells:
+        for ckpt in cell.checkpoints:
+            agent, cfg = load_trained_agent(ckpt, device=device, overrides=dict(cell.overrides))
             if episode_s is not None:
                 cfg["env"] = {**cfg["env"], "episode_s": float(episode_s)}
             if agent.diffusion_actor is not None:
