@@ -333,9 +333,11 @@ def _setup(man: Mapping, results: Path) -> str:
     out.append(f"- Seeds: training {p.get('seeds')}; evaluation envs seeded from {ev.get('seed')} "
                f"(env i of a batch draws from stream ({ev.get('seed')}, i))")
     out.append("- Spreads: ± is the population standard deviation over a cell's n values (seeds, envs or "
-               "episodes, as each table says); an order between cells is claimed below only where Welch's "
-               "two-sided t-test separates them at 5 % (`oceandiv/experiments/stats.py`; with values from "
-               "several training seeds, over the seeds' means)")
+               "episodes, as each table says); an order between cells is claimed below only where a "
+               "two-sided t-test separates them at 5 % (`oceandiv/experiments/stats.py`): the paired test where "
+               "the cells were measured on the same evaluation envs or start states and their per-episode rows "
+               "are kept (the note says so), else Welch's; with values from several training seeds, over the "
+               "seeds' means")
     out.append(f"- Training overrides of `conf/config.yaml` for every run: `{' '.join(p.get('train_overrides', []))}`"
                + "".join(f"; {a}: `{' '.join(o)}`" for a, o in (p.get("agent_overrides") or {}).items() if o))
     for line in (_agent_settings(runs, results), _exploration_at_end(runs, results)):
