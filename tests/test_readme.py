@@ -78,7 +78,8 @@ def test_committed_reports_are_what_their_committed_inputs_say(report, data):
 # the reports committed since their runs' per-episode data is copied beside them
 @pytest.mark.parametrize("data", ["docs/figures/paper_ideal/data"])
 def test_committed_fig4_numbers_are_what_the_committed_training_curves_give(data, tmp_path):
-    """Fig. 4's end-of-training means and stds (fig4_final.csv, which the report quotes) recompute from
+    """Fig. 4's end-of-training means and stds (fig4_final.csv, which the report quotes) and its settling
+    episodes (fig4_convergence.csv) recompute from
     the runs' committed training_curves.csv with the preset's window: nothing between a run's
     episodes and the report is lost or edited."""
     import csv
@@ -94,3 +95,4 @@ def test_committed_fig4_numbers_are_what_the_committed_training_curves_give(data
     out = _run_stage("fig4", preset, tmp_path, run_dirs, "cpu")  # the reproduction's own Fig. 4 stage
     read = lambda p: list(csv.DictReader(open(p)))  # noqa: E731
     assert read(out["final_csv"]) == read(root / "fig4_training" / "fig4_final.csv")
+    assert read(out["convergence_csv"]) == read(root / "fig4_training" / "fig4_convergence.csv")  # the settling episodes
