@@ -23,7 +23,8 @@ from oceandiv.config import time_hidden_of
 from oceandiv.experiments.io import read_csv
 from oceandiv.experiments.paper import PAPER_BUDGET, PAPER_FIG5_S_SURFACE, PAPER_FIG6, PAPER_SOURCE, PAPER_TABLE2
 from oceandiv.experiments.stats import paired_separated, welch_separated
-from oceandiv.experiments.table2 import CONTROLLER_NAMES, SEA_NAMES, format_value, table2_markdown
+from oceandiv.experiments.table2 import TABLE2_METRICS, CONTROLLER_NAMES, SEA_NAMES, format_value, table2_markdown
+from oceandiv.training.evaluation import summarize
 
 __all__ = ["write_results_md", "results_markdown", "FIGURES"]
 
@@ -189,6 +190,11 @@ def _shared_units(rows: Sequence[Mapping] | None, name, unit, metric: str, stats
             raise ValueError(f"{source}: {k}'s {metric} averages {mean!r} over its {len(v)} rows, but the summary "
                              f"it belongs to says {want!r}: the per-episode file is from another run")
     return per
+
+
+def _paired_over(pairs: Mapping | None, units: str) -> str:
+    """A note's " (paired t-test over the n <units>)", or nothing when the cells were not paired."""
+    return f" (paired t-test over the {len(next(iter(pairs.values())))} {units})" if pairs else ""
 
 
 def _ratio(x: float) -> str:
@@ -395,7 +401,7 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
         out += ["", "Ours / paper, ratio of the means:", "",
                 _table(["controller", "sea", "SDR", "EC", "SSN"], ratio_rows)]
     episodes_csv = results / "table2" / "table2_episodes.csv"
-    ep_rows = _read(episodes_csv) if episodes_csv.is_file() else None
+    ep_rows = _read(episodes_csv)
     units = _table2_seed_units(ep_rows)
     n_seeds = (len({r["train_seed"] for r in ep_rows}) if ep_rows and "train_seed" in ep_rows[0]
                else len((man.get("preset") or {}).get("seeds") or []))
@@ -423,7 +429,7 @@ def _table2_unit(sea: str, m: str, ours: Mapping, units: Mapping, n_seeds: int, 
     if all((c, sea, m) in units for c in ctrls):
         return f" (t-test over the {units[(ctrls[0], sea, m)]['n']} training seeds' means)"
     if pairs:  # the units carry the training seed: paired cells share one seed's evaluation envs
-        return f" (paired t-test over the {len(next(iter(pairs.values())))} evaluation episodes the cells share, one training seed's policy)"
+        return _paired_over(pairs, "evaluation episodes the cells share, one training seed's policy")
     ns = sorted({int(ours[c].get("n", 1)) for c in ctrls})
     each = f"each cell's {ns[0]} episodes" if len(ns) == 1 else f"the cells' {'/'.join(map(str, ns))} episodes"
     return f" (t-test over {each}, " + ("one training seed's policy)" if n_seeds == 1 else "pooled over training seeds)")
@@ -441,11 +447,10 @@ def _table2_seed_units(rows: Sequence[Mapping] | None) -> dict:
         per_seed = _by_list(cell, "train_seed")
         if len(per_seed) < 2:
             continue
-        for m in ("sdr_mbps", "ec_w", "ssn"):
-            means = [sum(float(r[m]) for r in rs) / len(rs) for rs in per_seed.values()]
-            mu = sum(means) / len(means)
-            out[(ctrl, sea, m)] = {"mean": mu, "std": math.sqrt(sum((v - mu) ** 2 for v in means) / len(means)),
-                                   "n": len(means)}
+        seed_means = [summarize([{m: float(r[m]) for m in TABLE2_METRICS} for r in rs], TABLE2_METRICS)
+                      for rs in per_seed.values()]
+        for m, v in summarize([{m: s[m]["mean"] for m in TABLE2_METRICS} for s in seed_means], TABLE2_METRICS).items():
+            out[(ctrl, sea, m)] = v
     return out
 
 
@@ -527,9 +532,7 @@ def _fig4_convergence(rows: Sequence[Mapping], metrics: Sequence[str], n_envs: i
     n_seeds = max(len(v) for v in by.values())
 
     def stats(rs):
-        vals = [float(r["settled_episode"]) for r in rs]
-        mu = sum(vals) / len(vals)
-        return {"mean": mu, "std": math.sqrt(sum((v - mu) ** 2 for v in vals) / len(vals)), "n": len(vals),
+        return {**summarize([{"e": float(r["settled_episode"])} for r in rs], ["e"])["e"],
                 "unsettled": sum(int(r["settled_episode"]) > int(r["episodes"]) for r in rs),
                 "episodes": int(rs[0]["episodes"])}
 
@@ -604,15 +607,14 @@ def _fig5_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
     out.append(_table(["controller", *[_LABELS.get(m, m) for m in metrics]], table_rows))
     notes = []
     episodes_csv = results / "fig5_controllers" / "fig5_episodes.csv"
-    ep_rows = _read(episodes_csv) if episodes_csv.is_file() else None
+    ep_rows = _read(episodes_csv)
     for m in ("yaw_err_mean", "depth_err_mean"):
         if len(ctrls) >= 2 and all((c, m) in by for c in ctrls):
             cells = {c: by[(c, m)] for c in ctrls}
             # the controllers run the same env seeds and proposal noise: paired where the episodes are kept
             pairs = _shared_units(ep_rows, lambda r: r["controller"], lambda r: (r["episode"], r["env"]), m, cells,
                                   str(episodes_csv))
-            over = f" (paired t-test over the {len(next(iter(pairs.values())))} shared episodes)" if pairs else ""
-            notes.append(_order_note(f"Fig. 5, {_LABELS[m]}{over}", cells, min, "s_surface",
+            notes.append(_order_note(f"Fig. 5, {_LABELS[m]}{_paired_over(pairs, 'shared episodes')}", cells, min, "s_surface",
                                      lambda c: CONTROLLER_NAMES.get(c, c), pairs))
     return "\n".join(out) + "\n", notes
 
@@ -637,12 +639,11 @@ def _fig6_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
     out.append(_table(["strategy", *[_LABELS[m] for m in metrics]], table_rows))
     notes = []
     episodes_csv = results / "fig6_selection" / "fig6_episodes.csv"
-    ep_rows = _read(episodes_csv) if episodes_csv.is_file() else None
+    ep_rows = _read(episodes_csv)
 
     def note(prefix, cells, m, best, paper_choice):  # the strategies share their start states: paired
         pairs = _shared_units(ep_rows, lambda r: r["strategy"], lambda r: r["start"], m, cells, str(episodes_csv))
-        over = f" (paired t-test over the {len(next(iter(pairs.values())))} shared starts)" if pairs else ""
-        return _order_note(prefix + over, cells, best, paper_choice, str, pairs)
+        return _order_note(prefix + _paired_over(pairs, "shared starts"), cells, best, paper_choice, str, pairs)
 
     diff = [s for s in strategies if s != "TD3" and (s, "expected_q") in by]
     if len(diff) >= 2:  # E[Q] is the selecting critic's value along each strategy's own episode
