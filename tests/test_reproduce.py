@@ -1081,3 +1081,94 @@ def test_table2_refuses_two_cells_for_one_controller_and_sea(tmp_path):
     with pytest.raises(ValueError, match=r"more than one cell for \(controller, sea_state\) \[\('pid', 'es'\)\]"):
         evaluate_table2(cells, tmp_path)
     assert not list(tmp_path.iterdir())
+
+
+def test_fig4_seeds_add_runs_read_from_their_curves_alone(tmp_path, monkeypatch):
+    """`preset.fig4.seeds` widens Fig. 4 to more training seeds than the other stages read; Fig. 4 loads
+    no policy, so a run whose checkpoint is gone (curves copied from a committed report) stands for it
+    and is not retrained, while a stage that loads the policy refuses that run by name."""
+    import oceandiv.experiments.pipeline as pipeline
+    from oceandiv.experiments.pipeline import checkpointed_runs, stage_runs
+
+    cfg = compose_config(["preset=quick", f"out_dir={tmp_path}", "preset.sea_states=[es]",
+                          "+preset.fig4.seeds=[0,1]", "stages=[fig4,results]"], config_name="reproduce")
+    preset = cfg["preset"]
+    assert [s.seed for s in stage_runs("fig4", preset)] == [0, 1, 0, 1]  # diffusion_td3, td3
+    assert {s.seed for s in stage_runs("table2", preset)} == {0}  # the other stages keep preset.seeds
+    assert checkpointed_runs(["fig4"], preset) == set()
+    assert {s.name for s in checkpointed_runs(["fig4", "fig6"], preset)} == {"diffusion_td3_es_s_surface_s0",
+                                                                              "td3_es_s_surface_s0"}
+    for k, spec in enumerate(stage_runs("fig4", preset)):  # finished runs without checkpoints
+        rc = run_config(spec, [*preset["train_overrides"], *preset["agent_overrides"].get(spec.agent, [])])
+        d = tmp_path / "runs" / spec.name
+        write_csv([{"episode": i, "sdr_mbps": 0.1 * (i + k), "ssn": float(i + k), "ec_w": 300.0 + k} for i in range(2)],
+                  d / "training_curves.csv")
+        (d / "run.json").write_text(json.dumps({"config": rc, "complete": True, "episodes": 2, "frames": 40,
+                                                "updates": 30, "wall_s": 1.0, "code": ["0123456789ab"]}))
+    plan = {r["run"]: r["state"] for r in reproduce({**cfg, "plan_only": True}, log=lambda m: None)["plan"]}
+    assert set(plan.values()) == {"complete (curves)"} and len(plan) == 4
+    plan = reproduce({**cfg, "plan_only": True, "stages": ["fig4", "fig6"]}, log=lambda m: None)["plan"]
+    assert {r["run"]: r["state"] for r in plan} == {
+        "diffusion_td3_es_s_surface_s0": "without its checkpoint", "td3_es_s_surface_s0": "without its checkpoint",
+        "diffusion_td3_es_s_surface_s1": "complete (curves)", "td3_es_s_surface_s1": "complete (curves)"}
+    # a stage that loads a policy refuses a finished run whose checkpoint is gone, before anything is
+    # written; with train=true too (retraining would replace its curves)
+    with pytest.raises(ValueError, match=r"run diffusion_td3_es_s_surface_s0 in .* is without its checkpoint, and "
+                                         r"train=false"):
+        reproduce({**cfg, "stages": ["fig4", "fig6"], "train": False}, command="refused", log=lambda m: None)
+    with pytest.raises(ValueError, match=r"run diffusion_td3_es_s_surface_s0 in .* is complete but without its "
+                                         r"checkpoint, which stage\(s\) \['fig6'\] load; delete .*diffusion_td3_es_s_"
+                                         r"surface_s0 to retrain it from scratch, or request only stages that read "
+                                         r"training curves \(\['fig4'\]\)"):
+        reproduce({**cfg, "stages": ["fig4", "fig6"]}, command="refused", log=lambda m: None)
+    assert not (tmp_path / "manifest.json").exists()
+
+    def no_training(*a, **k):
+        raise AssertionError("a curves-only run was sent to training")
+
+    monkeypatch.setattr(pipeline, "ensure_trained", no_training)
+    monkeypatch.setattr(pipeline, "train_parallel", no_training)
+    # a manifest from before the invocation history: its one command is kept as the first
+    (tmp_path / "manifest.json").write_text(json.dumps({"command": "legacy", "last_invocation": "2026-01-02 03:04:05"}))
+    logs = []
+    man = reproduce({**cfg, "train_jobs": 2}, command="first", log=logs.append)
+    assert sum("skipped (training curves: all the requested stages read)" in m for m in logs) == 4
+    assert {r["status"] for r in man["runs"].values()} == {"skipped"} and len(man["runs"]) == 4
+    final = read_csv(tmp_path / "fig4_training" / "fig4_final.csv")
+    assert {r["seeds"] for r in final} == {2}
+    td3 = {r["metric"]: r for r in final if r["agent"] == "td3"}
+    assert (td3["ec_w"]["mean"], td3["ec_w"]["std"]) == (302.5, 0.5)  # runs 2 and 3: seeds 0 and 1 both read
+    assert json.loads((tmp_path / "fig4_training" / "stage.json").read_text())["spec"]["seeds"] == [0, 1]
+    assert man["stages"]["fig4"]["seeds"] == [0, 1]
+    md = (tmp_path / "RESULTS.md").read_text()
+    assert "- Seeds: training [0] (Fig. 4's training curves: [0, 1]);" in md
+    assert "and 1 (2 for Fig. 4's training curves) training seed(s)." in md
+    # force with train=false recomputes the stages from the runs as they are (none retrained or deleted)
+    reproduce({**cfg, "force": True, "train": False, "stages": ["fig4"]}, command="forced", log=logs.append)
+    assert all((tmp_path / "runs" / n / "run.json").is_file() for n in man["runs"])
+    reproduce({**cfg, "stages": ["results"]}, command="again", log=logs.append)
+    reproduce({**cfg, "stages": ["results"]}, command="again", log=logs.append)
+    md = (tmp_path / "RESULTS.md").read_text()
+    when = r"[0-9-]+ [0-9:]+"
+    # force starts a new history; a command repeated in a row is shown once
+    assert re.search(rf"- Commands recorded in the manifest, in order: `forced` \({when}; stages fig4\); then `again` "
+                     rf"\(last at {when}, 2 invocations\)\n", md), md
+    assert "- Machine (the latest invocation): " in md
+    with pytest.raises(ValueError, match=r"preset.fig4.seeds must be null \(preset.seeds\) or a non-empty list of "
+                                         r"distinct integers \(training seeds\), got \[1, 1\]"):
+        reproduce({**cfg, "preset": {**preset, "fig4": {**preset["fig4"], "seeds": [1, 1]}}}, log=lambda m: None)
+
+
+def test_the_report_lists_the_manifests_invocations_in_order():
+    from oceandiv.experiments.results_md import _commands
+
+    legacy = {"command": "python a.py", "last_invocation": "2026-01-02 03:04:05"}
+    assert _commands(legacy) == "- Command: `python a.py`"
+    man = {"invocations": [{"command": "python a.py", "at": None, "stages": None},
+                           {"command": "python b.py", "at": "2026-01-03 00:00:00", "stages": ["fig4", "results"],
+                            "finished": "2026-01-03 00:01:00"},
+                           {"command": "python c.py", "at": "2026-01-04 00:00:00", "stages": ["table2"],
+                            "finished": None}]}
+    assert _commands(man) == ("- Commands recorded in the manifest, in order: `python a.py` (time not recorded); then "
+                              "`python b.py` (2026-01-03 00:00:00; stages fig4, results); then `python c.py` "
+                              "(2026-01-04 00:00:00; stages table2; did not finish)")

@@ -4,15 +4,22 @@
 # as paper_es (30 envs in a collector worker, 0.5 updates per frame). With paper_es and paper_ves it
 # covers Fig. 4's three sea states at the paper's episode budget.
 # Its RESULTS file is docs/RESULTS_paper_ideal.md, its figures docs/figures/paper_ideal/.
-# Seed 0 trained at 47fc5b6, seed 1 at dfb1bd5 (`preset.seeds=[0,1]`, seed 0's runs skipped as done).
+# Seed 0 trained at 47fc5b6, seed 1 at b234b4b (`preset.seeds=[0,1]`, seed 0's runs skipped as done).
+# Fig. 4's curves have a third seed (fig4.seeds), trained at 699bbce by `reproduce.py preset=paper_ideal
+# 'preset.seeds=[2]' 'stages=[fig4]' out_dir=results/paper_ideal_s2 train_jobs=2` after the VM had lost
+# the checkpoints of seeds 0 and 1; its runs were moved into results/paper_ideal/runs/ beside the
+# curves of seeds 0 and 1 copied back from docs/figures/paper_ideal/data/runs/, then `stages=[fig4,results]`.
+# Fig. 4 reads training curves only; the other stages stay at two seeds (Figs. 3, 5, 6: seed 0).
 defaults:
   - paper_es
   - _self_
 
 name: paper_ideal
 seeds: [0, 1]
-description: 4 runs of 300 episodes x 1000 s in the ideal sea (30 envs in a worker process, 0.5 updates per frame), 2 seeds; 1.3-2.6 h a seed with train_jobs=2 on 2 cores (VM-dependent, BENCHMARKS.md)
+description: 6 runs of 300 episodes x 1000 s in the ideal sea (30 envs in a worker process, 0.5 updates per frame), 2 seeds (3 for Fig. 4); 1.3-2.6 h a seed with train_jobs=2 on 2 cores (VM-dependent, BENCHMARKS.md)
 sea_states: [ideal]
+fig4:
+  seeds: [0, 1, 2]
 fig3:
   sea_state: ideal
 fig5:

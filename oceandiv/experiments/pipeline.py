@@ -10,14 +10,17 @@ skipped, interrupted ones resumed), then runs the stages:
 stage       what                                                  runs it needs
 ==========  ====================================================  ===============================
 ``fig3``    candidates at three denoising stages (Figs. 3 and 7)  diffusion_td3, fig3 sea, seed 0
-``fig4``    training curves, diffusion_td3 vs td3                 agents x sea_states x seeds
+``fig4``    training curves, diffusion_td3 vs td3                 agents x sea_states x fig4 seeds
 ``fig5``    S-surface / PID / SMC under one policy                diffusion_td3, fig5 sea, seed 0
 ``fig6``    OA vs CA1..CA4 vs TD3                                 both agents, fig6 sea, seed 0
 ``table2``  SDR / EC / SSN per controller, ES and VES             see ``table2.policy``
 ``results`` RESULTS.md from the CSVs (:mod:`.results_md`)         none
 ==========  ====================================================  ===============================
 
-(``seed 0`` = the preset's first seed; all Fig. 3-6 runs use ``preset.controller``.) A stage whose
+(``seed 0`` = the preset's first seed; all Fig. 3-6 runs use ``preset.controller``; ``fig4.seeds``,
+default ``preset.seeds``, may add seeds to Fig. 4's curves alone.) Fig. 4 reads only the runs'
+training curves, so a run no other requested stage reads is usable without its checkpoint: curves
+committed with a report (``<docs_dir>/data/runs/``) can be combined with newly trained seeds. A stage whose
 outputs exist with the same settings and the same trained runs is skipped too (``stage.json``),
 so an interrupted reproduction continues where it stopped. Everything lands in ``out_dir``:
 ``runs/<run>/``, one folder per stage, and ``manifest.json`` (preset, command, machine, runs,
@@ -39,7 +42,8 @@ from oceandiv.config import compose_config
 from oceandiv.experiments.runs import (RunSpec, code_version, ensure_trained, read_run, run_config,
                                        train_parallel, unusable_because)
 
-__all__ = ["STAGES", "STAGE_DIRS", "plan_runs", "stage_runs", "reproduce", "machine_info", "PRESET_KEYS"]
+__all__ = ["STAGES", "STAGE_DIRS", "plan_runs", "stage_runs", "stage_seeds", "checkpointed_runs", "reproduce",
+           "machine_info", "PRESET_KEYS"]
 
 STAGES = ("fig3", "fig4", "fig5", "fig6", "table2", "results")
 STAGE_DIRS = {"fig3": "fig3_candidates", "fig4": "fig4_training", "fig5": "fig5_controllers",
@@ -47,6 +51,8 @@ STAGE_DIRS = {"fig3": "fig3_candidates", "fig4": "fig4_training", "fig5": "fig5_
 PRESET_KEYS = ("name", "description", "seeds", "train_overrides", "agent_overrides", "agents", "sea_states",
                "controller", "eval", "fig3", "fig4", "fig5", "fig6", "table2", "results_md", "docs_dir")
 TABLE2_POLICIES = ("per_controller", "shared")
+#: Stages that read a run's training curves only, never its checkpoint.
+CURVES_ONLY_STAGES = ("fig4",)
 
 
 def _check_preset(p: Mapping, stages: Sequence[str] = STAGES) -> None:
@@ -123,6 +129,9 @@ def _stage_schema(seas: Sequence[str], ctrls: Sequence[str]) -> dict:
     from oceandiv.experiments.candidates import STAGE_OUTPUTS
 
     sea = (lambda v: v in seas, f"one of {list(seas)}")
+    seeds = (lambda v: v is None or (isinstance(v, (list, tuple)) and len(v) > 0 and len(set(v)) == len(v)
+                                     and all(isinstance(x, int) and not isinstance(x, bool) for x in v)),
+             "null (preset.seeds) or a non-empty list of distinct integers (training seeds)")
     return {
         "eval": {"seed": (*_int_at_least(0), False),
                  "episode_s": (lambda v: v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)
@@ -131,7 +140,7 @@ def _stage_schema(seas: Sequence[str], ctrls: Sequence[str]) -> dict:
                  "steps": (*_int_at_least(1), True),
                  "stages": (lambda v: isinstance(v, (list, tuple)) and len(v) > 0, "a non-empty list", True),
                  "stage_output": (lambda v: v in STAGE_OUTPUTS, f"one of {list(STAGE_OUTPUTS)}", False)},
-        "fig4": {"window": (*_int_at_least(1), False),
+        "fig4": {"seeds": (*seeds, False), "window": (*_int_at_least(1), False),
                  "final_frac": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1,
                                 "a fraction in (0, 1]", False),
                  "settle_tol": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0,
@@ -145,9 +154,16 @@ def _stage_schema(seas: Sequence[str], ctrls: Sequence[str]) -> dict:
     }
 
 
+def stage_seeds(stage: str, preset: Mapping) -> list[int]:
+    """The training seeds ``stage`` reads: ``preset.fig4.seeds`` for Fig. 4 when set, else ``preset.seeds``."""
+    if stage == "fig4" and (preset.get("fig4") or {}).get("seeds") is not None:
+        return list(preset["fig4"]["seeds"])
+    return list(preset["seeds"])
+
+
 def stage_runs(stage: str, preset: Mapping) -> list[RunSpec]:
     """The training runs ``stage`` reads, in a stable order."""
-    seeds, ctrl = list(preset["seeds"]), preset["controller"]
+    seeds, ctrl = stage_seeds(stage, preset), preset["controller"]
     s0 = seeds[0]
     if stage == "fig3":
         return [RunSpec("diffusion_td3", preset["fig3"]["sea_state"], ctrl, s0)]
@@ -170,6 +186,12 @@ def stage_runs(stage: str, preset: Mapping) -> list[RunSpec]:
 def plan_runs(stages: Sequence[str], preset: Mapping) -> list[RunSpec]:
     """Union of the runs the stages need (first-needed order, TD3 runs of a condition after diffusion's)."""
     return list(dict.fromkeys(spec for st in stages for spec in stage_runs(st, preset)))
+
+
+def checkpointed_runs(stages: Sequence[str], preset: Mapping) -> set[RunSpec]:
+    """The runs of :func:`plan_runs` whose checkpoint a requested stage loads (every stage but Fig. 4's
+    reads a policy); the others need only their training curves."""
+    return {spec for st in stages if st not in CURVES_ONLY_STAGES for spec in stage_runs(st, preset)}
 
 
 def machine_info(device: str | None = None) -> dict:
@@ -216,7 +238,7 @@ def _stage_spec(stage: str, preset: Mapping, runs: Mapping[RunSpec, dict], devic
     used = {spec.name: {k: runs[spec].get(k) for k in ("episodes", "frames", "finished_at")}
             for spec in stage_runs(stage, preset)}
     spec = {"settings": copy.deepcopy(preset.get(stage, {})), "controller": preset["controller"],
-            "seeds": list(preset["seeds"]), "eval": copy.deepcopy(preset.get("eval", {})), "runs": used,
+            "seeds": stage_seeds(stage, preset), "eval": copy.deepcopy(preset.get("eval", {})), "runs": used,
             "device": str(device)}
     # Fig. 5 and Table II evaluate autopilots from conf/controller/: a retuned gain redoes them
     evaluated = (preset.get(stage) or {}).get("controllers") if stage in ("fig5", "table2") else None
@@ -252,6 +274,7 @@ def _run_stage(stage: str, preset: Mapping, out: Path, run_dirs: Mapping[RunSpec
         from oceandiv.experiments.fig4_training import training_curves_experiment
 
         f = preset.get("fig4", {}) or {}
+        n_seeds = len(stage_seeds("fig4", preset))
         runs: dict = {}
         for spec in specs:
             runs.setdefault((spec.sea_state, spec.agent), []).append(run_dirs[spec])
@@ -259,8 +282,7 @@ def _run_stage(stage: str, preset: Mapping, out: Path, run_dirs: Mapping[RunSpec
                                           final_frac=float(f.get("final_frac", 0.1)),
                                           settle_tol=float(f.get("settle_tol", 0.1)),
                                           title=f"training curves ({preset['controller']}), "
-                                                + (f"mean ± std over {len(preset['seeds'])} seeds"
-                                                   if len(preset["seeds"]) > 1 else "one seed"))
+                                                + (f"mean ± std over {n_seeds} seeds" if n_seeds > 1 else "one seed"))
     if stage == "fig5":
         from oceandiv.experiments.fig5_controllers import controller_experiment
 
@@ -295,11 +317,13 @@ def _print_plan(stages: Sequence[str], preset: Mapping, out: Path, log: Callable
     """Log (and return) the runs the stages need, their budget and whether ``out`` already holds them."""
     agent_ov = preset.get("agent_overrides") or {}
     plan = []
+    loaded = checkpointed_runs(stages, preset)
     for spec in plan_runs(stages, preset):
         rc = run_config(spec, [*preset.get("train_overrides", []), *agent_ov.get(spec.agent, [])])
         frames = int(rc["train"]["episodes"]) * int(round(float(rc["env"]["episode_s"]) / float(rc["env"]["rl_dt_s"])))
-        why = unusable_because(read_run(out / "runs" / spec.name), rc, out / "runs" / spec.name)
-        state = "complete" if why is None else why
+        why = unusable_because(read_run(out / "runs" / spec.name), rc, out / "runs" / spec.name,
+                               need_checkpoint=spec in loaded)
+        state = ("complete" if spec in loaded else "complete (curves)") if why is None else why
         plan.append({"run": spec.name, "episodes": rc["train"]["episodes"], "frames": frames,
                      "updates_per_step": rc["train"]["updates_per_step"], "state": state})
         log(f"{spec.name}: {rc['train']['episodes']} episodes, {frames} frames, "
@@ -333,23 +357,48 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     device = resolve_device(cfg.get("device", "cpu"))
     if bool_setting(cfg, "plan_only", False):  # after the checks: a plan is of a run that could start
         return _print_plan(stages, preset, out, log)
-    man = _Manifest(out)
-    if force:
-        man.data = {}
-    now = time.strftime("%Y-%m-%d %H:%M:%S")
-    man.data.setdefault("started", now)
-    man.data.update(preset=preset, command=command, machine=machine_info(str(device)), last_invocation=now)
-    man.data.setdefault("runs", {})
-    man.data.setdefault("stages", {})
-    man.save()
-    t_all = time.perf_counter()
-
     specs = plan_runs(stages, preset)
     run_dirs = {spec: out / "runs" / spec.name for spec in specs}
     records: dict[RunSpec, dict] = {}
     agent_ov = preset.get("agent_overrides") or {}
     configs = {spec: run_config(spec, [*preset.get("train_overrides", []), *agent_ov.get(spec.agent, [])])
                for spec in specs}
+    # Which runs stand as they are, before anything is written: a refused call leaves the manifest alone.
+    # A run only Fig. 4 reads stands without its checkpoint (e.g. curves copied from a committed report).
+    loaded = checkpointed_runs(stages, preset)
+    usable, to_train = [], []
+    for spec in specs:
+        rec = read_run(run_dirs[spec]) if not (force and train) else None
+        why = unusable_because(rec, configs[spec], run_dirs[spec], need_checkpoint=spec in loaded)
+        if why is None and (spec not in loaded or not train):
+            usable.append((spec, rec))
+        elif not train:
+            raise ValueError(f"run {spec.name} in {out / 'runs'} is {why}, and train=false")
+        elif why == "without its checkpoint":
+            # finished, but its checkpoint is gone: retraining it from scratch would silently replace its
+            # curves (and cost its whole budget)
+            readers = [st for st in stages if st not in CURVES_ONLY_STAGES and spec in stage_runs(st, preset)]
+            raise ValueError(f"run {spec.name} in {out / 'runs'} is complete but without its checkpoint, which "
+                             f"stage(s) {readers} load; delete {run_dirs[spec]} to retrain it from scratch, or "
+                             f"request only stages that read training curves ({list(CURVES_ONLY_STAGES)})")
+        else:
+            to_train.append(spec)
+
+    man = _Manifest(out)
+    if force:
+        man.data = {}
+    now = time.strftime("%Y-%m-%d %H:%M:%S")
+    man.data.setdefault("started", now)
+    # the invocations recorded here, in order: a report combining stages (or runs) of several names them
+    history = man.data.setdefault("invocations", [{"command": man.data["command"], "at": man.data.get(
+        "last_invocation"), "stages": None}] if man.data.get("command") else [])
+    invocation = {"command": command, "at": now, "stages": list(stages), "finished": None}
+    history.append(invocation)
+    man.data.update(preset=preset, command=command, machine=machine_info(str(device)), last_invocation=now)
+    man.data.setdefault("runs", {})
+    man.data.setdefault("stages", {})
+    man.save()
+    t_all = time.perf_counter()
 
     def note_run(spec: RunSpec, r: dict) -> None:
         records[spec] = r
@@ -364,18 +413,15 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
                                        "diffusion_steps": r["config"]["agent"].get("diffusion", {}).get("n_steps")}
         man.save()
 
-    if not train:
-        for spec in specs:
-            rec = read_run(run_dirs[spec])
-            why = unusable_because(rec, configs[spec], run_dirs[spec])
-            if why is not None:
-                raise ValueError(f"run {spec.name} in {out / 'runs'} is {why}, and train=false")
-            note_run(spec, {**rec, "status": "skipped"})
-    elif jobs > 1:
-        train_parallel(configs, run_dirs, jobs=jobs, force=force, log=log, on_done=note_run)
+    for spec, rec in usable:
+        log(f"[train] {spec.name}: done ({rec['episodes']} episodes), skipped"
+            + ("" if spec in loaded else " (training curves: all the requested stages read)"))
+        note_run(spec, {**rec, "status": "skipped"})
+    if to_train and jobs > 1:
+        train_parallel({s: configs[s] for s in to_train}, run_dirs, jobs=jobs, force=force, log=log, on_done=note_run)
     else:
-        for i, spec in enumerate(specs):
-            log(f"[run {i + 1}/{len(specs)}]")
+        for i, spec in enumerate(to_train):
+            log(f"[run {i + 1}/{len(to_train)}]")
             note_run(spec, ensure_trained(configs[spec], run_dirs[spec], force=force, log=log, name=spec.name))
 
     for stage in stages:
@@ -399,14 +445,14 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
                                                          indent=2, default=str))
         # the commit that computed this stage: `machine` describes the latest invocation, which may
         # have skipped every stage
-        man.data["stages"][stage] = {"status": "done", "wall_s": wall, "outputs": outputs,
+        man.data["stages"][stage] = {"status": "done", "wall_s": wall, "outputs": outputs, "seeds": spec["seeds"],
                                      "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"),
                                      "code": man.data["machine"].get("code")}
         man.save()
         log(f"[{stage}] done in {wall:.0f} s: " + ", ".join(sorted(Path(v).name for v in outputs.values())))
 
     man.data["last_invocation_wall_s"] = time.perf_counter() - t_all
-    man.data["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")
+    man.data["finished"] = invocation["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")
     man.save()
     if "results" in stages:
         from oceandiv.experiments.results_md import report_targets, write_results_md

@@ -314,6 +314,40 @@ def _experiments_code(stages: Mapping, machine: Mapping) -> str:
     return _code_line("experiments", by_code or {label(machine.get("code")): []}, count_one=False)
 
 
+def _commands(man: Mapping) -> str:
+    """The invocations recorded in the manifest (``invocations``; manifests from before it kept only
+    the latest ``command``), a command repeated in a row (a run resumed, say) shown once. Runs
+    trained in another results directory and copied in are not among them."""
+    shown: list[dict] = []
+    for inv in man.get("invocations") or []:
+        if shown and inv.get("command") == shown[-1]["command"]:
+            shown[-1] = {**inv, "times": shown[-1]["times"] + 1, "stages": None}
+        else:
+            shown.append({**inv, "times": 1})
+    if len(shown) <= 1:
+        cmd = shown[0]["command"] if shown else man.get("command")
+        return f"- Command: `{cmd}`" if cmd else "- Command: not recorded"
+
+    def what(inv):
+        at = inv.get("at") or "time not recorded"
+        parts = [f"last at {at}, {inv['times']} invocations" if inv["times"] > 1 else str(at)]
+        if inv.get("stages"):
+            parts.append("stages " + ", ".join(inv["stages"]))
+        if "finished" in inv and inv["finished"] is None:
+            parts.append("did not finish")
+        return "; ".join(parts)
+
+    return "- Commands recorded in the manifest, in order: " + "; then ".join(
+        (f"`{inv['command']}`" if inv.get("command") else "not recorded") + f" ({what(inv)})" for inv in shown)
+
+
+def _fig4_seeds(man: Mapping) -> list | None:
+    """The training seeds Fig. 4 was computed over where they differ from ``preset.seeds`` (the
+    stage records them since ``fig4.seeds`` exists), else None."""
+    seeds = ((man.get("stages") or {}).get("fig4") or {}).get("seeds")
+    return seeds if seeds is not None and seeds != (man.get("preset") or {}).get("seeds") else None
+
+
 def _setup(man: Mapping, results: Path) -> str:
     if not man:
         return f"*No usable `manifest.json` in `{results}`: setup unknown.*\n"
@@ -323,10 +357,11 @@ def _setup(man: Mapping, results: Path) -> str:
     train_s = sum(float(r.get("wall_s", 0.0)) for r in runs.values())
     stage_s = sum(float(s.get("wall_s", 0.0)) for s in stages.values() if "wall_s" in s)
     out = ["## Setup", ""]
-    cmd = man.get("command")
-    out.append(f"- Command: `{cmd}`" if cmd else "- Command: not recorded")
+    out.append(_commands(man))
     out.append(f"- Preset: `{p.get('name')}`" + (f" — {p['description']}" if p.get("description") else ""))
-    out.append(f"- Machine: {m.get('cpu')} ({m.get('cpu_count')} logical CPUs), {m.get('platform')}, Python "
+    several = len({i.get("command") for i in man.get("invocations") or []}) > 1
+    out.append(f"- Machine{' (the latest invocation)' if several else ''}: {m.get('cpu')} ({m.get('cpu_count')} "
+               f"logical CPUs), {m.get('platform')}, Python "
                f"{m.get('python')}, torch {m.get('torch')}, {m.get('torch_threads')} torch thread(s), device "
                f"`{m.get('device')}`" + (f", GPU {m['cuda']}" if m.get("cuda") else "")
                + (f"; load average at start {m['load_average_at_start']}" if m.get("load_average_at_start") else ""))
@@ -336,7 +371,10 @@ def _setup(man: Mapping, results: Path) -> str:
     out.append(f"- Compute: training {_hours(train_s)} over {len(runs)} run(s) (each run's wall time, summed over "
                f"runs and sessions; runs trained side by side with `train_jobs` overlap), experiments {_hours(stage_s)}")
     ev = p.get("eval", {}) or {}
-    out.append(f"- Seeds: training {p.get('seeds')}; evaluation envs seeded from {ev.get('seed')} "
+    fig4_seeds = _fig4_seeds(man)
+    out.append(f"- Seeds: training {p.get('seeds')}"
+               + (f" (Fig. 4's training curves: {fig4_seeds})" if fig4_seeds else "")
+               + f"; evaluation envs seeded from {ev.get('seed')} "
                f"(env i of a batch draws from stream ({ev.get('seed')}, i))")
     out.append("- Spreads: ± is the population standard deviation over a cell's n values (seeds, envs or "
                "episodes, as each table says); an order between cells is claimed below only where a "
@@ -689,7 +727,10 @@ def _differences(man: Mapping, results: Path, notes: Sequence[str]) -> str:
     if runs:
         frames = sorted({int(r["frames"]) for r in runs.values()})
         ups = sorted({float(r["train"]["updates_per_step"]) for r in runs.values()})
-        seeds = len({r["spec"]["seed"] for r in runs.values()})
+        seeds = len((man.get("preset") or {}).get("seeds") or {r["spec"]["seed"] for r in runs.values()})
+        fig4_seeds = _fig4_seeds(man)
+        if fig4_seeds:
+            seeds = f"{seeds} ({len(fig4_seeds)} for Fig. 4's training curves)"
         share = ", ".join(f"{100 * f / pf:.3g} %" for f in frames)
         line = (f"- **Budget.** Our runs collected {', '.join(str(f) for f in frames)} frames ({share} of the "
                 f"paper's {int(pf)}), with {', '.join(format_value(u) for u in ups)} gradient update(s) per frame "

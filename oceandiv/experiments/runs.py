@@ -82,10 +82,12 @@ def training_rows(run_dir: str | Path) -> list[dict]:
     return read_csv(Path(run_dir) / "training_curves.csv")
 
 
-def unusable_because(record: Mapping | None, cfg: Mapping, run_dir: str | Path) -> str | None:
+def unusable_because(record: Mapping | None, cfg: Mapping, run_dir: str | Path, *,
+                     need_checkpoint: bool = True) -> str | None:
     """Why the run in ``run_dir`` (its ``run.json`` ``record``) cannot stand for ``cfg``, or None if it
     can: it is missing or unfinished, of another config, shorter than ``cfg`` asks, or without its
-    checkpoint or training curves. What :func:`ensure_trained` skips, ``train=false`` accepts."""
+    training curves or (``need_checkpoint``: a stage loads its policy) its checkpoint. What
+    :func:`ensure_trained` skips, ``train=false`` accepts."""
     run_dir = Path(run_dir)
     if record is None:
         return "missing"
@@ -96,8 +98,10 @@ def unusable_because(record: Mapping | None, cfg: Mapping, run_dir: str | Path) 
         return "unfinished"
     if int(record.get("episodes", 0)) < int(cfg["train"]["episodes"]):
         return f"{record.get('episodes', 0)} of {cfg['train']['episodes']} episodes"
-    if not ((run_dir / "checkpoints" / "last.pt").is_file() and (run_dir / "training_curves.csv").is_file()):
-        return "without its checkpoint or training curves"
+    if not (run_dir / "training_curves.csv").is_file():
+        return "without its training curves"
+    if need_checkpoint and not (run_dir / "checkpoints" / "last.pt").is_file():
+        return "without its checkpoint"
     return None
 
 
