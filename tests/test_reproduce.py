@@ -26,8 +26,8 @@ from oceandiv.experiments.io import read_csv, write_csv
 from oceandiv.envs.transforms import unwrap
 from oceandiv.experiments.rollouts import shared_start
 from oceandiv.config import compose_config
-from oceandiv.experiments.pipeline import STAGES, plan_runs, reproduce
-from oceandiv.experiments.runs import ensure_trained, read_run, run_config, train_parallel, unusable_because
+from oceandiv.experiments.pipeline import STAGES, plan_runs, preset_run_config, reproduce
+from oceandiv.experiments.runs import ensure_trained, read_run, train_parallel, unusable_because
 from oceandiv.experiments.table2 import table2_markdown
 from oceandiv.training.builders import keys_for, make_agent, make_env, make_transformed_env
 
@@ -94,6 +94,8 @@ def test_quick_pipeline_trains_every_run_it_needs(quick):
         rows = read_csv(run / "training_curves.csv")
         assert len(rows) == r["episodes"] == 2
         assert r["frames"] == 2 * 20  # 2 episodes x 20 steps of 1 s
+        # the command that trained it travels with the run (run.json) and into the manifest
+        assert read_run(run)["commands"] == r["commands"] == [man["command"]]
     assert man["command"].startswith("python recipes/reproduce.py") and "preset=quick" in man["command"]
     if (ROOT / ".git").exists():  # the code that produced the results, stated in RESULTS.md
         assert re.fullmatch(r"[0-9a-f]{12}( \+ uncommitted changes)?", man["machine"]["code"]), man["machine"]
@@ -523,11 +525,12 @@ def test_ensure_trained_skips_resumes_and_refuses_another_config(tmp_path, monke
     cfg = compose_config([*TINY, "agent=td3", "seed=3"])
     logs = []
     monkeypatch.setattr(runs_module, "code_version", lambda: "aaaaaaaaaaaa")
-    first = ensure_trained(cfg, tmp_path / "run", log=logs.append)
+    first = ensure_trained(cfg, tmp_path / "run", log=logs.append, command="python one.py")
     assert first["status"] == "trained" and first["episodes"] == 2
-    assert first["code"] == ["aaaaaaaaaaaa"]
+    assert first["code"] == ["aaaaaaaaaaaa"] and first["commands"] == ["python one.py"]
     monkeypatch.setattr(runs_module, "code_version", lambda: "bbbbbbbbbbbb")  # a later session's code
-    again = ensure_trained(cfg, tmp_path / "run", log=logs.append)
+    again = ensure_trained(cfg, tmp_path / "run", log=logs.append, command="python two.py")
+    assert again["commands"] == ["python one.py"]  # a skipped run keeps the command that trained it
     assert again["status"] == "skipped" and "skipped" in logs[-1]
     longer = compose_config([*TINY, "agent=td3", "seed=3", "train.episodes=4"])
     # what train=false accepts and plan_only lists as complete: the same criteria
@@ -536,15 +539,17 @@ def test_ensure_trained_skips_resumes_and_refuses_another_config(tmp_path, monke
     assert unusable_because(rec, longer, tmp_path / "run") == "2 of 4 episodes"
     assert "another config" in unusable_because(rec, compose_config([*TINY, "agent=td3", "seed=4"]), tmp_path / "run")
     assert unusable_because(None, cfg, tmp_path / "nowhere") == "missing"
-    more = ensure_trained(longer, tmp_path / "run", log=logs.append)
+    more = ensure_trained(longer, tmp_path / "run", log=logs.append, command="python two.py")
     assert more["status"] == "resumed" and more["episodes"] == 4
     assert more["code"] == read_run(tmp_path / "run")["code"] == ["aaaaaaaaaaaa", "bbbbbbbbbbbb"]
+    assert read_run(tmp_path / "run")["commands"] == ["python one.py", "python two.py"]
     # an unfinished run that never checkpointed restarts from scratch: none of the old commits or time
     (tmp_path / "stub").mkdir()
     (tmp_path / "stub" / "run.json").write_text(json.dumps({**read_run(tmp_path / "run"), "config": cfg,
                                                             "complete": False, "wall_s": 1e6}))
     fresh = ensure_trained(cfg, tmp_path / "stub", log=logs.append)
     assert fresh["status"] == "trained" and fresh["code"] == ["bbbbbbbbbbbb"] and fresh["wall_s"] < 1e6
+    assert fresh["commands"] == [None]
     rows = read_csv(tmp_path / "run" / "training_curves.csv")
     assert [r["episode"] for r in rows] == [0, 1, 2, 3]
     # the resumed run equals one trained for 4 episodes at once (exact resume)
@@ -720,7 +725,7 @@ def test_agent_settings_state_the_time_mlp_width_of_runs_from_before_the_key(tmp
 def _quick_run_configs(names):
     preset = compose_config(["preset=quick", "out_dir=unused"], config_name="reproduce")["preset"]
     specs = [s for s in plan_runs(["fig6"], preset) if s.name in names]
-    return {s: run_config(s, [*preset["train_overrides"], *preset["agent_overrides"].get(s.agent, [])]) for s in specs}
+    return {s: preset_run_config(s, preset) for s in specs}
 
 
 def test_parallel_training_computes_what_serial_training_computed(quick, tmp_path):
@@ -728,10 +733,11 @@ def test_parallel_training_computes_what_serial_training_computed(quick, tmp_pat
     configs = _quick_run_configs({"diffusion_td3_es_s_surface_s0", "td3_es_s_surface_s0"})
     done = []
     records = train_parallel(configs, {s: tmp_path / s.name for s in configs}, jobs=2, log=lambda m: None,
-                             on_done=lambda spec, rec: done.append(spec.name))
+                             on_done=lambda spec, rec: done.append(spec.name), command="python par.py")
     assert sorted(done) == sorted(s.name for s in configs)
     for spec, rec in records.items():
         assert rec["status"] == "trained" and rec["complete"] and rec["frames"] == 40
+        assert read_run(tmp_path / spec.name)["commands"] == ["python par.py"]  # from the worker process
         serial = read_csv(out / "runs" / spec.name / "training_curves.csv")
         assert serial and read_csv(tmp_path / spec.name / "training_curves.csv") == serial
     again = train_parallel(configs, {s: tmp_path / s.name for s in configs}, jobs=2, log=lambda m: None)
@@ -806,7 +812,7 @@ def test_every_preset_composes_each_run_it_plans(name, tmp_path):
     assert plan and all(r["frames"] > 0 and r["state"] == "missing" for r in plan)
     preset = cfg["preset"]
     for spec in plan_runs(STAGES, preset):
-        rc = run_config(spec, [*preset["train_overrides"], *preset["agent_overrides"].get(spec.agent, [])])
+        rc = preset_run_config(spec, preset)
         TrainSettings(**rc["train"])
         assert (rc["agent"]["name"], rc["sea_state"]["name"], rc["seed"]) == (spec.agent, spec.sea_state, spec.seed)
 
@@ -1095,11 +1101,11 @@ def test_fig4_seeds_add_runs_read_from_their_curves_alone(tmp_path, monkeypatch)
     preset = cfg["preset"]
     assert [s.seed for s in stage_runs("fig4", preset)] == [0, 1, 0, 1]  # diffusion_td3, td3
     assert {s.seed for s in stage_runs("table2", preset)} == {0}  # the other stages keep preset.seeds
-    assert checkpointed_runs(["fig4"], preset) == set()
-    assert {s.name for s in checkpointed_runs(["fig4", "fig6"], preset)} == {"diffusion_td3_es_s_surface_s0",
-                                                                              "td3_es_s_surface_s0"}
+    assert checkpointed_runs(["fig4"], preset) == {}
+    assert {s.name: st for s, st in checkpointed_runs(["fig4", "fig6", "fig5"], preset).items()} == {
+        "diffusion_td3_es_s_surface_s0": ["fig6", "fig5"], "td3_es_s_surface_s0": ["fig6"]}
     for k, spec in enumerate(stage_runs("fig4", preset)):  # finished runs without checkpoints
-        rc = run_config(spec, [*preset["train_overrides"], *preset["agent_overrides"].get(spec.agent, [])])
+        rc = preset_run_config(spec, preset)
         d = tmp_path / "runs" / spec.name
         write_csv([{"episode": i, "sdr_mbps": 0.1 * (i + k), "ssn": float(i + k), "ec_w": 300.0 + k} for i in range(2)],
                   d / "training_curves.csv")
@@ -1172,3 +1178,20 @@ def test_the_report_lists_the_manifests_invocations_in_order():
     assert _commands(man) == ("- Commands recorded in the manifest, in order: `python a.py` (time not recorded); then "
                               "`python b.py` (2026-01-03 00:00:00; stages fig4, results); then `python c.py` "
                               "(2026-01-04 00:00:00; stages table2; did not finish)")
+
+
+def test_the_report_names_the_commands_of_runs_trained_elsewhere():
+    """A run copied in from another results directory keeps the command that trained it (run.json
+    ``commands``); the report names it where the manifest does not, and says nothing otherwise."""
+    from oceandiv.experiments.results_md import _training_commands
+
+    man = {"invocations": [{"command": "python r.py preset=p"}, {"command": "python r.py preset=p stages=[fig4]"}]}
+    runs = {"a_s0": {"commands": ["python r.py preset=p"]}, "b_s0": {"code": ["abc"]},
+            "a_s2": {"commands": ["python r.py preset=p preset.seeds=[2] out_dir=x"]},
+            "b_s2": {"commands": [None, "python r.py preset=p preset.seeds=[2] out_dir=x"]},
+            "c_s2": {"commands": ["python r.py preset=p preset.seeds=[2] out_dir=x"]}}
+    assert _training_commands(runs, man) == (
+        "- Runs trained by commands not among the manifest's (from their `run.json`): "
+        "`python r.py preset=p preset.seeds=[2] out_dir=x` (a_s2, c_s2); "
+        "not recorded then `python r.py preset=p preset.seeds=[2] out_dir=x` (b_s2)")
+    assert _training_commands({k: runs[k] for k in ("a_s0", "b_s0")}, man) == ""

@@ -36,14 +36,15 @@ import platform
 import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from oceandiv.config import compose_config
 from oceandiv.experiments.runs import (RunSpec, code_version, ensure_trained, read_run, run_config,
                                        train_parallel, unusable_because)
 
-__all__ = ["STAGES", "STAGE_DIRS", "plan_runs", "stage_runs", "stage_seeds", "checkpointed_runs", "reproduce",
-           "machine_info", "PRESET_KEYS"]
+__all__ = ["STAGES", "STAGE_DIRS", "plan_runs", "stage_runs", "stage_seeds", "checkpointed_runs",
+           "preset_run_config", "reproduce", "machine_info", "PRESET_KEYS"]
 
 STAGES = ("fig3", "fig4", "fig5", "fig6", "table2", "results")
 STAGE_DIRS = {"fig3": "fig3_candidates", "fig4": "fig4_training", "fig5": "fig5_controllers",
@@ -95,8 +96,7 @@ def _check_preset(p: Mapping, stages: Sequence[str] = STAGES) -> None:
         from oceandiv.experiments.candidates import stage_steps
 
         # against the denoising steps of the run Fig. 3 reads, as composed for its training
-        spec = RunSpec("diffusion_td3", p["fig3"]["sea_state"], p["controller"], p["seeds"][0])
-        rc = run_config(spec, [*p.get("train_overrides", []), *(p.get("agent_overrides") or {}).get(spec.agent, [])])
+        rc = preset_run_config(RunSpec("diffusion_td3", p["fig3"]["sea_state"], p["controller"], p["seeds"][0]), p)
         try:
             stage_steps(list(p["fig3"]["stages"]), int(rc["agent"]["diffusion"]["n_steps"]))
         except ValueError as e:
@@ -188,10 +188,48 @@ def plan_runs(stages: Sequence[str], preset: Mapping) -> list[RunSpec]:
     return list(dict.fromkeys(spec for st in stages for spec in stage_runs(st, preset)))
 
 
-def checkpointed_runs(stages: Sequence[str], preset: Mapping) -> set[RunSpec]:
+def checkpointed_runs(stages: Sequence[str], preset: Mapping) -> dict[RunSpec, list[str]]:
     """The runs of :func:`plan_runs` whose checkpoint a requested stage loads (every stage but Fig. 4's
-    reads a policy); the others need only their training curves."""
-    return {spec for st in stages if st not in CURVES_ONLY_STAGES for spec in stage_runs(st, preset)}
+    reads a policy), each with those stages; the others need only their training curves."""
+    readers: dict[RunSpec, list[str]] = {}
+    for st in stages:
+        if st not in CURVES_ONLY_STAGES:
+            for spec in stage_runs(st, preset):
+                readers.setdefault(spec, []).append(st)
+    return readers
+
+
+def preset_run_config(spec: RunSpec, preset: Mapping) -> dict:
+    """The composed training config of ``spec`` under the preset: ``preset.train_overrides`` then
+    ``preset.agent_overrides[spec.agent]``."""
+    return run_config(spec, [*preset.get("train_overrides", []),
+                             *(preset.get("agent_overrides") or {}).get(spec.agent, [])])
+
+
+@dataclass(frozen=True)
+class _RunState:
+    """One run of the plan as ``out_dir`` holds it: whether it stands as it is (``why`` None) or why not."""
+
+    spec: RunSpec
+    config: dict
+    record: dict | None
+    why: str | None
+    loaded_by: tuple[str, ...]  # the requested stages that load its checkpoint (none: curves only)
+
+
+def _run_states(stages: Sequence[str], preset: Mapping, out: Path, *, fresh: bool = False) -> list[_RunState]:
+    """The runs the stages need, in :func:`plan_runs` order, judged against ``out/runs/`` (``fresh``:
+    as if none were there, what ``force`` retrains). A run only Fig. 4 reads stands without its
+    checkpoint (e.g. curves copied back from a committed report)."""
+    readers = checkpointed_runs(stages, preset)
+    states = []
+    for spec in plan_runs(stages, preset):
+        cfg, run_dir = preset_run_config(spec, preset), out / "runs" / spec.name
+        rec = None if fresh else read_run(run_dir)
+        loaded_by = tuple(readers.get(spec, ()))
+        states.append(_RunState(spec, cfg, rec, unusable_because(rec, cfg, run_dir, need_checkpoint=bool(loaded_by)),
+                                loaded_by))
+    return states
 
 
 def machine_info(device: str | None = None) -> dict:
@@ -315,18 +353,14 @@ def _run_stage(stage: str, preset: Mapping, out: Path, run_dirs: Mapping[RunSpec
 
 def _print_plan(stages: Sequence[str], preset: Mapping, out: Path, log: Callable[[str], None]) -> dict:
     """Log (and return) the runs the stages need, their budget and whether ``out`` already holds them."""
-    agent_ov = preset.get("agent_overrides") or {}
     plan = []
-    loaded = checkpointed_runs(stages, preset)
-    for spec in plan_runs(stages, preset):
-        rc = run_config(spec, [*preset.get("train_overrides", []), *agent_ov.get(spec.agent, [])])
+    for r in _run_states(stages, preset, out):
+        rc = r.config
         frames = int(rc["train"]["episodes"]) * int(round(float(rc["env"]["episode_s"]) / float(rc["env"]["rl_dt_s"])))
-        why = unusable_because(read_run(out / "runs" / spec.name), rc, out / "runs" / spec.name,
-                               need_checkpoint=spec in loaded)
-        state = ("complete" if spec in loaded else "complete (curves)") if why is None else why
-        plan.append({"run": spec.name, "episodes": rc["train"]["episodes"], "frames": frames,
+        state = ("complete" if r.loaded_by else "complete (curves)") if r.why is None else r.why
+        plan.append({"run": r.spec.name, "episodes": rc["train"]["episodes"], "frames": frames,
                      "updates_per_step": rc["train"]["updates_per_step"], "state": state})
-        log(f"{spec.name}: {rc['train']['episodes']} episodes, {frames} frames, "
+        log(f"{r.spec.name}: {rc['train']['episodes']} episodes, {frames} frames, "
             f"{rc['train']['updates_per_step']} updates/frame [{state}]")
     log(f"{len(plan)} runs, {sum(r['frames'] for r in plan)} frames; stages {list(stages)} -> {out}")
     return {"plan": plan}
@@ -357,32 +391,25 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     device = resolve_device(cfg.get("device", "cpu"))
     if bool_setting(cfg, "plan_only", False):  # after the checks: a plan is of a run that could start
         return _print_plan(stages, preset, out, log)
-    specs = plan_runs(stages, preset)
-    run_dirs = {spec: out / "runs" / spec.name for spec in specs}
+    states = _run_states(stages, preset, out, fresh=force and train)
+    run_dirs = {r.spec: out / "runs" / r.spec.name for r in states}
+    configs = {r.spec: r.config for r in states}
     records: dict[RunSpec, dict] = {}
-    agent_ov = preset.get("agent_overrides") or {}
-    configs = {spec: run_config(spec, [*preset.get("train_overrides", []), *agent_ov.get(spec.agent, [])])
-               for spec in specs}
     # Which runs stand as they are, before anything is written: a refused call leaves the manifest alone.
-    # A run only Fig. 4 reads stands without its checkpoint (e.g. curves copied from a committed report).
-    loaded = checkpointed_runs(stages, preset)
     usable, to_train = [], []
-    for spec in specs:
-        rec = read_run(run_dirs[spec]) if not (force and train) else None
-        why = unusable_because(rec, configs[spec], run_dirs[spec], need_checkpoint=spec in loaded)
-        if why is None and (spec not in loaded or not train):
-            usable.append((spec, rec))
+    for r in states:
+        if r.why is None and (not r.loaded_by or not train):
+            usable.append(r)
         elif not train:
-            raise ValueError(f"run {spec.name} in {out / 'runs'} is {why}, and train=false")
-        elif why == "without its checkpoint":
+            raise ValueError(f"run {r.spec.name} in {out / 'runs'} is {r.why}, and train=false")
+        elif r.why == "without its checkpoint":
             # finished, but its checkpoint is gone: retraining it from scratch would silently replace its
             # curves (and cost its whole budget)
-            readers = [st for st in stages if st not in CURVES_ONLY_STAGES and spec in stage_runs(st, preset)]
-            raise ValueError(f"run {spec.name} in {out / 'runs'} is complete but without its checkpoint, which "
-                             f"stage(s) {readers} load; delete {run_dirs[spec]} to retrain it from scratch, or "
-                             f"request only stages that read training curves ({list(CURVES_ONLY_STAGES)})")
+            raise ValueError(f"run {r.spec.name} in {out / 'runs'} is complete but without its checkpoint, which "
+                             f"stage(s) {list(r.loaded_by)} load; delete {run_dirs[r.spec]} to retrain it from "
+                             f"scratch, or request only stages that read training curves ({list(CURVES_ONLY_STAGES)})")
         else:
-            to_train.append(spec)
+            to_train.append(r.spec)
 
     man = _Manifest(out)
     if force:
@@ -406,6 +433,7 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
                                                 "controller": spec.controller, "seed": spec.seed},
                                        "status": r["status"], "episodes": r["episodes"], "frames": r["frames"],
                                        "updates": r["updates"], "wall_s": r["wall_s"], "code": r.get("code"),
+                                       "commands": r.get("commands"),
                                        "train": {k: r["config"]["train"][k] for k in ("episodes", "updates_per_step",
                                                                                      "warmup_frames")},
                                        "env": {k: r["config"]["env"][k] for k in ("n_envs", "episode_s",
@@ -413,16 +441,18 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
                                        "diffusion_steps": r["config"]["agent"].get("diffusion", {}).get("n_steps")}
         man.save()
 
-    for spec, rec in usable:
-        log(f"[train] {spec.name}: done ({rec['episodes']} episodes), skipped"
-            + ("" if spec in loaded else " (training curves: all the requested stages read)"))
-        note_run(spec, {**rec, "status": "skipped"})
+    for r in usable:
+        log(f"[train] {r.spec.name}: done ({r.record['episodes']} episodes), skipped"
+            + ("" if r.loaded_by else " (training curves: all the requested stages read)"))
+        note_run(r.spec, {**r.record, "status": "skipped"})
     if to_train and jobs > 1:
-        train_parallel({s: configs[s] for s in to_train}, run_dirs, jobs=jobs, force=force, log=log, on_done=note_run)
+        train_parallel({s: configs[s] for s in to_train}, run_dirs, jobs=jobs, force=force, log=log, on_done=note_run,
+                       command=command)
     else:
         for i, spec in enumerate(to_train):
             log(f"[run {i + 1}/{len(to_train)}]")
-            note_run(spec, ensure_trained(configs[spec], run_dirs[spec], force=force, log=log, name=spec.name))
+            note_run(spec, ensure_trained(configs[spec], run_dirs[spec], force=force, log=log, name=spec.name,
+                                          command=command))
 
     for stage in stages:
         if stage == "results":

@@ -300,6 +300,23 @@ def _training_code(runs: Mapping) -> str:
     return _code_line("training runs", by_code, count_one=True)
 
 
+def _training_commands(runs: Mapping, man: Mapping) -> str:
+    """The runs trained, in part or whole, by a command the manifest does not record (trained in
+    another results directory and copied in), with their commands in order (``run.json``
+    ``commands``); empty when every recorded command is the manifest's."""
+    known = {inv.get("command") for inv in man.get("invocations") or []} | {man.get("command")}
+    by_commands: dict[str, list[str]] = {}
+    for name, r in runs.items():
+        commands = r.get("commands") or []
+        if any(c and c not in known for c in commands):
+            key = " then ".join(f"`{c}`" if c else "not recorded" for c in commands)
+            by_commands.setdefault(key, []).append(name)
+    if not by_commands:
+        return ""
+    return "- Runs trained by commands not among the manifest's (from their `run.json`): " + "; ".join(
+        f"{cmds} ({', '.join(sorted(names))})" for cmds, names in by_commands.items())
+
+
 def _experiments_code(stages: Mapping, machine: Mapping) -> str:
     """Which commits computed the stages (each stage's ``code``); stages recorded before the
     pipeline kept it per stage are attributed to the manifest's ``machine.code`` (the latest
@@ -367,6 +384,8 @@ def _setup(man: Mapping, results: Path) -> str:
                + (f"; load average at start {m['load_average_at_start']}" if m.get("load_average_at_start") else ""))
     out.append(_experiments_code(stages, m))
     out.append(_training_code(runs))
+    if line := _training_commands(runs, man):
+        out.append(line)
     out.append(f"- Started {man.get('started')}, last finished {man.get('finished')}")
     out.append(f"- Compute: training {_hours(train_s)} over {len(runs)} run(s) (each run's wall time, summed over "
                f"runs and sessions; runs trained side by side with `train_jobs` overlap), experiments {_hours(stage_s)}")

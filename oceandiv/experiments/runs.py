@@ -3,7 +3,9 @@
 A run is named by :class:`RunSpec` (agent, sea state, controller, seed) and lives in
 ``<runs_dir>/<spec.name>/`` with what ``recipes/train.py`` writes (``checkpoints/last.pt``, TorchRL
 CSV logs, ``training_curves.csv``) plus ``run.json``: the run's config, whether it completed,
-its episodes / frames / updates, the wall time spent and the commits that trained it (``code``). :func:`ensure_trained`
+its episodes / frames / updates, the wall time spent, and the commits and commands that trained it
+(``code``, ``commands``: one entry per part when a run is resumed by other code or another command,
+so the record travels with a run copied to another results directory). :func:`ensure_trained`
 
 - skips a completed run with the same config and at least the requested episodes;
 - resumes from ``checkpoints/last.pt`` an interrupted run, or a completed one asked for more
@@ -122,11 +124,12 @@ def code_version() -> str | None:
 
 
 def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
-                   log: Callable[[str], None] = print, name: str | None = None) -> dict:
+                   log: Callable[[str], None] = print, name: str | None = None, command: str | None = None) -> dict:
     """Train the run of ``cfg`` in ``run_dir`` unless it is already there; returns its ``run.json``
     record (with ``status`` = ``skipped`` / ``resumed`` / ``trained``).
 
     ``force`` deletes a previous run in ``run_dir`` (only a directory holding ``run.json``) first.
+    ``command`` (the command line that asked for it) is recorded in ``run.json`` ``commands``.
     ``cfg["record"]["every"] > 0`` records episodes during training (:mod:`oceandiv.viz.recording`).
     """
     from oceandiv.training.loop import Trainer
@@ -159,10 +162,10 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
     # session may have been started by other code than the one that finished it.
     wall_before = float(record.get("wall_s", 0.0)) if resume else 0.0
     estimated = None
-    code = [*(record.get("code") or [None]), code_version()] if resume else [code_version()]
-    code = [c for i, c in enumerate(code) if i == 0 or c != code[i - 1]]
+    code = _parts(record, "code", code_version(), resume)
+    commands = _parts(record, "commands", command, resume)
     record = {"config": cfg, "complete": False, "episodes": 0, "frames": 0, "updates": 0, "wall_s": wall_before,
-              "code": code, "started_at": time.strftime("%Y-%m-%d %H:%M:%S")}
+              "code": code, "commands": commands, "started_at": time.strftime("%Y-%m-%d %H:%M:%S")}
     _write_run(run_dir, record)
     trainer = Trainer(cfg, run_dir)
     if resume:
@@ -195,6 +198,14 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
     return {**record, "status": "resumed" if resume else "trained"}
 
 
+def _parts(record: Mapping | None, key: str, value, resume: bool) -> list:
+    """``record[key]`` (one entry per part that trained the run; ``[None]`` for a record from before
+    the key) with ``value`` appended when this part continues it, else ``[value]``; a value repeated
+    in a row is kept once."""
+    seq = [*(record.get(key) or [None]), value] if resume else [value]
+    return [v for i, v in enumerate(seq) if i == 0 or v != seq[i - 1]]
+
+
 def _wall_from_fps_log(run_dir: Path, frames: int) -> float | None:
     """Training time up to ``frames`` of a run's first part, from its logged ``train/fps``
     (frames / seconds since its start) at that frame, or None without such a row."""
@@ -208,10 +219,12 @@ def _wall_from_fps_log(run_dir: Path, frames: int) -> float | None:
     return None
 
 
-def _train_in_worker(index: int, cfg: Mapping, run_dir: Path, force: bool, name: str, results) -> None:
+def _train_in_worker(index: int, cfg: Mapping, run_dir: Path, force: bool, name: str, command: str | None,
+                     results) -> None:
     try:
         set_threads(cfg.get("threads", 1))
-        record = ensure_trained(cfg, run_dir, force=force, log=functools.partial(print, flush=True), name=name)
+        record = ensure_trained(cfg, run_dir, force=force, log=functools.partial(print, flush=True), name=name,
+                                command=command)
     except Exception as e:  # noqa: BLE001 -- sent to the parent, which names the run
         results.put((index, False, f"{type(e).__name__}: {e}"))
     else:
@@ -225,15 +238,16 @@ def _cost(cfg: Mapping) -> tuple:
 
 
 def train_parallel(configs: Mapping[Any, Mapping], run_dirs: Mapping[Any, Path], *, jobs: int, force: bool = False,
-                   log: Callable[[str], None] = print,
-                   on_done: Callable[[Any, dict], None] | None = None) -> dict[Any, dict]:
+                   log: Callable[[str], None] = print, on_done: Callable[[Any, dict], None] | None = None,
+                   command: str | None = None) -> dict[Any, dict]:
     """:func:`ensure_trained` for every ``configs[key]`` in ``run_dirs[key]``, ``jobs`` at a time.
 
     Each run gets a fresh spawned process (its own torch, ``threads`` intra-op threads from its
     config, nothing shared with the other runs), so it computes what it would in a process of its
     own; on a machine with ``jobs`` free cores they run side by side. Costlier runs go first
     (diffusion-TD3 before TD3, then frames x (1 + updates per frame)) so the last to finish is a
-    short one. ``on_done(key, record)`` is called in this process as each run finishes.
+    short one. ``on_done(key, record)`` is called in this process as each run finishes; ``command``
+    is recorded in each run's ``run.json`` as :func:`ensure_trained` does.
 
     A failing run, by an exception or by its process dying (e.g. killed for memory), does not stop
     the others: once all have ended, a :class:`RuntimeError` names each failed run and its error.
@@ -271,7 +285,7 @@ def train_parallel(configs: Mapping[Any, Mapping], run_dirs: Mapping[Any, Path],
                 i = pending.pop(0)
                 k = order[i]
                 running[i] = ctx.Process(target=_train_in_worker, name=f"train-{names[i]}", daemon=False,
-                                         args=(i, configs[k], Path(run_dirs[k]), force, names[i], results))
+                                         args=(i, configs[k], Path(run_dirs[k]), force, names[i], command, results))
                 running[i].start()
             try:
                 finish(*results.get(timeout=1.0))
