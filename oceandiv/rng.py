@@ -25,7 +25,7 @@ from collections.abc import Sequence
 
 import torch
 
-__all__ = ["BatchRNG", "env_seeds", "splitmix64"]
+__all__ = ["BatchRNG", "env_seeds", "splitmix64", "derive_seeds", "stream_seed"]
 
 
 def _signed(c: int) -> int:
@@ -62,6 +62,26 @@ def env_seeds(seed: int, n: int, first: int = 0, device: torch.device | str | No
     """
     base = splitmix64(torch.tensor(int(seed), dtype=torch.int64, device=device))
     return base + (int(first) + torch.arange(int(n), dtype=torch.int64, device=device))
+
+
+def derive_seeds(seeds: torch.Tensor, salt: int) -> torch.Tensor:
+    """Seeds of a family of side streams derived from stream seeds ``seeds`` (int64) by a 64-bit
+    ``salt``: ``splitmix64(seeds ^ salt)``. Distinct salts give families that share no stream with
+    each other nor with the parents (SplitMix64 is a bijection), e.g. an env's positioning noise
+    and its sea, which must not shift the task's draws."""
+    return splitmix64(seeds ^ _signed(int(salt)))
+
+
+def stream_seed(seed: int, purpose: str) -> int:
+    """The seed of the ``torch.Generator`` that serves ``purpose`` (``"torch"``, ``"diffusion_actor"``,
+    ...) in a run seeded ``seed``: SplitMix64 of the seed salted with a hash of the purpose, as a
+    non-negative 63-bit int. Seeding generators ``seed``, ``seed + 1``, ... instead would give
+    run 0's second generator run 1's first stream, coupling the replicates of a seed sweep."""
+    import hashlib
+
+    salt = int.from_bytes(hashlib.blake2b(purpose.encode(), digest_size=8).digest(), "little")
+    mixed = splitmix64(torch.tensor(_signed(int(seed) % (1 << 64)), dtype=torch.int64) ^ _signed(salt))
+    return int(mixed) & ((1 << 63) - 1)
 
 
 @torch.compiler.disable

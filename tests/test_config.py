@@ -154,6 +154,28 @@ def test_every_agent_and_experiment_composes_and_builds(agent, experiment):
     assert built.name == agent and (built.diffusion_actor is not None) == (agent == "diffusion_td3")
 
 
+def test_the_agents_generators_share_no_stream_across_purposes_or_run_seeds():
+    """Runs seeded 0, 1, 2: the proposal, selection and diffusion-loss generators and the global
+    torch RNG of every run start apart (with seeds s, s + 1, s + 2, run 0's selector would draw run
+    1's proposals)."""
+    import torch
+    from omegaconf import OmegaConf
+
+    from oceandiv.rng import stream_seed
+    from oceandiv.training.builders import make_agent, make_env, make_transformed_env
+
+    cfg = OmegaConf.to_container(_compose(["agent=diffusion_td3", "experiment=quick", "device=cpu"]), resolve=False)
+    env = make_transformed_env(make_env(cfg, n_envs=1), int(cfg["agent"]["history_length"]))
+    firsts = {}
+    for seed in range(3):
+        agent = make_agent(cfg["agent"], env, seed=seed)
+        gens = {"actor": agent.diffusion_actor.generator(torch.device("cpu")),
+                "selector": agent.policy.selector.generator, "loss": agent.diffusion_loss.generator,
+                "torch": torch.Generator().manual_seed(stream_seed(seed, "torch"))}  # what Trainer seeds
+        firsts.update({(seed, k): tuple(torch.randn(4, generator=g).tolist()) for k, g in gens.items()})
+    assert len(set(firsts.values())) == len(firsts) == 12
+
+
 @pytest.mark.parametrize("override, message", [
     ("+agent.diffusion.n_candiates=10", r"agent.diffusion.n_candiates: Key 'n_candiates' not in"),
     ("+agent.bach_size=32", r"agent.bach_size: Key 'bach_size' not in"),
@@ -167,6 +189,9 @@ def test_every_agent_and_experiment_composes_and_builds(agent, experiment):
     ("agent.diffusion.compile=sometimes", r"agent.diffusion.compile: Value 'sometimes' is not a valid bool"),
     ("agent.warmup=none", r"agent.warmup must be one of \['random', 'policy'\], got 'none'"),
     ("agent.gamma=1.5", r"agent.gamma must be in \[0, 1\], got 1.5"),
+    ("agent.exploration_sigma_end=0.5", r"agent.exploration_sigma_end \(0.5\) must be <= agent.exploration_sigma "
+                                        r"\(0.3\)"),
+    ("agent.exploration_sigma=0", r"agent.exploration_sigma_end \(0.05\) must be <= agent.exploration_sigma \(0.0\)"),
 ])
 def test_bad_agent_configs_name_the_key(override, message):
     from oceandiv.training.agent_settings import check_agent_config
@@ -174,6 +199,23 @@ def test_bad_agent_configs_name_the_key(override, message):
     cfg = _compose(["agent=diffusion_td3", override])
     with pytest.raises(ValueError, match=message):
         check_agent_config(cfg["agent"])
+
+
+def test_an_env_acting_outside_the_unit_box_is_refused_by_name():
+    """The agents act in [-1, 1]; an env with other action bounds is named, not clipped inconsistently."""
+    from omegaconf import OmegaConf
+    from torchrl.data import Bounded
+    from torchrl.envs import GymEnv
+
+    from oceandiv.training.builders import Keys, make_agent, make_transformed_env
+
+    keys, cfg = Keys.single_agent(), OmegaConf.to_container(_compose(["agent=td3"])["agent"])
+    base = GymEnv("Pendulum-v1")  # torque in [-2, 2]
+    with pytest.raises(ValueError, match=r"action spec at 'action' must be bounded to \[-1, 1\].*got Bounded"
+                                         r"Continuous \[-2.0, 2.0\]"):
+        make_agent(cfg, make_transformed_env(base, 1, keys), keys)
+    base.action_spec = Bounded(-1.0, 1.0, base.action_spec.shape)  # rescaled: accepted
+    assert make_agent(cfg, make_transformed_env(base, 1, keys), keys).name == "td3"
 
 
 def test_agent_check_leaves_a_config_as_it_is():

@@ -17,6 +17,8 @@ from oceandiv.envs.data_collection import (EPISODE_METRICS, DataCollectionConfig
                                            RewardWeights, repeat_snapshot)
 from oceandiv.envs.tracking import TrackingConfig, TrackingEnv
 from oceandiv.physics.kinematics import wrap_angle
+from oceandiv.physics.ocean import ocean_stream_seeds
+from oceandiv.rng import env_seeds
 
 SHORT = DataCollectionConfig(episode_s=200.0)
 NOISY = dataclasses.replace(SHORT, positioning_noise_m=2.0)  # exercises the noise stream too
@@ -55,7 +57,7 @@ def test_gymnasium_make_forwards_options():
 def test_the_tracking_gym_env_reports_its_clipped_actions():
     env = gymnasium.make("oceandiv/Tracking-v0")
     _, info = env.reset(seed=0)
-    assert info == {"episode": {"actions_clipped": 0.0}}
+    assert info == {"episode": {"actions_clipped": 0.0, "depth_ref_limited": 0.0}}
     env.step(np.array([9.0, 0.5], dtype=np.float32))
     _, _, _, _, info = env.step(np.array([-2.0, 3.0], dtype=np.float32))
     assert info["episode"]["actions_clipped"] == 3.0  # summed over the episode's steps
@@ -347,6 +349,7 @@ def test_wrong_action_shape_raises():
     (dict(terminate_on_collision="no"), "terminate_on_collision"),
     (dict(episode_s=10.5), "episode_s"),
     (dict(reward=None), r"env.reward must be a mapping of the weights \['approach'"),
+    (dict(reward={"energi": 0.1}), r"unknown env.reward key\(s\) \['energi'\]; allowed: \['approach', "),
 ])
 def test_bad_config_values_fail_at_construction_naming_the_key(kwargs, key):
     with pytest.raises(ValueError, match=key):
@@ -680,13 +683,98 @@ def test_an_overflow_is_counted_once_when_a_buffer_fills():
     torch.testing.assert_close(obs, torch.full_like(obs, 1.0 / env.cfg.n_sensors))
 
 
-def test_tracking_reward_is_minus_the_error_the_observation_shows():
-    env = TrackingEnv(batch_size=3, sea_state="es", seed=2)
-    td = env.rollout(45, env.rand_action)  # crosses the 30-s segment boundary (new targets)
-    obs, reward = td["next", "observation"], td["next", "reward"][..., 0]
-    from_obs = -(torch.atan2(obs[..., 0], obs[..., 1]).abs() / math.pi + obs[..., 2].abs())
-    torch.testing.assert_close(reward, from_obs)
+def test_tracking_reward_scores_the_targets_the_action_was_chosen_for():
+    """The reward is minus the error the next observation shows, except on a step that ends a
+    segment: there the next observation shows the new targets, and the reward the old ones."""
+    env = TrackingEnv(TrackingConfig(segment_s=10.0), batch_size=3, sea_state="es", seed=2)
+    td = env.reset()
+    rewards, from_next, from_old = [], [], []
+    for _ in range(25):  # crosses the segment boundaries at 10 and 20 s (new targets)
+        yaw_des, depth_des = env.yaw_des.clone(), env.depth_des.clone()
+        out = env.step(env.rand_action(td))["next"]
+        eta = env.vehicles.eta[:, 0]
+        obs = out["observation"]
+        rewards.append(out["reward"][..., 0])
+        from_next.append(-(torch.atan2(obs[..., 0], obs[..., 1]).abs() / math.pi + obs[..., 2].abs()))
+        from_old.append(-(wrap_angle(yaw_des - eta[:, 5]).abs() / math.pi
+                          + (depth_des - eta[:, 2]).abs() / env.cfg.depth_scale_m))
+        td = out.clone()
+    reward, from_next, from_old = torch.stack(rewards), torch.stack(from_next), torch.stack(from_old)
+    torch.testing.assert_close(reward, from_old)
+    ends = torch.tensor([s in (9, 19) for s in range(25)])  # steps 10 and 20 draw new targets
+    torch.testing.assert_close(reward[~ends], from_next[~ends])
+    assert ((reward[ends] - from_next[ends]).abs() > 1e-3).all()  # the redraw moved every target
     assert (reward < 0).all() and reward.std() > 0.01
+
+
+def test_a_tracking_batch_with_partial_resets_equals_single_envs():
+    """Env 1 of 3 resets after 4 steps: the others continue as the same envs run alone (their
+    streams untouched), and env 1 starts what it would start alone after the same reset."""
+    gen = torch.Generator().manual_seed(1)
+    actions = torch.rand(9, 3, 2, generator=gen) * 2 - 1
+    make_t = lambda n: TrackingEnv(TrackingConfig(segment_s=3.0), sea_state="ves", batch_size=n, seed=4)
+    batch = make_t(3)
+    td = batch.reset()
+    outs = []
+    for t, a in enumerate(actions):
+        td = batch.step(td.set("action", a))["next"].clone()
+        outs.append(td["observation"])
+        if t == 3:
+            td = batch.reset(td.set("_reset", torch.tensor([[False], [True], [False]])))
+    outs = torch.stack(outs)
+    # env i alone is env 0 of a batch with stream seeds shifted by i: rebuild it from the batch's seed
+    for i in range(3):
+        one = make_t(1)
+        one.rng.reseed(batch_seed := env_seeds(4, 3)[i:i + 1])
+        one.ocean_rng.reseed(ocean_stream_seeds(batch_seed))
+        td1 = one.reset()
+        for t, a in enumerate(actions):
+            td1 = one.step(td1.set("action", a[i:i + 1]))["next"].clone()
+            torch.testing.assert_close(td1["observation"][0], outs[t, i], rtol=0, atol=0)
+            if t == 3 and i == 1:
+                td1 = one.reset(td1.set("_reset", torch.tensor([[True]])))
+
+
+def test_the_sea_state_does_not_change_the_task_a_seed_draws():
+    """The sea draws from a stream of its own: with the same seed, ideal, ES and VES lay out the same
+    seabed, sensors, data rates, buffers and starts, and their task streams advance alike while the
+    sea's streams differ; the tracking task starts at the same depth, heading and targets."""
+    envs = {sea: make(3, sea, seed=3) for sea in ("ideal", "es", "ves")}
+    ref = envs["ideal"]
+    tds = {sea: env.reset() for sea, env in envs.items()}
+    for sea, env in envs.items():
+        for name in ("sensor_pos", "sensor_rate", "buffers", "depth_ref", "yaw_ref"):
+            assert torch.equal(getattr(env, name), getattr(ref, name)), (sea, name)
+        assert torch.equal(env.vehicles.eta, ref.vehicles.eta), sea
+        assert torch.equal(env.seabed._amp, ref.seabed._amp), sea
+    for sea, env in envs.items():
+        env.step(tds[sea].set(("agents", "action"), torch.zeros(3, env.n_auv, 3)))
+    for sea, env in envs.items():
+        assert torch.equal(env.rng.seed, ref.rng.seed) and torch.equal(env.rng.counter, ref.rng.counter), sea
+    assert envs["ideal"].ocean_rng.counter.max() == 0 < envs["es"].ocean_rng.counter.min()
+    assert not torch.equal(envs["es"].ocean.current.velocity_n, envs["ves"].ocean.current.velocity_n)
+    track = {sea: TrackingEnv(sea_state=sea, batch_size=2, seed=5) for sea in ("ideal", "es")}
+    for env in track.values():
+        env.reset()
+    for name in ("depth_ref", "yaw_ref", "depth_des", "yaw_des"):
+        assert torch.equal(getattr(track["ideal"], name), getattr(track["es"], name)), name
+
+
+def test_a_tracking_depth_reference_held_at_its_bound_is_counted():
+    env = TrackingEnv(batch_size=2, sea_state="ideal")
+    td = env.reset()
+    bound = env.cfg.depth_range_m[1] + 5.0
+    expected = torch.zeros(2, dtype=torch.long)
+    for _ in range(60):  # env 0 dives its reference to the bound and holds it there; env 1 keeps it
+        before = env.depth_ref.clone()
+        td = env.step(td.set("action", torch.tensor([[0.0, 1.0], [0.0, 0.0]])))["next"].clone()
+        expected += (before + env.cfg.depth_step_m * torch.tensor([1.0, 0.0]) > bound).long()
+        assert torch.equal(td["depth_ref_limited"], expected)
+    assert env.depth_ref[0] == bound and 0 < expected[0] < 60 and expected[1] == 0
+    assert env.reset()["depth_ref_limited"].tolist() == [0, 0]
+    snap = env.snapshot().exclude("depth_limited")  # a snapshot from before the count still restores
+    env.restore(snap)
+    assert env.depth_limited.tolist() == [0, 0]
 
 
 def test_reset_places_the_sensors_on_the_seabed_and_the_auvs_on_a_line_at_their_altitude():

@@ -185,6 +185,8 @@ def test_a_vehicle_at_rest_settles_where_its_cg_hangs_below_the_cb(r_bg, pitch, 
     (dict(crossflow_strips=2.5), "crossflow_strips must be an integer"),
     (dict(cl_rudder=-0.5), "cl_rudder must be > 0"),
     (dict(r_bg_m=(0.02,)), "r_bg_m must be"),
+    (dict(r_bg_m=(0.0, 0.0, -0.02)), r"r_bg_m\[2\] must be > 0 \(CG below CB\) for a stable vehicle, got -0.02"),
+    (dict(diameter_m=2.0), r"diameter_m must be smaller than remus100.length_m \(1.6\), got 2.0"),
 ])
 def test_bad_parameters_are_rejected_with_the_key(kwargs, key):
     with pytest.raises(ValueError, match=key):

@@ -85,3 +85,23 @@ def test_uniform_maps_the_extreme_bit_patterns_inside_the_open_interval():
         assert u[0].item() == step / 2 and u[1].item() == 1 - step / 2
         assert bool((u > 0).all() and (u < 1).all())
     assert bool(torch.isfinite(r.normal(1)).all())
+
+
+def test_stream_seeds_of_runs_and_purposes_are_distinct_and_stable():
+    from oceandiv.rng import stream_seed
+
+    purposes = ["torch", "diffusion_actor", "selector", "diffusion_loss"]
+    seeds = {(s, p): stream_seed(s, p) for s in range(50) for p in purposes}
+    assert len(set(seeds.values())) == len(seeds)  # seed, seed + 1, ... would collide across runs
+    assert all(0 <= v < 2**63 for v in seeds.values())
+    assert stream_seed(3, "torch") == stream_seed(3, "torch") == stream_seed(3 + 2**64, "torch")
+    assert stream_seed(-1, "torch") != stream_seed(1, "torch")
+
+
+def test_derived_seed_families_share_no_stream_with_their_parents():
+    from oceandiv.rng import derive_seeds
+
+    parents = torch.arange(1000, dtype=torch.int64) * 7919
+    a, b = derive_seeds(parents, 0x6A09E667F3BCC908), derive_seeds(parents, 0xBB67AE8584CAA73B)  # > 2**63 too
+    assert len(set(torch.cat((parents, a, b)).tolist())) == 3000
+    assert torch.equal(a, splitmix64(parents ^ 0x6A09E667F3BCC908))

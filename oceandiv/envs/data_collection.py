@@ -31,6 +31,7 @@ Model (the predecessor task of Xu et al., see the paper's ref. [30]):
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 
 import torch
@@ -46,10 +47,10 @@ from oceandiv.envs.specs import done_spec
 from oceandiv.physics.acoustics import AcousticChannel
 from oceandiv.physics.energy import PropulsionEnergy
 from oceandiv.physics.kinematics import wrap_angle
-from oceandiv.physics.ocean import Ocean, SeaState, get_sea_state
+from oceandiv.physics.ocean import Ocean, SeaState, get_sea_state, ocean_stream_seeds
 from oceandiv.physics.remus100 import Remus100, Remus100Params, VehicleState
 from oceandiv.physics.terrain import Seabed
-from oceandiv.rng import BatchRNG, env_seeds, splitmix64
+from oceandiv.rng import BatchRNG, derive_seeds, env_seeds
 from oceandiv.simulation import ClosedLoop
 
 __all__ = ["RewardWeights", "DataCollectionConfig", "DataCollectionEnv", "EPISODE_METRICS"]
@@ -128,7 +129,11 @@ class DataCollectionConfig:
     reward: RewardWeights = field(default_factory=RewardWeights)
 
     def __post_init__(self):
-        if isinstance(self.reward, dict):
+        if isinstance(self.reward, Mapping):
+            allowed = {f.name for f in fields(RewardWeights)}
+            bad = sorted(set(self.reward) - allowed)
+            if bad:
+                raise ValueError(f"unknown env.reward key(s) {bad}; allowed: {sorted(allowed)}")
             object.__setattr__(self, "reward", RewardWeights(**self.reward))
         for key in ("seabed_depth_m", "data_rates"):
             try:
@@ -271,9 +276,11 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
 
         self.first_env = int(first_env)
         self.rng = BatchRNG(env_seeds(seed, E, first_env), device=device)
-        # The positioning noise draws from a stream of its own, derived from the task stream's seed:
-        # with and without noise, the same seed gives the same task (layouts, arrivals, currents).
+        # The positioning noise and the sea draw from streams of their own, derived from the task
+        # stream's seed: with and without noise, and in every sea state, the same seed gives the same
+        # task (seabed, sensor layout, data rates and arrivals, AUV starts).
         self.noise_rng = BatchRNG(_noise_seeds(self.rng.seed), device=device)
+        self.ocean_rng = BatchRNG(ocean_stream_seeds(self.rng.seed), device=device)
         self.seabed = Seabed((E,), size_m=(cfg.area_m, cfg.area_m), depth_range_m=cfg.seabed_depth_m,
                              device=device, dtype=dtype)
         self.ocean = Ocean(self.sea, (E,), water_depth_m=sum(cfg.seabed_depth_m) / 2, device=device, dtype=dtype)
@@ -380,6 +387,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
     _COMPONENT_STATE = {
         "rng": ("seed", "counter"),
         "noise_rng": ("seed", "counter"),
+        "ocean_rng": ("seed", "counter"),
         "seabed": ("_kx", "_ky", "_phase", "_amp", "_offset"),
         "current": ("_state", "velocity_n"),
         "waves": ("_omega", "_k", "_theta", "_amp", "_phase", "_depth"),
@@ -389,7 +397,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
     }
 
     def _components(self):
-        return {"rng": self.rng, "noise_rng": self.noise_rng, "seabed": self.seabed,
+        return {"rng": self.rng, "noise_rng": self.noise_rng, "ocean_rng": self.ocean_rng, "seabed": self.seabed,
                 "current": self.ocean.current, "waves": self.ocean.waves, "autopilot": self.loop.autopilot,
                 "controller": self.loop.autopilot.controller, "tracking": self.tracking}
 
@@ -402,17 +410,27 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         self.metrics = {k: m[k] if k in m.keys() else torch.zeros_like(m["ssn"]) for k in EPISODE_METRICS}
 
     def _restore_missing_component(self, name: str, obj, snap: TensorDictBase) -> None:
-        if name != "noise_rng":
+        if name not in _SIDE_STREAMS:
             super()._restore_missing_component(name, obj, snap)
-        # a snapshot from before the noise had its own stream: derive it from the task's
-        obj.seed, obj.counter = _noise_seeds(snap["rng", "seed"]), torch.zeros_like(snap["rng", "counter"])
+            return
+        # a snapshot from before the stream existed (its draws came from the task stream): derive it
+        # from the task's, restarted; the continuation then draws other noise or sea than it would have
+        obj.seed, obj.counter = _SIDE_STREAMS[name](snap["rng", "seed"]), torch.zeros_like(snap["rng", "counter"])
+
+    def _side_rngs(self) -> dict[str, BatchRNG]:
+        return {"noise_rng": self.noise_rng, "ocean_rng": self.ocean_rng}
+
+    def _reseed_sides(self, mask: torch.Tensor | None = None) -> None:
+        """Restart the side streams (noise, sea) of the envs in ``mask`` from their task streams' seeds."""
+        for name, side in self._side_rngs().items():
+            side.reseed(_SIDE_STREAMS[name](self.rng.seed), mask=mask)
 
     # ------------------------------------------------------------------ seeding
     def _set_seed(self, seed: int | None) -> None:
         """Restart every env's stream from ``seed``: the next reset is the first episode of a fresh
         env built with that seed (whatever ran before)."""
         self.rng.reseed(env_seeds(0 if seed is None else int(seed), self.n_envs, self.first_env, self.device))
-        self.noise_rng.reseed(_noise_seeds(self.rng.seed))
+        self._reseed_sides()
         self._started = False
 
     # ------------------------------------------------------------------ reset
@@ -424,23 +442,25 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
             mask = tensordict["_reset"].reshape(E)
             # Envs that do not reset keep their streams as they were: a batch then draws what its
             # envs would draw one by one, whenever the others reset
-            kept, kept_noise = self.rng.counter, self.noise_rng.counter
+            streams = {"rng": self.rng, **self._side_rngs()}
+            kept = {name: r.counter for name, r in streams.items()}
             if not mask.any():
                 obs = self._observe()
-                self.rng.counter, self.noise_rng.counter = kept, kept_noise
+                for name, r in streams.items():
+                    r.counter = kept[name]
                 return obs
             self.rng.reseed(mask=mask)
-            self.noise_rng.reseed(_noise_seeds(self.rng.seed), mask=mask)
+            self._reseed_sides(mask)
         elif self._started:
             self.rng.reseed()
-            self.noise_rng.reseed(_noise_seeds(self.rng.seed))
+            self._reseed_sides()
         self._started = True
         m = torch.ones(E, dtype=torch.bool, device=self.device) if mask is None else mask
         dt = self.sim_dtype
         rng = self.rng
 
         self.seabed.reset(rng, m)
-        self.ocean.reset(rng, m, water_depth_m=self.seabed.mean_depth)
+        self.ocean.reset(self.ocean_rng, m, water_depth_m=self.seabed.mean_depth)
         # Sensor nodes on the seabed
         u = rng.uniform(N, 3, dtype=dt)
         lo, span = cfg.sensor_margin_m, cfg.area_m - 2 * cfg.sensor_margin_m
@@ -492,8 +512,8 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         self.target_dist = self._target_distance()
         obs = self._observe()
         if mask is not None:
-            self.rng.counter = torch.where(mask, self.rng.counter, kept)
-            self.noise_rng.counter = torch.where(mask, self.noise_rng.counter, kept_noise)
+            for name, r in streams.items():
+                r.counter = torch.where(mask, r.counter, kept[name])
         return obs
 
     _started = False
@@ -683,7 +703,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         ``done`` flags ``[E, 1]``).
         """
         cfg = self.cfg
-        self.ocean.step(cfg.rl_dt_s, self.rng)
+        self.ocean.step(cfg.rl_dt_s, self.ocean_rng)
         arrival_u = self.rng.uniform(cfg.n_sensors, dtype=self.sim_dtype)
         noise = self._position_noise()
         moving = ~hovering
@@ -762,7 +782,11 @@ _NOISE_SALT = 0x6A09E667F3BCC908  # SHA-512's first initial hash word (sqrt(2)'s
 
 def _noise_seeds(task_seeds: torch.Tensor) -> torch.Tensor:
     """Seeds of the positioning-noise streams of envs whose task streams have ``task_seeds``."""
-    return splitmix64(task_seeds ^ _NOISE_SALT)
+    return derive_seeds(task_seeds, _NOISE_SALT)
+
+
+#: The env's streams besides the task's, each derived from the task stream's seed.
+_SIDE_STREAMS = {"noise_rng": _noise_seeds, "ocean_rng": ocean_stream_seeds}
 
 
 def repeat_snapshot(snap: TensorDictBase, k: int, index: int = 0) -> TensorDictBase:
@@ -780,13 +804,6 @@ def config_from_dict(d: dict | None) -> DataCollectionConfig:
     unknown = sorted(set(d) - allowed)
     if unknown:
         raise ValueError(f"unknown env config key(s) {unknown}; allowed: {sorted(allowed)}")
-    if "reward" in d and d["reward"] is not None:
-        rw = dict(d["reward"])
-        allowed_r = {f.name for f in fields(RewardWeights)}
-        bad = sorted(set(rw) - allowed_r)
-        if bad:
-            raise ValueError(f"unknown env.reward key(s) {bad}; allowed: {sorted(allowed_r)}")
-        d["reward"] = RewardWeights(**rw)
     for key in ("seabed_depth_m", "data_rates"):
         if key in d:
             d[key] = tuple(d[key])

@@ -3,7 +3,8 @@
 A REMUS 100 at constant propeller speed must follow a desired heading and depth that jump to new
 random values every ``segment_s`` seconds. The policy acts at 1 Hz on the *references* of the
 20 Hz autopilot (as in the data-collection task): action in [-1, 1]^2 changes the yaw reference
-by ``yaw_step_rad a0`` and the depth reference by ``depth_step_m a1``. Reward per step:
+by ``yaw_step_rad a0`` and the depth reference by ``depth_step_m a1``. Reward per step, against the
+targets the action was chosen for (new targets take effect from the next step on):
 ``-(|wrap(psi_d - psi)| / pi + |z_d - z| / depth_scale_m)``.
 """
 
@@ -19,7 +20,7 @@ from torchrl.envs import EnvBase
 
 from oceandiv.control.autopilot import Autopilot, build_controller, controller_config
 from oceandiv.physics.kinematics import wrap_angle
-from oceandiv.physics.ocean import Ocean, SeaState, get_sea_state
+from oceandiv.physics.ocean import Ocean, SeaState, get_sea_state, ocean_stream_seeds
 from oceandiv.physics.remus100 import Remus100, Remus100Params
 from oceandiv.rng import BatchRNG, env_seeds
 from oceandiv.envs.snapshot import SnapshotMixin
@@ -79,7 +80,11 @@ class TrackingEnv(SnapshotMixin, EnvBase):
     Observation (10): sin/cos of the heading error to the desired heading, depth error / scale,
     heading error of the reference, depth error of the reference / scale, desired minus reference
     heading / pi and depth / scale (what the action has to close), yaw rate, heave rate, surge
-    speed / 2.5. ``actions_clipped`` counts the action entries clipped to [-1, 1] since the reset.
+    speed / 2.5. ``actions_clipped`` counts the action entries clipped to [-1, 1] since the reset,
+    ``depth_ref_limited`` the steps whose depth reference was held at its bound (``depth_range_m``
+    widened by 5 m, within the water). A batch of envs draws what its envs would draw one by one,
+    whenever some of them reset; the sea draws from a stream of its own, so a seed gives the same
+    start and targets in every sea state.
     :meth:`snapshot` / :meth:`restore` hold its full dynamic state (a run resumes exactly).
     """
 
@@ -99,6 +104,7 @@ class TrackingEnv(SnapshotMixin, EnvBase):
         self.n_envs = E
         self.sim_dtype = dtype
         self.rng = BatchRNG(env_seeds(seed, E), device=device)
+        self.ocean_rng = BatchRNG(ocean_stream_seeds(self.rng.seed), device=device)
         ocean = Ocean(self.sea, (E,), water_depth_m=cfg.water_depth_m, device=device, dtype=dtype)
         ctrl = build_controller({**controller_config(controller), "dt": cfg.physics_dt_s})
         vehicle = Remus100(dt=cfg.physics_dt_s, device=device, dtype=dtype)
@@ -108,6 +114,7 @@ class TrackingEnv(SnapshotMixin, EnvBase):
         self.t_s, self.yaw_ref, self.depth_ref, self.yaw_des, self.depth_des = z, z, z, z, z
         self.steps = torch.zeros(E, dtype=torch.long, device=device)
         self.clipped = torch.zeros(E, dtype=torch.long, device=device)
+        self.depth_limited = torch.zeros(E, dtype=torch.long, device=device)
         # The autopilot's internal state is lazy: allocate it now so snapshots always hold it and a
         # restore into a fresh env is not undone by the first step's allocation.
         z1 = torch.zeros(E, 1, device=device, dtype=dtype)
@@ -115,6 +122,7 @@ class TrackingEnv(SnapshotMixin, EnvBase):
         self.loop.autopilot.reset()
         self.observation_spec = Composite(observation=Unbounded((E, self.obs_dim), device=device, dtype=dtype),
                                           actions_clipped=Unbounded((E,), device=device, dtype=torch.long),
+                                          depth_ref_limited=Unbounded((E,), device=device, dtype=torch.long),
                                           shape=(E,), device=device)
         self.action_spec = Bounded(-1.0, 1.0, (E, 2), device=device, dtype=dtype)
         self.reward_spec = Unbounded((E, 1), device=device, dtype=dtype)
@@ -123,6 +131,7 @@ class TrackingEnv(SnapshotMixin, EnvBase):
     _STATE_ATTRS = ("t_s", "yaw_ref", "depth_ref", "yaw_des", "depth_des", "steps", "clipped")
     _COMPONENT_STATE = {
         "rng": ("seed", "counter"),
+        "ocean_rng": ("seed", "counter"),
         "current": ("_state", "velocity_n"),
         "waves": ("_omega", "_k", "_theta", "_amp", "_phase", "_depth"),
         "autopilot": ("_rpm",),
@@ -131,11 +140,27 @@ class TrackingEnv(SnapshotMixin, EnvBase):
 
     def _components(self):
         ocean, pilot = self.loop.ocean, self.loop.autopilot
-        return {"rng": self.rng, "current": ocean.current, "waves": ocean.waves, "autopilot": pilot,
-                "controller": pilot.controller}
+        return {"rng": self.rng, "ocean_rng": self.ocean_rng, "current": ocean.current, "waves": ocean.waves,
+                "autopilot": pilot, "controller": pilot.controller}
+
+    def _restore_missing_component(self, name: str, obj, snap: TensorDictBase) -> None:
+        if name != "ocean_rng":
+            super()._restore_missing_component(name, obj, snap)
+            return
+        # a snapshot from before the sea had its own stream: derive it, restarted
+        obj.seed, obj.counter = ocean_stream_seeds(snap["rng", "seed"]), torch.zeros_like(snap["rng", "counter"])
+
+    def _snapshot_extra(self) -> dict:
+        return {"depth_limited": self.depth_limited}
+
+    def _restore_extra(self, snap: TensorDictBase) -> None:
+        # a snapshot from before the count starts it at zero
+        self.depth_limited = snap["depth_limited"] if "depth_limited" in snap.keys() else torch.zeros_like(
+            snap["clipped"])
 
     def _set_seed(self, seed: int | None) -> None:
         self.rng.reseed(env_seeds(0 if seed is None else int(seed), self.n_envs, device=self.device))
+        self.ocean_rng.reseed(ocean_stream_seeds(self.rng.seed))
 
     def _draw_targets(self, mask: torch.Tensor):
         u = self.rng.uniform(2, dtype=self.sim_dtype)
@@ -148,7 +173,10 @@ class TrackingEnv(SnapshotMixin, EnvBase):
         mask = torch.ones(E, dtype=torch.bool, device=self.device)
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict["_reset"].reshape(E)
-        self.loop.ocean.reset(self.rng, mask)
+        # every env draws, the envs that do not reset then get their counters back: a batch draws
+        # what its envs would draw one by one, whenever the others reset
+        kept = {r: r.counter for r in (self.rng, self.ocean_rng)}
+        self.loop.ocean.reset(self.ocean_rng, mask)
         u = self.rng.uniform(2, dtype=dt)
         lo, hi = cfg.depth_range_m
         heading, depth = wrap_angle(2 * math.pi * u[:, 0]), lo + (hi - lo) * u[:, 1]
@@ -161,10 +189,13 @@ class TrackingEnv(SnapshotMixin, EnvBase):
         self.t_s = torch.where(mask, torch.zeros_like(self.t_s), self.t_s)
         self.steps = torch.where(mask, torch.zeros_like(self.steps), self.steps)
         self.clipped = torch.where(mask, torch.zeros_like(self.clipped), self.clipped)
+        self.depth_limited = torch.where(mask, torch.zeros_like(self.depth_limited), self.depth_limited)
         self._draw_targets(mask)
+        for r, counter in kept.items():
+            r.counter = torch.where(mask, r.counter, counter)
         self.loop.autopilot.reset(mask.unsqueeze(-1) if self.loop.autopilot._rpm is not None else None)
-        return TensorDict({"observation": self._obs(), "actions_clipped": self.clipped.clone()}, batch_size=[E],
-                          device=self.device)
+        return TensorDict({"observation": self._obs(), "actions_clipped": self.clipped.clone(),
+                           "depth_ref_limited": self.depth_limited.clone()}, batch_size=[E], device=self.device)
 
     def _obs(self) -> torch.Tensor:
         eta, nu, s = self.vehicles.eta[:, 0], self.vehicles.nu[:, 0], self.cfg.depth_scale_m
@@ -187,7 +218,9 @@ class TrackingEnv(SnapshotMixin, EnvBase):
         self.clipped = self.clipped + (a != raw).sum(-1)
         self.yaw_ref = wrap_angle(self.yaw_ref + cfg.yaw_step_rad * a[:, 0])
         lo, hi = cfg.depth_range_m
-        self.depth_ref = (self.depth_ref + cfg.depth_step_m * a[:, 1]).clamp(max(lo - 5.0, 0.0), hi + 5.0)
+        wanted = self.depth_ref + cfg.depth_step_m * a[:, 1]
+        self.depth_ref = wanted.clamp(max(lo - 5.0, 0.0), hi + 5.0)
+        self.depth_limited = self.depth_limited + (self.depth_ref != wanted).long()
         rpm = torch.full_like(self.yaw_ref, cfg.rpm).unsqueeze(-1)
         yaw_ref, depth_ref = self.yaw_ref.unsqueeze(-1), self.depth_ref.unsqueeze(-1)
         state, t = self.vehicles, self.t_s
@@ -195,15 +228,17 @@ class TrackingEnv(SnapshotMixin, EnvBase):
             state, *_ = self.loop.substep(state, t, yaw_ref, depth_ref, rpm)
             t = t + cfg.physics_dt_s
         self.vehicles, self.t_s = state, t
-        self.loop.ocean.step(cfg.rl_dt_s, self.rng)
+        self.loop.ocean.step(cfg.rl_dt_s, self.ocean_rng)
         self.steps = self.steps + 1
-        seg = int(round(cfg.segment_s / cfg.rl_dt_s))
-        self._draw_targets((self.steps % seg) == 0)
         eta = state.eta[:, 0]
+        # scored against the targets the action was chosen for, before a segment's new ones are drawn
         reward = -(wrap_angle(self.yaw_des - eta[:, 5]).abs() / math.pi
                    + (self.depth_des - eta[:, 2]).abs() / cfg.depth_scale_m)
+        seg = int(round(cfg.segment_s / cfg.rl_dt_s))
+        self._draw_targets((self.steps % seg) == 0)
         truncated = (self.steps >= cfg.episode_steps).unsqueeze(-1)
         return TensorDict({"observation": self._obs(), "actions_clipped": self.clipped.clone(),
+                           "depth_ref_limited": self.depth_limited.clone(),
                            "reward": reward.unsqueeze(-1),
                            "done": truncated.clone(), "terminated": torch.zeros_like(truncated),
                            "truncated": truncated}, batch_size=[E], device=self.device)

@@ -14,8 +14,9 @@ and name where the water or the waves *go to*.
 - :class:`Ocean` owns one of each and returns the total water velocity and acceleration.
 
 Randomness comes only from :class:`oceandiv.rng.BatchRNG` (per-env streams), so a batch of E envs
-reproduces E single envs with the same seeds. An ``ideal`` sea draws nothing from the stream; give
-the ocean its own ``BatchRNG`` when other draws must not depend on the sea state.
+reproduces E single envs with the same seeds. An ``ideal`` sea draws nothing from the stream. The
+envs give the ocean a stream of its own (:func:`ocean_stream_seeds` of their task streams' seeds),
+so that a seed draws the same task (layouts, starts, targets) in every sea state.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from collections.abc import Sequence
 
 import torch
 
-from oceandiv.rng import BatchRNG
+from oceandiv.rng import BatchRNG, derive_seeds
 
 __all__ = [
     "SeaState",
@@ -37,7 +38,16 @@ __all__ = [
     "WaveField",
     "GaussMarkovCurrent",
     "Ocean",
+    "ocean_stream_seeds",
 ]
+
+_OCEAN_SALT = 0xBB67AE8584CAA73B  # SHA-512's second initial hash word (sqrt(3)'s fraction, truncated)
+
+
+def ocean_stream_seeds(task_seeds: torch.Tensor) -> torch.Tensor:
+    """Seeds (int64 ``[*E]``) of the sea's streams (current, wave phases) of envs whose task streams
+    have seeds ``task_seeds``: a family of its own (:func:`oceandiv.rng.derive_seeds`)."""
+    return derive_seeds(task_seeds, _OCEAN_SALT)
 
 GRAVITY = 9.81  # m/s^2
 

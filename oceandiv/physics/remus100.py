@@ -108,7 +108,8 @@ class Remus100Params:
             if getattr(self, name) <= 0:
                 raise ValueError(f"remus100.{name} must be > 0, got {getattr(self, name)!r}")
         if self.diameter_m >= self.length_m:
-            raise ValueError("remus100.diameter_m must be smaller than remus100.length_m")
+            raise ValueError(f"remus100.diameter_m must be smaller than remus100.length_m "
+                             f"({self.length_m!r}), got {self.diameter_m!r}")
         if isinstance(self.crossflow_strips, bool) or not isinstance(self.crossflow_strips, int) \
                 or self.crossflow_strips < 1:
             # a fraction would give strips that cover more than the hull
@@ -117,7 +118,8 @@ class Remus100Params:
             if getattr(self, name) <= 0:  # a negative lift slope reverses the fin silently
                 raise ValueError(f"remus100.{name} must be > 0 (lift slope per rad), got {getattr(self, name)!r}")
         if self.r_bg_m[2] <= 0:
-            raise ValueError("remus100.r_bg_m[2] must be > 0 (CG below CB) for a stable vehicle")
+            raise ValueError(f"remus100.r_bg_m[2] must be > 0 (CG below CB) for a stable vehicle, got "
+                             f"{self.r_bg_m[2]!r}")
 
     # ---- derived quantities (plain floats / nested lists, computed once per simulator) ----
     def derived(self) -> dict:

@@ -136,6 +136,10 @@ class AgentSettings:
             _finite("agent", key, getattr(self, key), 0.0, strict=True)
         for key in ("policy_noise", "noise_clip", "exploration_sigma", "exploration_sigma_end"):
             _finite("agent", key, getattr(self, key), 0.0, strict=False)
+        if self.exploration_sigma_end > self.exploration_sigma:  # TorchRL's noise module only anneals down
+            raise ValueError(f"agent.exploration_sigma_end ({self.exploration_sigma_end!r}) must be <= "
+                             f"agent.exploration_sigma ({self.exploration_sigma!r}): the exploration noise "
+                             "anneals from exploration_sigma down to exploration_sigma_end")
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"agent.gamma must be in [0, 1], got {self.gamma!r}")
         if not 0.0 < self.tau <= 1.0:

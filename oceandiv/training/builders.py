@@ -31,6 +31,7 @@ from oceandiv.modules.selection import CriticSelector, DiffusionPolicy, TwinQ
 from oceandiv.modules.unet1d import ConditionalUnet1D
 from oceandiv.objectives.diffusion import DiffusionLoss
 from oceandiv.physics.acoustics import AcousticChannel
+from oceandiv.rng import stream_seed
 from oceandiv.training.agent_settings import AGENTS, check_agent_config
 
 __all__ = ["Keys", "Agent", "AGENTS", "ENVS", "keys_for", "resolve_dtype", "make_env", "make_transformed_env", "make_agent",
@@ -176,10 +177,24 @@ def make_adam(params, lr: float) -> torch.optim.Adam:
     return torch.optim.Adam(params, lr=lr, fused=True)
 
 
+def _check_unit_box(spec, key) -> None:
+    """The agents act in [-1, 1] (tanh actor, diffusion clip, Q-improved targets), so an env whose
+    action spec has other bounds is refused rather than clipped inconsistently."""
+    low, high = getattr(spec, "low", None), getattr(spec, "high", None)
+    if low is None or high is None or not (bool((low == -1).all()) and bool((high == 1).all())):
+        bounds = "unbounded" if low is None else f"[{low.min().item()}, {high.max().item()}]"
+        raise ValueError(f"the env's action spec at {key!r} must be bounded to [-1, 1] (the agents' tanh actor, "
+                         f"diffusion clip and targets act there), got {type(spec).__name__} {bounds}; rescale the "
+                         "env's actions (e.g. torchrl.envs.ActionScaling / a Bounded(-1, 1) spec)")
+
+
 def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int = 0) -> Agent:
     """Build the agent ``cfg["name"]`` (one of :data:`AGENTS`) for a (history-encoded) env.
 
-    The networks read ``keys.state``; actions are ``keys.action`` in [-1, 1]."""
+    The networks read ``keys.state``; actions are ``keys.action`` in [-1, 1]. ``seed`` is the run's
+    seed: the diffusion actor's, the selector's and the diffusion loss's generators each take a seed
+    derived from it by purpose (:func:`oceandiv.rng.stream_seed`), so no two of them, in this run or
+    in a run of another seed, share a stream."""
     a = check_agent_config(cfg)
     name = a["name"]
     keys = keys or Keys()
@@ -187,6 +202,7 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
     state_dim = env.observation_spec[keys.state].shape[-1]
     action_spec = env.full_action_spec[keys.action]
     action_dim = action_spec.shape[-1]
+    _check_unit_box(action_spec, keys.action)
     actor = make_td3_actor(state_dim, action_dim, hidden=tuple(a["actor_hidden"]), in_key=keys.state,
                            out_key=keys.action, device=device)
     critic = make_twin_critic(state_dim, action_dim, hidden=tuple(a["critic_hidden"]), observation_key=keys.state,
@@ -226,19 +242,19 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
     dactor = DiffusionActor(denoiser, schedule, n_candidates=int(d["n_candidates"]), n_steps=int(d["n_steps"]),
                             method=str(d["method"]), noise_scale=float(d["noise_scale_start"]),
                             observation_key=keys.state, candidates_key=keys.candidates,
-                            candidate_actions_key=keys.candidate_actions, seed=seed,
+                            candidate_actions_key=keys.candidate_actions, seed=stream_seed(seed, "diffusion_actor"),
                             compile=bool(d.get("compile", False)))
     selector = CriticSelector(twin, candidates_key=keys.candidate_actions, action_key=keys.action,
                               index_key=keys.candidate_index, q_key=keys.candidate_q,
                               reduce=str(d["select_reduce"]), mode=str(d["select_mode"]),
                               temperature=float(d["select_temperature"]),
                               include_actor=actor if bool(d["include_actor"]) else None,
-                              generator=torch.Generator(device=device).manual_seed(seed + 1))
+                              generator=torch.Generator(device=device).manual_seed(stream_seed(seed, "selector")))
     policy = DiffusionPolicy(dactor, selector)
     dloss = DiffusionLoss(dactor, target=str(d["target"]), critic=twin if d["target"] != "replay" else None,
                           observation_key=keys.state, action_key=keys.action, eta=float(d["q_eta"]),
                           baseline_actor=actor if d["target"] in ("q_weighted", "q_best") else None,
-                          generator=torch.Generator(device=device).manual_seed(seed + 2))
+                          generator=torch.Generator(device=device).manual_seed(stream_seed(seed, "diffusion_loss")))
     optim["diffusion"] = make_adam(denoiser.parameters(), float(d["lr"]))
     sched = NoiseScaleSchedule(float(d["noise_scale_start"]), float(d["noise_scale_end"]),
                                int(d["noise_decay_frames"]))

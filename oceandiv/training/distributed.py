@@ -62,7 +62,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
 from oceandiv.config import check_against, run_seed, set_threads, to_dict
-from oceandiv.rng import env_seeds
+from oceandiv.rng import stream_seed
 
 __all__ = ["EXTRA_HINT", "BACKENDS", "POLICY_VERSION_KEY", "WORKER_KEY", "CollectorSettings",
            "CollectorWorkerError", "collector_settings", "require_ray", "EnvFactory", "PolicyFactory", "SyncedPolicy",
@@ -254,7 +254,7 @@ class PolicyFactory:
         from oceandiv.training.builders import keys_for, make_agent, make_env, make_transformed_env
 
         set_threads(self.cfg.get("threads", 1))
-        torch.manual_seed(self.seed)
+        torch.manual_seed(stream_seed(self.seed, "torch"))
         env = make_env(self.cfg, n_envs=1, seed=self.seed, device=self.device)  # for the specs only
         keys = keys_for(env)
         env = make_transformed_env(env, int(self.cfg["agent"]["history_length"]), keys)
@@ -372,8 +372,7 @@ class RemoteCollection:
         seed = run_seed(cfg)
         first = int(frames_done) * self.num_envs
         self.worker_first_envs = [first + i * self.n_envs for i in range(w)]
-        base = int(env_seeds(seed, 1)[0]) & (2**62 - 1)  # room for make_agent's seed + 1, + 2
-        self.worker_policy_seeds = [base + 1 + i for i in range(w)]
+        self.worker_policy_seeds = [stream_seed(seed, f"collector worker {i}") for i in range(w)]
         with warnings.catch_warnings():
             # policy_factory without a local policy: TorchRL warns that it sees no weights to send;
             # the weights are sent explicitly (update_policy_weights_ below).

@@ -31,6 +31,7 @@ from tqdm import tqdm
 from oceandiv.config import (RUN_INDEPENDENT_KEYS, check_against, config_differences, config_get, config_pop,
                              config_set, resolve_device, run_seed, set_threads, to_dict, under)
 from oceandiv.modules.networks import expand_done_to_group
+from oceandiv.rng import stream_seed
 from oceandiv.training.builders import (Agent, Keys, keys_for, make_agent, make_collector, make_env,
                                         make_logger, make_replay_buffer, make_transformed_env)
 from oceandiv.training.checkpoint import (buffer_state, load_buffer_state, load_checkpoint, restore_part,
@@ -167,7 +168,7 @@ class Trainer:
         self.eval_settings = EvalSettings(**check_against(EvalSettings, self.cfg.get("eval", {}), "eval"))
         self.seed = run_seed(self.cfg)
         set_threads(self.cfg.get("threads", 1))
-        torch.manual_seed(self.seed)
+        torch.manual_seed(stream_seed(self.seed, "torch"))  # network init, replay sampling, TD3 noise
         self.device = resolve_device(self.cfg.get("device", "auto"))
         self.base_env = make_env(self.cfg, device=self.device)
         self.keys = keys_for(self.base_env)
@@ -302,17 +303,18 @@ class Trainer:
         saved = rng.get("device_type", "cuda" if "cuda" in rng else "cpu")
         if saved != self.device.type:
             # a CPU generator's state does not fit a CUDA (Philox) generator, nor the reverse
-            base = self.seed * 1_000_003 + self.progress.frames
+            frames = self.progress.frames
+            fresh = lambda purpose: stream_seed(self.seed, f"{purpose} after frame {frames}")  # noqa: E731
             warnings.warn(f"resume: the checkpoint's noise streams are {saved} generator states and this run is on "
                           f"{self.device.type}; they restart from seed {self.seed} at frame {self.progress.frames} "
                           "(the diffusion proposals, and on CUDA also replay sampling and the TD3 noise), so the "
                           f"continued run differs from one that stayed on {saved}", stacklevel=2)
             if a.diffusion_actor is not None:
-                a.diffusion_actor.manual_seed(base)
-                a.policy.selector.generator.manual_seed(base + 1)
-                a.diffusion_loss.generator.manual_seed(base + 2)
+                a.diffusion_actor.manual_seed(fresh("diffusion_actor"))
+                a.policy.selector.generator.manual_seed(fresh("selector"))
+                a.diffusion_loss.generator.manual_seed(fresh("diffusion_loss"))
             if self.device.type == "cuda":  # else the CUDA streams would replay the first run's from its seed
-                torch.cuda.manual_seed_all(base + 3)
+                torch.cuda.manual_seed_all(fresh("cuda"))
         elif a.diffusion_actor is not None:
             a.diffusion_actor.generator(self.device).set_state(rng["diffusion_actor"].cpu())
             a.policy.selector.generator.set_state(rng["selector"].cpu())
