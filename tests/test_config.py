@@ -171,7 +171,7 @@ def test_the_agents_generators_share_no_stream_across_purposes_or_run_seeds():
         agent = make_agent(cfg["agent"], env, seed=seed)
         gens = {"actor": agent.diffusion_actor.generator(torch.device("cpu")),
                 "selector": agent.policy.selector.generator, "loss": agent.diffusion_loss.generator,
-                "torch": torch.Generator().manual_seed(stream_seed(seed, "torch"))}  # what Trainer seeds
+                "torch": torch.Generator().manual_seed(stream_seed(seed, "torch"))}  # Trainer: test_training.py
         firsts.update({(seed, k): tuple(torch.randn(4, generator=g).tolist()) for k, g in gens.items()})
     assert len(set(firsts.values())) == len(firsts) == 12
 

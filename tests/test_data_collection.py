@@ -763,7 +763,7 @@ def test_the_sea_state_does_not_change_the_task_a_seed_draws():
 def test_a_tracking_depth_reference_held_at_its_bound_is_counted():
     env = TrackingEnv(batch_size=2, sea_state="ideal")
     td = env.reset()
-    bound = env.cfg.depth_range_m[1] + 5.0
+    bound = env.cfg.depth_range_m[1] + 5.0  # 45 m, above the 60-m water depth
     expected = torch.zeros(2, dtype=torch.long)
     for _ in range(60):  # env 0 dives its reference to the bound and holds it there; env 1 keeps it
         before = env.depth_ref.clone()
@@ -771,10 +771,19 @@ def test_a_tracking_depth_reference_held_at_its_bound_is_counted():
         expected += (before + env.cfg.depth_step_m * torch.tensor([1.0, 0.0]) > bound).long()
         assert torch.equal(td["depth_ref_limited"], expected)
     assert env.depth_ref[0] == bound and 0 < expected[0] < 60 and expected[1] == 0
+    snap = env.snapshot()
+    fresh = TrackingEnv(batch_size=2, sea_state="ideal", seed=9)
+    fresh.reset()
+    fresh.restore(snap)  # the count travels with the snapshot
+    assert torch.equal(fresh.depth_limited, expected)
+    fresh.restore(snap.exclude("depth_limited"))  # a snapshot from before the count starts it at zero
+    assert fresh.depth_limited.tolist() == [0, 0]
     assert env.reset()["depth_ref_limited"].tolist() == [0, 0]
-    snap = env.snapshot().exclude("depth_limited")  # a snapshot from before the count still restores
-    env.restore(snap)
-    assert env.depth_limited.tolist() == [0, 0]
+    deep = TrackingEnv(TrackingConfig(depth_range_m=(10.0, 58.0)), batch_size=1, sea_state="ideal")
+    td = deep.reset()
+    for _ in range(60):
+        td = deep.step(td.set("action", torch.tensor([[0.0, 1.0]])))["next"].clone()
+    assert deep.depth_ref.item() == deep.cfg.water_depth_m  # not 63 m, below the seabed
 
 
 def test_reset_places_the_sensors_on_the_seabed_and_the_auvs_on_a_line_at_their_altitude():

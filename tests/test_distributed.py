@@ -243,8 +243,11 @@ def test_a_killed_worker_process_stops_the_run_with_a_resumable_checkpoint(tmp_p
     resumed.load(ckpt)
     p = resumed.run()
     assert p.episodes == 8 and p.frames == 160
-    # the resumed workers play envs no earlier worker played (env index offset by frames x envs)
+    # the resumed workers play envs no earlier worker played (env index offset by frames x envs),
+    # with policy noise streams no earlier worker drew
     assert made[-1].worker_first_envs == [0 + 80 * 4, 2 + 80 * 4]
+    assert not set(made[-1].worker_policy_seeds) & set(made[0].worker_policy_seeds)
+    assert len(set(made[-1].worker_policy_seeds)) == 2
 
 
 def test_launcher_configs_extend_the_plugin_configs():

@@ -4,6 +4,7 @@ import pytest
 import torch
 
 from oceandiv.config import compose_config
+from oceandiv.rng import stream_seed
 from oceandiv.training.checkpoint import CheckpointError, load_checkpoint
 from oceandiv.training.loop import NonFiniteError, Trainer
 
@@ -32,6 +33,8 @@ def params(trainer):
 @pytest.mark.parametrize("agent", ["diffusion_td3", "td3"])
 def test_one_training_run_of_each_agent(agent, tmp_path):
     tr = Trainer(tiny_cfg(agent), tmp_path)
+    # the global RNG (network init, replay sampling, TD3 noise) has its own stream of the run seed
+    assert torch.initial_seed() == stream_seed(tr.seed, "torch") != tr.seed
     before = params(tr)
     p = tr.run()
     assert p.frames == 80 and p.episodes == 4 and len(p.episode_rows) == 4

@@ -82,7 +82,7 @@ class TrackingEnv(SnapshotMixin, EnvBase):
     heading / pi and depth / scale (what the action has to close), yaw rate, heave rate, surge
     speed / 2.5. ``actions_clipped`` counts the action entries clipped to [-1, 1] since the reset,
     ``depth_ref_limited`` the steps whose depth reference was held at its bound (``depth_range_m``
-    widened by 5 m, within the water). A batch of envs draws what its envs would draw one by one,
+    widened by 5 m, within the surface and ``water_depth_m``). A batch of envs draws what its envs would draw one by one,
     whenever some of them reset; the sea draws from a stream of its own, so a seed gives the same
     start and targets in every sea state.
     :meth:`snapshot` / :meth:`restore` hold its full dynamic state (a run resumes exactly).
@@ -219,7 +219,7 @@ class TrackingEnv(SnapshotMixin, EnvBase):
         self.yaw_ref = wrap_angle(self.yaw_ref + cfg.yaw_step_rad * a[:, 0])
         lo, hi = cfg.depth_range_m
         wanted = self.depth_ref + cfg.depth_step_m * a[:, 1]
-        self.depth_ref = wanted.clamp(max(lo - 5.0, 0.0), hi + 5.0)
+        self.depth_ref = wanted.clamp(max(lo - 5.0, 0.0), min(hi + 5.0, cfg.water_depth_m))
         self.depth_limited = self.depth_limited + (self.depth_ref != wanted).long()
         rpm = torch.full_like(self.yaw_ref, cfg.rpm).unsqueeze(-1)
         yaw_ref, depth_ref = self.yaw_ref.unsqueeze(-1), self.depth_ref.unsqueeze(-1)

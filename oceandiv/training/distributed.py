@@ -31,8 +31,10 @@ Seeds: worker ``w`` builds its env with the run's seed and first env index ``w *
 data-collection env's env ``i`` draws from stream ``(seed, first_env + i)``, :func:`oceandiv.rng.env_seeds`),
 so W workers of n envs see the episodes of one in-process env of ``W * n`` envs. A resumed run
 shifts the env indices by ``frames_done * W * n`` so that it does not replay the first run's
-episodes. Each worker's policy streams are seeded ``splitmix64(seed) + 1 + w`` (distinct from
-each other and from the learner's ``seed``).
+episodes. Each worker's policy streams (its global torch RNG, diffusion proposals, selection) are
+seeded ``stream_seed(seed, "collector worker w after frame F")`` (:func:`oceandiv.rng.stream_seed`),
+distinct from each other, from the learner's and, for a resumed run (``F = frames_done``), from
+the first part's.
 
 Resume: the in-process collector checkpoints its in-flight step (``_carrier``) and the env state, so
 its runs resume bit-for-bit. Workers keep their env state to themselves: a ``collector=process`` or
@@ -372,7 +374,8 @@ class RemoteCollection:
         seed = run_seed(cfg)
         first = int(frames_done) * self.num_envs
         self.worker_first_envs = [first + i * self.n_envs for i in range(w)]
-        self.worker_policy_seeds = [stream_seed(seed, f"collector worker {i}") for i in range(w)]
+        self.worker_policy_seeds = [stream_seed(seed, f"collector worker {i} after frame {int(frames_done)}")
+                                    for i in range(w)]
         with warnings.catch_warnings():
             # policy_factory without a local policy: TorchRL warns that it sees no weights to send;
             # the weights are sent explicitly (update_policy_weights_ below).
