@@ -1,7 +1,10 @@
 """Learning checks (slow): each agent beats a random policy on oceandiv/Tracking-v0's task.
 
 Measured on the 2-core CPU VM (60 episodes of 60 s, 16 evaluation envs seeded 777), deterministic
-evaluation after training. Since the eighth session's seeding and physics fixes (random -65.0):
+evaluation after training. Since 419ad67 (the reward scores the targets the action was chosen for;
+the agents' generators seeded by purpose, ``oceandiv.rng.stream_seed``; random -65.0):
+diffusion_td3 -39.9 / -43.4 / -44.0 / -49.2 (seeds 0-3, mean -44.1), td3 -39.6 / -42.5 / -32.6
+(seeds 0-2). From the eighth session's seeding and physics fixes to then (random -65.0):
 diffusion_td3 (``q_best``) -58.0 / -49.3 / -40.5 / -51.0 (seeds 0-3, mean -49.7); td3 passes its
 margin at seed 0. Before them (random -68.5, a proportional controller about -24):
 
