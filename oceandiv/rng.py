@@ -80,7 +80,7 @@ def stream_seed(seed: int, purpose: str) -> int:
     import hashlib
 
     salt = int.from_bytes(hashlib.blake2b(purpose.encode(), digest_size=8).digest(), "little")
-    mixed = splitmix64(torch.tensor(_signed(int(seed) % (1 << 64)), dtype=torch.int64) ^ _signed(salt))
+    mixed = derive_seeds(torch.tensor(_signed(int(seed) % (1 << 64)), dtype=torch.int64), salt)
     return int(mixed) & ((1 << 63) - 1)
 
 

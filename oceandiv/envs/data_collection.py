@@ -55,6 +55,13 @@ from oceandiv.simulation import ClosedLoop
 
 __all__ = ["RewardWeights", "DataCollectionConfig", "DataCollectionEnv", "EPISODE_METRICS"]
 
+_NOISE_SALT = 0x6A09E667F3BCC908  # SHA-512's first initial hash word (sqrt(2)'s fraction, truncated)
+
+
+def _noise_seeds(task_seeds: torch.Tensor) -> torch.Tensor:
+    """Seeds of the positioning-noise streams of envs whose task streams have ``task_seeds``."""
+    return derive_seeds(task_seeds, _NOISE_SALT)
+
 #: Below this many vehicles (``n_envs * n_auv``) a compiled step is dominated by the fixed cost of
 #: each compiled call (~100 us of guards and dispatch at batch 1), not by arithmetic, so the
 #: compiled physics unrolls :data:`SMALL_BATCH_PERIODS` control periods per graph; from it on, one.
@@ -395,6 +402,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         "controller": ("_du", "_integral"),
         "tracking": ("_n", "_sum_abs", "_sum_sq", "_tv", "_prev"),
     }
+    _DERIVED_STREAMS = {"noise_rng": _noise_seeds, "ocean_rng": ocean_stream_seeds}
 
     def _components(self):
         return {"rng": self.rng, "noise_rng": self.noise_rng, "ocean_rng": self.ocean_rng, "seabed": self.seabed,
@@ -409,28 +417,13 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         # snapshots from before a metric existed start it at zero
         self.metrics = {k: m[k] if k in m.keys() else torch.zeros_like(m["ssn"]) for k in EPISODE_METRICS}
 
-    def _restore_missing_component(self, name: str, obj, snap: TensorDictBase) -> None:
-        if name not in _SIDE_STREAMS:
-            super()._restore_missing_component(name, obj, snap)
-            return
-        # a snapshot from before the stream existed (its draws came from the task stream): derive it
-        # from the task's, restarted; the continuation then draws other noise or sea than it would have
-        obj.seed, obj.counter = _SIDE_STREAMS[name](snap["rng", "seed"]), torch.zeros_like(snap["rng", "counter"])
-
-    def _side_rngs(self) -> dict[str, BatchRNG]:
-        return {"noise_rng": self.noise_rng, "ocean_rng": self.ocean_rng}
-
-    def _reseed_sides(self, mask: torch.Tensor | None = None) -> None:
-        """Restart the side streams (noise, sea) of the envs in ``mask`` from their task streams' seeds."""
-        for name, side in self._side_rngs().items():
-            side.reseed(_SIDE_STREAMS[name](self.rng.seed), mask=mask)
 
     # ------------------------------------------------------------------ seeding
     def _set_seed(self, seed: int | None) -> None:
         """Restart every env's stream from ``seed``: the next reset is the first episode of a fresh
         env built with that seed (whatever ran before)."""
         self.rng.reseed(env_seeds(0 if seed is None else int(seed), self.n_envs, self.first_env, self.device))
-        self._reseed_sides()
+        self._reseed_derived()
         self._started = False
 
     # ------------------------------------------------------------------ reset
@@ -442,7 +435,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
             mask = tensordict["_reset"].reshape(E)
             # Envs that do not reset keep their streams as they were: a batch then draws what its
             # envs would draw one by one, whenever the others reset
-            streams = {"rng": self.rng, **self._side_rngs()}
+            streams = self._streams()
             kept = {name: r.counter for name, r in streams.items()}
             if not mask.any():
                 obs = self._observe()
@@ -450,10 +443,10 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
                     r.counter = kept[name]
                 return obs
             self.rng.reseed(mask=mask)
-            self._reseed_sides(mask)
+            self._reseed_derived(mask)
         elif self._started:
             self.rng.reseed()
-            self._reseed_sides()
+            self._reseed_derived()
         self._started = True
         m = torch.ones(E, dtype=torch.bool, device=self.device) if mask is None else mask
         dt = self.sim_dtype
@@ -777,16 +770,6 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         return feats, metrics, reward.unsqueeze(-1), flags
 
 
-_NOISE_SALT = 0x6A09E667F3BCC908  # SHA-512's first initial hash word (sqrt(2)'s fraction, truncated)
-
-
-def _noise_seeds(task_seeds: torch.Tensor) -> torch.Tensor:
-    """Seeds of the positioning-noise streams of envs whose task streams have ``task_seeds``."""
-    return derive_seeds(task_seeds, _NOISE_SALT)
-
-
-#: The env's streams besides the task's, each derived from the task stream's seed.
-_SIDE_STREAMS = {"noise_rng": _noise_seeds, "ocean_rng": ocean_stream_seeds}
 
 
 def repeat_snapshot(snap: TensorDictBase, k: int, index: int = 0) -> TensorDictBase:

@@ -91,7 +91,8 @@ class TrackingGym(TorchRLGymAdapter):
         from oceandiv.envs.tracking import TrackingEnv
 
         kwargs.setdefault("batch_size", (1,))
-        super().__init__(TrackingEnv(**kwargs), "observation", "action", "reward", info_key=("actions_clipped", "depth_ref_limited"))
+        super().__init__(TrackingEnv(**kwargs), "observation", "action", "reward",
+                         info_key=("actions_clipped", "depth_ref_limited"))
 
 
 def register_envs() -> None:

@@ -8,6 +8,8 @@ from the config, and :func:`~oceandiv.envs.data_collection.repeat_snapshot` must
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 
@@ -20,10 +22,26 @@ class SnapshotMixin:
     """``snapshot()`` / ``restore()`` for an env with ``n_envs``, ``device``, ``vehicles``
     (:class:`~oceandiv.physics.remus100.VehicleState` ``[n_envs, n_auv]``), ``loop`` (a
     :class:`~oceandiv.simulation.ClosedLoop`), ``_STATE_ATTRS``, ``_COMPONENT_STATE`` and
-    ``_components()``. Subclasses add parts with ``_snapshot_extra`` / ``_restore_extra``."""
+    ``_components()``. Subclasses add parts with ``_snapshot_extra`` / ``_restore_extra``.
+
+    ``_DERIVED_STREAMS`` names the env's random streams besides its task stream ``rng`` (positioning
+    noise, sea), each with the function of the task streams' seeds that seeds it: they restart with
+    the task stream (:meth:`_reseed_derived`), and a snapshot from before one existed restores it
+    derived from the task stream's seed, restarted (the continuation then draws other numbers there
+    than the code that wrote the snapshot)."""
 
     _STATE_ATTRS: tuple[str, ...] = ()
     _COMPONENT_STATE: dict[str, tuple[str, ...]] = {}
+    _DERIVED_STREAMS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {}
+
+    def _streams(self) -> dict:
+        """The task stream ``rng`` and the derived streams, by attribute name."""
+        return {"rng": self.rng, **{name: getattr(self, name) for name in self._DERIVED_STREAMS}}
+
+    def _reseed_derived(self, mask: torch.Tensor | None = None) -> None:
+        """Restart the derived streams of the envs in ``mask`` (all if None) from the task streams' seeds."""
+        for name, seeds in self._DERIVED_STREAMS.items():
+            getattr(self, name).reseed(seeds(self.rng.seed), mask=mask)
 
     def _components(self) -> dict:
         raise NotImplementedError
@@ -35,6 +53,10 @@ class SnapshotMixin:
         pass
 
     def _restore_missing_component(self, name: str, obj, snap: TensorDictBase) -> None:
+        if name in self._DERIVED_STREAMS:
+            obj.seed = self._DERIVED_STREAMS[name](snap["rng", "seed"])
+            obj.counter = torch.zeros_like(snap["rng", "counter"])
+            return
         raise KeyError(f"snapshot has no part {name!r}; it holds {sorted(snap.keys())}")
 
     def snapshot(self) -> TensorDict:

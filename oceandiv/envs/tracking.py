@@ -82,9 +82,9 @@ class TrackingEnv(SnapshotMixin, EnvBase):
     heading / pi and depth / scale (what the action has to close), yaw rate, heave rate, surge
     speed / 2.5. ``actions_clipped`` counts the action entries clipped to [-1, 1] since the reset,
     ``depth_ref_limited`` the steps whose depth reference was held at its bound (``depth_range_m``
-    widened by 5 m, within the surface and ``water_depth_m``). A batch of envs draws what its envs would draw one by one,
-    whenever some of them reset; the sea draws from a stream of its own, so a seed gives the same
-    start and targets in every sea state.
+    widened by 5 m, within the surface and ``water_depth_m``). A batch of envs draws what its envs
+    would draw one by one, whenever some of them reset; the sea draws from a stream of its own, so a
+    seed gives the same start and targets in every sea state.
     :meth:`snapshot` / :meth:`restore` hold its full dynamic state (a run resumes exactly).
     """
 
@@ -137,18 +137,12 @@ class TrackingEnv(SnapshotMixin, EnvBase):
         "autopilot": ("_rpm",),
         "controller": ("_du", "_integral"),
     }
+    _DERIVED_STREAMS = {"ocean_rng": ocean_stream_seeds}
 
     def _components(self):
         ocean, pilot = self.loop.ocean, self.loop.autopilot
         return {"rng": self.rng, "ocean_rng": self.ocean_rng, "current": ocean.current, "waves": ocean.waves,
                 "autopilot": pilot, "controller": pilot.controller}
-
-    def _restore_missing_component(self, name: str, obj, snap: TensorDictBase) -> None:
-        if name != "ocean_rng":
-            super()._restore_missing_component(name, obj, snap)
-            return
-        # a snapshot from before the sea had its own stream: derive it, restarted
-        obj.seed, obj.counter = ocean_stream_seeds(snap["rng", "seed"]), torch.zeros_like(snap["rng", "counter"])
 
     def _snapshot_extra(self) -> dict:
         return {"depth_limited": self.depth_limited}
@@ -160,7 +154,7 @@ class TrackingEnv(SnapshotMixin, EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         self.rng.reseed(env_seeds(0 if seed is None else int(seed), self.n_envs, device=self.device))
-        self.ocean_rng.reseed(ocean_stream_seeds(self.rng.seed))
+        self._reseed_derived()
 
     def _draw_targets(self, mask: torch.Tensor):
         u = self.rng.uniform(2, dtype=self.sim_dtype)
@@ -175,7 +169,7 @@ class TrackingEnv(SnapshotMixin, EnvBase):
             mask = tensordict["_reset"].reshape(E)
         # every env draws, the envs that do not reset then get their counters back: a batch draws
         # what its envs would draw one by one, whenever the others reset
-        kept = {r: r.counter for r in (self.rng, self.ocean_rng)}
+        kept = {r: r.counter for r in self._streams().values()}
         self.loop.ocean.reset(self.ocean_rng, mask)
         u = self.rng.uniform(2, dtype=dt)
         lo, hi = cfg.depth_range_m

@@ -211,6 +211,7 @@ class _RunState:
     """One run of the plan as ``out_dir`` holds it: whether it stands as it is (``why`` None) or why not."""
 
     spec: RunSpec
+    run_dir: Path
     config: dict
     record: dict | None
     why: str | None
@@ -227,8 +228,8 @@ def _run_states(stages: Sequence[str], preset: Mapping, out: Path, *, fresh: boo
         cfg, run_dir = preset_run_config(spec, preset), out / "runs" / spec.name
         rec = None if fresh else read_run(run_dir)
         loaded_by = tuple(readers.get(spec, ()))
-        states.append(_RunState(spec, cfg, rec, unusable_because(rec, cfg, run_dir, need_checkpoint=bool(loaded_by)),
-                                loaded_by))
+        why = unusable_because(rec, cfg, run_dir, need_checkpoint=bool(loaded_by))
+        states.append(_RunState(spec, run_dir, cfg, rec, why, loaded_by))
     return states
 
 
@@ -392,7 +393,7 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     if bool_setting(cfg, "plan_only", False):  # after the checks: a plan is of a run that could start
         return _print_plan(stages, preset, out, log)
     states = _run_states(stages, preset, out, fresh=force and train)
-    run_dirs = {r.spec: out / "runs" / r.spec.name for r in states}
+    run_dirs = {r.spec: r.run_dir for r in states}
     configs = {r.spec: r.config for r in states}
     records: dict[RunSpec, dict] = {}
     # Which runs stand as they are, before anything is written: a refused call leaves the manifest alone.
@@ -406,7 +407,7 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
             # finished, but its checkpoint is gone: retraining it from scratch would silently replace its
             # curves (and cost its whole budget)
             raise ValueError(f"run {r.spec.name} in {out / 'runs'} is complete but without its checkpoint, which "
-                             f"stage(s) {list(r.loaded_by)} load; delete {run_dirs[r.spec]} to retrain it from "
+                             f"stage(s) {list(r.loaded_by)} load; delete {r.run_dir} to retrain it from "
                              f"scratch, or request only stages that read training curves ({list(CURVES_ONLY_STAGES)})")
         else:
             to_train.append(r.spec)

@@ -285,13 +285,17 @@ def _code_line(what: str, groups: Mapping[str, list[str]], count_one: bool) -> s
                                                  for label, names in groups.items())
 
 
+def _in_order(parts: Sequence) -> str:
+    """What trained a run's parts (``run.json`` ``code`` or ``commands``), in order: ``a`` then ``b``."""
+    return " then ".join(f"`{c}`" if c else "not recorded" for c in parts)
+
+
 def _training_code(runs: Mapping) -> str:
     """Which commits trained the runs (``run.json`` ``code``, in order when a run was resumed by
     other code); runs from before the pipeline recorded it say so."""
     by_code: dict[str, list[str]] = {}
     for name, r in runs.items():
-        key = " then ".join(f"`{c}`" if c else "not recorded" for c in (r.get("code") or [None]))
-        by_code.setdefault(key, []).append(name)
+        by_code.setdefault(_in_order(r.get("code") or [None]), []).append(name)
     if not by_code:
         return "- Code of the training runs: no runs"
     if list(by_code) == ["not recorded"]:
@@ -309,8 +313,7 @@ def _training_commands(runs: Mapping, man: Mapping) -> str:
     for name, r in runs.items():
         commands = r.get("commands") or []
         if any(c and c not in known for c in commands):
-            key = " then ".join(f"`{c}`" if c else "not recorded" for c in commands)
-            by_commands.setdefault(key, []).append(name)
+            by_commands.setdefault(_in_order(commands), []).append(name)
     if not by_commands:
         return ""
     return "- Runs trained by commands not among the manifest's (from their `run.json`): " + "; ".join(
