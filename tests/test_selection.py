@@ -89,10 +89,12 @@ def test_softmax_frequencies_follow_boltzmann_weights():
     expected = torch.softmax(q_levels.double() / temp, 0) * n
     chi2 = ((counts - expected) ** 2 / expected).sum()
     assert chi2 < 18.47, (counts, expected)  # chi-square, 4 dof, p = 0.001
-    # deterministic exploration (evaluation) falls back to argmax
+    # deterministic exploration (evaluation) falls back to argmax and draws nothing (evaluation
+    # does not reseed the selector)
+    state = g.get_state()
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         idx = sel(td.clone())["agents", "candidate_index"]
-    assert (idx == 0).all()
+    assert (idx == 0).all() and torch.equal(g.get_state(), state)
 
 
 def test_include_actor_adds_a_candidate(gen):

@@ -42,6 +42,7 @@ from pathlib import Path
 from oceandiv.config import compose_config
 from oceandiv.experiments.runs import (RunSpec, code_version, ensure_trained, read_run, run_config,
                                        train_parallel, unusable_because)
+from oceandiv.training.checkpoint import checkpoint_path
 
 __all__ = ["STAGES", "STAGE_DIRS", "plan_runs", "stage_runs", "stage_seeds", "checkpointed_runs",
            "preset_run_config", "reproduce", "machine_info", "PRESET_KEYS"]
@@ -300,7 +301,7 @@ def _run_stage(stage: str, preset: Mapping, out: Path, run_dirs: Mapping[RunSpec
     eval_seed = int(ev.get("seed", 10_000))
     episode_s = ev.get("episode_s")
     stage_dir = out / STAGE_DIRS[stage]
-    ckpt = lambda spec: run_dirs[spec] / "checkpoints" / "last.pt"  # noqa: E731
+    ckpt = lambda spec: checkpoint_path(run_dirs[spec])  # noqa: E731
     specs = stage_runs(stage, preset)
     if stage == "fig3":
         from oceandiv.experiments.fig3_candidates import candidate_stages_experiment

@@ -29,6 +29,7 @@ from typing import Any
 
 from oceandiv.config import RUN_INDEPENDENT_KEYS, compose_config, config_differences, set_threads
 from oceandiv.experiments.io import read_csv, write_csv
+from oceandiv.training.checkpoint import checkpoint_path
 
 __all__ = ["RunSpec", "compose_config", "run_config", "ensure_trained", "train_parallel", "read_run",
            "training_rows", "code_version", "IGNORED_KEYS"]
@@ -102,7 +103,7 @@ def unusable_because(record: Mapping | None, cfg: Mapping, run_dir: str | Path, 
         return f"{record.get('episodes', 0)} of {cfg['train']['episodes']} episodes"
     if not (run_dir / "training_curves.csv").is_file():
         return "without its training curves"
-    if need_checkpoint and not (run_dir / "checkpoints" / "last.pt").is_file():
+    if need_checkpoint and not checkpoint_path(run_dir).is_file():
         return "without its checkpoint"
     return None
 
@@ -138,7 +139,7 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
     run_dir = Path(run_dir)
     name = name or run_dir.name
     cfg = copy.deepcopy(dict(cfg))
-    ckpt = run_dir / "checkpoints" / "last.pt"
+    ckpt = checkpoint_path(run_dir)
     record = read_run(run_dir)
     if record is not None and force:
         shutil.rmtree(run_dir)

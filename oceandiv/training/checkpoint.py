@@ -14,7 +14,7 @@ from typing import Any, Callable
 import torch
 
 __all__ = ["FORMAT", "REQUIRED", "CheckpointError", "save_checkpoint", "load_checkpoint", "buffer_state",
-           "load_buffer_state", "run_dir_of", "restore_part"]
+           "load_buffer_state", "checkpoint_path", "run_dir_of", "restore_part"]
 
 FORMAT = "oceandiv-checkpoint-v1"
 REQUIRED = ("format", "config", "modules", "optimizers", "rng", "progress")
@@ -80,6 +80,12 @@ def restore_part(path: str | Path, kind: str, name: str, load: Callable[[Any], A
         reason = " ".join(str(e).split())[:800]  # torch lists the keys on the lines after its first
         raise CheckpointError(f"checkpoint: {kind} {name!r} of {str(path)!r} does not fit this code and config "
                               f"({type(e).__name__}: {reason})") from None
+
+
+def checkpoint_path(run_dir: str | Path, name: str = "last.pt") -> Path:
+    """Where a run keeps its checkpoint ``name``: ``<run_dir>/checkpoints/<name>`` (the layout
+    :func:`run_dir_of` inverts; ``last.pt`` is the one a run resumes from)."""
+    return Path(run_dir) / "checkpoints" / name
 
 
 def run_dir_of(checkpoint: str | Path) -> Path:

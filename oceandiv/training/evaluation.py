@@ -162,10 +162,9 @@ def evaluate_agent(agent, cfg: Mapping, episodes: int, seeds: int, seed: int, ba
     env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys_for(base))
     if agent.diffusion_actor is not None:
         # The proposals are sampled even in deterministic mode: their noise restarts from the
-        # evaluation seed, so the same checkpoint and seeds give the same table wherever evaluated
+        # evaluation seed, so the same checkpoint and seeds give the same table wherever evaluated.
+        # The selector needs no reseed: in deterministic mode it takes the argmax and draws nothing.
         agent.diffusion_actor.manual_seed(int(seed))
-        if agent.policy.selector.generator is not None:
-            agent.policy.selector.generator.manual_seed(int(seed) + 1)
     rows = {agent.name: run_episodes(env, agent.eval_policy, episodes, seed=seed)}
     if baseline and "episode" in base.observation_spec.keys():
         rows["greedy"] = run_episodes(base, GreedyPolicy(base.cfg), episodes, seed=seed)

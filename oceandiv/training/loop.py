@@ -34,8 +34,8 @@ from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.rng import stream_seed
 from oceandiv.training.builders import (Agent, Keys, keys_for, make_agent, make_collector, make_env,
                                         make_logger, make_replay_buffer, make_transformed_env)
-from oceandiv.training.checkpoint import (buffer_state, load_buffer_state, load_checkpoint, restore_part,
-                                         save_checkpoint)
+from oceandiv.training.checkpoint import (buffer_state, checkpoint_path, load_buffer_state, load_checkpoint,
+                                         restore_part, save_checkpoint)
 from oceandiv.training.distributed import collector_settings
 from oceandiv.training.evaluation import EvalSettings
 
@@ -261,7 +261,7 @@ class Trainer:
             "buffer": buffer_state(self.buffer) if self.settings.checkpoint_buffer else None,
             "noise_scale": None if a.diffusion_actor is None else a.diffusion_actor.noise_scale,
         }
-        path = save_checkpoint(self.run_dir / "checkpoints" / name, payload)
+        path = save_checkpoint(checkpoint_path(self.run_dir, name), payload)
         self.last_checkpoint = path
         return path
 
