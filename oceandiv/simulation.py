@@ -57,6 +57,10 @@ class ClosedLoop:
         """One control period: returns (next state, actuator command ``[*E, A, 3]``, saturated mask
         ``[*E, A, 3]``, speed through the water ``[*E, A]`` in m/s).
 
+        Saturated: a fin command at the autopilot's fin limit (its controller asked for at least
+        the limit), an rpm reference outside the autopilot's rpm range, or an entry the vehicle
+        clipped to its own limits.
+
         The speed through the water is that of the new velocity relative to the water velocity at
         the start of the period (what propulsion power is computed from); in still water, the speed.
         """
@@ -72,7 +76,12 @@ class ClosedLoop:
             # |nu - R^T v_c| = |R nu - v_c|, and R nu is the position update over the period
             # (semi-implicit Euler), so no second rotation matrix is needed
             speed = ((nxt.eta[..., :3] - state.eta[..., :3]) * (1.0 / self.dt) - vel).norm(dim=-1)
-        return nxt, cmd, saturated, speed
+        # The autopilot clips to the limits itself, so the vehicle's own clipping rarely fires: a fin
+        # command at the fin limit and an rpm reference outside the rpm range count as saturated too.
+        lo, hi = self.autopilot.rpm_limits
+        at_limit = torch.cat((cmd[..., :2].abs() >= self.autopilot.fin_limit_rad,
+                              ((rpm_ref < lo) | (rpm_ref > hi)).unsqueeze(-1)), -1)
+        return nxt, cmd, saturated | at_limit, speed
 
     def rollout(self, state: VehicleState, references: torch.Tensor, t0_s: torch.Tensor | float = 0.0,
                 rng: BatchRNG | None = None) -> dict:

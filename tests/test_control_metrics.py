@@ -72,6 +72,8 @@ def test_overshoot_with_explicit_step_and_batched_columns():
     torch.testing.assert_close(overshoot_pct(err), torch.tensor([15.0, 20.0], dtype=D))
     # With a given step of +4 for both columns, column 1 starts 1 past the reference: 25 %.
     torch.testing.assert_close(overshoot_pct(err, 4.0), torch.tensor([7.5, 25.0], dtype=D))
+    # a channel without a step has no overshoot: NaN, not a number that looks measured
+    assert overshoot_pct(torch.zeros(4, 2, dtype=D)).isnan().all()
 
 
 def test_total_variation_of_known_signals():

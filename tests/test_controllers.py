@@ -401,3 +401,25 @@ def test_only_per_row_state_lives_in_the_instance_dict(name):
     state = {"s_surface": ["_du"], "pid": ["_integral"], "smc": ["_integral"]}[name]
     assert [k for k, v in vars(ap.controller).items() if isinstance(v, torch.Tensor)] == state
     assert [k for k, v in vars(ap).items() if isinstance(v, torch.Tensor)] == ["_rpm"]
+
+
+def test_closed_loop_records_fins_at_the_autopilot_limit_and_clipped_rpm_references():
+    """The autopilot clips its commands to the limits, so the vehicle never sees one beyond them: the
+    loop's saturated mask counts fins at the fin limit and rpm references outside the rpm range."""
+    from oceandiv.simulation import ClosedLoop, reference_schedule
+
+    sim = Remus100(dtype=D)
+    loop = ClosedLoop(sim, Autopilot(make_controller("pid")))
+    st = sim.initial_state((2, 1), eta=t(0.0, 0.0, Z0, 0.0, 0.0, 0.0), u=U0, rpm=RPM)
+    refs = reference_schedule(400, 0.05, (2, 1), start_depth_m=Z0, rpm=RPM, step_at_s=1.0, second_at_s=1e9,
+                              yaw_step_rad=0.0, depth_step_m=0.0, dtype=D)
+    refs[:, 0, :, 0] = 2.5  # env 0: a 143 deg heading step saturates the rudder; env 1 holds its course
+    refs[200:, 1, :, 2] = 2000.0  # env 1: an rpm reference beyond the 1525 rpm limit from step 200
+    run = loop.rollout(st, refs)
+    sat, cmd = run["saturated"], run["command"]
+    assert sat.shape == cmd.shape == (400, 2, 1, 3)
+    assert torch.equal(sat[..., :2], cmd[..., :2].abs() >= FIN)
+    assert sat[:, 0, 0, 0].float().mean() > 0.2  # the rudder sits at its limit for a good part of the turn
+    assert not sat[:, 1, :, :2].any()  # a course held at constant depth never reaches the limit
+    assert not sat[:200, 1, 0, 2].any() and sat[200:, 1, 0, 2].all() and not sat[:, 0, 0, 2].any()
+    assert cmd[..., 2].max() <= 1525.0  # the reference is clipped, and the mask records it

@@ -187,6 +187,10 @@ def test_a_vehicle_at_rest_settles_where_its_cg_hangs_below_the_cb(r_bg, pitch, 
     (dict(r_bg_m=(0.02,)), "r_bg_m must be"),
     (dict(r_bg_m=(0.0, 0.0, -0.02)), r"r_bg_m\[2\] must be > 0 \(CG below CB\) for a stable vehicle, got -0.02"),
     (dict(diameter_m=2.0), r"diameter_m must be smaller than remus100.length_m \(1.6\), got 2.0"),
+    (dict(fin_x_m=0.8), r"fin_x_m must be < 0 \(the fins' x behind the CO, m\), got 0.8"),
+    (dict(zeta_pitch=-0.1), r"zeta_pitch must be >= 0, got -0.1"),
+    (dict(roll_added_inertia_ratio=-0.3), r"roll_added_inertia_ratio must be >= 0"),
+    (dict(thrust_deduction=1.0), r"thrust_deduction must be in \[0, 1\)"),
 ])
 def test_bad_parameters_are_rejected_with_the_key(kwargs, key):
     with pytest.raises(ValueError, match=key):
@@ -319,3 +323,45 @@ def test_crossflow_drag_is_hoerners_strip_integral_and_damps_rotation():
     assert _crossflow_wrench([1.0, 0, 0, 0, 0, 0.3])[5] < 0  # r > 0: N < 0
     assert _crossflow_wrench([1.0, 0, 0, 0, 0.3, 0])[4] < 0  # q > 0 (nose up): M < 0
     assert _crossflow_wrench([1.0, 0.2, 0, 0, 0, 0])[1] < 0 and _crossflow_wrench([1.0, 0, 0.2, 0, 0, 0])[2] < 0
+
+
+def test_water_acceleration_without_water_velocity_is_refused():
+    """It would be dropped: without a water velocity the model takes the still-water path."""
+    sim = Remus100(dtype=torch.float64)
+    st = sim.initial_state((1,), u=1.5, rpm=1000.0)
+    cmd = torch.tensor([[0.0, 0.0, 1000.0]], dtype=torch.float64)
+    with pytest.raises(ValueError, match="water_acc_n needs water_vel_n"):
+        sim.step(st, cmd, None, torch.ones(1, 3, dtype=torch.float64))
+    zero = torch.zeros(1, 3, dtype=torch.float64)
+    still, _ = sim.step(st, cmd)
+    at_rest, _ = sim.step(st, cmd, zero, zero)
+    assert torch.allclose(still.nu, at_rest.nu, atol=1e-12)
+
+
+def _m2c(m: torch.Tensor, nu: torch.Tensor) -> torch.Tensor:
+    """Fossen's m2c: the Coriolis-centripetal matrix of a 6x6 mass matrix at body velocity ``nu [6]``."""
+    def skew(a):
+        x, y, z = a
+        return torch.tensor([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]], dtype=a.dtype)
+    ms = 0.5 * (m + m.T)
+    p1, p2 = ms[:3] @ nu, ms[3:] @ nu
+    c = torch.zeros(6, 6, dtype=nu.dtype)
+    c[:3, 3:], c[3:, :3], c[3:, 3:] = -skew(p1), -skew(p1), -skew(p2)
+    return c
+
+
+def test_coriolis_is_fossens_m2c_with_the_reference_models_zeroed_added_mass_entries():
+    """C_RB(nu_r) + C_A(nu_r) as explicit matrices (Fossen 2021 eq. 3.63 / m2c; C_A with the eight
+    entries remus100.m zeroes), against the model's cross-product form, at random velocities."""
+    sim = Remus100(Remus100Params(r_bg_m=(0.01, -0.005, 0.02)), dtype=torch.float64)
+    d = sim.params.derived()
+    mrb, ma = torch.tensor(d["mrb"], dtype=torch.float64), torch.diag(torch.tensor(d["added"], dtype=torch.float64))
+    nus = torch.randn(16, 6, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    got = sim.coriolis(nus)
+    for nu, g in zip(nus, got):
+        ca = _m2c(ma, nu)
+        for i, j in ((5, 3), (3, 5), (5, 1), (1, 5), (6, 1), (1, 6), (6, 2), (2, 6)):  # 1-based, as in remus100.m
+            ca[i - 1, j - 1] = 0.0
+        crb = _m2c(mrb, nu)
+        assert torch.allclose(g, (crb + ca) @ nu, atol=1e-10)
+        assert abs(float(nu @ (crb @ nu))) < 1e-10  # the rigid-body terms do no work

@@ -559,6 +559,13 @@ def test_ensure_trained_skips_resumes_and_refuses_another_config(tmp_path, monke
     other = compose_config([*TINY, "agent=td3", "seed=3", "sea_state=ves"])
     with pytest.raises(ValueError, match="sea_state"):
         ensure_trained(other, tmp_path / "run", log=logs.append)
+    # a finished run whose checkpoint is gone is not silently retrained from scratch to extend it
+    (tmp_path / "straight" / "checkpoints" / "last.pt").unlink()
+    with pytest.raises(ValueError, match=r"straight holds a finished run of 4 episodes without its checkpoint "
+                                         r".*last.pt, so it cannot be continued to 6 episodes"):
+        ensure_trained(compose_config([*TINY, "agent=td3", "seed=3", "train.episodes=6"]), tmp_path / "straight",
+                       log=logs.append)
+    assert read_run(tmp_path / "straight")["episodes"] == 4
 
 
 def test_a_run_resumed_after_an_interruption_keeps_the_time_of_its_first_part(tmp_path):
@@ -1063,6 +1070,9 @@ def test_the_report_names_the_commit_that_computed_each_stage(quick):
         "- Code of the experiments: commit `aaaa` (fig3, fig4); commit `bbbb` (table2)"
     assert _experiments_code({k: stages[k] for k in ("fig3", "fig4")}, {"code": "cccc"}) == \
         "- Code of the experiments: commit `aaaa`"
+    # a skipped stage without its own commit was computed by an earlier invocation: not the machine's
+    assert _experiments_code({"fig3": {"status": "skipped"}}, {"code": "cccc"}) == \
+        "- Code of the experiments: commit not recorded"
     # manifests from before the per-stage record: the machine's commit, as they always said
     assert _experiments_code({"fig3": {"status": "done"}}, {"code": "cccc"}) == "- Code of the experiments: commit `cccc`"
     assert _experiments_code({}, {}) == "- Code of the experiments: commit not recorded"
@@ -1127,6 +1137,22 @@ def test_fig4_seeds_add_runs_read_from_their_curves_alone(tmp_path, monkeypatch)
                                          r"surface_s0 to retrain it from scratch, or request only stages that read "
                                          r"training curves \(\['fig4'\]\)"):
         reproduce({**cfg, "stages": ["fig4", "fig6"]}, command="refused", log=lambda m: None)
+    # ... and when asked for more episodes than it was trained with, or trained with another config:
+    # refused before any run trains (not after the runs before it)
+    overrides = preset["train_overrides"]
+    with pytest.raises(ValueError, match=r"run diffusion_td3_es_s_surface_s0 in .* is complete but without its "
+                                         r"checkpoint, so it cannot be continued to more episodes \(2 of 3 "
+                                         r"episodes\); delete "):
+        reproduce({**cfg, "preset": {**preset, "train_overrides": [*overrides, "train.episodes=3"]}},
+                  command="refused", log=lambda m: None)
+    with pytest.raises(ValueError, match=r"run diffusion_td3_es_s_surface_s0 in .* is a run of another config "
+                                         r"\(differs at .*updates_per_step.*\); delete .*, pass force=true"):
+        reproduce({**cfg, "preset": {**preset, "train_overrides": [*overrides, "train.updates_per_step=0.25"]}},
+                  command="refused", log=lambda m: None)
+    with pytest.raises(ValueError, match=r"unknown preset.agent_overrides key\(s\) \['diffusion'\]; allowed: the "
+                                         r"agents \['diffusion_td3', 'td3'\]"):
+        reproduce({**cfg, "preset": {**preset, "agent_overrides": {"diffusion": ["agent.diffusion.n_steps=3"]}}},
+                  command="refused", log=lambda m: None)
     assert not (tmp_path / "manifest.json").exists()
 
     def no_training(*a, **k):
@@ -1149,6 +1175,19 @@ def test_fig4_seeds_add_runs_read_from_their_curves_alone(tmp_path, monkeypatch)
     md = (tmp_path / "RESULTS.md").read_text()
     assert "- Seeds: training [0] (Fig. 4's training curves: [0, 1]);" in md
     assert "and 1 (2 for Fig. 4's training curves) training seed(s)." in md
+    # a run retrained (or extended) after a stage read it: the report says the section is out of date
+    changed = tmp_path / "runs" / "td3_es_s_surface_s1" / "run.json"
+    original = changed.read_text()
+    changed.write_text(json.dumps({**json.loads(original), "episodes": 3, "finished_at": "2026-01-02 03:04:05"}))
+    reproduce({**cfg, "stages": ["results"]}, command="report", log=logs.append)
+    md = (tmp_path / "RESULTS.md").read_text()
+    assert ("## Fig. 4 — training curves, diffusion-TD3 vs TD3\n\n*Out of date: computed from runs that have changed "
+            "since: td3_es_s_surface_s1 (read at 2 episodes, finished None; now 3 episodes, finished 2026-01-02 "
+            "03:04:05). Rerun the `fig4` stage to update this section.*") in md
+    assert md.count("*Out of date") == 1
+    changed.write_text(original)
+    reproduce({**cfg, "stages": ["results"]}, command="report", log=logs.append)
+    assert "Out of date" not in (tmp_path / "RESULTS.md").read_text()
     # force with train=false recomputes the stages from the runs as they are (none retrained or deleted)
     reproduce({**cfg, "force": True, "train": False, "stages": ["fig4"]}, command="forced", log=logs.append)
     assert all((tmp_path / "runs" / n / "run.json").is_file() for n in man["runs"])
@@ -1163,6 +1202,15 @@ def test_fig4_seeds_add_runs_read_from_their_curves_alone(tmp_path, monkeypatch)
     with pytest.raises(ValueError, match=r"preset.fig4.seeds must be null \(preset.seeds\) or a non-empty list of "
                                          r"distinct integers \(training seeds\), got \[1, 1\]"):
         reproduce({**cfg, "preset": {**preset, "fig4": {**preset["fig4"], "seeds": [1, 1]}}}, log=lambda m: None)
+    # a rerun over fewer seeds: the runs no stage reads any more leave the manifest (and the report's
+    # setup and compute), not their directories
+    logs = []
+    man = reproduce({**cfg, "preset": {**preset, "fig4": {**preset["fig4"], "seeds": [0]}}}, command="fewer",
+                    log=logs.append)
+    assert sorted(man["runs"]) == ["diffusion_td3_es_s_surface_s0", "td3_es_s_surface_s0"]
+    assert any("dropped from the manifest" in m and "'td3_es_s_surface_s1'" in m for m in logs)
+    assert (tmp_path / "runs" / "td3_es_s_surface_s1" / "run.json").is_file()
+    assert "over 2 run(s)" in (tmp_path / "RESULTS.md").read_text()
 
 
 def test_the_report_lists_the_manifests_invocations_in_order():

@@ -50,7 +50,8 @@ def overshoot_pct(error: torch.Tensor, step: torch.Tensor | float | None = None)
 
     ``step`` (``[*B]`` or a number, same units as the error) is the error right after the step,
     ``error[0]`` by default. The output passes the reference when the error changes sign, so the
-    overshoot is ``max(0, max_k(-e_k sign(step))) / |step| * 100``.
+    overshoot is ``max(0, max_k(-e_k sign(step))) / |step| * 100``; NaN where the step is 0 (a
+    channel that was not stepped has no overshoot to measure).
     """
     _check_time_major(error, "error")
     step = error[0] if step is None else torch.as_tensor(step, dtype=error.dtype, device=error.device)

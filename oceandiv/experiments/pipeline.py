@@ -72,6 +72,10 @@ def _check_preset(p: Mapping, stages: Sequence[str] = STAGES) -> None:
     for agent in ("diffusion_td3", "td3"):
         if agent not in p["agents"]:
             raise ValueError(f"preset.agents must hold diffusion_td3 and td3 (Figs. 4 and 6), got {p['agents']}")
+    overridden = sorted(set(p.get("agent_overrides") or {}) - set(p["agents"]))
+    if overridden:  # a misspelled agent's overrides would silently apply to no run
+        raise ValueError(f"unknown preset.agent_overrides key(s) {overridden}; allowed: the agents "
+                         f"{list(p['agents'])}")
     seas, ctrls = _options("sea_state"), _options("controller")
     _check_value("preset.sea_states", p["sea_states"], *_names(seas))
     _check_value("preset.controller", p["controller"], lambda v: v in ctrls, f"one of {ctrls}")
@@ -368,6 +372,25 @@ def _print_plan(stages: Sequence[str], preset: Mapping, out: Path, log: Callable
     return {"plan": plan}
 
 
+def _drop_unread_runs(runs: dict, out: Path, states: Sequence[_RunState], log: Callable[[str], None]) -> None:
+    """Remove from the manifest's ``runs`` those neither this invocation's plan nor any stage's outputs
+    read (e.g. after a rerun with fewer seeds), so the report does not count them in its setup and
+    compute; their directories stay. Kept all when a stage directory has no ``stage.json`` (outputs
+    copied in from elsewhere): which runs those read is unknown."""
+    read = {r.spec.name for r in states}
+    for d in STAGE_DIRS.values():
+        if (out / d).is_dir():
+            path = out / d / "stage.json"
+            if not path.is_file():
+                return
+            read |= set(json.loads(path.read_text()).get("spec", {}).get("runs", {}))
+    dropped = [name for name in runs if name not in read]
+    for name in dropped:
+        del runs[name]
+    if dropped:
+        log(f"[manifest] runs no stage reads any more, dropped from the manifest (their directories stay): {dropped}")
+
+
 def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], None] = print) -> dict:
     """Run the reproduction described by ``cfg`` (the composed ``conf/reproduce.yaml``): keys
     ``preset``, ``out_dir``, ``stages``, ``train`` (False: fail on a missing run instead of
@@ -404,12 +427,19 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
             usable.append(r)
         elif not train:
             raise ValueError(f"run {r.spec.name} in {out / 'runs'} is {r.why}, and train=false")
-        elif r.why == "without its checkpoint":
-            # finished, but its checkpoint is gone: retraining it from scratch would silently replace its
-            # curves (and cost its whole budget)
-            raise ValueError(f"run {r.spec.name} in {out / 'runs'} is complete but without its checkpoint, which "
-                             f"stage(s) {list(r.loaded_by)} load; delete {r.run_dir} to retrain it from "
-                             f"scratch, or request only stages that read training curves ({list(CURVES_ONLY_STAGES)})")
+        elif r.why and r.why.startswith("a run of another config"):
+            # ensure_trained refuses it too, but only when it reaches it: after the runs before it trained
+            raise ValueError(f"run {r.spec.name} in {out / 'runs'} is {r.why}; delete {r.run_dir}, pass "
+                             "force=true to retrain every run, or choose another out_dir")
+        elif (r.why == "without its checkpoint" or r.why and r.why.endswith(" episodes")
+              and not checkpoint_path(r.run_dir).is_file()):
+            # finished, but its checkpoint is gone: retraining it from scratch (to load its policy, or to
+            # extend it to more episodes) would silently replace its curves and cost its whole budget
+            need = (f"which stage(s) {list(r.loaded_by)} load" if r.why == "without its checkpoint" else
+                    f"so it cannot be continued to more episodes ({r.why})")
+            raise ValueError(f"run {r.spec.name} in {out / 'runs'} is complete but without its checkpoint, {need}; "
+                             f"delete {r.run_dir} to retrain it from scratch, or request only stages that read "
+                             f"training curves ({list(CURVES_ONLY_STAGES)}) with the budget it was trained with")
         else:
             to_train.append(r.spec)
 
@@ -483,6 +513,7 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
         man.save()
         log(f"[{stage}] done in {wall:.0f} s: " + ", ".join(sorted(Path(v).name for v in outputs.values())))
 
+    _drop_unread_runs(man.data["runs"], out, states, log)
     man.data["last_invocation_wall_s"] = time.perf_counter() - t_all
     man.data["finished"] = invocation["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")
     man.save()

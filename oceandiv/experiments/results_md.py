@@ -21,6 +21,7 @@ from pathlib import Path
 
 from oceandiv.config import time_hidden_of
 from oceandiv.experiments.io import read_csv
+from oceandiv.experiments.pipeline import STAGE_DIRS
 from oceandiv.experiments.paper import PAPER_BUDGET, PAPER_FIG5_S_SURFACE, PAPER_FIG6, PAPER_SOURCE, PAPER_TABLE2
 from oceandiv.experiments.stats import paired_separated, welch_separated
 from oceandiv.experiments.table2 import TABLE2_METRICS, CONTROLLER_NAMES, SEA_NAMES, format_value, table2_markdown
@@ -321,16 +322,18 @@ def _training_commands(runs: Mapping, man: Mapping) -> str:
 
 
 def _experiments_code(stages: Mapping, machine: Mapping) -> str:
-    """Which commits computed the stages (each stage's ``code``); stages recorded before the
+    """Which commits computed the stages (each stage's ``code``); stages recorded as done before the
     pipeline kept it per stage are attributed to the manifest's ``machine.code`` (the latest
-    invocation's, which is theirs unless a later invocation skipped them)."""
+    invocation's, which computed them), skipped ones without it to no commit."""
     def label(code: str | None) -> str:
         return f"commit `{code}`" if code else "commit not recorded"
 
     by_code: dict[str, list[str]] = {}
     for name, st in stages.items():
         if name != "results" and st.get("status") in ("done", "skipped"):
-            by_code.setdefault(label(st.get("code") or machine.get("code")), []).append(name)
+            # a skipped stage was computed by an earlier invocation, not by the one `machine` describes
+            fallback = machine.get("code") if st.get("status") == "done" else None
+            by_code.setdefault(label(st.get("code") or fallback), []).append(name)
     return _code_line("experiments", by_code or {label(machine.get("code")): []}, count_one=False)
 
 
@@ -431,6 +434,41 @@ def _setup(man: Mapping, results: Path) -> str:
     return "\n".join(out) + "\n"
 
 
+def _stage_record(results: Path, stage: str) -> dict | None:
+    """A stage's ``stage.json`` (its settings and the state of each run it read), None without one."""
+    return _read_json(results / STAGE_DIRS[stage] / "stage.json")
+
+
+def _stale_note(results: Path, stage: str) -> str | None:
+    """A warning when runs a stage read have changed since it was computed (retrained, extended or
+    interrupted: their ``run.json`` no longer has the episodes, frames and finish time the stage's
+    ``stage.json`` recorded), naming them; None when they have not or it cannot tell (no stage.json)."""
+    rec = _stage_record(results, stage)
+    used = ((rec or {}).get("spec") or {}).get("runs") or {}
+    changed = []
+    for name, then in used.items():
+        now = _read_json(results / "runs" / name / "run.json")
+        if now is None:
+            continue
+        if not now.get("complete"):
+            changed.append(f"{name} (now unfinished)")
+        elif any(now.get(k) != then.get(k) for k in ("episodes", "frames", "finished_at")):
+            changed.append(f"{name} (read at {then.get('episodes')} episodes, finished {then.get('finished_at')}; "
+                           f"now {now.get('episodes')} episodes, finished {now.get('finished_at')})")
+    if not changed:
+        return None
+    return (f"*Out of date: computed from runs that have changed since: {'; '.join(changed)}. Rerun the "
+            f"`{stage}` stage to update this section.*")
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return rec if isinstance(rec, dict) else None
+
+
 def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
     path = results / "table2" / "table2.csv"
     out, rows = _open_section("## Table II — controllers under ES and VES", "table2", path)
@@ -438,7 +476,9 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
         return "\n".join(out), []
     seas = list(dict.fromkeys(r["sea_state"] for r in rows))
     out[0] = "## Table II — controllers under " + " and ".join(SEA_NAMES.get(s, s) for s in seas)
-    t = man.get("preset", {}).get("table2", {}) or {}
+    # the settings the stage ran with (a later invocation's preset may differ), else the preset's
+    t = (((_stage_record(results, "table2") or {}).get("spec") or {}).get("settings")
+         or man.get("preset", {}).get("table2", {}) or {})
     policy = t.get("policy", "per_controller")
     out.append(("Each controller's own diffusion-TD3 policy (trained with that controller)" if policy == "per_controller"
                 else f"One diffusion-TD3 policy per sea state, trained with {man.get('preset', {}).get('controller')}, "
@@ -831,16 +871,18 @@ def results_markdown(results_dir: str | Path, md_path: str | Path, docs_dir: str
             "is read from the CSVs of the results directory; the paper's values come from "
             "`oceandiv/experiments/paper.py` (transcribed from the paper) and are labelled as the paper's.", ""]
     parts, notes = [], []
-    t2, n = safe(_table2_section, results, man)
-    parts.append(t2)
-    notes += n
-    for section, key in ((_fig4_section, None), (_fig5_section, "fig5"), (_fig6_section, "fig6"),
-                         (_fig3_section, "fig3")):
-        text, n = safe(section, results, fig)
-        sea = ((man.get("preset") or {}).get(key) or {}).get("sea_state") if key else None
-        if sea and text.startswith("## "):  # the single-sea figures say which sea they were run in
+    for section, stage, args in ((_table2_section, "table2", (results, man)), (_fig4_section, "fig4", (results, fig)),
+                                 (_fig5_section, "fig5", (results, fig)), (_fig6_section, "fig6", (results, fig)),
+                                 (_fig3_section, "fig3", (results, fig))):
+        text, n = safe(section, *args)
+        sea = ((man.get("preset") or {}).get(stage) or {}).get("sea_state")
+        if text.startswith("## "):
             first, _, rest = text.partition("\n")
-            text = f"{first} ({SEA_NAMES.get(sea, sea)})\n{rest}"
+            if sea:  # the single-sea figures say which sea they were run in
+                first = f"{first} ({SEA_NAMES.get(sea, sea)})"
+            if stale := _stale_note(results, stage):
+                rest = f"\n{stale}{rest}"
+            text = f"{first}\n{rest}"
         parts.append(text)
         notes += n
     setup, _ = safe(lambda m, r: (_setup(m, r), []), man, results)
@@ -851,7 +893,9 @@ def results_markdown(results_dir: str | Path, md_path: str | Path, docs_dir: str
 #: The files of a results directory a report reads its numbers from (besides ``runs/*/run.json``).
 #: The per-episode CSVs among them give the paired tests their units (Figs. 5, 6 and Table II evaluate
 #: on shared env seeds / start states).
-REPORT_INPUTS = ("manifest.json", "table2/table2.csv", "table2/table2_episodes.csv", "fig4_training/fig4_final.csv",
+#: The stages' ``stage.json`` tell a section computed from runs since retrained.
+REPORT_INPUTS = ("manifest.json", *(f"{d}/stage.json" for d in STAGE_DIRS.values()),
+                 "table2/table2.csv", "table2/table2_episodes.csv", "fig4_training/fig4_final.csv",
                  "fig4_training/fig4_convergence.csv",
                  "fig5_controllers/fig5_errors.csv", "fig5_controllers/fig5_episodes.csv",
                  "fig6_selection/fig6_metrics.csv", "fig6_selection/fig6_episodes.csv",

@@ -157,6 +157,12 @@ def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
             log(f"[train] {name}: done ({record['episodes']} episodes), skipped")
             return {**record, "status": "skipped"}
         resume = ckpt.is_file()
+        if record.get("complete") and not resume:
+            # asked for more episodes (or its checkpoint): starting over would silently replace its
+            # curves and cost its whole budget again
+            raise ValueError(f"{run_dir} holds a finished run of {record.get('episodes')} episodes without its "
+                             f"checkpoint {ckpt}, so it cannot be continued to {cfg['train']['episodes']} episodes "
+                             "or load its policy; delete the directory or pass force=true to retrain it from scratch")
     run_dir.mkdir(parents=True, exist_ok=True)
     # Time and commits of the earlier part only when this continues it (a run without a checkpoint
     # restarts from scratch). Every commit that trained a part, in order: a run resumed in a later

@@ -117,6 +117,14 @@ class Remus100Params:
         for name in ("cl_rudder", "cl_stern"):
             if getattr(self, name) <= 0:  # a negative lift slope reverses the fin silently
                 raise ValueError(f"remus100.{name} must be > 0 (lift slope per rad), got {getattr(self, name)!r}")
+        if self.fin_x_m >= 0:  # fins ahead of the CO would reverse both fin moments silently
+            raise ValueError(f"remus100.fin_x_m must be < 0 (the fins' x behind the CO, m), got {self.fin_x_m!r}")
+        for name in ("zeta_roll", "zeta_pitch", "roll_added_inertia_ratio"):
+            if getattr(self, name) < 0:  # negative damping or inertia: an unstable or undefined model
+                raise ValueError(f"remus100.{name} must be >= 0, got {getattr(self, name)!r}")
+        if not 0 <= self.thrust_deduction < 1:
+            raise ValueError(f"remus100.thrust_deduction must be in [0, 1) (fraction of thrust lost), got "
+                             f"{self.thrust_deduction!r}")
         if self.r_bg_m[2] <= 0:
             raise ValueError(f"remus100.r_bg_m[2] must be > 0 (CG below CB) for a stable vehicle, got "
                              f"{self.r_bg_m[2]!r}")
@@ -278,6 +286,29 @@ class Remus100:
         clipped = torch.maximum(torch.minimum(command, self._cmd_hi), self._cmd_lo)
         return clipped, clipped != command
 
+    def coriolis(self, nu_r: torch.Tensor) -> torch.Tensor:
+        """Coriolis-centripetal wrench ``C(nu_r) nu_r [*B, 6]`` (N, N m) at relative velocity ``nu_r``.
+
+        Rigid body: Fossen (2021) eq. 3.63, ``m2c(M_RB, nu_r) nu_r`` through the momenta. Added mass:
+        ``m2c(M_A, nu_r) nu_r`` with the entries (1,5), (1,6), (2,6), (3,5), (5,1), (5,3), (6,1), (6,2)
+        zeroed in pairs, as Fossen's ``remus100.m`` does: without quadratic rotational damping
+        these pitch and yaw couplings (the Munk moments among them) destabilise the model.
+        """
+        v_r, omega = nu_r[..., :3], nu_r[..., 3:]
+        vv_r, w_r = v_r[..., 1], v_r[..., 2]
+        mom = nu_r @ self._mrb_t
+        mom_lin, mom_rot = mom[..., :3], mom[..., 3:]
+        c_lin = _cross(omega, mom_lin)
+        c_rot = _cross(v_r, mom_lin) + _cross(omega, mom_rot)
+        a_rot = _cross(omega, self._added_rot * omega)
+        a_v = self._added_lin[1] * vv_r
+        a_w = self._added_lin[2] * w_r
+        p_ = omega[..., 0]
+        zero = torch.zeros_like(w_r)
+        ca_lin = torch.stack((zero, -a_w * p_, a_v * p_), -1)
+        ca_rot = a_rot + torch.stack((a_w * vv_r - a_v * w_r, zero, zero), -1)
+        return torch.cat((c_lin + ca_lin, c_rot + ca_rot), -1)
+
     def accelerations(self, nu: torch.Tensor, actuators: torch.Tensor,
                       cos: torch.Tensor, sin: torch.Tensor, rot: torch.Tensor,
                       water_vel_n: torch.Tensor | None, water_acc_n: torch.Tensor | None) -> torch.Tensor:
@@ -303,20 +334,7 @@ class Remus100:
         speed_r2 = u_rh2 + w_r * w_r
         speed_r = speed_r2.sqrt()
 
-        # Coriolis-centripetal: rigid body (Fossen eq. 3.63 form via momenta) + added mass with the
-        # destabilising Munk/pitch terms removed, as in the reference model.
-        mom = nu_r @ self._mrb_t
-        mom_lin, mom_rot = mom[..., :3], mom[..., 3:]
-        c_lin = _cross(omega, mom_lin)
-        c_rot = _cross(v_r, mom_lin) + _cross(omega, mom_rot)
-        a_rot = _cross(omega, self._added_rot * omega)
-        a_v = self._added_lin[1] * vv_r
-        a_w = self._added_lin[2] * w_r
-        p_ = omega[..., 0]
-        zero = torch.zeros_like(u_r)
-        ca_lin = torch.stack((zero, -a_w * p_, a_v * p_), -1)
-        ca_rot = a_rot + torch.stack((a_w * vv_r - a_v * w_r, zero, zero), -1)
-        coriolis = torch.cat((c_lin + ca_lin, c_rot + ca_rot), -1)
+        coriolis = self.coriolis(nu_r)
 
         # Linear damping fading with speed, where quadratic drag and lift take over
         damp = (self._damp_const + self._damp_fade * torch.exp(-self.params.linear_damping_fade * speed_r).unsqueeze(-1)) * nu_r
@@ -397,6 +415,8 @@ class Remus100:
         Returns:
             (next state, ``saturated [*B, 3]`` bool: which command entries were clipped).
         """
+        if water_vel_n is None and water_acc_n is not None:  # it would be dropped: the still-water path
+            raise ValueError("water_acc_n needs water_vel_n (pass zeros for water at rest that accelerates)")
         cmd, saturated = self.saturate(command)
         eta, nu = state.eta, state.nu
         ang = eta[..., 3:]
