@@ -989,6 +989,38 @@ def test_table2_orders_are_tested_over_training_seeds_not_episodes(tmp_path):
                         "highest ours PID (13.0)."), notes
 
 
+def test_table2_pairs_the_seeds_means_when_each_seed_s_policy_ran_every_controller(tmp_path):
+    """policy=shared: seed s's one policy was evaluated with every controller, so the cells pair by
+    seed. A gap steady from seed to seed (2.0, 2.1) against seeds that differ by 2.0 is an order under
+    the paired test; Welch's over the same seeds' means (per-controller policies) claims none."""
+    from oceandiv.experiments.results_md import _table2_section
+
+    eps, table = [], []
+    for ctrl, gaps in (("s_surface", (0.0, 0.0)), ("pid", (2.0, 2.1))):
+        vals = []
+        for seed, offset in ((0, 0.0), (1, 2.0)):
+            for env in range(3):
+                v = 10.0 + offset + gaps[seed] + 0.01 * env
+                vals.append(v)
+                eps.append({"controller": ctrl, "sea_state": "es", "train_seed": seed, "env": env,
+                            "sdr_mbps": v, "ec_w": 300.0 - v, "ssn": v})
+        mean = sum(vals) / len(vals)
+        std = math.sqrt(sum((v - mean) ** 2 for v in vals) / len(vals))
+        for m, mu in (("sdr_mbps", mean), ("ec_w", 300.0 - mean), ("ssn", mean)):
+            table.append({"controller": ctrl, "sea_state": "es", "metric": m, "mean": mu, "std": std, "n": 6,
+                          "paper_mean": 1.0, "paper_std": 0.1})
+    write_csv(table, tmp_path / "table2" / "table2.csv")
+    write_csv(eps, tmp_path / "table2" / "table2_episodes.csv")
+    _, notes = _table2_section(tmp_path, {"preset": {"table2": {"seeds": 3, "episodes": 1, "policy": "shared"}}})
+    assert notes[0] == ("ES, SDR (Mbit/s) (paired t-test over the 2 training seeds' means: each seed's policy ran "
+                        "every controller): highest ours PID (13.1); paper S-Surface (differs)."), notes
+    assert notes[2].startswith("ES, EC (W) (paired t-test over the 2 training seeds' means") and "lowest ours PID" in \
+        notes[2] and "not separated" not in notes[2], notes
+    _, notes = _table2_section(tmp_path, {"preset": {"table2": {"seeds": 3, "episodes": 1}}})
+    assert notes[0].startswith("ES, SDR (Mbit/s) (t-test over the 2 training seeds' means): highest ours PID "
+                               "(13.1), not separated from S-Surface"), notes
+
+
 def test_fig5_and_table2_pair_the_cells_on_their_shared_episodes(tmp_path):
     """Controllers measured on the same env seeds: a gap smaller than the envs' spread but steady
     from env to env is an order under the paired test (Welch's would not claim it); per-episode rows

@@ -406,7 +406,7 @@ def _setup(man: Mapping, results: Path) -> str:
                "two-sided t-test separates them at 5 % (`oceandiv/experiments/stats.py`): the paired test where "
                "the cells were measured on the same evaluation envs or start states and their per-episode rows "
                "are kept (the note says so), else Welch's; with values from several training seeds, over the "
-               "seeds' means")
+               "seeds' means (Table II's paired by seed where each seed's one policy ran every controller)")
     out.append(f"- Training overrides of `conf/config.yaml` for every run: `{' '.join(p.get('train_overrides', []))}`"
                + "".join(f"; {a}: `{' '.join(o)}`" for a, o in (p.get("agent_overrides") or {}).items() if o))
     for line in (_agent_settings(runs, results), _exploration_at_end(runs, results)):
@@ -510,9 +510,19 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
             ours = {c: units.get((c, s, mm), r) for (c, s, mm), r in by.items() if s == sea and mm == m}
             paper = {c: v[m][0] for (c, s), v in PAPER_TABLE2.items() if s == sea and m in v and c in ours}
             if len(ours) >= 2 and len(paper) in (0, len(ours)):
-                pairs = None if any((c, sea, m) in units for c in ours) else _shared_units(
-                    [r for r in ep_rows or [] if r["sea_state"] == sea], lambda r: r["controller"],
-                    lambda r: (r.get("train_seed"), r.get("episode"), r.get("env")), m, ours, str(episodes_csv))
+                sea_rows = [r for r in ep_rows or [] if r["sea_state"] == sea]
+                if all((c, sea, m) in units for c in ours):
+                    # over the seeds' means; with one policy per seed (shared), each seed's policy was
+                    # evaluated with every controller on the same envs: the cells pair by seed
+                    pairs = _shared_units(_seed_means(sea_rows, m), lambda r: r["controller"],
+                                          lambda r: r["train_seed"], m, ours,
+                                          str(episodes_csv)) if policy == "shared" else None
+                elif any((c, sea, m) in units for c in ours):
+                    pairs = None
+                else:
+                    pairs = _shared_units(sea_rows, lambda r: r["controller"],
+                                          lambda r: (r.get("train_seed"), r.get("episode"), r.get("env")), m, ours,
+                                          str(episodes_csv))
                 over = _table2_unit(sea, m, ours, units, n_seeds, pairs)
                 notes.append(_order_note(f"{SEA_NAMES.get(sea, sea)}, {_LABELS[m]}{over}", ours, best,
                                          best(paper, key=paper.get) if paper else None,
@@ -522,17 +532,28 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
 
 def _table2_unit(sea: str, m: str, ours: Mapping, units: Mapping, n_seeds: int, pairs: Mapping | None = None) -> str:
     """What a Table II order note's t-test over the cells ``ours`` (controller -> stats) ran over: the
-    training seeds' means, the evaluation episodes the cells share (``pairs``, one training seed),
+    training seeds' means (paired by seed with ``pairs``: one shared policy per seed), the evaluation
+    episodes the cells share (``pairs``, one training seed),
     or each cell's episodes (Welch's: an older results directory without per-episode rows, or rows
     that do not pair one to one)."""
     ctrls = list(ours)
     if all((c, sea, m) in units for c in ctrls):
-        return f" (t-test over the {units[(ctrls[0], sea, m)]['n']} training seeds' means)"
+        n = units[(ctrls[0], sea, m)]["n"]
+        if pairs:
+            return f" (paired t-test over the {n} training seeds' means: each seed's policy ran every controller)"
+        return f" (t-test over the {n} training seeds' means)"
     if pairs:  # the units carry the training seed: paired cells share one seed's evaluation envs
         return _paired_over(pairs, "evaluation episodes the cells share, one training seed's policy")
     ns = sorted({int(ours[c].get("n", 1)) for c in ctrls})
     each = f"each cell's {ns[0]} episodes" if len(ns) == 1 else f"the cells' {'/'.join(map(str, ns))} episodes"
     return f" (t-test over {each}, " + ("one training seed's policy)" if n_seeds == 1 else "pooled over training seeds)")
+
+
+def _seed_means(rows: Sequence[Mapping], metric: str) -> list[dict]:
+    """One row per (controller, training seed) of Table II's per-episode ``rows``: ``metric``'s mean
+    over that seed's episodes."""
+    return [{"controller": c, "train_seed": seed, metric: sum(float(r[metric]) for r in rs) / len(rs)}
+            for (c, seed), rs in _by_list(rows, "controller", "train_seed").items()]
 
 
 def _table2_seed_units(rows: Sequence[Mapping] | None) -> dict:
