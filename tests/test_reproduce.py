@@ -394,6 +394,12 @@ def test_fig4_statements_count_the_separated_sea_states_by_direction(tmp_path):
     assert notes == ["Fig. 4, end-of-training SSN: diffusion-TD3 / TD3 = ideal 2.00, ES 0.92, VES 0.22 (mean above "
                      "TD3's in 1 of 3 sea states; separated by the t-test over the seeds: above in 1, below in 1); the "
                      "paper reports higher for Diffusion+RL."]
+    # one seed: the counts are of means alone, and the note says there was no test
+    write_csv([{**r, "std": 0.0, "seeds": 1} for r in rows], tmp_path / "fig4_training" / "fig4_final.csv")
+    _, notes = _fig4_section(tmp_path, lambda *a: "")
+    assert notes == ["Fig. 4, end-of-training SSN: diffusion-TD3 / TD3 = ideal 2.00, ES 0.92, VES 0.22 (mean above "
+                     "TD3's in 1 of 3 sea states; one training seed: no spread to test the order against); the "
+                     "paper reports higher for Diffusion+RL."]
 
 
 def test_results_md_states_the_exploration_noise_where_training_stopped(tmp_path):

@@ -617,7 +617,7 @@ def _fig4_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
         ratios = ", ".join(f"{SEA_NAMES.get(s, s)} {d / t:.2f}" if t else f"{SEA_NAMES.get(s, s)} n/a (TD3 0)"
                            for s, d, t in pairs)
         above = sum(d > t for _, d, t in pairs)
-        spread = ""
+        spread = "; one training seed: no spread to test the order against"
         if not one_seed:  # the seeds' spread: an order only where the t-test separates the agents
             cells = {s: {a: {**by[(s, a, m)], "n": by[(s, a, m)]["seeds"]} for a in ("diffusion_td3", "td3")}
                      for s, _, _ in pairs}
