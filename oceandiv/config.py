@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 import typing
@@ -230,10 +231,14 @@ def resolve_device(name: str | torch.device | None) -> torch.device:
     name = "auto" if name is None else str(name)
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cpu" or name.startswith("cuda"):
+    if name == "cpu" or re.fullmatch(r"cuda(:\d+)?", name):
         if name.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"device={name!r} requested but CUDA is not available; allowed here: auto, cpu")
-        return torch.device(name)
+        dev = torch.device(name)
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"device={name!r}: this machine has {torch.cuda.device_count()} CUDA device(s); allowed: "
+                             f"auto, cpu, cuda, cuda:0 .. cuda:{torch.cuda.device_count() - 1}")
+        return dev
     raise ValueError(f"device must be one of auto, cpu, cuda[:N], got {name!r}")
 
 

@@ -11,12 +11,12 @@ Then: ``rerun runs/episode.rrd``; ``runs/episode.png`` beside it is a still draw
 from __future__ import annotations
 
 import hydra
-from omegaconf import DictConfig
+from omegaconf import DictConfig, ListConfig
 
 from oceandiv.config import (CONF_DIR, bool_setting, compose_config, float_setting, group_overrides, int_setting,
                              resolve_device, set_threads)
 from oceandiv.envs.baselines import GreedyPolicy
-from oceandiv.experiments.candidates import STAGE_OUTPUTS
+from oceandiv.experiments.candidates import STAGE_OUTPUTS, stage_steps
 from oceandiv.training.builders import make_env, make_transformed_env
 from oceandiv.training.evaluation import load_trained_agent
 from oceandiv.viz.recording import RECORDED_ENV, record_agent_episode
@@ -27,12 +27,16 @@ from oceandiv.viz.rrd_figure import plot_recording
 def main(cfg: DictConfig) -> None:
     set_threads(cfg.threads)
     device = resolve_device(cfg.device)
-    # checked before the checkpoint is loaded
+    # checked before the checkpoint is loaded (the stages against its denoising steps, right after)
     seed, candidate_steps = int_setting(cfg, "seed"), int_setting(cfg, "candidate_steps", 1)
     steps = None if cfg.steps is None else int_setting(cfg, "steps", 1)  # 0 would record nothing
     png = bool_setting(cfg, "png")
     candidates_at = None if cfg.candidates_at is None else int_setting(cfg, "candidates_at", 0)
     episode_s = None if cfg.episode_s is None else float_setting(cfg, "episode_s", above=0.0)
+    if not isinstance(cfg.stages, (list, ListConfig)):
+        raise ValueError(f"stages must be a list of denoising stages (fractions in [0, 1] or step indices), got "
+                         f"{cfg.stages!r}")
+    stages = list(cfg.stages)
     if cfg.stage_output not in STAGE_OUTPUTS:
         raise ValueError(f"stage_output must be one of {list(STAGE_OUTPUTS)}, got {cfg.stage_output!r}")
     groups = group_overrides(cfg)
@@ -41,6 +45,8 @@ def main(cfg: DictConfig) -> None:
         if candidates_at is not None and agent.diffusion_actor is None:
             raise ValueError(f"candidates_at needs a diffusion_td3 checkpoint; checkpoint={cfg.checkpoint} is a "
                              f"{agent.name} run")
+        if candidates_at is not None:  # before the episode: a bad entry would surface at step candidates_at
+            stage_steps(stages, agent.diffusion_actor.n_steps)
     else:
         agent, run_cfg = None, {**compose_config(), **groups}
         if candidates_at is not None:
@@ -58,7 +64,7 @@ def main(cfg: DictConfig) -> None:
         env, policy = make_transformed_env(base, int(run_cfg["agent"]["history_length"])), agent.eval_policy
     path = record_agent_episode(env, policy, cfg.out, steps=steps, agent=agent, cfg=run_cfg,
                                 candidates_at=candidates_at, candidate_steps=candidate_steps,
-                                stages=list(cfg.stages), stage_output=cfg.stage_output, device=device)
+                                stages=stages, stage_output=cfg.stage_output, device=device)
     who = "greedy baseline" if agent is None else f"agent={agent.name}"
     print(f"recording: {path}  (open with: rerun {path}); {who} sea_state={run_cfg['sea_state']['name']} "
           f"controller={run_cfg['controller']['name']}")

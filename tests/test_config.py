@@ -3,6 +3,7 @@
 import dataclasses
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.errors import MissingConfigException
 
@@ -42,6 +43,7 @@ def test_every_controller_composes_and_builds_with_library_defaults(name):
     assert isinstance(ctrl, CONTROLLERS[name][0])
 
 
+# The patterns are anchored: a schema error lists every allowed key after the offending one.
 @pytest.mark.parametrize("overrides, key", [
     (["sea_state.hs_m=-1.0"], "hs_m"),
     (["sea_state.n_components=0"], "n_components"),
@@ -51,20 +53,40 @@ def test_every_controller_composes_and_builds_with_library_defaults(name):
 ])
 def test_bad_sea_state_values_are_rejected_naming_the_key(overrides, key):
     cfg = _compose(overrides)
-    with pytest.raises(ValueError, match=key):
+    with pytest.raises(ValueError, match=rf"^sea_state\.{key}\b"):
         sea_state_from_cfg(cfg.sea_state)
 
 
 @pytest.mark.parametrize("overrides, key", [
     (["controller=pid", "controller.kp=[1.0,2.0,3.0]"], "kp"),
-    (["controller=s_surface", "controller.zeta1=[-1.0,1.0]"], "zeta1"),
+    (["controller=s_surface", "controller.zeta1=[-1.0,1.0]"], r"yaw\.zeta1"),
     (["controller=smc", "controller.switching=bang"], "switching"),
     (["controller=pid", "+controller.gain=3"], "gain"),
 ])
 def test_bad_controller_values_are_rejected_naming_the_key(overrides, key):
     cfg = _compose(overrides)
-    with pytest.raises(ValueError, match=key):
+    with pytest.raises(ValueError, match=rf"^controller\.{key}\b"):
         controller_from_cfg(cfg.controller, dt=0.05)
+
+
+@pytest.mark.parametrize("value", ["2.5", "true", "abc", "0"])
+def test_a_bad_env_count_is_refused_not_truncated(value):
+    from oceandiv.training.builders import make_env
+
+    with pytest.raises(ValueError, match=r"^env\.n_envs must be an integer >= 1, got "):
+        make_env(_compose(["experiment=quick", f"env.n_envs={value}"]))
+
+
+def test_device_names_are_parsed_whole_and_checked_against_the_machine():
+    from oceandiv.config import resolve_device
+
+    assert resolve_device("cpu") == torch.device("cpu") and resolve_device("auto").type in ("cpu", "cuda")
+    for bad in ("cudafoo", "cuda:x", "gpu"):
+        with pytest.raises(ValueError, match=rf"device must be one of auto, cpu, cuda\[:N\], got '{bad}'"):
+            resolve_device(bad)
+    if torch.cuda.device_count() < 8:  # no CUDA here, or fewer than 8 devices: refused by name, not later
+        with pytest.raises(ValueError, match=r"device='cuda:7'"):
+            resolve_device("cuda:7")
 
 
 def test_zero_time_step_is_rejected():

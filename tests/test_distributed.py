@@ -58,9 +58,16 @@ def test_collector_group_defaults_to_local_and_validates_its_keys():
     for over, key in [("collector.num_workers=0", "num_workers"), ("+collector.bogus=1", "bogus"),
                       ("collector.cpus_per_worker=-1", "cpus_per_worker"), ("collector.backend=mpi", "backend"),
                       ("collector.device=tpu", "device"), ("collector.num_workers=abc", "num_workers"),
-                      ("+collector.init_kwargs.address=x", "init_kwargs"), ("collector.sync=maybe", "sync")]:
-        with pytest.raises(ValueError, match=key):
+                      ("+collector.init_kwargs.address=x", "init_kwargs"), ("collector.sync=maybe", "sync"),
+                      ("collector.device=cudafoo", "device"), ("collector.device=cuda:1", "device")]:
+        with pytest.raises(ValueError, match=rf"^collector\.{key}\b"):  # anchored: errors list the allowed keys
             collector_settings(tiny_cfg(extra=[over]))
+    # Ray-only settings given to worker processes on this machine would be ignored: refused by name
+    with pytest.raises(ValueError, match=r"^collector.cpus_per_worker applies to collector=ray only, not to collector="
+                                         r"process .*got \['cpus_per_worker', 'num_cpus'\]"):
+        collector_settings(tiny_cfg(collector="process", extra=["+collector.num_cpus=2",
+                                                                "+collector.cpus_per_worker=2"]))
+    assert collector_settings(tiny_cfg(collector="process", extra=["+collector.num_cpus=null"])).backend == "process"
     if not torch.cuda.is_available():  # local worker processes need the GPU here; Ray workers may have one
         with pytest.raises(ValueError, match=r"collector.device='cuda' but CUDA is not available .* allowed here: cpu"):
             collector_settings(tiny_cfg(collector="process", extra=["collector.device=cuda"]))

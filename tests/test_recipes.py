@@ -96,6 +96,8 @@ def test_resume_continues_the_run_with_its_own_config_and_refuses_another(tmp_pa
     ("record.py", ["steps=0"], "steps must be an integer >= 1, got 0"),
     ("record.py", ["png=maybe"], "png must be true or false, got 'maybe'"),
     ("record.py", ["stage_output=foo"], "stage_output must be one of ['x', 'x0'], got 'foo'"),
+    ("record.py", ["stages=0.5"], "stages must be a list of denoising stages (fractions in [0, 1] or step indices), "
+                                  "got 0.5"),
     ("evaluate.py", ["checkpoint=none.pt", "baseline=no"], "baseline must be true or false, got 'no'"),
     ("baselines.py", ["env=tracking"], "the scripted baselines drive the data-collection task (env=data_collection)"),
     ("baselines.py", ["policies=greedy", "episodes=0"], "episodes must be an integer >= 1, got 0"),

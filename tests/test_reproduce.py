@@ -629,6 +629,13 @@ def test_recording_during_training_writes_rrds_and_leaves_training_unchanged(tmp
     assert not (tmp_path / "every0" / "recordings").exists()
     with pytest.raises(ValueError, match="record.every"):
         TrainingRecorder.from_config(type("T", (), {"cfg": {"record": {"every": -1}}})())
+    from oceandiv.viz.recording import RecordSettings
+
+    with pytest.raises(ValueError, match=r"^record.every must be an integer >= 0, got True$"):  # True is 1
+        RecordSettings(every=True)
+    with pytest.raises(ValueError, match=r"^record.steps must be an integer >= 1, got 2.5$"):
+        RecordSettings(steps=2.5)
+    assert (RecordSettings(every=1e2).every, RecordSettings(seed=7.0).seed) == (100, 7)
 
 
 def test_record_recipe_draws_the_candidates_of_every_stage(quick, tmp_path):
@@ -642,6 +649,34 @@ def test_record_recipe_draws_the_candidates_of_every_stage(quick, tmp_path):
     entities = {c.entity_path for c in RrdReader(rrd).stream()}
     assert {f"/world/candidates/stage_{s}/k{k}" for s in range(3) for k in range(5)} <= entities
     assert "/world/paths/auv1" in entities
+
+
+def test_candidates_are_refused_where_the_recording_would_never_reach_them(quick, tmp_path):
+    """The state after a full episode's last step is terminal, and a step past the recorded ones is
+    never reached: refused before anything is recorded (they used to write a recording without
+    candidates); stages that do not fit the checkpoint's denoising steps, by the recipe before the episode."""
+    from oceandiv.training.evaluation import load_trained_agent
+    from oceandiv.viz.recording import record_agent_episode
+
+    out, _ = quick
+    ckpt = out / "runs" / "diffusion_td3_es_s_surface_s0" / "checkpoints" / "last.pt"
+    agent, cfg = load_trained_agent(ckpt)
+    base = make_env(cfg, n_envs=1, seed=3)
+    env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys_for(base))
+    n = base.cfg.max_steps
+    rrd = tmp_path / "a.rrd"
+    with pytest.raises(ValueError, match=rf"^candidates_at must be an integer step in \[0, {n - 1}\] \(the recorded "
+                                         rf"episode's {n} steps, the last one ending it\), got {n}$"):
+        record_agent_episode(env, agent.eval_policy, rrd, agent=agent, cfg=cfg, candidates_at=n)
+    with pytest.raises(ValueError, match=r"^candidates_at must be an integer step in \[0, 4\] \(the recorded "
+                                         r"episode's 4 steps\), got 5$"):
+        record_agent_episode(env, agent.eval_policy, rrd, agent=agent, cfg=cfg, candidates_at=5, steps=4)
+    assert not rrd.exists()
+    bad = subprocess.run([sys.executable, str(ROOT / "recipes" / "record.py"), f"checkpoint={ckpt}", f"out={rrd}",
+                          "candidates_at=2", "stages=[0,0.5,1]"], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=600)
+    assert bad.returncode != 0 and "mixes step indices (ints) and fractions (floats)" in bad.stderr, bad.stderr[-2000:]
+    assert not rrd.exists()
 
 
 def test_reproduce_refuses_a_flag_it_would_misread_and_takes_one_stage_by_name(tmp_path):

@@ -11,5 +11,5 @@ address: null           # null: start a local Ray instance | auto | host:port | 
 num_cpus: null          # CPUs of the local instance (null: num_workers x cpus_per_worker); ignored with address
 cpus_per_worker: 1.0    # Ray resources reserved by each worker
 gpus_per_worker: 0.0
-device: cpu             # the workers' env + policy device (cpu | cuda | cuda:N)
+device: cpu             # the workers' env + policy device (cpu | cuda: the worker's own GPU, as Ray numbers it from 0)
 init_kwargs: {}         # further ray.init arguments, e.g. {object_store_memory: 200000000, namespace: oceandiv}

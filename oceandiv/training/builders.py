@@ -18,8 +18,8 @@ from torchrl.envs import Compose, DoubleToFloat, TransformedEnv
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.record.loggers import get_logger
 
-from oceandiv.config import (check_against, controller_from_cfg, resolve_device, sea_state_from_cfg, time_hidden_of,
-                             run_seed, to_dict)
+from oceandiv.config import (check_against, controller_from_cfg, int_setting, resolve_device, run_seed,
+                             sea_state_from_cfg, time_hidden_of, to_dict)
 from oceandiv.envs.data_collection import DataCollectionEnv, config_from_dict
 from oceandiv.envs.tracking import TrackingConfig, TrackingEnv
 from oceandiv.envs.transforms import HistoryEncoding
@@ -86,10 +86,9 @@ def make_env(cfg: Mapping[str, Any], n_envs: int | None = None, seed: int | None
     name = env_cfg.pop("name", "data_collection")
     if name not in ENVS:
         raise ValueError(f"env.name must be one of {list(ENVS)}, got {name!r}")
-    n = int(env_cfg.pop("n_envs", 1) if n_envs is None else n_envs)
+    n = int_setting({"env.n_envs": env_cfg.pop("n_envs", 1) if n_envs is None else n_envs}, "env.n_envs",
+                    minimum=1)
     env_cfg.pop("n_envs", None)
-    if n < 1:
-        raise ValueError(f"env.n_envs must be >= 1, got {n}")
     dtype = resolve_dtype(env_cfg.pop("dtype", "float32"))
     compile_ = env_cfg.pop("compile_physics", False)
     if not isinstance(compile_, bool):

@@ -53,6 +53,7 @@ nothing beyond torchrl.
 from __future__ import annotations
 
 import math
+import re
 import warnings
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -172,8 +173,12 @@ class CollectorSettings:
             raise ValueError(f"collector.cpus_per_worker must be > 0, got {self.cpus_per_worker!r}")
         if not (math.isfinite(self.gpus_per_worker) and self.gpus_per_worker >= 0):
             raise ValueError(f"collector.gpus_per_worker must be >= 0, got {self.gpus_per_worker!r}")
-        if not (self.device == "cpu" or self.device.startswith("cuda")):
+        if not (self.device == "cpu" or re.fullmatch(r"cuda(:\d+)?", self.device)):
             raise ValueError(f"collector.device must be cpu, cuda or cuda:N, got {self.device!r}")
+        if self.backend == "ray" and self.device not in ("cpu", "cuda", "cuda:0"):
+            # Ray numbers the GPUs it gives an actor from 0: a worker sees only its own
+            raise ValueError(f"collector.device={self.device!r} with collector=ray: allowed cpu, cuda or cuda:0 (Ray "
+                             "renumbers a worker's GPUs from 0)")
         if self.backend == "process" and self.device.startswith("cuda") and not torch.cuda.is_available():
             # the worker processes run here (a Ray worker may sit on a machine with a GPU)
             raise ValueError(f"collector.device={self.device!r} but CUDA is not available on this machine, where "
@@ -204,6 +209,10 @@ class CollectorSettings:
         return out
 
 
+#: The settings only a Ray collector reads.
+RAY_ONLY_KEYS = ("address", "num_cpus", "cpus_per_worker", "gpus_per_worker", "init_kwargs")
+
+
 def collector_settings(cfg: Mapping[str, Any] | None) -> CollectorSettings:
     """:class:`CollectorSettings` from a composed config's ``collector`` group (absent: ``local``).
 
@@ -214,6 +223,11 @@ def collector_settings(cfg: Mapping[str, Any] | None) -> CollectorSettings:
     if settings.backend == "local" and extra:  # they would be ignored: one in-process collector
         raise ValueError(f"collector.{extra[0]} applies to collector=process or collector=ray, not to "
                          f"collector=local (which takes only backend); got {extra}")
+    defaults = CollectorSettings()
+    ray_only = sorted(k for k in RAY_ONLY_KEYS if k in group and getattr(settings, k) != getattr(defaults, k))
+    if settings.backend == "process" and ray_only:  # they would be ignored: the workers run here
+        raise ValueError(f"collector.{ray_only[0]} applies to collector=ray only, not to collector=process "
+                         f"(which takes backend, num_workers, sync, device); got {ray_only}")
     return settings
 
 
@@ -503,7 +517,8 @@ class RemoteCollection:
             f"({type(error).__name__}: {first}). The run stopped.{where}{note}") from error
 
     def shutdown(self, force: bool = False) -> None:
-        """Stop the workers (and the local Ray instance if this collector started it)."""
+        """Stop the workers. A Ray instance stays up (TorchRL's ``shutdown_ray=False``): a later
+        ``collector=ray`` run in this process reuses it, with the resources it was started with."""
         collector = getattr(self, "collector", None)
         if collector is None:
             return

@@ -23,6 +23,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
+from oceandiv.config import int_setting
 from oceandiv.viz.rerun_log import EpisodeRecorder, record_episode
 
 __all__ = ["TrainingRecorder", "record_agent_episode", "record_trained_episode", "recording_summary",
@@ -37,13 +38,10 @@ class RecordSettings:
     ``steps`` (steps per recording, None = a full episode), ``seed`` (of the recording env)."""
 
     def __init__(self, every: int = 0, steps: int | None = None, seed: int = 20_000):
-        if not (isinstance(every, int) and every >= 0):
-            raise ValueError(f"record.every must be an integer >= 0, got {every!r}")
-        if steps is not None and not (isinstance(steps, int) and steps >= 1):
-            raise ValueError(f"record.steps must be null or an integer >= 1, got {steps!r}")
-        if not isinstance(seed, int):
-            raise ValueError(f"record.seed must be an integer, got {seed!r}")
-        self.every, self.steps, self.seed = every, steps, seed
+        # int_setting: a whole float (1e2) counts, a bool (True is 1) or a fraction is refused by name
+        self.every = int_setting({"record.every": every}, "record.every", minimum=0)
+        self.steps = None if steps is None else int_setting({"record.steps": steps}, "record.steps", minimum=1)
+        self.seed = int_setting({"record.seed": seed}, "record.seed")
 
     @classmethod
     def from_config(cls, cfg: Mapping | None) -> "RecordSettings":
@@ -162,9 +160,13 @@ def record_agent_episode(env, policy: Callable[[TensorDictBase], TensorDictBase]
     if agent is None or agent.diffusion_actor is None or cfg is None:
         raise ValueError("candidates_at needs a diffusion agent (agent=...) and its config (cfg=...)")
     base = unwrap(env)
-    n = base.cfg.max_steps if steps is None else steps
-    if not (isinstance(candidates_at, int) and 0 <= candidates_at <= n):
-        raise ValueError(f"candidates_at must be an integer step in [0, {n}], got {candidates_at!r}")
+    n = base.cfg.max_steps if steps is None else min(steps, base.cfg.max_steps)
+    # the state after the last step of a full episode is terminal: no decision is taken there
+    last = n if n < base.cfg.max_steps else n - 1
+    if isinstance(candidates_at, bool) or not (isinstance(candidates_at, int) and 0 <= candidates_at <= last):
+        raise ValueError(f"candidates_at must be an integer step in [0, {last}] (the recorded episode's {n} steps"
+                         + (", the last one ending it" if last < n else "") + f"), got {candidates_at!r}")
+    logged = False
     with set_exploration_type(ExplorationType.DETERMINISTIC), EpisodeRecorder(path, env) as rec:
         td = env.reset()
         rec.log_step(env)
@@ -173,6 +175,7 @@ def record_agent_episode(env, policy: Callable[[TensorDictBase], TensorDictBase]
                 run = execute_stage_candidates(agent, cfg, base.snapshot(), td, stages, candidate_steps,
                                                stage_output=stage_output, device=device)
                 rec.log_candidates(run.paths, run.stage_labels, run.first_q.mean(-1), env=env)
+                logged = True
             if i == n:
                 break
             out = env.step(policy(td))
@@ -180,4 +183,7 @@ def record_agent_episode(env, policy: Callable[[TensorDictBase], TensorDictBase]
             if bool(out["next", "done"].any()):
                 break
             td = step_mdp(out)
+    if not logged:  # the episode terminated early
+        raise ValueError(f"the episode ended after {i + 1} steps, before candidates_at={candidates_at}; the "
+                         f"recording {path} has the episode without the candidates: pick an earlier step")
     return Path(path)
