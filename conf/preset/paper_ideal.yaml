@@ -9,6 +9,9 @@
 # 'preset.seeds=[2]' 'stages=[fig4]' out_dir=results/paper_ideal_s2 train_jobs=2` after the VM had lost
 # the checkpoints of seeds 0 and 1; its runs were moved into results/paper_ideal/runs/ beside the
 # curves of seeds 0 and 1 copied back from docs/figures/paper_ideal/data/runs/, then `stages=[fig4,results]`.
+# A fourth seed likewise (`'preset.seeds=[3]' 'preset.fig4.seeds=[3]' 'stages=[fig4]'
+# out_dir=results/paper_ideal_s3`), started at b37c1eb and resumed at b37c1eb in the next session, so
+# that its runs draw as seeds 0-2 did (the seeding changes of 419ad67 came in between).
 # Fig. 4 reads training curves only; the other stages stay at two seeds (Figs. 3, 5, 6: seed 0).
 defaults:
   - paper_es
@@ -16,10 +19,10 @@ defaults:
 
 name: paper_ideal
 seeds: [0, 1]
-description: 6 runs of 300 episodes x 1000 s in the ideal sea (30 envs in a worker process, 0.5 updates per frame), 2 seeds (3 for Fig. 4); 1.3-2.6 h a seed with train_jobs=2 on 2 cores (VM-dependent, BENCHMARKS.md)
+description: 6 runs of 300 episodes x 1000 s in the ideal sea (30 envs in a worker process, 0.5 updates per frame), 2 seeds (4 for Fig. 4); 1.3-2.6 h a seed with train_jobs=2 on 2 cores (VM-dependent, BENCHMARKS.md)
 sea_states: [ideal]
 fig4:
-  seeds: [0, 1, 2]
+  seeds: [0, 1, 2, 3]
 fig3:
   sea_state: ideal
 fig5:
