@@ -223,6 +223,17 @@ def test_bad_agent_configs_name_the_key(override, message):
         check_agent_config(cfg["agent"])
 
 
+def test_agent_settings_built_directly_refuse_bools_as_numbers_and_take_constant_betas():
+    """Without the structured config in front (a recipe composing the settings itself), True is not 1."""
+    from oceandiv.training.agent_settings import DiffusionSettings
+
+    with pytest.raises(ValueError, match=r"^agent.diffusion.select_temperature must be a finite number > 0.0, got True"):
+        DiffusionSettings(select_temperature=True)
+    with pytest.raises(ValueError, match=r"^agent.diffusion.channels must be a non-empty list of integers >= 1"):
+        DiffusionSettings(channels=(True, 8))
+    assert DiffusionSettings(beta_start=0.01, beta_end=0.01).beta_end == 0.01  # as DDPMSchedule takes them
+
+
 def test_an_env_acting_outside_the_unit_box_is_refused_by_name():
     """The agents act in [-1, 1]; an env with other action bounds is named, not clipped inconsistently."""
     from omegaconf import OmegaConf

@@ -404,3 +404,21 @@ def test_q_improved_on_chunks_replaces_only_the_first_action(gen):
                           generator=torch.Generator().manual_seed(6))(
         TensorDict({"observation": obs, "chunk": first.unsqueeze(1).expand(B, H, ACT).clone()}, [B]))
     assert not torch.allclose(out["loss_diffusion"], wrong["loss_diffusion"])
+
+
+def test_a_float64_observation_reaches_a_float32_denoiser_in_the_actions_dtype(gen):
+    """As the sampler (DiffusionActor.propose) casts the state: an env without DoubleToFloat in front
+    of float32 networks trains as it samples, instead of failing inside nn.Linear."""
+    class Linear(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.lin = nn.Linear(OBS, ACT)
+
+        def forward(self, x_t, t, state):
+            return x_t + self.lin(state).unsqueeze(1)
+
+    holder = Holder(Linear(), DDPMSchedule())
+    td = ma_batch(gen)
+    td["agents", "observation"] = td["agents", "observation"].double()
+    out = DiffusionLoss(holder, generator=torch.Generator().manual_seed(0))(td)
+    assert out["loss_diffusion"].dtype == torch.float32 and torch.isfinite(out["loss_diffusion"])

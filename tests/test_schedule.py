@@ -269,3 +269,16 @@ def test_ddim_with_partial_eta_follows_song_et_al_eq_12(sched, gen):
     y = sched.sample(lambda x, t: torch.zeros_like(x), (3, 1, 2), 10, "ddim", eta=0.5, noise=z, clip=None)
     y0 = sched.sample(lambda x, t: torch.zeros_like(x), (3, 1, 2), 10, "ddim", eta=0.0, noise=z[:1], clip=None)
     assert not torch.allclose(y, y0)  # eta reaches the sampler
+
+
+def test_loading_another_schedules_state_is_refused():
+    """The sampler's coefficients come from the constructor: loading another schedule's buffers would
+    train (q_sample) on one schedule and sample on another."""
+    ours = DDPMSchedule(100, 1e-3, 0.2)
+    with pytest.raises(ValueError, match=r"diffusion schedule: the loaded state \(100 steps, betas 0.0001 to 0.02\) "
+                                         r"is not this schedule's \(100 steps, betas 0.001 to 0.2\)"):
+        ours.load_state_dict(DDPMSchedule(100, 1e-4, 0.02).state_dict())
+    with pytest.raises(ValueError, match=r"the loaded state \(50 steps"):
+        ours.load_state_dict(DDPMSchedule(50, 1e-3, 0.2).state_dict())
+    ours.load_state_dict(DDPMSchedule(100, 1e-3, 0.2).float().state_dict())  # its own, in float32: fine
+    assert DDPMSchedule(10, 0.01, 0.01).betas.unique().numel() == 1  # constant betas, as the agent config allows

@@ -151,6 +151,23 @@ def test_resume_gives_the_same_parameters_as_an_uninterrupted_run(agent, tmp_pat
     assert rows_a == rows_b
 
 
+def test_a_checkpoint_without_the_noise_module_resumes_at_the_annealed_sigma(tmp_path):
+    """Checkpoints from before the exploration module was saved: the first batch after the resume
+    explores with the sigma annealed to the checkpoint's frames, not the initial one."""
+    extra = ["agent.exploration_anneal_frames=100", "agent.exploration_sigma=0.3", "agent.exploration_sigma_end=0.05"]
+    half = Trainer(tiny_cfg("td3", episodes=2, extra=extra), tmp_path / "half")
+    half.run()
+    data = torch.load(tmp_path / "half" / "checkpoints" / "last.pt", weights_only=False)
+    del data["modules"]["exploration"]
+    old = tmp_path / "old" / "checkpoints" / "last.pt"
+    old.parent.mkdir(parents=True)
+    torch.save(data, old)
+    resumed = Trainer(tiny_cfg("td3", episodes=4, extra=extra), tmp_path / "old")
+    assert resumed.agent.exploration.sigma.item() == pytest.approx(0.3)
+    resumed.load(old)
+    assert resumed.agent.exploration.sigma.item() == pytest.approx(0.3 - 0.25 * 40 / 100, rel=1e-6)
+
+
 @pytest.mark.parametrize("agent", ["diffusion_td3", "td3"])
 def test_resume_from_a_checkpoint_written_mid_episode_continues_exactly(agent, tmp_path):
     """25-step episodes in batches of 10 steps: the 2-episode run stops (and checkpoints) 5 steps into

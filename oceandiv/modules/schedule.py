@@ -80,6 +80,20 @@ class DDPMSchedule(nn.Module):
         self._abar64: list[float] = abar.tolist()
         self._coef_cache: dict[tuple, tuple[list[float], ...]] = {}
 
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # The sampler's coefficients come from the constructor's betas (a float64 host copy), so a
+        # state of another schedule would train on one schedule and sample on another: refused.
+        betas = state_dict.get(prefix + "betas")
+        mine = self.betas.detach().double().cpu()
+        if betas is not None and (betas.shape != mine.shape or not torch.allclose(
+                betas.detach().double().cpu(), mine, rtol=1e-5, atol=1e-10)):
+            def span(b):
+                return f"{b.numel()} steps, betas {float(b[0]):.6g} to {float(b[-1]):.6g}"
+            raise ValueError(f"diffusion schedule: the loaded state ({span(betas)}) is not this schedule's "
+                             f"({span(mine)}); build it with the checkpoint's agent.diffusion.train_steps, "
+                             "beta_start and beta_end")
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     def q_sample(self, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """Draw ``x_t = sqrt(abar_t) x0 + sqrt(1 - abar_t) noise`` (Ho et al. 2020, eq. 4).
 

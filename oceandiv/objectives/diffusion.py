@@ -221,7 +221,7 @@ class DiffusionLoss(LossModule):
         q = self._q(tensordict, action)
         if self.baseline_actor is not None:
             own = self.baseline_actor(tensordict.select(*self.baseline_actor.in_keys))
-            value = self._q(tensordict, own.get(self.baseline_actor.out_keys[0]))
+            value = self._q(tensordict, own.get(self.baseline_actor.out_keys[0]).to(action.dtype))
         else:
             value = q.mean()
         adv = q - value
@@ -259,7 +259,7 @@ class DiffusionLoss(LossModule):
 
         n = lead.numel()
         x0 = chunk.reshape(n, *chunk.shape[-2:])
-        state = obs.reshape(n, obs.shape[-1])
+        state = obs.reshape(n, obs.shape[-1]).to(x0.dtype)  # as DiffusionActor.propose casts it
         schedule = self.actor_network.schedule
         t = torch.randint(schedule.alphas_cumprod.shape[0], (n,), generator=self.generator, device=x0.device)
         noise = torch.randn(x0.shape, generator=self.generator, dtype=x0.dtype, device=x0.device)

@@ -35,13 +35,14 @@ def _positive_int(group: str, key: str, v: Any) -> None:
 
 
 def _finite(group: str, key: str, v: Any, low: float, *, strict: bool) -> None:
-    ok = isinstance(v, (int, float)) and math.isfinite(v) and (v > low if strict else v >= low)
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and (
+        v > low if strict else v >= low)
     if not ok:
         raise ValueError(f"{group}.{key} must be a finite number {'>' if strict else '>='} {low}, got {v!r}")
 
 
 def _widths(group: str, key: str, v: Any) -> None:
-    if not (len(v) >= 1 and all(isinstance(w, int) and w >= 1 for w in v)):
+    if not (len(v) >= 1 and all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in v)):
         raise ValueError(f"{group}.{key} must be a non-empty list of integers >= 1, got {list(v)!r}")
 
 
@@ -88,8 +89,8 @@ class DiffusionSettings:
                 raise ValueError(f"{g}.{key} must be one of {list(allowed)}, got {getattr(self, key)!r}")
         if self.n_steps > self.train_steps:
             raise ValueError(f"{g}.n_steps ({self.n_steps}) must be <= {g}.train_steps ({self.train_steps})")
-        if not 0.0 < self.beta_start < self.beta_end < 1.0:
-            raise ValueError(f"{g}.beta_start and beta_end must satisfy 0 < beta_start < beta_end < 1, got "
+        if not 0.0 < self.beta_start <= self.beta_end < 1.0:  # equal: constant betas, as DDPMSchedule takes
+            raise ValueError(f"{g}.beta_start and beta_end must satisfy 0 < beta_start <= beta_end < 1, got "
                              f"{self.beta_start!r}, {self.beta_end!r}")
         if self.embed_dim % 2 or self.embed_dim < 4:
             raise ValueError(f"{g}.embed_dim must be an even integer >= 4 (sinusoidal embedding), got {self.embed_dim!r}")

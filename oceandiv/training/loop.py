@@ -283,6 +283,10 @@ class Trainer:
         if a.diffusion_actor is not None:
             restore_part(path, "entry", "noise_scale", a.diffusion_actor.set_noise_scale, data.get("noise_scale"))
         restore_part(path, "entry", "progress", lambda v: setattr(self, "progress", Progress(**v)), data["progress"])
+        if a.exploration is not None and "exploration" not in data["modules"]:
+            # a checkpoint from before the noise module was saved: its annealed sigma, as run() sets it,
+            # not the initial one for the first batch after the resume
+            a.exploration.sigma.fill_(a.noise_schedule.value(self.progress.frames))
         if data.get("buffer") is not None:
             load_buffer_state(self.buffer, data["buffer"])
         # RNG streams, env state and the collector's in-flight step are applied by run() once the
