@@ -62,6 +62,7 @@ def _noise_seeds(task_seeds: torch.Tensor) -> torch.Tensor:
     """Seeds of the positioning-noise streams of envs whose task streams have ``task_seeds``."""
     return derive_seeds(task_seeds, _NOISE_SALT)
 
+
 #: Below this many vehicles (``n_envs * n_auv``) a compiled step is dominated by the fixed cost of
 #: each compiled call (~100 us of guards and dispatch at batch 1), not by arithmetic, so the
 #: compiled physics unrolls :data:`SMALL_BATCH_PERIODS` control periods per graph; from it on, one.
@@ -417,7 +418,6 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         # snapshots from before a metric existed start it at zero
         self.metrics = {k: m[k] if k in m.keys() else torch.zeros_like(m["ssn"]) for k in EPISODE_METRICS}
 
-
     # ------------------------------------------------------------------ seeding
     def _set_seed(self, seed: int | None) -> None:
         """Restart every env's stream from ``seed``: the next reset is the first episode of a fresh
@@ -768,8 +768,6 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         feats, metrics = self._features(noise)
         flags = {"terminated": terminated, "truncated": truncated, "done": terminated | truncated}
         return feats, metrics, reward.unsqueeze(-1), flags
-
-
 
 
 def repeat_snapshot(snap: TensorDictBase, k: int, index: int = 0) -> TensorDictBase:
