@@ -308,8 +308,6 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
                           rpm_limits=(0.0, vehicle_model.params.rpm_max), dt=cfg.physics_dt_s,
                           **(autopilot or {}))
         self.loop = ClosedLoop(vehicle_model, pilot, self.ocean)
-        # A fin command at its limit counts as saturated (the autopilot clips to exactly the limit).
-        self._fin_saturated_rad = vehicle_model.params.fin_limit_rad * (1 - 1e-6)
         self._periods_per_call = cfg.substeps
         self._steer_fn, self._advance_fn, self._task_fn = self._steer, self._advance, self._task_update
         if compile_physics:
@@ -672,14 +670,14 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         """
         dt = self.cfg.physics_dt_s
         for _ in range(self._periods_per_call):
-            state, cmd, _, speed = self.loop.substep(state, t, yaw_ref, depth_ref, rpm_ref)
+            state, cmd, saturated, speed = self.loop.substep(state, t, yaw_ref, depth_ref, rpm_ref)
             t = t + dt
             fins = cmd[..., :2]
             # contiguous: the tracker keeps this as its previous command, and a strided view would
             # flip that tensor's strides between steps and resets, recompiling the graph
             self.tracking.update(wrap_angle(yaw_ref - state.eta[..., 5]), depth_ref - state.eta[..., 2],
                                  fins.contiguous())
-            sat_count = sat_count + (fins.abs() >= self._fin_saturated_rad).sum((-1, -2))
+            sat_count = sat_count + saturated[..., :2].sum((-1, -2))
             speed_sum = speed_sum + speed
         return state, t, sat_count, speed_sum
 
