@@ -850,6 +850,65 @@ def test_a_killed_parallel_run_is_named_and_an_interrupt_stops_the_workers(tmp_p
     assert stopped is None or not stopped["complete"]
 
 
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid``, from /proc."""
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rpartition(")")[2].split()
+        except OSError:  # ended while listed
+            continue
+        if int(fields[1]) == pid:
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="reads the process tree from /proc")
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGKILL"])
+def test_a_killed_parent_leaves_no_training_worker_behind(tmp_path, sig):
+    """kill / scancel (SIGTERM) or SIGKILL of the process running train_parallel: its non-daemon
+    worker used to train on, orphaned, for the whole run (here 4000 episodes, minutes)."""
+    import os
+    import signal
+    import time
+
+    ((_, cfg),) = _quick_run_configs({"td3_es_s_surface_s0"}).items()
+    (tmp_path / "cfg.json").write_text(json.dumps(_longer(cfg, 4000)))
+    script = ("import json, pathlib, sys\n"
+              "from oceandiv.experiments.runs import train_parallel\n"
+              "cfg = json.loads(pathlib.Path(sys.argv[1]).read_text())\n"
+              "train_parallel({'long': cfg}, {'long': pathlib.Path(sys.argv[2])}, jobs=1, log=lambda m: None)\n")
+    parent = subprocess.Popen([sys.executable, "-c", script, str(tmp_path / "cfg.json"), str(tmp_path / "long")])
+    workers = []
+    try:
+        deadline = time.monotonic() + 120
+        while read_run(tmp_path / "long") is None:  # the worker has begun the run
+            assert parent.poll() is None and time.monotonic() < deadline, "the worker did not start the run"
+            time.sleep(0.2)
+        workers = [p for p in _children(parent.pid) if "spawn_main" in Path(f"/proc/{p}/cmdline").read_text()]
+        assert workers, "no training worker found"
+        os.kill(parent.pid, getattr(signal, sig))
+        parent.wait(30)
+        deadline = time.monotonic() + 60
+        while any(_alive(p) for p in workers):
+            assert time.monotonic() < deadline, f"training worker(s) {workers} outlived their parent's {sig}"
+            time.sleep(0.2)
+    finally:
+        parent.kill()
+        for p in workers:
+            if _alive(p):
+                os.kill(p, signal.SIGKILL)
+    assert not read_run(tmp_path / "long")["complete"]
+
+
 @pytest.mark.parametrize("name", sorted(p.stem for p in (ROOT / "conf" / "preset").glob("*.yaml")))
 def test_every_preset_composes_each_run_it_plans(name, tmp_path):
     """Each preset's overrides compose into valid training settings (a typo fails here, not hours in)."""

@@ -226,8 +226,33 @@ def _wall_from_fps_log(run_dir: Path, frames: int) -> float | None:
     return None
 
 
+def _exit_with_parent() -> None:
+    """SIGTERM this process once the process that spawned it has ended, however it ended.
+
+    A training worker is not a daemon (its collector has worker processes of its own), so without
+    this a parent stopped by SIGTERM (``kill``, Slurm's ``scancel``), SIGKILL or the OOM killer
+    leaves it training, orphaned, for hours, and a rerun trains the same run directory beside it.
+    The watch waits on the parent's sentinel (closed by the OS when the parent ends); TorchRL's
+    collector workers end with their own parent, this worker, in turn."""
+    import multiprocessing
+    import os
+    import signal
+    import threading
+
+    parent = multiprocessing.parent_process()
+    if parent is None:
+        return
+
+    def watch() -> None:
+        parent.join()
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _train_in_worker(index: int, cfg: Mapping, run_dir: Path, force: bool, name: str, command: str | None,
                      results) -> None:
+    _exit_with_parent()
     try:
         set_threads(cfg.get("threads", 1))
         record = ensure_trained(cfg, run_dir, force=force, log=functools.partial(print, flush=True), name=name,
@@ -259,7 +284,8 @@ def train_parallel(configs: Mapping[Any, Mapping], run_dirs: Mapping[Any, Path],
     A failing run, by an exception or by its process dying (e.g. killed for memory), does not stop
     the others: once all have ended, a :class:`RuntimeError` names each failed run and its error.
     If this process is interrupted (Ctrl-C, an exception in ``on_done``), the running workers are
-    terminated before the exception propagates. Either way finished runs keep their records and
+    terminated before the exception propagates; if it is killed (SIGTERM, SIGKILL), each worker
+    terminates itself when it sees its parent gone. Either way finished runs keep their records and
     interrupted ones resume from their last checkpoint on the next call. Returns the records by key."""
     import multiprocessing
     import queue
