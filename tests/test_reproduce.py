@@ -27,9 +27,10 @@ from oceandiv.envs.transforms import unwrap
 from oceandiv.experiments.rollouts import shared_start
 from oceandiv.config import compose_config
 from oceandiv.experiments.pipeline import STAGES, plan_runs, preset_run_config, reproduce
-from oceandiv.experiments.runs import ensure_trained, read_run, train_parallel, unusable_because
+from oceandiv.experiments.runs import Unusable, ensure_trained, read_run, train_parallel, unusable_because
 from oceandiv.experiments.table2 import table2_markdown
 from oceandiv.training.builders import keys_for, make_agent, make_env, make_transformed_env
+from oceandiv.training.checkpoint import checkpoint_path
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["experiment=quick", "env.episode_s=10.0", "train.episodes=2", "train.warmup_frames=10",
@@ -542,9 +543,20 @@ def test_ensure_trained_skips_resumes_and_refuses_another_config(tmp_path, monke
     # what train=false accepts and plan_only lists as complete: the same criteria
     rec = read_run(tmp_path / "run")
     assert unusable_because(rec, cfg, tmp_path / "run") is None
-    assert unusable_because(rec, longer, tmp_path / "run") == "2 of 4 episodes"
-    assert "another config" in unusable_because(rec, compose_config([*TINY, "agent=td3", "seed=4"]), tmp_path / "run")
-    assert unusable_because(None, cfg, tmp_path / "nowhere") == "missing"
+    assert unusable_because(rec, longer, tmp_path / "run") == Unusable("short", "2 of 4 episodes")
+    other = unusable_because(rec, compose_config([*TINY, "agent=td3", "seed=4"]), tmp_path / "run")
+    assert other.kind == "other_config" and str(other).startswith("a run of another config (differs at ['seed'")
+    assert unusable_because(None, cfg, tmp_path / "nowhere") == Unusable("missing", "missing")
+    (tmp_path / "run" / "training_curves.csv").rename(tmp_path / "curves.csv")
+    assert unusable_because(rec, cfg, tmp_path / "run").kind == "no_curves"
+    (tmp_path / "curves.csv").rename(tmp_path / "run" / "training_curves.csv")
+    checkpoint_path(tmp_path / "run").rename(tmp_path / "last.pt")
+    assert unusable_because(rec, cfg, tmp_path / "run").kind == "no_checkpoint"
+    assert unusable_because(rec, cfg, tmp_path / "run", need_checkpoint=False) is None
+    (tmp_path / "last.pt").rename(checkpoint_path(tmp_path / "run"))  # back, for the resume below
+    assert unusable_because({**rec, "complete": False}, cfg, tmp_path / "run").kind == "unfinished"
+    with pytest.raises(ValueError, match=r"Unusable.kind must be one of \['missing', "):
+        Unusable("gone", "gone")
     more = ensure_trained(longer, tmp_path / "run", log=logs.append, command="python two.py")
     assert more["status"] == "resumed" and more["episodes"] == 4
     assert more["code"] == read_run(tmp_path / "run")["code"] == ["aaaaaaaaaaaa", "bbbbbbbbbbbb"]

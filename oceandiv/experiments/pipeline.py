@@ -40,7 +40,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from oceandiv.config import compose_config
-from oceandiv.experiments.runs import (RunSpec, code_version, ensure_trained, read_run, run_config,
+from oceandiv.experiments.runs import (RunSpec, Unusable, code_version, ensure_trained, read_run, run_config,
                                        train_parallel, unusable_because)
 from oceandiv.training.checkpoint import checkpoint_path
 
@@ -219,7 +219,7 @@ class _RunState:
     run_dir: Path
     config: dict
     record: dict | None
-    why: str | None
+    why: Unusable | None
     loaded_by: tuple[str, ...]  # the requested stages that load its checkpoint (none: curves only)
 
 
@@ -363,7 +363,7 @@ def _print_plan(stages: Sequence[str], preset: Mapping, out: Path, log: Callable
     for r in _run_states(stages, preset, out):
         rc = r.config
         frames = int(rc["train"]["episodes"]) * int(round(float(rc["env"]["episode_s"]) / float(rc["env"]["rl_dt_s"])))
-        state = ("complete" if r.loaded_by else "complete (curves)") if r.why is None else r.why
+        state = ("complete" if r.loaded_by else "complete (curves)") if r.why is None else r.why.reason
         plan.append({"run": r.spec.name, "episodes": rc["train"]["episodes"], "frames": frames,
                      "updates_per_step": rc["train"]["updates_per_step"], "state": state})
         log(f"{r.spec.name}: {rc['train']['episodes']} episodes, {frames} frames, "
@@ -423,19 +423,19 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     # Which runs stand as they are, before anything is written: a refused call leaves the manifest alone.
     usable, to_train = [], []
     for r in states:
-        if r.why is None and (not r.loaded_by or not train):
+        kind = r.why.kind if r.why else None
+        if kind is None and (not r.loaded_by or not train):
             usable.append(r)
         elif not train:
             raise ValueError(f"run {r.spec.name} in {out / 'runs'} is {r.why}, and train=false")
-        elif r.why and r.why.startswith("a run of another config"):
+        elif kind == "other_config":
             # ensure_trained refuses it too, but only when it reaches it: after the runs before it trained
             raise ValueError(f"run {r.spec.name} in {out / 'runs'} is {r.why}; delete {r.run_dir}, pass "
                              "force=true to retrain every run, or choose another out_dir")
-        elif (r.why == "without its checkpoint" or r.why and r.why.endswith(" episodes")
-              and not checkpoint_path(r.run_dir).is_file()):
+        elif kind == "no_checkpoint" or kind == "short" and not checkpoint_path(r.run_dir).is_file():
             # finished, but its checkpoint is gone: retraining it from scratch (to load its policy, or to
             # extend it to more episodes) would silently replace its curves and cost its whole budget
-            need = (f"which stage(s) {list(r.loaded_by)} load" if r.why == "without its checkpoint" else
+            need = (f"which stage(s) {list(r.loaded_by)} load" if kind == "no_checkpoint" else
                     f"so it cannot be continued to more episodes ({r.why})")
             raise ValueError(f"run {r.spec.name} in {out / 'runs'} is complete but without its checkpoint, {need}; "
                              f"delete {r.run_dir} to retrain it from scratch, or request only stages that read "

@@ -32,7 +32,7 @@ from oceandiv.experiments.io import read_csv, write_csv
 from oceandiv.training.checkpoint import checkpoint_path
 
 __all__ = ["RunSpec", "compose_config", "run_config", "ensure_trained", "train_parallel", "read_run",
-           "training_rows", "code_version", "IGNORED_KEYS"]
+           "training_rows", "code_version", "unusable_because", "Unusable", "UNUSABLE_KINDS", "IGNORED_KEYS"]
 
 #: Config keys that do not change what a run computes (budget length aside): a run that differs
 #: from the requested one only there is reused (:data:`oceandiv.config.RUN_INDEPENDENT_KEYS`).
@@ -85,26 +85,47 @@ def training_rows(run_dir: str | Path) -> list[dict]:
     return read_csv(Path(run_dir) / "training_curves.csv")
 
 
+@dataclass(frozen=True)
+class Unusable:
+    """Why a run cannot stand for a config: ``kind`` (one of :data:`UNUSABLE_KINDS`) for code to act
+    on, ``reason`` (``str()`` of it) for people."""
+
+    kind: str
+    reason: str
+
+    def __post_init__(self):
+        if self.kind not in UNUSABLE_KINDS:
+            raise ValueError(f"Unusable.kind must be one of {list(UNUSABLE_KINDS)}, got {self.kind!r}")
+
+    def __str__(self) -> str:
+        return self.reason
+
+
+#: :attr:`Unusable.kind`: no ``run.json``; a run of another config; stopped before its budget;
+#: complete with fewer episodes than asked; without ``training_curves.csv``; without its checkpoint.
+UNUSABLE_KINDS = ("missing", "other_config", "unfinished", "short", "no_curves", "no_checkpoint")
+
+
 def unusable_because(record: Mapping | None, cfg: Mapping, run_dir: str | Path, *,
-                     need_checkpoint: bool = True) -> str | None:
+                     need_checkpoint: bool = True) -> Unusable | None:
     """Why the run in ``run_dir`` (its ``run.json`` ``record``) cannot stand for ``cfg``, or None if it
     can: it is missing or unfinished, of another config, shorter than ``cfg`` asks, or without its
     training curves or (``need_checkpoint``: a stage loads its policy) its checkpoint. What
     :func:`ensure_trained` skips, ``train=false`` accepts."""
     run_dir = Path(run_dir)
     if record is None:
-        return "missing"
+        return Unusable("missing", "missing")
     diff = config_differences(record["config"], cfg)
     if diff:
-        return f"a run of another config (differs at {diff})"
+        return Unusable("other_config", f"a run of another config (differs at {diff})")
     if not record.get("complete"):
-        return "unfinished"
+        return Unusable("unfinished", "unfinished")
     if int(record.get("episodes", 0)) < int(cfg["train"]["episodes"]):
-        return f"{record.get('episodes', 0)} of {cfg['train']['episodes']} episodes"
+        return Unusable("short", f"{record.get('episodes', 0)} of {cfg['train']['episodes']} episodes")
     if not (run_dir / "training_curves.csv").is_file():
-        return "without its training curves"
+        return Unusable("no_curves", "without its training curves")
     if need_checkpoint and not checkpoint_path(run_dir).is_file():
-        return "without its checkpoint"
+        return Unusable("no_checkpoint", "without its checkpoint")
     return None
 
 
