@@ -10,7 +10,6 @@ lengths). Either way the error is a ``ValueError`` that names the offending key,
 from __future__ import annotations
 
 import dataclasses
-import math
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -21,6 +20,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from oceandiv.checks import is_real
 from oceandiv.control.autopilot import CONTROLLERS
 from oceandiv.physics.ocean import SeaState
 
@@ -192,8 +192,7 @@ def float_setting(cfg: Mapping[str, Any], key: str, above: float | None = None) 
     else a ValueError naming ``key``."""
     v = cfg[key]
     allowed = "a finite number" + (f" > {above}" if above is not None else "")
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or \
-            (above is not None and not v > above):
+    if not is_real(v) or (above is not None and not v > above):
         raise ValueError(f"{key} must be {allowed}, got {v!r}")
     return float(v)
 

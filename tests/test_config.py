@@ -234,6 +234,23 @@ def test_agent_settings_built_directly_refuse_bools_as_numbers_and_take_constant
     assert DiffusionSettings(beta_start=0.01, beta_end=0.01).beta_end == 0.01  # as DDPMSchedule takes them
 
 
+@pytest.mark.parametrize("settings, kwargs, message", [
+    ("training.loop.TrainSettings", dict(episodes=True), r"^train.episodes must be an integer >= 1, got True"),
+    ("training.loop.TrainSettings", dict(updates_per_step=True),
+     r"^train.updates_per_step must be a finite number >= 0, got True"),
+    ("training.evaluation.EvalSettings", dict(seeds=True), r"^eval.seeds must be an integer >= 1, got True"),
+    ("training.distributed.CollectorSettings", dict(num_workers=True),
+     r"^collector.num_workers must be an integer >= 1, got True"),
+])
+def test_train_eval_and_collector_settings_built_directly_refuse_bools_as_numbers(settings, kwargs, message):
+    """Python's True is an int; a settings class built without the structured config must still refuse it."""
+    import importlib
+
+    module, name = settings.rsplit(".", 1)
+    with pytest.raises(ValueError, match=message):
+        getattr(importlib.import_module(f"oceandiv.{module}"), name)(**kwargs)
+
+
 def test_an_env_acting_outside_the_unit_box_is_refused_by_name():
     """The agents act in [-1, 1]; an env with other action bounds is named, not clipped inconsistently."""
     from omegaconf import OmegaConf

@@ -14,7 +14,7 @@ from torchrl.envs import GymEnv, check_env_specs
 import oceandiv  # noqa: F401  (registers the gymnasium ids)
 from oceandiv.envs.baselines import GreedyPolicy, RandomPolicy, make_baseline
 from oceandiv.envs.data_collection import (EPISODE_METRICS, DataCollectionConfig, DataCollectionEnv,
-                                           RewardWeights, repeat_snapshot)
+                                           RewardWeights, config_from_dict, repeat_snapshot)
 from oceandiv.envs.tracking import TrackingConfig, TrackingEnv
 from oceandiv.physics.kinematics import wrap_angle
 from oceandiv.physics.ocean import ocean_stream_seeds
@@ -118,6 +118,60 @@ def test_set_seed_replays_the_episodes_of_a_fresh_env():
     used.set_seed(5)
     torch.testing.assert_close(_layout(used), first, rtol=0, atol=0)
     torch.testing.assert_close(_layout(used), second, rtol=0, atol=0)
+
+
+def test_after_set_seed_each_env_starts_the_seeded_first_episode_at_its_own_reset():
+    """TorchRL merges only the masked envs' reset outputs: a partial reset after set_seed must start
+    those envs alone (on their seeded first episodes), the others run on and start theirs later."""
+    first = _layout(make(2, "es", seed=5))
+    used, policy = make(2, "es", seed=9), GreedyPolicy(SHORT)
+    td = used.reset()
+    for _ in range(3):
+        td = used.step(policy(td))["next"].clone()
+    used.set_seed(5)
+    eta, layout = used.vehicles.eta.clone(), used.sensor_pos.clone()
+    td = used.reset(td.set("_reset", torch.tensor([[True], [False]])))
+    assert torch.equal(used.sensor_pos[0], first[0]) and torch.equal(used.sensor_pos[1], layout[1])
+    assert torch.equal(used.vehicles.eta[1], eta[1]) and used.steps.tolist() == [0, 3]
+    td = used.step(policy(td))["next"].clone()
+    used.reset(td.set("_reset", torch.tensor([[False], [True]])))
+    assert torch.equal(used.sensor_pos[1], first[1]) and used.steps.tolist() == [1, 0]
+
+
+@pytest.mark.parametrize("tracking", [False, True], ids=["data_collection", "tracking"])
+def test_a_first_reset_with_a_partial_mask_is_refused(tracking):
+    """Before any reset the unmasked envs have no episode, and TorchRL would merge only the masked
+    envs' outputs: the first reset must be whole."""
+    env = TrackingEnv(batch_size=2) if tracking else make(2)
+    with pytest.raises(ValueError, match=r"first reset of a \w+ must reset all 2 envs; its '_reset' mask selects 1"):
+        env.reset(TensorDict({"_reset": torch.tensor([[True], [False]])}, batch_size=[2]))
+    env.reset(TensorDict({"_reset": torch.tensor([[True], [True]])}, batch_size=[2]))
+    env.reset(TensorDict({"_reset": torch.tensor([[True], [False]])}, batch_size=[2]))  # now it may be partial
+
+
+@pytest.mark.parametrize("build", [
+    lambda seed: make(1, seed=seed), lambda seed: TrackingEnv(seed=seed),
+    lambda seed: make(1).set_seed(seed), lambda seed: TrackingEnv().set_seed(seed)],
+    ids=["data_collection", "tracking", "data_collection.set_seed", "tracking.set_seed"])
+@pytest.mark.parametrize("seed", [None, 1.5, True, "3"])
+def test_a_seed_that_is_not_an_integer_is_refused_by_name(build, seed):
+    with pytest.raises(ValueError, match=f"seed must be an integer, got {seed!r}"):
+        build(seed)
+
+
+def test_a_negative_first_env_is_refused():
+    with pytest.raises(ValueError, match="first_env must be an integer >= 0, got -1"):
+        make(1, first_env=-1)
+
+
+def test_a_step_without_the_action_key_names_it():
+    env = make(1)
+    td = env.reset().set("action", torch.zeros(1, 2, 3))  # a single-agent key on the multi-agent env
+    with pytest.raises(KeyError, match=r"no action \('agents', 'action'\); it holds .*'action'"):
+        env.step(td)
+    tracking = TrackingEnv()
+    with pytest.raises(KeyError, match=r"no action 'action'"):
+        tracking.step(tracking.reset())
 
 
 def test_a_partial_reset_leaves_the_other_envs_streams_alone():
@@ -244,6 +298,10 @@ def test_snapshot_restore_reproduces_the_continuation_exactly():
     policy.gen.set_state(gen_state)
     second = continue_(env, td.clone())
     assert torch.equal(first, second)
+    never_reset = make(2, "es", seed=77, cfg=NOISY)  # its seabed and waves come from the snapshot alone
+    never_reset.restore(snap)
+    policy.gen.set_state(gen_state)
+    assert torch.equal(continue_(never_reset, td.clone()), first)
 
     # one env's state cloned K times: every clone continues like the original under one action
     k_env = make(3, "es", seed=999, cfg=NOISY)
@@ -350,10 +408,22 @@ def test_wrong_action_shape_raises():
     (dict(episode_s=10.5), "episode_s"),
     (dict(reward=None), r"env.reward must be a mapping of the weights \['approach'"),
     (dict(reward={"energi": 0.1}), r"unknown env.reward key\(s\) \['energi'\]; allowed: \['approach', "),
+    # a YAML true is not a count or a length (bool is a subclass of int in Python)
+    (dict(n_auv=True), "env.n_auv must be an integer >= 1, got True"),
+    (dict(buffer_init_max=True), "env.buffer_init_max"),
+    (dict(area_m=True), "env.area_m must be a finite number > 0, got True"),
+    (dict(collision_m=False), "env.collision_m"),
+    (dict(min_collect_fill=True), "env.min_collect_fill"),
+    (dict(reward=dict(collect=True)), "env.reward.collect"),
+    (dict(data_rates=(4.0, True)), "env.data_rates must be a sequence of finite numbers"),
+    (dict(data_rates=4), "env.data_rates must be a sequence of numbers, got 4"),
+    (dict(data_rates="4"), "env.data_rates must be a sequence of numbers, got '4'"),
 ])
 def test_bad_config_values_fail_at_construction_naming_the_key(kwargs, key):
     with pytest.raises(ValueError, match=key):
         DataCollectionConfig(**kwargs)
+    with pytest.raises(ValueError, match=key):  # the config group's dict, as Hydra gives it
+        config_from_dict(kwargs)
 
 
 def test_a_throttle_range_beyond_the_propeller_is_refused():
@@ -364,7 +434,10 @@ def test_a_throttle_range_beyond_the_propeller_is_refused():
 
 @pytest.mark.parametrize("kwargs, key", [(dict(segment_s=0.2), "segment_s"), (dict(rpm=3000.0), "rpm"),
                                          (dict(depth_range_m=(10.0, 20.0, 30.0)), r"depth_range_m must be \[min, max\]"),
-                                         (dict(depth_range_m=5.0), r"depth_range_m must be \[min, max\] \(m\), got 5.0")])
+                                         (dict(depth_range_m=5.0), r"depth_range_m must be \[min, max\] \(m\), got 5.0"),
+                                         (dict(depth_range_m=("10", 20.0)), r"depth_range_m must be \[min, max\]"),
+                                         (dict(episode_steps=True), "episode_steps must be an integer >= 1, got True"),
+                                         (dict(rpm=True), "rpm must be a finite number > 0, got True")])
 def test_bad_tracking_config_values_name_the_key(kwargs, key):
     from oceandiv.envs.tracking import TrackingConfig
 

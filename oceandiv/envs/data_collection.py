@@ -31,7 +31,7 @@ Model (the predecessor task of Xu et al., see the paper's ref. [30]):
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields
 
 import torch
@@ -39,11 +39,12 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from oceandiv.checks import checked_seed, is_int, is_real
 from oceandiv.compiling import compile_step
 from oceandiv.control.autopilot import Autopilot, build_controller, controller_config
 from oceandiv.control.metrics import TrackingStats
 from oceandiv.envs.snapshot import SnapshotMixin
-from oceandiv.envs.specs import done_spec
+from oceandiv.envs.specs import done_spec, step_action
 from oceandiv.physics.acoustics import AcousticChannel
 from oceandiv.physics.energy import PropulsionEnergy
 from oceandiv.physics.kinematics import wrap_angle
@@ -100,7 +101,7 @@ class RewardWeights:
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            if not (is_real(v) and v >= 0):
                 _fail(f"reward.{f.name}", "a finite number >= 0", v)
 
 
@@ -144,13 +145,13 @@ class DataCollectionConfig:
                 raise ValueError(f"unknown env.reward key(s) {bad}; allowed: {sorted(allowed)}")
             object.__setattr__(self, "reward", RewardWeights(**self.reward))
         for key in ("seabed_depth_m", "data_rates"):
-            try:
-                values = tuple(float(v) for v in getattr(self, key))
-            except (TypeError, ValueError):
-                _fail(key, "a sequence of numbers", getattr(self, key))
-            if not all(math.isfinite(v) for v in values):
-                _fail(key, "finite numbers", getattr(self, key))
-            object.__setattr__(self, key, values)
+            values = getattr(self, key)
+            if isinstance(values, (str, bytes)) or not isinstance(values, Iterable):
+                _fail(key, "a sequence of numbers", values)
+            values = tuple(values)
+            if not all(is_real(v) for v in values):
+                _fail(key, "a sequence of finite numbers", getattr(self, key))
+            object.__setattr__(self, key, tuple(float(v) for v in values))
         if len(self.seabed_depth_m) != 2:
             _fail("seabed_depth_m", "(min, max): two depths in m", self.seabed_depth_m)
         if not isinstance(self.terminate_on_collision, bool):
@@ -159,19 +160,19 @@ class DataCollectionConfig:
             _fail("reward", f"a mapping of the weights {[f.name for f in fields(RewardWeights)]}", self.reward)
         for key in ("n_auv", "n_sensors"):
             v = getattr(self, key)
-            if not (isinstance(v, int) and v >= 1):
+            if not (is_int(v) and v >= 1):
                 _fail(key, "an integer >= 1", v)
         for key in ("area_m", "rl_dt_s", "physics_dt_s", "episode_s", "buffer_capacity", "collect_radius_m",
                     "packet_mbit", "depth_step_m", "yaw_step_rad", "rpm_per_unit", "start_altitude_m"):
             v = getattr(self, key)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            if not (is_real(v) and v > 0):
                 _fail(key, "a finite number > 0", v)
         for key in ("sensor_margin_m", "start_separation_m", "priority_alpha", "collision_m", "proximity_m",
                     "min_altitude_m", "min_depth_m", "positioning_noise_m"):
             v = getattr(self, key)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            if not (is_real(v) and v >= 0):
                 _fail(key, "a finite number >= 0", v)
-        if not (isinstance(self.min_collect_fill, (int, float)) and 0 <= self.min_collect_fill <= 1):
+        if not (is_real(self.min_collect_fill) and 0 <= self.min_collect_fill <= 1):
             _fail("min_collect_fill", "a fraction in [0, 1]", self.min_collect_fill)
         lo, hi = self.seabed_depth_m
         if not (0 < lo < hi):
@@ -187,7 +188,7 @@ class DataCollectionConfig:
             _fail("episode_s", f"a whole multiple of rl_dt_s = {self.rl_dt_s}", self.episode_s)
         if not self.data_rates or min(self.data_rates) <= 0:
             _fail("data_rates", "a non-empty tuple of rates > 0 (units/s)", self.data_rates)
-        if not (isinstance(self.buffer_init_max, int) and 0 <= self.buffer_init_max <= self.buffer_capacity):
+        if not (is_int(self.buffer_init_max) and 0 <= self.buffer_init_max <= self.buffer_capacity):
             _fail("buffer_init_max", f"an integer in [0, buffer_capacity={self.buffer_capacity}]",
                   self.buffer_init_max)
         if self.n_auv > self.n_sensors:
@@ -282,8 +283,13 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         kw = dict(device=device, dtype=dtype)
         self._kw = kw
 
+        if not (is_int(first_env) and first_env >= 0):
+            raise ValueError(f"first_env must be an integer >= 0, got {first_env!r}")
         self.first_env = int(first_env)
-        self.rng = BatchRNG(env_seeds(seed, E, first_env), device=device)
+        # the streams an env's first episode draws from, restarted by set_seed
+        self._seeded = env_seeds(checked_seed(seed), E, first_env, device)
+        self._fresh = torch.ones(E, dtype=torch.bool, device=device)
+        self.rng = BatchRNG(self._seeded, device=device)
         # The positioning noise and the sea draw from streams of their own, derived from the task
         # stream's seed: with and without noise, and in every sea state, the same seed gives the same
         # task (seabed, sensor layout, data rates and arrivals, AUV starts).
@@ -412,25 +418,42 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         return {"metrics": dict(self.metrics)}
 
     def _restore_extra(self, snap: TensorDictBase) -> None:
+        self._fresh = torch.zeros_like(self._fresh)  # a snapshot is of running episodes
         m = snap["metrics"]
         # snapshots from before a metric existed start it at zero
         self.metrics = {k: m[k] if k in m.keys() else torch.zeros_like(m["ssn"]) for k in EPISODE_METRICS}
 
     # ------------------------------------------------------------------ seeding
     def _set_seed(self, seed: int | None) -> None:
-        """Restart every env's stream from ``seed``: the next reset is the first episode of a fresh
-        env built with that seed (whatever ran before)."""
-        self.rng.reseed(env_seeds(0 if seed is None else int(seed), self.n_envs, self.first_env, self.device))
+        """Restart every env's streams from ``seed`` (an integer): each env's next reset, whichever
+        ``_reset`` mask it comes with, is the first episode of a fresh env built with that seed.
+        Envs that do not reset at once run their episodes on, their noise and sea streams restarted."""
+        self._seeded = env_seeds(checked_seed(seed), self.n_envs, self.first_env, self.device)
+        self.rng.reseed(self._seeded)
         self._reseed_derived()
-        self._started = False
+        self._fresh = torch.ones_like(self._fresh)
+
+    def _start_streams(self, m: torch.Tensor) -> None:
+        """Streams of the envs ``m`` that start an episode: an env fresh from construction or
+        :meth:`_set_seed` starts its seeded stream, any other the next one of its sequence."""
+        self.rng.reseed(mask=m & ~self._fresh)
+        self.rng.reseed(self._seeded, mask=m & self._fresh)
+        self._reseed_derived(m)
+        self._fresh = self._fresh & ~m
 
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         E, A, N, cfg = self.n_envs, self.n_auv, self.cfg.n_sensors, self.cfg
         mask = None
-        # The first reset sets up every env, whatever the mask says
-        if self._started and tensordict is not None and "_reset" in tensordict.keys():
+        if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict["_reset"].reshape(E)
+        if not self._started and mask is not None:
+            # TorchRL merges only the masked envs' outputs, and the others have no episode yet
+            if not bool(mask.all()):
+                raise ValueError(f"the first reset of a DataCollectionEnv must reset all {E} envs; its "
+                                 f"'_reset' mask selects {int(mask.sum())} (call reset() without one)")
+            mask = None
+        if mask is not None:
             # Envs that do not reset keep their streams as they were: a batch then draws what its
             # envs would draw one by one, whenever the others reset
             streams = self._streams()
@@ -440,13 +463,9 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
                 for name, r in streams.items():
                     r.counter = kept[name]
                 return obs
-            self.rng.reseed(mask=mask)
-            self._reseed_derived(mask)
-        elif self._started:
-            self.rng.reseed()
-            self._reseed_derived()
-        self._started = True
         m = torch.ones(E, dtype=torch.bool, device=self.device) if mask is None else mask
+        self._start_streams(m)
+        self._started = True
         dt = self.sim_dtype
         rng = self.rng
 
@@ -620,7 +639,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         cfg = self.cfg
-        action = self._checked_action(tensordict.get(("agents", "action")))
+        action = self._checked_action(step_action(tensordict, ("agents", "action")))
         hovering = self._steer_fn(action)
 
         state, t, sat_count = self.vehicles, self.t_s, self.sat_count
@@ -783,7 +802,4 @@ def config_from_dict(d: dict | None) -> DataCollectionConfig:
     unknown = sorted(set(d) - allowed)
     if unknown:
         raise ValueError(f"unknown env config key(s) {unknown}; allowed: {sorted(allowed)}")
-    for key in ("seabed_depth_m", "data_rates"):
-        if key in d:
-            d[key] = tuple(d[key])
     return DataCollectionConfig(**d)

@@ -28,7 +28,8 @@ class SnapshotMixin:
     noise, sea), each with the function of the task streams' seeds that seeds it: they restart with
     the task stream (:meth:`_reseed_derived`), and a snapshot from before one existed restores it
     derived from the task stream's seed, restarted (the continuation then draws other numbers there
-    than the code that wrote the snapshot)."""
+    than the code that wrote the snapshot). A component with a ``restored()`` method has it called
+    once its state is set, to rebuild what derives from that state."""
 
     _STATE_ATTRS: tuple[str, ...] = ()
     _COMPONENT_STATE: dict[str, tuple[str, ...]] = {}
@@ -74,7 +75,7 @@ class SnapshotMixin:
         if tuple(snap.batch_size) != (self.n_envs,):
             raise ValueError(f"snapshot has batch size {list(snap.batch_size)}, env has [{self.n_envs}]; "
                              "use repeat_snapshot() to tile one env's state")
-        snap = snap.clone()
+        snap = snap.to(self.device).clone()  # a snapshot saved on another device loads here
         for k in self._STATE_ATTRS:
             setattr(self, k, snap[k])
         v = snap["vehicles"]
@@ -86,7 +87,7 @@ class SnapshotMixin:
                 continue
             for k, val in snap[name].items():
                 setattr(obj, k, val)
-        if self.loop.ocean.sea.has_waves:
-            self.loop.ocean.waves._pack()  # the orbital-velocity constants derive from the components
+            if hasattr(obj, "restored"):
+                obj.restored()
         self._started = True  # a snapshot is of running episodes: the next reset starts new ones
 

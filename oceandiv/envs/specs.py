@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import torch
+from tensordict import TensorDictBase
 from torchrl.data import Categorical, Composite
 
-__all__ = ["done_spec"]
+__all__ = ["done_spec", "step_action"]
 
 
 def done_spec(n_envs: int, device) -> Composite:
@@ -13,3 +14,14 @@ def done_spec(n_envs: int, device) -> Composite:
     def flag():
         return Categorical(2, (n_envs, 1), dtype=torch.bool, device=device)
     return Composite(done=flag(), terminated=flag(), truncated=flag(), shape=(n_envs,), device=device)
+
+
+def step_action(tensordict: TensorDictBase, key) -> torch.Tensor:
+    """``tensordict[key]``, the action a step reads; KeyError naming ``key`` and the keys the input
+    holds when it is absent (e.g. a policy writing ``"action"`` for a multi-agent env's
+    ``("agents", "action")``), where tensordict's ``get`` returns None."""
+    action = tensordict.get(key, None)
+    if action is None:
+        held = ", ".join(sorted(map(repr, tensordict.keys(True, True))))
+        raise KeyError(f"the step input has no action {key!r}; it holds {held}")
+    return action

@@ -18,13 +18,14 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from oceandiv.checks import checked_seed, is_int, is_real
 from oceandiv.control.autopilot import Autopilot, build_controller, controller_config
 from oceandiv.physics.kinematics import wrap_angle
 from oceandiv.physics.ocean import Ocean, SeaState, get_sea_state, ocean_stream_seeds
 from oceandiv.physics.remus100 import Remus100, Remus100Params
 from oceandiv.rng import BatchRNG, env_seeds
 from oceandiv.envs.snapshot import SnapshotMixin
-from oceandiv.envs.specs import done_spec
+from oceandiv.envs.specs import done_spec, step_action
 from oceandiv.simulation import ClosedLoop
 
 __all__ = ["TrackingConfig", "TrackingEnv"]
@@ -46,13 +47,14 @@ class TrackingConfig:
     water_depth_m: float = 60.0
 
     def __post_init__(self):
-        if not isinstance(self.depth_range_m, (list, tuple)) or len(self.depth_range_m) != 2:
+        if (not isinstance(self.depth_range_m, (list, tuple)) or len(self.depth_range_m) != 2
+                or not all(is_real(v) for v in self.depth_range_m)):
             raise ValueError(f"env.depth_range_m must be [min, max] (m), got {self.depth_range_m!r}")
         object.__setattr__(self, "depth_range_m", tuple(float(v) for v in self.depth_range_m))
         for key in ("segment_s", "rl_dt_s", "physics_dt_s", "rpm", "yaw_step_rad", "depth_step_m",
                     "depth_scale_m", "water_depth_m"):
             v = getattr(self, key)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            if not (is_real(v) and v > 0):
                 raise ValueError(f"env.{key} must be a finite number > 0, got {v!r}")
         if self.segment_s < self.rl_dt_s:
             raise ValueError(f"env.segment_s must be >= rl_dt_s = {self.rl_dt_s} (targets change at most "
@@ -60,7 +62,7 @@ class TrackingConfig:
         rpm_max = Remus100Params().rpm_max
         if self.rpm > rpm_max:
             raise ValueError(f"env.rpm must be <= the propeller's {rpm_max} rpm, got {self.rpm!r}")
-        if not (isinstance(self.episode_steps, int) and self.episode_steps >= 1):
+        if not (is_int(self.episode_steps) and self.episode_steps >= 1):
             raise ValueError(f"env.episode_steps must be an integer >= 1, got {self.episode_steps!r}")
         lo, hi = self.depth_range_m
         if not (0 < lo < hi < self.water_depth_m):
@@ -103,7 +105,7 @@ class TrackingEnv(SnapshotMixin, EnvBase):
         E = batch_size[0]
         self.n_envs = E
         self.sim_dtype = dtype
-        self.rng = BatchRNG(env_seeds(seed, E), device=device)
+        self.rng = BatchRNG(env_seeds(checked_seed(seed), E), device=device)
         self.ocean_rng = BatchRNG(ocean_stream_seeds(self.rng.seed), device=device)
         ocean = Ocean(self.sea, (E,), water_depth_m=cfg.water_depth_m, device=device, dtype=dtype)
         ctrl = build_controller({**controller_config(controller), "dt": cfg.physics_dt_s})
@@ -144,6 +146,8 @@ class TrackingEnv(SnapshotMixin, EnvBase):
         return {"rng": self.rng, "ocean_rng": self.ocean_rng, "current": ocean.current, "waves": ocean.waves,
                 "autopilot": pilot, "controller": pilot.controller}
 
+    _started = False
+
     def _snapshot_extra(self) -> dict:
         return {"depth_limited": self.depth_limited}
 
@@ -153,7 +157,7 @@ class TrackingEnv(SnapshotMixin, EnvBase):
             snap["clipped"])
 
     def _set_seed(self, seed: int | None) -> None:
-        self.rng.reseed(env_seeds(0 if seed is None else int(seed), self.n_envs, device=self.device))
+        self.rng.reseed(env_seeds(checked_seed(seed), self.n_envs, device=self.device))
         self._reseed_derived()
 
     def _draw_targets(self, mask: torch.Tensor):
@@ -167,6 +171,11 @@ class TrackingEnv(SnapshotMixin, EnvBase):
         mask = torch.ones(E, dtype=torch.bool, device=self.device)
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict["_reset"].reshape(E)
+            # TorchRL merges only the masked envs' outputs, and the others have no episode yet
+            if not self._started and not bool(mask.all()):
+                raise ValueError(f"the first reset of a TrackingEnv must reset all {E} envs; its '_reset' "
+                                 f"mask selects {int(mask.sum())} (call reset() without one)")
+        self._started = True
         # every env draws, the envs that do not reset then get their counters back: a batch draws
         # what its envs would draw one by one, whenever the others reset
         kept = {r: r.counter for r in self._streams().values()}
@@ -201,7 +210,7 @@ class TrackingEnv(SnapshotMixin, EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         E, cfg = self.n_envs, self.cfg
-        action = tensordict.get("action")
+        action = step_action(tensordict, "action")
         if action.shape != (E, 2):
             raise ValueError(f"tracking 'action' must have shape [{E}, 2], got {list(action.shape)}")
         if not bool(torch.isfinite(action).all()):

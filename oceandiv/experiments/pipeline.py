@@ -39,6 +39,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from oceandiv.checks import is_int, is_real
 from oceandiv.config import compose_config
 from oceandiv.experiments.runs import (RunSpec, Unusable, code_version, ensure_trained, read_run, run_config,
                                        train_parallel, unusable_because)
@@ -121,7 +122,7 @@ def _check_value(key: str, value, ok: Callable[[object], bool], allowed: str) ->
 
 
 def _int_at_least(lo: int):
-    return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= lo, f"an integer >= {lo}"
+    return lambda v: is_int(v) and v >= lo, f"an integer >= {lo}"
 
 
 def _names(options: Sequence[str]):
@@ -135,20 +136,19 @@ def _stage_schema(seas: Sequence[str], ctrls: Sequence[str]) -> dict:
 
     sea = (lambda v: v in seas, f"one of {list(seas)}")
     seeds = (lambda v: v is None or (isinstance(v, (list, tuple)) and len(v) > 0 and len(set(v)) == len(v)
-                                     and all(isinstance(x, int) and not isinstance(x, bool) for x in v)),
+                                     and all(is_int(x) for x in v)),
              "null (preset.seeds) or a non-empty list of distinct integers (training seeds)")
     return {
         "eval": {"seed": (*_int_at_least(0), False),
-                 "episode_s": (lambda v: v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                       and v > 0), "null or a number > 0", False)},
+                 "episode_s": (lambda v: v is None or (is_real(v) and v > 0), "null or a number > 0", False)},
         "fig3": {"sea_state": (*sea, True), "start_steps": (*_int_at_least(0), True),
                  "steps": (*_int_at_least(1), True),
                  "stages": (lambda v: isinstance(v, (list, tuple)) and len(v) > 0, "a non-empty list", True),
                  "stage_output": (lambda v: v in STAGE_OUTPUTS, f"one of {list(STAGE_OUTPUTS)}", False)},
         "fig4": {"seeds": (*seeds, False), "window": (*_int_at_least(1), False),
-                 "final_frac": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1,
+                 "final_frac": (lambda v: is_real(v) and 0 < v <= 1,
                                 "a fraction in (0, 1]", False),
-                 "settle_tol": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0,
+                 "settle_tol": (lambda v: is_real(v) and v > 0,
                                 "a number > 0 (the settling band, a fraction of the curve's change)", False)},
         "fig5": {"sea_state": (*sea, True), "controllers": (*_names(ctrls), True),
                  "seeds": (*_int_at_least(1), True), "episodes": (*_int_at_least(1), True)},
@@ -410,7 +410,7 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     force = bool_setting(cfg, "force", False)
     train = bool_setting(cfg, "train", True)
     jobs = cfg.get("train_jobs", 1)
-    if not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1:
+    if not is_int(jobs) or jobs < 1:
         raise ValueError(f"train_jobs must be an integer >= 1 (training runs in parallel processes), got {jobs!r}")
     set_threads(cfg.get("threads", 1))
     device = resolve_device(cfg.get("device", "cpu"))

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from oceandiv.checks import is_int
 from oceandiv.config import RUN_INDEPENDENT_KEYS, compose_config, config_differences, set_threads
 from oceandiv.experiments.io import read_csv, write_csv
 from oceandiv.training.checkpoint import checkpoint_path
@@ -311,7 +312,7 @@ def train_parallel(configs: Mapping[Any, Mapping], run_dirs: Mapping[Any, Path],
     import multiprocessing
     import queue
 
-    if not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1:
+    if not is_int(jobs) or jobs < 1:
         raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
     order = sorted(configs, key=lambda k: _cost(configs[k]), reverse=True)
     names = [Path(run_dirs[k]).name for k in order]

@@ -22,12 +22,12 @@ the residual ``F_theta = eps - c(t) x_t``.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 
 import torch
 from torch import nn
 
+from oceandiv.checks import is_real
 from oceandiv.modules.schedule import DDPMSchedule
 from oceandiv.modules.unet1d import ConditionalUnet1D
 
@@ -50,7 +50,7 @@ class GaussianPriorDenoiser(nn.Module):
     def __init__(self, net: ConditionalUnet1D, schedule: DDPMSchedule, prior_std: float = 0.5,
                  zero_init: bool = True):
         super().__init__()
-        if not (isinstance(prior_std, (int, float)) and math.isfinite(prior_std) and prior_std > 0):
+        if not (is_real(prior_std) and prior_std > 0):
             raise ValueError(f"prior_std must be a finite number > 0, got {prior_std!r}")
         self.net = net
         self.prior_std = float(prior_std)

@@ -27,6 +27,7 @@ from collections.abc import Sequence
 
 import torch
 
+from oceandiv.checks import is_real
 from oceandiv.rng import BatchRNG, derive_seeds
 
 __all__ = [
@@ -432,6 +433,12 @@ class WaveField:
             setattr(self, name, value if m is None else torch.where(m.unsqueeze(-1), value, old))
         self._pack()
 
+    def restored(self) -> None:
+        """Rebuild the orbital-velocity constants after a snapshot set the components
+        (:class:`~oceandiv.envs.snapshot.SnapshotMixin`)."""
+        if self.active:
+            self._pack()
+
     def _pack(self) -> None:
         """Precompute the per-episode constants of :meth:`orbital` (see its layout notes)."""
         k, om, th, a, h = self._k, self._omega, self._theta, self._amp, self._depth.unsqueeze(-1)
@@ -597,7 +604,7 @@ class GaussMarkovCurrent:
             return self.velocity_n
         coeffs = self._coeffs.get(dt)
         if coeffs is None:
-            if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            if not (is_real(dt) and dt > 0):
                 raise ValueError(f"dt must be a finite float > 0 (s), got {dt!r}")
             phi = math.exp(-self.sea.current_mu * dt)
             coeffs = (torch.full_like(self._mean, phi), self._mean * (1.0 - phi),

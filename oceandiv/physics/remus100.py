@@ -34,6 +34,7 @@ from dataclasses import dataclass, field, fields
 
 import torch
 
+from oceandiv.checks import is_real
 from oceandiv.physics.kinematics import euler_rates, rotation_matrix, wrap_angle
 
 __all__ = ["Remus100Params", "VehicleState", "Remus100"]
@@ -92,8 +93,7 @@ class Remus100Params:
 
     def __post_init__(self):
         r = self.r_bg_m
-        if not (isinstance(r, (list, tuple)) and len(r) == 3
-                and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in r)):
+        if not (isinstance(r, (list, tuple)) and len(r) == 3 and all(is_real(x) for x in r)):
             raise ValueError(f"remus100.r_bg_m must be [x_g, y_g, z_g] (m, the CG w.r.t. the CO), got {r!r}")
         object.__setattr__(self, "r_bg_m", tuple(float(x) for x in r))
         for f in fields(self):
@@ -213,7 +213,7 @@ class Remus100:
 
     def __init__(self, params: Remus100Params | None = None, dt: float = 0.05,
                  device: torch.device | str | None = None, dtype: torch.dtype = torch.float32):
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        if not (is_real(dt) and dt > 0):
             raise ValueError(f"remus100.dt must be a positive number of seconds, got {dt!r}")
         self.params = p = params or Remus100Params()
         self.dt = float(dt)

@@ -118,6 +118,11 @@ class Seabed:
             self._offset[sel] = offset
         self._ready = True
 
+    def restored(self) -> None:
+        """Mark the seabed drawn once a snapshot has set its modes (:class:`~oceandiv.envs.snapshot.SnapshotMixin`):
+        restored into an env never reset, it would otherwise refuse :meth:`depth`."""
+        self._ready = True
+
     def _fit(self, kx: torch.Tensor, ky: torch.Tensor, phase: torch.Tensor,
              raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Scale raw amplitudes ``[e, M]`` so the depth spans the range; returns (amp, offset)."""

@@ -8,11 +8,11 @@ Defaults are Table I's (the paper) where it gives them.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, List, Optional
 
+from oceandiv.checks import is_int, is_real
 from oceandiv.config import check_against, to_dict
 from oceandiv.modules.schedule import SAMPLING_METHODS
 from oceandiv.modules.selection import REDUCE_MODES, SELECT_MODES
@@ -30,19 +30,18 @@ PRECONDITIONS = ("gaussian_prior", "none")
 
 
 def _positive_int(group: str, key: str, v: Any) -> None:
-    if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+    if not (is_int(v) and v >= 1):
         raise ValueError(f"{group}.{key} must be an integer >= 1, got {v!r}")
 
 
 def _finite(group: str, key: str, v: Any, low: float, *, strict: bool) -> None:
-    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and (
-        v > low if strict else v >= low)
+    ok = is_real(v) and (v > low if strict else v >= low)
     if not ok:
         raise ValueError(f"{group}.{key} must be a finite number {'>' if strict else '>='} {low}, got {v!r}")
 
 
 def _widths(group: str, key: str, v: Any) -> None:
-    if not (len(v) >= 1 and all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in v)):
+    if not (len(v) >= 1 and all(is_int(w) and w >= 1 for w in v)):
         raise ValueError(f"{group}.{key} must be a non-empty list of integers >= 1, got {list(v)!r}")
 
 

@@ -64,6 +64,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
+from oceandiv.checks import is_int
 from oceandiv.config import check_against, run_seed, set_threads, to_dict
 from oceandiv.rng import stream_seed
 
@@ -165,9 +166,9 @@ class CollectorSettings:
             raise ValueError(f"collector.backend must be one of {list(BACKENDS)}, got {self.backend!r}")
         if not isinstance(self.sync, bool):
             raise ValueError(f"collector.sync must be true or false, got {self.sync!r}")
-        if not (isinstance(self.num_workers, int) and self.num_workers >= 1):
+        if not (is_int(self.num_workers) and self.num_workers >= 1):
             raise ValueError(f"collector.num_workers must be an integer >= 1, got {self.num_workers!r}")
-        if self.num_cpus is not None and not (isinstance(self.num_cpus, int) and self.num_cpus >= 1):
+        if self.num_cpus is not None and not (is_int(self.num_cpus) and self.num_cpus >= 1):
             raise ValueError(f"collector.num_cpus must be null or an integer >= 1, got {self.num_cpus!r}")
         if not (math.isfinite(self.cpus_per_worker) and self.cpus_per_worker > 0):
             raise ValueError(f"collector.cpus_per_worker must be > 0, got {self.cpus_per_worker!r}")

@@ -17,6 +17,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from oceandiv.checks import is_int
+
 __all__ = ["run_episodes", "summarize", "format_table", "write_table", "TABLE_METRICS", "EvalSettings", "evaluate_agent",
            "load_trained_agent"]
 
@@ -35,9 +37,9 @@ class EvalSettings:
     record: bool = True
 
     def __post_init__(self):
-        if not (isinstance(self.episodes, int) and self.episodes >= 0):
+        if not (is_int(self.episodes) and self.episodes >= 0):
             raise ValueError(f"eval.episodes must be an integer >= 0, got {self.episodes!r}")
-        if not (isinstance(self.seeds, int) and self.seeds >= 1):
+        if not (is_int(self.seeds) and self.seeds >= 1):
             raise ValueError(f"eval.seeds must be an integer >= 1, got {self.seeds!r}")
 
 TABLE_METRICS = ("return", "sdr_mbps", "data_mbit", "ec_w", "ssn", "collisions", "border_violations",

@@ -28,6 +28,7 @@ import torch
 from tensordict import TensorDict
 from tqdm import tqdm
 
+from oceandiv.checks import is_int, is_real
 from oceandiv.config import (RUN_INDEPENDENT_KEYS, check_against, config_differences, config_get, config_pop,
                              config_set, resolve_device, run_seed, set_threads, to_dict, under)
 from oceandiv.modules.networks import expand_done_to_group
@@ -63,13 +64,13 @@ class TrainSettings:
     def __post_init__(self):
         for key in ("episodes", "steps_per_batch", "buffer_size"):
             v = getattr(self, key)
-            if not (isinstance(v, int) and v >= 1):
+            if not (is_int(v) and v >= 1):
                 raise ValueError(f"train.{key} must be an integer >= 1, got {v!r}")
         for key in ("warmup_frames", "checkpoint_every"):
             v = getattr(self, key)
-            if not (isinstance(v, int) and v >= 0):
+            if not (is_int(v) and v >= 0):
                 raise ValueError(f"train.{key} must be an integer >= 0, got {v!r}")
-        if not (math.isfinite(self.updates_per_step) and self.updates_per_step >= 0):
+        if not (is_real(self.updates_per_step) and self.updates_per_step >= 0):
             raise ValueError(f"train.updates_per_step must be a finite number >= 0, got {self.updates_per_step!r}")
 
 

@@ -1,0 +1,30 @@
+"""Type predicates shared by the config and argument checks.
+
+Python's ``bool`` is a subclass of ``int``, so ``isinstance(True, int)`` holds and a YAML ``true``
+typed where a count or a length belongs would pass a plain ``isinstance`` check as 1; these
+predicates refuse it."""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+__all__ = ["is_int", "is_real", "checked_seed"]
+
+
+def is_int(v) -> bool:
+    """``v`` is an integer (Python or numpy), not a bool."""
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def is_real(v) -> bool:
+    """``v`` is a finite real number (int or float, Python or numpy), not a bool."""
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def checked_seed(seed, key: str = "seed") -> int:
+    """``seed`` as an ``int``; ``ValueError`` naming ``key`` unless it is an integer (not a bool, not
+    None: streams are seeded explicitly, so a missing seed is an error rather than a silent 0)."""
+    if not is_int(seed):
+        raise ValueError(f"{key} must be an integer, got {seed!r}")
+    return int(seed)
