@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import math
 import numbers
+import typing
+from typing import Optional
 
-__all__ = ["is_int", "is_real", "checked_seed"]
+__all__ = ["is_int", "is_real", "checked_seed", "whole_floats_as_ints"]
 
 
 def is_int(v) -> bool:
@@ -28,3 +30,15 @@ def checked_seed(seed, key: str = "seed") -> int:
     if not is_int(seed):
         raise ValueError(f"{key} must be an integer, got {seed!r}")
     return int(seed)
+
+
+def whole_floats_as_ints(schema: type, values: dict) -> dict:
+    """``values`` with each whole float given for an ``int`` field of dataclass ``schema`` as that
+    int: Hydra reads ``2e5`` or ``2.0`` on the command line as a float. ``2.5`` stays a float, for the
+    dataclass to refuse by name."""
+    try:
+        hints = typing.get_type_hints(schema)
+    except Exception:  # noqa: BLE001 -- unresolvable annotations: the values pass unchanged
+        return dict(values)
+    return {k: int(v) if isinstance(v, float) and v.is_integer() and hints.get(k) in (int, Optional[int]) else v
+            for k, v in values.items()}

@@ -13,14 +13,13 @@ import dataclasses
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-import typing
-from typing import Any, Optional
+from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from oceandiv.checks import is_real
+from oceandiv.checks import is_real, whole_floats_as_ints
 from oceandiv.control.autopilot import CONTROLLERS
 from oceandiv.physics.ocean import SeaState
 
@@ -133,14 +132,7 @@ def check_against(schema: type, cfg: Mapping[str, Any], group: str) -> dict:
     Raises ValueError naming ``group.<key>`` for unknown keys and wrong types. A whole float for an
     integer field (``2e5`` on the command line, which Hydra reads as a float) is taken as that integer;
     ``2.5`` is refused."""
-    values = dict(to_dict(cfg))
-    try:
-        hints = typing.get_type_hints(schema)
-    except Exception:  # noqa: BLE001 -- unresolvable annotations: OmegaConf checks the types alone
-        hints = {}
-    for name, v in values.items():
-        if isinstance(v, float) and v.is_integer() and hints.get(name) in (int, Optional[int]):
-            values[name] = int(v)
+    values = whole_floats_as_ints(schema, dict(to_dict(cfg)))
     try:
         merged = OmegaConf.merge(OmegaConf.structured(schema), values)
     except OmegaConfBaseException as e:

@@ -77,6 +77,15 @@ def test_a_bad_env_count_is_refused_not_truncated(value):
         make_env(_compose(["experiment=quick", f"env.n_envs={value}"]))
 
 
+def test_a_whole_float_for_an_integer_env_key_is_taken_and_a_fraction_refused():
+    """Hydra reads ``env.n_auv=2.0`` (or ``1e2``) as a float, as for the other groups' integer keys."""
+    from oceandiv.training.builders import make_env
+
+    assert make_env(_compose(["experiment=quick", "env.n_auv=3.0", "env.n_envs=1"])).n_auv == 3
+    with pytest.raises(ValueError, match=r"^env\.n_auv must be an integer >= 1, got 2.5"):
+        make_env(_compose(["experiment=quick", "env.n_auv=2.5"]))
+
+
 def test_device_names_are_parsed_whole_and_checked_against_the_machine():
     from oceandiv.config import resolve_device
 
@@ -241,8 +250,18 @@ def test_agent_settings_built_directly_refuse_bools_as_numbers_and_take_constant
     ("training.evaluation.EvalSettings", dict(seeds=True), r"^eval.seeds must be an integer >= 1, got True"),
     ("training.distributed.CollectorSettings", dict(num_workers=True),
      r"^collector.num_workers must be an integer >= 1, got True"),
+    ("training.distributed.CollectorSettings", dict(backend="ray", cpus_per_worker=True),
+     r"^collector.cpus_per_worker must be > 0, got True"),
+    ("training.agent_settings.AgentSettings", dict(name="td3", gamma=True), r"^agent.gamma must be in \[0, 1\], got True"),
+    ("training.agent_settings.AgentSettings", dict(name="td3", tau=True), r"^agent.tau must be in \(0, 1\], got True"),
+    ("physics.acoustics.AcousticChannel", dict(frequency_khz=True), r"^env.channel.frequency_khz .* got True"),
+    ("physics.energy.PropulsionEnergy", dict(hotel_power_w=True), r"^PropulsionEnergy.hotel_power_w .* got True"),
+    ("control.pid.PIDConfig", dict(dt=True), r"^controller.dt must be a finite number > 0, got True"),
+    ("control.smc.SMCConfig", dict(dt=True), r"^controller.dt must be a finite number > 0, got True"),
+    ("control.s_surface.SSurfaceConfig", dict(dt=True), r"^controller.dt must be a finite number > 0, got True"),
+    ("control.pid.PIDConfig", dict(kp=(True, 1.0)), r"^controller.kp must be a \(yaw, depth\) pair of numbers"),
 ])
-def test_train_eval_and_collector_settings_built_directly_refuse_bools_as_numbers(settings, kwargs, message):
+def test_settings_dataclasses_built_directly_refuse_bools_as_numbers(settings, kwargs, message):
     """Python's True is an int; a settings class built without the structured config must still refuse it."""
     import importlib
 

@@ -32,6 +32,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from oceandiv.checks import is_real
 from oceandiv.control.pid import PIDConfig, PIDController
 from oceandiv.control.s_surface import SSurfaceConfig, SSurfaceController
 from oceandiv.control.smc import SMCConfig, SMCController
@@ -93,10 +94,9 @@ def build_autopilot(controller_cfg: Mapping[str, Any], **autopilot_kwargs: Any) 
 
 
 def _check(key: str, value: float, *, positive: bool) -> float:
-    value = float(value)
-    if not math.isfinite(value) or value < 0 or (positive and value == 0):
-        raise ValueError(f"autopilot.{key} must be a finite number {'>' if positive else '>='} 0, got {value}")
-    return value
+    if not is_real(value) or value < 0 or (positive and value == 0):
+        raise ValueError(f"autopilot.{key} must be a finite number {'>' if positive else '>='} 0, got {value!r}")
+    return float(value)
 
 
 class Autopilot(nn.Module):
@@ -125,10 +125,10 @@ class Autopilot(nn.Module):
     ) -> None:
         super().__init__()
         self.fin_limit_rad = _check("fin_limit_rad", fin_limit_rad, positive=True)
-        lo, hi = (float(v) for v in rpm_limits)
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
+        lo, hi = rpm_limits
+        if not (is_real(lo) and is_real(hi) and 0 <= lo < hi):
             raise ValueError(f"autopilot.rpm_limits must be finite with 0 <= min < max, got {tuple(rpm_limits)}")
-        self.rpm_limits = (lo, hi)
+        self.rpm_limits = (float(lo), float(hi))
         self.rpm_rate_limit = _check("rpm_rate_limit", rpm_rate_limit, positive=True)
         self.dt = _check("dt", dt, positive=True)
         if not math.isclose(self.dt, float(controller.dt), rel_tol=1e-9):

@@ -15,6 +15,8 @@ def gain_pair(owner: Any, key: str, *, positive: bool = False) -> tuple[float, f
     back on the frozen dataclass ``owner`` as a tuple of floats; errors name ``controller.<key>``."""
     value = getattr(owner, key)
     try:
+        if any(isinstance(v, bool) for v in value):  # float(True) would be a gain of 1
+            raise TypeError
         pair = tuple(float(v) for v in value)
     except (TypeError, ValueError):
         raise ValueError(f"controller.{key} must be a (yaw, depth) pair of numbers, got {value!r}") from None

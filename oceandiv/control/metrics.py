@@ -23,6 +23,8 @@ import math
 
 import torch
 
+from oceandiv.checks import is_real
+
 __all__ = [
     "error_stats",
     "overshoot_pct",
@@ -66,7 +68,7 @@ def settling_time(error: torch.Tensor, tol: torch.Tensor | float, dt: float) -> 
     0 if the record starts and stays inside; ``inf`` if the last sample is outside the band.
     """
     _check_time_major(error, "error")
-    if not (math.isfinite(dt) and dt > 0):
+    if not (is_real(dt) and dt > 0):
         raise ValueError(f"dt must be a finite number > 0, got {dt}")
     inside = error.abs() <= tol
     # Length of the final run of in-band samples: cumulative product from the end.
@@ -90,7 +92,7 @@ def step_response_metrics(
     is given. Returns ``overshoot_pct``, ``settling_time_s``, ``mean``, ``std``, ``mse`` (each ``[*B]``).
     """
     _check_time_major(error, "error")
-    if not (math.isfinite(band) and band > 0):
+    if not (is_real(band) and band > 0):
         raise ValueError(f"band must be a finite number > 0, got {band}")
     step = error[0]
     out = {

@@ -24,6 +24,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from oceandiv.checks import is_real
 from oceandiv.control.gains import gain_pair
 
 __all__ = ["PIDConfig", "PIDController"]
@@ -50,7 +51,7 @@ class PIDConfig:
     def __post_init__(self) -> None:
         for key in ("kp", "ki", "kd", "integral_limit"):
             gain_pair(self, key)
-        if not (math.isfinite(self.dt) and self.dt > 0):
+        if not (is_real(self.dt) and self.dt > 0):
             raise ValueError(f"controller.dt must be a finite number > 0, got {self.dt}")
 
 

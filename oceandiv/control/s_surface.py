@@ -25,6 +25,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from oceandiv.checks import is_real
 from oceandiv.control.gains import gain_pair
 
 __all__ = ["DISTURBANCE_MODES", "SSurfaceConfig", "SSurfaceController"]
@@ -68,7 +69,7 @@ class SSurfaceConfig:
             raise ValueError(f"controller.disturbance must be one of {DISTURBANCE_MODES}, got {self.disturbance!r}")
         if not (self.du_tau_s > 0):  # inf allowed, nan rejected
             raise ValueError(f"controller.du_tau_s must be > 0 (inf for no leak), got {self.du_tau_s}")
-        if not (math.isfinite(self.dt) and self.dt > 0):
+        if not (is_real(self.dt) and self.dt > 0):
             raise ValueError(f"controller.dt must be a finite number > 0, got {self.dt}")
 
 

@@ -28,6 +28,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from oceandiv.checks import is_real
 from oceandiv.control.gains import gain_pair
 
 __all__ = ["SWITCHING_MODES", "SMCConfig", "SMCController"]
@@ -64,7 +65,7 @@ class SMCConfig:
         gain_pair(self, "phi", positive=True)
         if self.switching not in SWITCHING_MODES:
             raise ValueError(f"controller.switching must be one of {SWITCHING_MODES}, got {self.switching!r}")
-        if not (math.isfinite(self.dt) and self.dt > 0):
+        if not (is_real(self.dt) and self.dt > 0):
             raise ValueError(f"controller.dt must be a finite number > 0, got {self.dt}")
 
 

@@ -39,7 +39,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from oceandiv.checks import checked_seed, is_int, is_real
+from oceandiv.checks import checked_seed, is_int, is_real, whole_floats_as_ints
 from oceandiv.compiling import compile_step
 from oceandiv.control.autopilot import Autopilot, build_controller, controller_config
 from oceandiv.control.metrics import TrackingStats
@@ -796,8 +796,9 @@ def repeat_snapshot(snap: TensorDictBase, k: int, index: int = 0) -> TensorDictB
 def config_from_dict(d: dict | None) -> DataCollectionConfig:
     """Build a validated :class:`DataCollectionConfig` from a plain mapping (e.g. Hydra's ``env``).
 
-    Unknown keys raise a ValueError listing the allowed ones."""
-    d = dict(d or {})
+    Unknown keys raise a ValueError listing the allowed ones; a whole float for an integer key
+    (``env.n_auv=2.0``) is taken as that integer, as for the other config groups."""
+    d = whole_floats_as_ints(DataCollectionConfig, dict(d or {}))
     allowed = {f.name for f in fields(DataCollectionConfig)}
     unknown = sorted(set(d) - allowed)
     if unknown:

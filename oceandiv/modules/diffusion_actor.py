@@ -12,7 +12,6 @@ step; the state MLP and the time MLP run once per decision (``ConditionalUnet1D.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import torch
@@ -20,6 +19,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
+from oceandiv.checks import is_real
 from oceandiv.modules.schedule import DDPMSchedule
 from oceandiv.modules.unet1d import ConditionalUnet1D
 
@@ -141,7 +141,7 @@ class DiffusionActor(TensorDictModuleBase):
 
     def set_noise_scale(self, noise_scale: float) -> None:
         """Set sigma, the multiplier of the initial and ancestral sampling noise (>= 0)."""
-        if not (noise_scale >= 0.0 and math.isfinite(noise_scale)):
+        if not (is_real(noise_scale) and noise_scale >= 0.0):
             raise ValueError(f"noise_scale must be finite and >= 0, got {noise_scale!r}")
         self.noise_scale = float(noise_scale)
 

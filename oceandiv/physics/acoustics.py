@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 
+from oceandiv.checks import is_real
+
 __all__ = [
     "MIN_DISTANCE_M",
     "SNR_CONVENTIONS",
@@ -157,7 +159,7 @@ class AcousticChannel:
         )
         for name, ok, allowed in checks:
             value = getattr(self, name)
-            if not (ok and math.isfinite(value)):
+            if not (is_real(value) and ok):
                 raise ValueError(f"env.channel.{name} (AcousticChannel.{name}) must be finite and {allowed}, "
                                  f"got {value!r}")
         if self.snr_convention not in SNR_CONVENTIONS:

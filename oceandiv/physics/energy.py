@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 
 import torch
 
+from oceandiv.checks import is_real
+
 __all__ = ["MIN_EFFICIENCY", "PropulsionEnergy", "EnergyMeter"]
 
 MIN_EFFICIENCY = 0.05
@@ -71,7 +73,7 @@ class PropulsionEnergy:
         )
         for name, ok, allowed in checks:
             value = getattr(self, name)
-            if not (ok and math.isfinite(value)):
+            if not (is_real(value) and ok):
                 raise ValueError(f"PropulsionEnergy.{name} must be finite and {allowed}, got {value!r}")
         coeffs = tuple(float(c) for c in self.efficiency_coeffs)
         if len(coeffs) != 4 or not all(math.isfinite(c) for c in coeffs):

@@ -140,9 +140,9 @@ class AgentSettings:
             raise ValueError(f"agent.exploration_sigma_end ({self.exploration_sigma_end!r}) must be <= "
                              f"agent.exploration_sigma ({self.exploration_sigma!r}): the exploration noise "
                              "anneals from exploration_sigma down to exploration_sigma_end")
-        if not 0.0 <= self.gamma <= 1.0:
+        if not (is_real(self.gamma) and 0.0 <= self.gamma <= 1.0):
             raise ValueError(f"agent.gamma must be in [0, 1], got {self.gamma!r}")
-        if not 0.0 < self.tau <= 1.0:
+        if not (is_real(self.tau) and 0.0 < self.tau <= 1.0):
             raise ValueError(f"agent.tau must be in (0, 1], got {self.tau!r}")
         _widths("agent", "actor_hidden", self.actor_hidden)
         _widths("agent", "critic_hidden", self.critic_hidden)

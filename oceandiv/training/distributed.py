@@ -64,7 +64,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
-from oceandiv.checks import is_int
+from oceandiv.checks import is_int, is_real
 from oceandiv.config import check_against, run_seed, set_threads, to_dict
 from oceandiv.rng import stream_seed
 
@@ -170,9 +170,9 @@ class CollectorSettings:
             raise ValueError(f"collector.num_workers must be an integer >= 1, got {self.num_workers!r}")
         if self.num_cpus is not None and not (is_int(self.num_cpus) and self.num_cpus >= 1):
             raise ValueError(f"collector.num_cpus must be null or an integer >= 1, got {self.num_cpus!r}")
-        if not (math.isfinite(self.cpus_per_worker) and self.cpus_per_worker > 0):
+        if not (is_real(self.cpus_per_worker) and self.cpus_per_worker > 0):
             raise ValueError(f"collector.cpus_per_worker must be > 0, got {self.cpus_per_worker!r}")
-        if not (math.isfinite(self.gpus_per_worker) and self.gpus_per_worker >= 0):
+        if not (is_real(self.gpus_per_worker) and self.gpus_per_worker >= 0):
             raise ValueError(f"collector.gpus_per_worker must be >= 0, got {self.gpus_per_worker!r}")
         if not (self.device == "cpu" or re.fullmatch(r"cuda(:\d+)?", self.device)):
             raise ValueError(f"collector.device must be cpu, cuda or cuda:N, got {self.device!r}")
