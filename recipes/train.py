@@ -15,7 +15,6 @@ of one more deterministic episode on the first evaluation env's task (episode.rr
 
 from __future__ import annotations
 
-import csv
 import sys
 from pathlib import Path
 
@@ -24,6 +23,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from oceandiv.config import CONF_DIR
+from oceandiv.experiments.io import write_csv
 from oceandiv.training.checkpoint import run_dir_of
 from oceandiv.training.distributed import check_launcher
 from oceandiv.training.evaluation import evaluate_agent, format_table, write_table
@@ -48,10 +48,7 @@ def main(cfg: DictConfig) -> float:
         trainer.load(cfg.resume)
     progress = trainer.run(on_episode=TrainingRecorder.from_config(trainer))  # record.every=N: .rrd every N episodes
     rows = progress.episode_rows
-    with (run_dir / "training_curves.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_csv(rows, run_dir / "training_curves.csv")  # every row's columns: a resumed run's old rows may lack one
     # the data-collection task's metrics; an env without them (env=tracking) shows its return
     metrics = [m for m in ("sdr_mbps", "ssn", "ec_w") if m in rows[-1]] or ["return"]
     curves = {trainer.agent.name: {m: [[r[m] for r in rows]] for m in metrics}}

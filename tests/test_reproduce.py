@@ -721,6 +721,8 @@ def test_plan_lists_each_needed_run_once_and_presets_are_checked(tmp_path):
         reproduce({**cfg, "stages": ["fig9"]})
     with pytest.raises(ValueError, match="unknown preset key"):
         reproduce({**cfg, "preset": {**cfg["preset"], "sea_state": "es"}})
+    with pytest.raises(ValueError, match=r"preset.seeds must be a non-empty list of distinct integers, got \[True\]"):
+        reproduce({**cfg, "preset": {**cfg["preset"], "seeds": [True]}})  # not seed 1
 
 
 @pytest.mark.parametrize("stage, key, value, message", [

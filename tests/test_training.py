@@ -200,12 +200,19 @@ def test_a_checkpoint_from_before_an_episode_metric_resumes_with_it_from_zero(tm
     data = load_checkpoint(path)
     del data["carrier"]["episode", "depth_ref_limited"]
     del data["env"]["metrics", "depth_ref_limited"]
+    for row in data["progress"]["episode_rows"]:  # its finished episodes had no such column
+        del row["depth_ref_limited"]
     save_checkpoint(path, data)
     resumed = Trainer(tiny_cfg("td3", episodes=4, extra=extra), tmp_path / "half")
     resumed.load(path)
     with pytest.warns(UserWarning, match=r"in-flight step lacks \[\('episode', 'depth_ref_limited'\)\] \(written by older code\)"):
         resumed.run()
     assert [r["return"] for r in full.progress.episode_rows] == [r["return"] for r in resumed.progress.episode_rows]
+    # the training curves (recipes/train.py, reproduce's runs) keep every column, empty where a row lacks it
+    from oceandiv.experiments.io import read_csv, write_csv
+
+    rows = read_csv(write_csv(resumed.progress.episode_rows, tmp_path / "training_curves.csv"))
+    assert [r["depth_ref_limited"] is None for r in rows] == [True, True, False, False]
 
 
 TRACKING = ["env=tracking", "env.n_envs=2", "env.episode_steps=25", "sea_state=ves", "controller=pid",

@@ -13,13 +13,14 @@
 # out_dir=results/paper_ideal_s3`), started at b37c1eb and resumed at b37c1eb in the next session, so
 # that its runs draw as seeds 0-2 did (the seeding changes of 419ad67 came in between).
 # Fig. 4 reads training curves only; the other stages stay at two seeds (Figs. 3, 5, 6: seed 0).
+# The committed report's manifest (trained before this count was corrected) says "6 runs": it ran 8.
 defaults:
   - paper_es
   - _self_
 
 name: paper_ideal
 seeds: [0, 1]
-description: 6 runs of 300 episodes x 1000 s in the ideal sea (30 envs in a worker process, 0.5 updates per frame), 2 seeds (4 for Fig. 4); 1.3-2.6 h a seed with train_jobs=2 on 2 cores (VM-dependent, BENCHMARKS.md)
+description: 8 runs of 300 episodes x 1000 s in the ideal sea (30 envs in a worker process, 0.5 updates per frame), 2 seeds (4 for Fig. 4); 1.3-2.6 h a seed with train_jobs=2 on 2 cores (VM-dependent, BENCHMARKS.md)
 sea_states: [ideal]
 fig4:
   seeds: [0, 1, 2, 3]

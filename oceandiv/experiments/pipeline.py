@@ -68,7 +68,7 @@ def _check_preset(p: Mapping, stages: Sequence[str] = STAGES) -> None:
         if key not in p:
             raise ValueError(f"preset.{key} is required")
     seeds = p["seeds"]
-    if not seeds or not all(isinstance(s, int) for s in seeds) or len(set(seeds)) != len(seeds):
+    if not seeds or not all(is_int(s) for s in seeds) or len(set(seeds)) != len(seeds):
         raise ValueError(f"preset.seeds must be a non-empty list of distinct integers, got {seeds!r}")
     for agent in ("diffusion_td3", "td3"):
         if agent not in p["agents"]:
