@@ -11,7 +11,7 @@ import numbers
 import typing
 from typing import Optional
 
-__all__ = ["is_int", "is_real", "checked_seed", "whole_floats_as_ints"]
+__all__ = ["is_int", "is_real", "checked_seed", "field_types", "whole_floats_as_ints"]
 
 
 def is_int(v) -> bool:
@@ -32,13 +32,18 @@ def checked_seed(seed, key: str = "seed") -> int:
     return int(seed)
 
 
+def field_types(schema: type) -> dict:
+    """The resolved type hints of dataclass ``schema``'s fields ({} where they do not resolve)."""
+    try:
+        return typing.get_type_hints(schema)
+    except Exception:  # noqa: BLE001 -- unresolvable annotations: callers then check nothing by type
+        return {}
+
+
 def whole_floats_as_ints(schema: type, values: dict) -> dict:
     """``values`` with each whole float given for an ``int`` field of dataclass ``schema`` as that
     int: Hydra reads ``2e5`` or ``2.0`` on the command line as a float. ``2.5`` stays a float, for the
     dataclass to refuse by name."""
-    try:
-        hints = typing.get_type_hints(schema)
-    except Exception:  # noqa: BLE001 -- unresolvable annotations: the values pass unchanged
-        return dict(values)
+    hints = field_types(schema)
     return {k: int(v) if isinstance(v, float) and v.is_integer() and hints.get(k) in (int, Optional[int]) else v
             for k, v in values.items()}

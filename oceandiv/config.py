@@ -19,7 +19,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from oceandiv.checks import is_real, whole_floats_as_ints
+from oceandiv.checks import field_types, is_real, whole_floats_as_ints
 from oceandiv.control.autopilot import CONTROLLERS
 from oceandiv.physics.ocean import SeaState
 
@@ -129,10 +129,15 @@ def group_overrides(cfg: Mapping[str, Any] | DictConfig, groups: Sequence[str] =
 def check_against(schema: type, cfg: Mapping[str, Any], group: str) -> dict:
     """Merge ``cfg`` into the structured config of dataclass ``schema``; return a plain dict.
 
-    Raises ValueError naming ``group.<key>`` for unknown keys and wrong types. A whole float for an
-    integer field (``2e5`` on the command line, which Hydra reads as a float) is taken as that integer;
-    ``2.5`` is refused."""
+    Raises ValueError naming ``group.<key>`` for unknown keys and wrong types (a bool field takes only
+    true / false, not 2 or ``yes``). A whole float for an integer field (``2e5`` on the command
+    line, which Hydra reads as a float) is taken as that integer; ``2.5`` is refused."""
     values = whole_floats_as_ints(schema, dict(to_dict(cfg)))
+    hints = field_types(schema)
+    for name, v in values.items():
+        # OmegaConf would read 2, "yes" or "off" as a bool
+        if hints.get(name) is bool and not isinstance(v, bool):
+            raise ValueError(f"{group}.{name} must be true or false, got {v!r}")
     try:
         merged = OmegaConf.merge(OmegaConf.structured(schema), values)
     except OmegaConfBaseException as e:

@@ -216,8 +216,9 @@ def test_the_agents_generators_share_no_stream_across_purposes_or_run_seeds():
     ("agent.diffusion.n_steps=2000", r"agent.diffusion.n_steps \(2000\) must be <= agent.diffusion.train_steps \(1000\)"),
     ("agent.diffusion.method=euler", r"agent.diffusion.method must be one of \['ddpm', 'ddim'\], got 'euler'"),
     ("agent.diffusion.channels=[64]", r"agent.diffusion.channels must be two widths"),
-    ("agent.diffusion.include_actor=maybe", r"agent.diffusion.include_actor: Value 'maybe' is not a valid bool"),
-    ("agent.diffusion.compile=sometimes", r"agent.diffusion.compile: Value 'sometimes' is not a valid bool"),
+    ("agent.diffusion.include_actor=maybe", r"agent.diffusion.include_actor must be true or false, got 'maybe'"),
+    ("agent.diffusion.compile=sometimes", r"agent.diffusion.compile must be true or false, got 'sometimes'"),
+    ("agent.diffusion.include_actor=1", r"agent.diffusion.include_actor must be true or false, got 1"),
     ("agent.warmup=none", r"agent.warmup must be one of \['random', 'policy'\], got 'none'"),
     ("agent.gamma=1.5", r"agent.gamma must be in \[0, 1\], got 1.5"),
     ("agent.exploration_sigma_end=0.5", r"agent.exploration_sigma_end \(0.5\) must be <= agent.exploration_sigma "

@@ -624,18 +624,36 @@ def test_recording_during_training_writes_rrds_and_leaves_training_unchanged(tmp
     from rerun.chunk import RrdReader
 
     from oceandiv.training.loop import Trainer
-    from oceandiv.viz.recording import TrainingRecorder
+    from oceandiv.viz.recording import RecordSettings, TrainingRecorder
 
-    rows = {}
+    from oceandiv.viz.rrd_figure import episode_arrays
+
+    # one env and 5-step batches: recordings fall between batches of the learned policy, whose
+    # proposals and exploration must draw what they would have drawn without them
+    rows, weights = {}, {}
     for every in (0, 1):
-        cfg = compose_config([*TINY, *TINY_DIFFUSION, "seed=4", f"record.every={every}", "record.steps=3"])
+        cfg = compose_config([*TINY, *TINY_DIFFUSION, "seed=4", f"record.every={every}", "record.steps=3",
+                              "env.n_envs=1", "train.episodes=4", "train.steps_per_batch=5"])
         trainer = Trainer(cfg, tmp_path / f"every{every}")
         hook = TrainingRecorder.from_config(trainer)
         assert (hook is None) == (every == 0)
         rows[every] = trainer.run(on_episode=hook).episode_rows
+        weights[every] = {k: v.clone() for k, v in trainer.agent.td3_loss.state_dict().items()}
     assert rows[0] == rows[1]
+    assert weights[0].keys() == weights[1].keys() and all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
     rec = sorted((tmp_path / "every1" / "recordings").glob("*.rrd"))
-    assert [p.name for p in rec] == ["episode_00001.rrd", "episode_00002.rrd"]
+    assert [p.name for p in rec] == [f"episode_0000{n}.rrd" for n in (1, 2, 3, 4)]
+    # every recording is of the same task (record.seed's first episode), so they show the policy's progress
+    eps = [episode_arrays(p) for p in rec]
+    assert all(np.array_equal(e["sensors"], eps[0]["sensors"]) and np.array_equal(e["seabed_vertices"],
+                                                                                  eps[0]["seabed_vertices"]) for e in eps)
+    # the same weights record the same episode whatever the proposal generator's state (training moves it)
+    first = episode_arrays(hook.record(98))["paths"][0]
+    actor = trainer.agent.diffusion_actor
+    torch.rand(100, generator=actor.generator(torch.device("cpu")))
+    assert np.array_equal(episode_arrays(hook.record(99))["paths"][0], first)
+    with pytest.raises(ValueError, match=r"^record.every=5 exceeds train.episodes=4: the run would record nothing"):
+        TrainingRecorder(trainer, RecordSettings(every=5))
     entities = {c.entity_path for c in RrdReader(rec[0]).stream()}
     assert "/world/auv/0" in entities and "/plots/reward" in entities
     assert not (tmp_path / "every0" / "recordings").exists()
@@ -689,6 +707,41 @@ def test_candidates_are_refused_where_the_recording_would_never_reach_them(quick
                          timeout=600)
     assert bad.returncode != 0 and "mixes step indices (ints) and fractions (floats)" in bad.stderr, bad.stderr[-2000:]
     assert not rrd.exists()
+
+
+def test_recordings_of_a_trained_agent_are_repeatable_and_candidates_leave_the_episode_alone(quick, tmp_path):
+    """The proposals are sampled even in deterministic mode: a recording seeds them (it used to depend
+    on what had used the actor before), and executing the candidates at a step does not change the
+    episode recorded after it (they drew from the actor's generator)."""
+    from oceandiv.training.evaluation import load_trained_agent
+    from oceandiv.viz.recording import record_agent_episode, record_trained_episode
+    from oceandiv.viz.rrd_figure import episode_arrays
+
+    out, _ = quick
+    agent, cfg = load_trained_agent(out / "runs" / "diffusion_td3_es_s_surface_s0" / "checkpoints" / "last.pt")
+    actor = agent.diffusion_actor
+    first = episode_arrays(record_trained_episode(agent, cfg, tmp_path / "a.rrd", seed=3))["paths"]
+    torch.rand(100, generator=actor.generator(torch.device("cpu")))  # as an evaluation would have
+    again = episode_arrays(record_trained_episode(agent, cfg, tmp_path / "b.rrd", seed=3))["paths"]
+    assert all(np.array_equal(x, y) for x, y in zip(first, again))
+
+    def episode(**kw):
+        base = make_env(cfg, n_envs=1, seed=3)
+        env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys_for(base))
+        actor.manual_seed(11)
+        path = record_agent_episode(env, agent.eval_policy, tmp_path / f"c{len(kw)}.rrd", steps=8, agent=agent,
+                                    cfg=cfg, **kw)
+        return episode_arrays(path)["paths"]
+
+    plain, with_candidates = episode(), episode(candidates_at=2, candidate_steps=3)
+    assert all(np.array_equal(x, y) for x, y in zip(plain, with_candidates))
+    base = make_env(cfg, n_envs=1, seed=3)
+    n = base.cfg.max_steps
+    env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys_for(base))
+    with pytest.raises(ValueError, match=rf"^candidates_at={n - 2} \+ candidate_steps=30 runs past the episode's {n} "
+                                         r"steps: at most 2 candidate steps fit from there"):
+        record_agent_episode(env, agent.eval_policy, tmp_path / "d.rrd", agent=agent, cfg=cfg, candidates_at=n - 2)
+    assert not (tmp_path / "d.rrd").exists()
 
 
 def test_reproduce_refuses_a_flag_it_would_misread_and_takes_one_stage_by_name(tmp_path):

@@ -156,6 +156,13 @@ def test_static_scene_matches_env(recorded, ref):
     normals = np.array(mesh["Mesh3D:vertex_normals"])
     np.testing.assert_allclose(np.linalg.norm(normals, axis=-1), 1.0, atol=1e-5)
     assert (normals[:, 2] > 0).all()  # the seabed faces up
+    # each interior vertex's normal is the one of the surface through its grid neighbours (central
+    # differences of the logged vertices themselves, so a swapped slope would show)
+    grid = verts.reshape(65, 65, 3).astype(np.float64)
+    across = np.cross(grid[2:, 1:-1] - grid[:-2, 1:-1], grid[1:-1, 2:] - grid[1:-1, :-2])
+    across *= np.sign(across[..., 2:3])
+    across /= np.linalg.norm(across, axis=-1, keepdims=True)
+    np.testing.assert_allclose(normals.reshape(65, 65, 3)[1:-1, 1:-1], across, atol=2e-3)
     np.testing.assert_allclose(np.array(static["/world/sensors"]["Points3D:positions"]), view(ref["sensor_pos"]),
                                atol=1e-4)
     np.testing.assert_allclose(static["/world/usv"]["Boxes3D:centers"], [[100.0, 100.0, 0.0]])
@@ -353,6 +360,12 @@ def test_bad_arguments_raise(tmp_path):
             EpisodeRecorder(tmp_path / "x.rrd", env, **kw)
     with pytest.raises(ValueError, match="steps"):
         record_episode(env, GreedyPolicy(CFG), tmp_path / "y.rrd", steps=-1)
+    with pytest.raises(ValueError, match=r"^steps must be None or an integer >= 0, got True$"):  # not 1 step
+        record_episode(env, GreedyPolicy(CFG), tmp_path / "y.rrd", steps=True)
+    pair = DataCollectionEnv(CFG, batch_size=(2,))
+    pair.reset()
+    with pytest.raises(ValueError, match=r"^env_index must be an integer in \[0, 2\), got True$"):  # not env 1
+        EpisodeRecorder(tmp_path / "x.rrd", pair, env_index=True)
     with EpisodeRecorder(tmp_path / "z.rrd", env) as rec:
         with pytest.raises(ValueError, match="reward"):
             rec.log_step(env, TensorDict({}, batch_size=[1]))

@@ -431,6 +431,8 @@ def test_resume_config_keeps_the_run_and_takes_only_what_may_change(tmp_path):
     ("collector=process", r"train.episodes=3 must be >= env.n_envs=2 x collector.num_workers=2"),
     ("train.episodes=2.5", r"train.episodes: Value '2.5' of type 'float' could not be converted"),
     ("eval.seeds=0", r"eval.seeds must be an integer >= 1, got 0"),
+    ("eval.record=2", r"eval.record must be true or false, got 2"),  # OmegaConf would read it as true
+    ("train.progress=yes", r"train.progress must be true or false, got 'yes'"),
     ("+eval.sedes=3", r"eval.sedes: Key 'sedes' not in"),
     ("seed=1.5", r"seed must be an integer >= 0, got 1.5"),  # int() made it seed 1
     ("seed=abc", r"seed must be an integer >= 0, got 'abc'"),

@@ -4,14 +4,19 @@
   :meth:`TrainingRecorder.from_config` from the ``record`` group (``record.every``: 0 = off, then
   no hook exists and training runs exactly as without it). Every ``every`` training episodes it
   records one deterministic episode of the current policy on a separate env into
-  ``<run_dir>/recordings/episode_<n>.rrd``. The agent's random generators (diffusion proposal,
-  selector, torch's global one) are saved before and restored after, so recording does not change
-  the training run either.
+  ``<run_dir>/recordings/episode_<n>.rrd``: always the same episode (the env and the proposals'
+  noise restart from ``record.seed``), so recordings show the policy's progress on one task, and a
+  resumed run records what an uninterrupted one would. Episodes of a batched env end together: a
+  recording due while the policy has not been updated since the last one is skipped. The agent's
+  random generators (diffusion proposal, selector, torch's global one) are saved before and
+  restored after, so recording does not change the training run either.
 - :func:`record_trained_episode` records one deterministic episode of a trained agent on a fresh
-  env of its run (``eval.record`` of ``recipes/train.py``, ``record`` of ``recipes/evaluate.py``).
+  env of its run (``eval.record`` of ``recipes/train.py``, ``record`` of ``recipes/evaluate.py``),
+  the proposals' noise seeded with the env, so a checkpoint and seed give one recording.
 - :func:`record_agent_episode` records an episode of a policy and, at a chosen step, the K
   diffusion candidates of every denoising stage executed from that state
-  (:meth:`~oceandiv.viz.rerun_log.EpisodeRecorder.log_candidates`).
+  (:meth:`~oceandiv.viz.rerun_log.EpisodeRecorder.log_candidates`); the episode itself is the one
+  recorded without them.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
+from oceandiv.checks import is_int
 from oceandiv.config import int_setting
 from oceandiv.viz.rerun_log import EpisodeRecorder, record_episode
 
@@ -52,12 +58,35 @@ class RecordSettings:
         return cls(**d)
 
 
+def _actor_generator(agent) -> torch.Generator | None:
+    """The diffusion actor's proposal generator on its parameters' device (None for TD3 or an unseeded actor)."""
+    actor = agent.diffusion_actor
+    return None if actor is None else actor.generator(next(actor.denoiser.parameters()).device)
+
+
 def _generators(agent) -> list[torch.Generator]:
     gens = []
     if agent.diffusion_actor is not None:
-        gens.append(agent.diffusion_actor.generator(next(agent.diffusion_actor.denoiser.parameters()).device))
+        gens.append(_actor_generator(agent))
         gens.append(getattr(agent.policy.selector, "generator", None))
     return [g for g in gens if g is not None]
+
+
+class _kept_generators:
+    """Context: the listed generators' states (and torch's global one) are restored on exit."""
+
+    def __init__(self, gens: Sequence[torch.Generator]):
+        self.gens = list(gens)
+
+    def __enter__(self):
+        self.saved, self.cpu = [g.get_state() for g in self.gens], torch.get_rng_state()
+        return self
+
+    def __exit__(self, *exc):
+        for g, s in zip(self.gens, self.saved):
+            g.set_state(s)
+        torch.set_rng_state(self.cpu)
+        return False
 
 
 class TrainingRecorder:
@@ -74,9 +103,13 @@ class TrainingRecorder:
             raise ValueError("TrainingRecorder needs record.every >= 1 (0 means off: use from_config)")
         if trainer.cfg["env"]["name"] != RECORDED_ENV:
             raise ValueError(f"record.every > 0 needs env.name={RECORDED_ENV} (the recorder draws that scene)")
+        if settings.every > trainer.episodes:
+            raise ValueError(f"record.every={settings.every} exceeds train.episodes={trainer.episodes}: the run "
+                             "would record nothing (record.every=0 switches recording off)")
         self.trainer, self.settings = trainer, settings
         self.out_dir = Path(out_dir) if out_dir is not None else Path(trainer.run_dir) / "recordings"
         self._env = None
+        self._recorded_at: int | None = None  # the update count of the last recording
         self.paths: list[Path] = []
 
     @classmethod
@@ -87,24 +120,23 @@ class TrainingRecorder:
 
     def __call__(self, row: Mapping) -> None:
         n = int(row["episode"]) + 1
-        if n % self.settings.every == 0:
+        if n % self.settings.every == 0 and self.trainer.progress.updates != self._recorded_at:
             self.record(n)
 
     def record(self, n: int) -> Path:
-        """Record now, to ``episode_<n>.rrd``; the agent's RNG states are left as they were."""
+        """Record now, to ``episode_<n>.rrd``, the episode of ``record.seed``; the agent's RNG states are
+        left as they were."""
         agent = self.trainer.agent
         if self._env is None:
             self._env = _recording_env(self.trainer.cfg, self.settings.seed, self.trainer.device)
-        gens = _generators(agent)
-        saved = [g.get_state() for g in gens]
-        cpu = torch.get_rng_state()
-        try:
+        self._env.set_seed(self.settings.seed)  # the next reset is the seed's first episode again
+        with _kept_generators(_generators(agent)):
+            proposals = _actor_generator(agent)
+            if proposals is not None:
+                proposals.manual_seed(self.settings.seed)
             path = record_episode(self._env, agent.eval_policy, self.out_dir / f"episode_{n:05d}.rrd",
                                   steps=self.settings.steps)
-        finally:
-            for g, s in zip(gens, saved):
-                g.set_state(s)
-            torch.set_rng_state(cpu)
+        self._recorded_at = self.trainer.progress.updates
         self.paths.append(path)
         return path
 
@@ -126,6 +158,10 @@ def record_trained_episode(agent, cfg: Mapping, path: str | Path, *, seed: int, 
     """
     if cfg["env"]["name"] != RECORDED_ENV:
         return None
+    if agent.diffusion_actor is not None:
+        # the proposals are sampled even in deterministic mode: without a seed, what is recorded would
+        # depend on what used the actor before (training, an evaluation)
+        agent.diffusion_actor.manual_seed(int(seed))
     return record_episode(_recording_env(cfg, seed, device), agent.eval_policy, path)
 
 
@@ -163,17 +199,23 @@ def record_agent_episode(env, policy: Callable[[TensorDictBase], TensorDictBase]
     n = base.cfg.max_steps if steps is None else min(steps, base.cfg.max_steps)
     # the state after the last step of a full episode is terminal: no decision is taken there
     last = n if n < base.cfg.max_steps else n - 1
-    if isinstance(candidates_at, bool) or not (isinstance(candidates_at, int) and 0 <= candidates_at <= last):
+    if not (is_int(candidates_at) and 0 <= candidates_at <= last):
         raise ValueError(f"candidates_at must be an integer step in [0, {last}] (the recorded episode's {n} steps"
                          + (", the last one ending it" if last < n else "") + f"), got {candidates_at!r}")
+    if candidates_at + candidate_steps > base.cfg.max_steps:  # the candidates would stop at the episode's end
+        raise ValueError(f"candidates_at={candidates_at} + candidate_steps={candidate_steps} runs past the episode's "
+                         f"{base.cfg.max_steps} steps: at most {base.cfg.max_steps - candidates_at} candidate steps "
+                         "fit from there")
     logged = False
     with set_exploration_type(ExplorationType.DETERMINISTIC), EpisodeRecorder(path, env) as rec:
         td = env.reset()
         rec.log_step(env)
         for i in range(n + 1):
             if i == candidates_at:
-                run = execute_stage_candidates(agent, cfg, base.snapshot(), td, stages, candidate_steps,
-                                               stage_output=stage_output, device=device)
+                # the candidates draw from the actor's generator: the episode goes on as without them
+                with _kept_generators(_generators(agent)):
+                    run = execute_stage_candidates(agent, cfg, base.snapshot(), td, stages, candidate_steps,
+                                                   stage_output=stage_output, device=device)
                 rec.log_candidates(run.paths, run.stage_labels, run.first_q.mean(-1), env=env)
                 logged = True
             if i == n:

@@ -34,6 +34,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
+from oceandiv.checks import is_int
 from oceandiv.physics.kinematics import rotation_matrix
 
 __all__ = ["EpisodeRecorder", "record_episode", "default_blueprint", "ned_to_view", "NED_TO_VIEW"]
@@ -134,7 +135,7 @@ class EpisodeRecorder:
                  mesh_resolution: int = 65):
         base = _unwrap(env)
         n_envs = int(base.batch_size[0])
-        if not (isinstance(env_index, int) and 0 <= env_index < n_envs):
+        if not (is_int(env_index) and 0 <= env_index < n_envs):
             raise ValueError(f"env_index must be an integer in [0, {n_envs}), got {env_index!r}")
         if isinstance(blueprint, bool) or blueprint is None:
             bp = default_blueprint() if blueprint else None
@@ -429,7 +430,7 @@ def record_episode(env, policy: Callable[[TensorDictBase], TensorDictBase], path
     """
     base = _unwrap(env)
     n = base.cfg.max_steps if steps is None else steps
-    if not (isinstance(n, int) and n >= 0):
+    if not (is_int(n) and n >= 0):
         raise ValueError(f"steps must be None or an integer >= 0, got {steps!r}")
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad(), \
             EpisodeRecorder(path, env, env_index=env_index, **recorder_kwargs) as rec:

@@ -5,7 +5,7 @@
 arrays; :func:`plot_recording` draws them as the viewer's default blueprint lays them out, for
 documents and machines without a display: (a) the top view (east, north; m) with the seabed depth,
 the sensor nodes coloured by their buffer fill at the last frame, the USV, each AUV's path and the
-collection events; (b) reward, (c) propulsion power, (d) depth against its reference, per AUV over
+collection events; (b) reward, (c) power (propulsion and the hotel load), (d) depth against its reference, per AUV over
 the episode's steps. Every drawn value comes from the file, in the recording's view frame
 (east, north, up = ``(y, x, -z)`` of NED; ``rerun_log.ned_to_view``).
 """
@@ -164,5 +164,5 @@ def plot_recording(path: str | Path, out: str | Path | None = None, title: str |
         if len(steps):
             axr.legend(fontsize=6, ncol=2, loc="best")
         axr.grid(alpha=0.3)
-    axr.set_xlabel("step (s)")
+    axr.set_xlabel("step")  # RL steps of env.rl_dt_s each
     return save(fig, out, pdf=pdf)
