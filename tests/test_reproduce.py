@@ -1046,6 +1046,11 @@ def test_settling_episode_is_where_the_trailing_mean_last_leaves_the_band():
     falling = 100.0 - step  # the band is of |end - start|: a falling curve settles where the rising one did
     assert settling_episode(falling, window=2, tail=2, tol=0.1)["settled_episode"] == 6
     assert settling_episode(np.full(7, 0.1), window=3, tail=2, tol=0.1)["settled_episode"] == 3  # flat: at once
+    # inside the band only within the end window: that says nothing (the last trailing mean over
+    # window == tail episodes is the end level itself), so not settled in the budget
+    assert settling_episode(np.r_[np.zeros(8), np.full(2, 10.0)], window=2, tail=2, tol=0.1)["settled_episode"] == 11
+    collapse = np.r_[np.zeros(3), np.full(5, 10.0), np.full(3, 4.0)]  # learned, then fell in the last 3
+    assert settling_episode(collapse, window=3, tail=3, tol=0.1)["settled_episode"] == 12
     with pytest.raises(ValueError, match=r"window \(11\) and tail \(2\) must be in \[1, 10\]"):
         settling_episode(step, window=11, tail=2, tol=0.1)
     with pytest.raises(ValueError, match=r"non-finite values at episodes \[3\]"):
@@ -1055,30 +1060,30 @@ def test_settling_episode_is_where_the_trailing_mean_last_leaves_the_band():
 
 
 def test_fig4_convergence_table_and_notes_come_from_each_seeds_settling_episode(tmp_path):
-    """Two seeds an agent: diffusion-TD3's curves jump at episode 3 and 5, TD3's at 7 and 9, so with a
-    window of 2 they settle at 4 / 6 and 8 / 10; the report shows mean ± std over seeds and the
-    TD3 / diffusion-TD3 ratio 9 / 5 = 1.8, and a seed still moving at the end as not settled."""
+    """Two seeds an agent: diffusion-TD3's curves jump at episode 3 and 5, TD3's at 7 and 8, so with a
+    window of 2 they settle at 4 / 6 and 8 / 9; the report shows mean ± std over seeds and the
+    TD3 / diffusion-TD3 ratio 8.5 / 5 = 1.7, and a seed still moving at the end as not settled."""
     from oceandiv.experiments.fig4_training import training_curves_experiment
     from oceandiv.experiments.results_md import _fig4_section
 
     runs = {}
-    for agent, jumps in (("diffusion_td3", (2, 4)), ("td3", (6, 8))):
+    for agent, jumps in (("diffusion_td3", (2, 4)), ("td3", (6, 7))):
         for seed, j in enumerate(jumps):
             d = tmp_path / "runs" / f"{agent}_es_s{seed}"
             write_csv([{"episode": i, "sdr_mbps": float(i >= j), "ssn": 10.0 * (i >= j), "ec_w": 300.0}
                        for i in range(10)], d / "training_curves.csv")
             runs.setdefault(("es", agent), []).append(d)
-    paths = training_curves_experiment(runs, tmp_path / "fig4_training", window=2, final_frac=0.2)
+    paths = training_curves_experiment(runs, tmp_path / "fig4_training", window=2, final_frac=0.1)
     rows = read_csv(paths["convergence_csv"])
     settled = {(r["agent"], r["run"]): r["settled_episode"] for r in rows if r["metric"] == "ssn"}
     assert settled == {("diffusion_td3", "diffusion_td3_es_s0"): 4, ("diffusion_td3", "diffusion_td3_es_s1"): 6,
-                       ("td3", "td3_es_s0"): 8, ("td3", "td3_es_s1"): 10}
+                       ("td3", "td3_es_s0"): 8, ("td3", "td3_es_s1"): 9}
     assert {r["settled_episode"] for r in rows if r["metric"] == "ec_w"} == {2}  # flat: settled at the first window
     text, notes = _fig4_section(tmp_path, lambda *a: "")
     assert "| ES | diffusion_td3 | 5 ± 1 | 5 ± 1 | 2 ± 0 |" in text
-    assert "| ES | td3 | 9 ± 1 | 9 ± 1 | 2 ± 0 |" in text
+    assert "| ES | td3 | 8.5 ± 0.5 | 8.5 ± 0.5 | 2 ± 0 |" in text
     conv = [n for n in notes if n.startswith("Fig. 4, convergence of SSN")]
-    assert conv == ["Fig. 4, convergence of SSN: TD3's / diffusion-TD3's settling episode = ES 1.80 (diffusion-TD3 "
+    assert conv == ["Fig. 4, convergence of SSN: TD3's / diffusion-TD3's settling episode = ES 1.70 (diffusion-TD3 "
                     "settles earlier in 1 of 1 sea states; separated by the t-test over the seeds: earlier in 0, later "
                     "in 0); the paper reports about 2 (\"almost twice as fast\")."]  # 4 +- 1 apart at 2 seeds: not separated
     write_csv([{"episode": i, "sdr_mbps": float(i == 9), "ssn": 10.0 * (i == 9), "ec_w": 300.0} for i in range(10)],

@@ -57,7 +57,10 @@ def settling_episode(x: np.ndarray, window: int, tail: int, tol: float) -> dict[
     and ``start`` the mean of the first ``window``. A settling time in the control-engineering sense
     (the 10 % band of a step response's change, here of the learning curve's), on the smoothed curve
     because single episodes are noisy. A curve still outside the band at its last episode settles
-    at ``len(x) + 1`` (not within the budget); one that never leaves it, at ``window``. Returns
+    at ``len(x) + 1`` (not within the budget); one that never leaves it, at ``window``. So does a
+    curve that enters the band only within the last ``tail`` episodes: there the trailing mean
+    overlaps the episodes that define the end level (with ``window == tail`` its last value *is*
+    the end level), so being inside says nothing about having settled. Returns
     ``{"start", "end", "band", "settled_episode"}``."""
     n = len(x)
     if not 1 <= window <= n or not 1 <= tail <= n:
@@ -76,6 +79,8 @@ def settling_episode(x: np.ndarray, window: int, tail: int, tol: float) -> dict[
     outside = np.nonzero(np.abs(trailing - end) > band + slack)[0]
     # the trailing mean ending at episode i + window is outside: settled from the episode after it
     settled = window if len(outside) == 0 else int(outside[-1]) + window + 1
+    if settled > n - tail:
+        settled = n + 1
     return {"start": start, "end": end, "band": band, "settled_episode": settled}
 
 
