@@ -422,3 +422,16 @@ def test_a_float64_observation_reaches_a_float32_denoiser_in_the_actions_dtype(g
     td["agents", "observation"] = td["agents", "observation"].double()
     out = DiffusionLoss(holder, generator=torch.Generator().manual_seed(0))(td)
     assert out["loss_diffusion"].dtype == torch.float32 and torch.isfinite(out["loss_diffusion"])
+
+
+def test_a_float64_replay_batch_trains_a_float32_denoiser(gen):
+    """The loss casts the batch to the network's dtype, as DiffusionActor.propose does (it cast to the
+    action's dtype: float64 observations and actions met float32 weights in the U-Net's matmuls)."""
+    schedule = DDPMSchedule()
+    net = ConditionalUnet1D(ACT, 1, OBS, channels=(16, 32), embed_dim=32)
+    loss_fn = DiffusionLoss(DiffusionActor(net, schedule, n_steps=5), generator=torch.Generator().manual_seed(1))
+    batch = ma_batch(gen).apply(lambda x: x.double())
+    loss = loss_fn(batch)["loss_diffusion"]
+    assert loss.dtype == torch.float32 and torch.isfinite(loss)
+    loss.backward()
+    assert all(p.grad is not None for p in net.parameters() if p.requires_grad)

@@ -60,6 +60,9 @@ def test_buffers_float64_and_q_sample_follows_input_dtype(gen):
     x0 = torch.rand(5, 2, 3, generator=gen)
     out = s.q_sample(x0, torch.tensor([0, 1, 2, 500, 999]), torch.randn(5, 2, 3, generator=gen))
     assert out.dtype == torch.float32
+    # the coefficients are taken in float64 before the cast: 1 - abar_0 ~ 1e-4 kept its digits
+    noise_only = s.q_sample(torch.zeros(1, 1, 1), torch.tensor([0]), torch.ones(1, 1, 1))
+    torch.testing.assert_close(noise_only.double(), (1.0 - s.alphas_cumprod[0]).sqrt().view(1, 1, 1), rtol=1e-7, atol=0)
     fn = perfect_predictor(torch.zeros(3, 1, 1, dtype=torch.float64))
     assert s.sample(lambda x, t: fn(x, t).float(), (3, 1, 1), 10, "ddim", generator=gen).dtype == torch.float32
 

@@ -257,3 +257,33 @@ def test_diffusion_policy_in_a_collector_with_history_encoding():
     torch.testing.assert_close(data["candidate_q"], ref)
     # candidates clipped to the same bound tie, so compare the chosen value, not the index
     torch.testing.assert_close(ref.gather(-1, idx[:, None]).squeeze(-1), ref.amax(-1))
+
+
+def test_joint_selection_executes_the_joint_action_a_centralised_critic_scored(gen):
+    """A centralised critic scores candidate k of every AUV with the others' candidate k: with
+    joint=True every AUV takes the same k, and the reported Q is the executed joint action's."""
+    critic = make_twin_critic(OBS, ACT, n_agents=N_AUV, centralised=True, share_params=False, hidden=(16, 16))
+    loss, _ = make_td3_loss(make_td3_actor(OBS, ACT), critic)
+    twin = TwinQ.from_loss(loss)
+    td = batch(gen, b=64)
+    out = CriticSelector(twin, joint=True)(td.clone())
+    index = out["agents", "candidate_index"]
+    assert (index == index[:, :1]).all()
+    executed = twin(td, out["agents", "action"]).amin(0)
+    torch.testing.assert_close(out["agents", "candidate_q"].gather(-1, index.unsqueeze(-1)).squeeze(-1), executed)
+    q = out["agents", "candidate_q"]
+    assert torch.equal(index[:, 0], q.mean(-2).argmax(-1))  # ranked by the fleet's mean Q
+    apart = CriticSelector(twin)(td.clone())["agents", "candidate_index"]
+    assert (apart != apart[:, :1]).any()  # per-AUV argmax mixes candidates: what joint prevents
+    with pytest.raises(ValueError, match="joint must be true or false"):
+        CriticSelector(twin, joint=1)
+
+
+def test_candidates_of_the_wrong_shape_are_named(gen):
+    td = batch(gen)
+    sel = CriticSelector(critic_module())
+    with pytest.raises(ValueError, match=r"must be \[\*batch, K, A\] with K >= 1, got shape \(7, 3, 0, 2\)"):
+        sel(td.clone().set(("agents", "candidate_actions"), torch.zeros(B, N_AUV, 0, ACT)))
+    with pytest.raises(ValueError, match=r"must be \[\*lead, K, A\] with the leading shape \(7, 3\) of the critic's "
+                                         r"input \('agents', 'observation'\)"):
+        sel(td.clone().set(("agents", "candidate_actions"), torch.zeros(B, N_AUV, K, 1, ACT)))

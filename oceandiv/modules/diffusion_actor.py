@@ -105,7 +105,10 @@ class DiffusionActor(TensorDictModuleBase):
         if clip is not None and not clip > 0.0:
             raise ValueError(f"clip must be > 0 or None, got {clip!r}")
         self.denoiser = denoiser
-        self.schedule = DDPMSchedule() if schedule is None else schedule
+        # a default schedule lives with the denoiser: training indexes its buffers on the data's device
+        first = next(denoiser.parameters(), None)
+        self.schedule = (DDPMSchedule().to(first.device if first is not None else "cpu") if schedule is None
+                         else schedule)
         self.schedule.step_coefficients(n_steps, method, eta)  # validates n_steps, method and eta
         self.n_candidates, self.n_steps, self.method = int(n_candidates), int(n_steps), method
         self.eta, self.clip = float(eta), clip

@@ -57,7 +57,9 @@ class GaussianPriorDenoiser(nn.Module):
         abar = schedule.alphas_cumprod.detach().to(torch.float64).cpu()
         skip = (1.0 - abar).sqrt() / (abar * self.prior_std**2 + 1.0 - abar)
         self._skip_list = skip.tolist()  # Python floats for the sampler's per-step closure
-        self.register_buffer("skip", skip.to(torch.get_default_dtype()), persistent=False)
+        # on the schedule's device: training indexes it with timesteps drawn on the data's device
+        self.register_buffer("skip", skip.to(device=schedule.alphas_cumprod.device, dtype=torch.get_default_dtype()),
+                             persistent=False)
         if zero_init:
             with torch.no_grad():
                 for p in net.out.parameters():

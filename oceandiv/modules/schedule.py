@@ -104,8 +104,8 @@ class DDPMSchedule(nn.Module):
                 f"q_sample expects t [N] and noise shaped like x0 [N, ...], got x0 {tuple(x0.shape)}, "
                 f"t {tuple(t.shape)}, noise {tuple(noise.shape)}"
             )
-        abar = self.alphas_cumprod[t].to(x0.dtype).view(-1, *([1] * (x0.dim() - 1)))
-        return abar.sqrt() * x0 + (1.0 - abar).sqrt() * noise
+        abar = self.alphas_cumprod[t].view(-1, *([1] * (x0.dim() - 1)))  # float64: 1 - abar keeps its digits
+        return abar.sqrt().to(x0.dtype) * x0 + (1.0 - abar).sqrt().to(x0.dtype) * noise
 
     def sampling_timesteps(self, n_steps: int) -> torch.Tensor:
         """``n_steps`` distinct timesteps, evenly spaced and descending from ``T - 1`` to ``0``.

@@ -185,11 +185,15 @@ class CriticSelector(TensorDictModuleBase):
             is appended as candidate ``K``.
         generator: torch.Generator (on the data's device) for softmax sampling.
         critic_value_key, critic_action_key: keys of a plain critic module (ignored for TwinQ).
+        joint: one candidate index per env for all AUVs, ranked by the mean of the AUVs' Qs. A
+            centralised critic (MADDPG) scores candidate ``k`` of every AUV jointly with the other
+            AUVs' candidate ``k``: without ``joint`` each AUV would take its own argmax and the fleet
+            execute a joint action the critic never scored. Needs an agent dim (``[*batch, n_auv, K, A]``).
 
     The critic sees every candidate in one call: candidates are laid out ``[K, *batch, (n_auv,) A]``
     with the observation entries expanded (views) to match, so networks that expect the agent dim at
     ``-2`` (``MultiAgentMLP``) work unchanged. With a centralised critic, candidate ``k`` of every AUV
-    is scored jointly with the other AUVs' candidate ``k``. Runs under ``torch.no_grad``. The selector
+    is scored jointly with the other AUVs' candidate ``k``: pass ``joint=True``. Runs under ``torch.no_grad``. The selector
     owns no parameters: critic and actor are referenced, their weights stay with their losses.
     """
 
@@ -208,8 +212,11 @@ class CriticSelector(TensorDictModuleBase):
         generator: torch.Generator | None = None,
         critic_value_key: NestedKey | None = None,
         critic_action_key: NestedKey | None = None,
+        joint: bool = False,
     ):
         super().__init__()
+        if not isinstance(joint, bool):
+            raise ValueError(f"joint must be true or false, got {joint!r}")
         if reduce not in REDUCE_MODES:
             raise ValueError(f"reduce must be one of {REDUCE_MODES}, got {reduce!r}")
         if mode not in SELECT_MODES:
@@ -232,6 +239,7 @@ class CriticSelector(TensorDictModuleBase):
         self.mode = mode
         self.temperature = float(temperature)
         self.generator = generator
+        self.joint = joint
         actor_in = list(include_actor.in_keys) if include_actor is not None else []
         self.in_keys = list(dict.fromkeys([candidates_key, *critic.input_keys, *actor_in]))
         self.out_keys = [action_key, index_key, q_key]
@@ -249,8 +257,17 @@ class CriticSelector(TensorDictModuleBase):
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         candidates = tensordict.get(self.candidates_key)
-        if candidates.ndim < 2:
-            raise ValueError(f"{self.candidates_key!r} must be [*batch, K, A], got shape {tuple(candidates.shape)}")
+        if candidates.ndim < 2 or candidates.shape[-2] < 1:
+            raise ValueError(f"{self.candidates_key!r} must be [*batch, K, A] with K >= 1, got shape "
+                             f"{tuple(candidates.shape)}")
+        for key in self.critic.input_keys:
+            lead = tensordict.get(key).shape[:-1]
+            if lead != candidates.shape[:-2]:
+                raise ValueError(f"{self.candidates_key!r} {tuple(candidates.shape)} must be [*lead, K, A] with the "
+                                 f"leading shape {tuple(lead)} of the critic's input {key!r}")
+        if self.joint and candidates.ndim < 3:
+            raise ValueError(f"joint selection needs an agent dim: {self.candidates_key!r} must be "
+                             f"[*batch, n_auv, K, A], got shape {tuple(candidates.shape)}")
         if self.actor is not None:
             own = self.actor(tensordict.select(*self.actor.in_keys)).get(self.actor.out_keys[0])
             candidates = torch.cat([candidates, own.unsqueeze(-2).to(candidates.dtype)], -2)
@@ -259,7 +276,10 @@ class CriticSelector(TensorDictModuleBase):
         if self.mode == "softmax" and interaction_type() not in _DETERMINISTIC:
             u = torch.rand(q.shape, generator=self.generator, dtype=q.dtype, device=q.device)
             score = q / self.temperature - torch.log(-torch.log(u))
-        index = score.argmax(-1)
+        if self.joint:  # one k for the fleet: the joint action the centralised critic scored
+            index = score.mean(-2, keepdim=True).argmax(-1).expand(score.shape[:-1])
+        else:
+            index = score.argmax(-1)
         gather = index[..., None, None].expand(*index.shape, 1, candidates.shape[-1])
         action = candidates.gather(-2, gather).squeeze(-2)
         tensordict.set(self.action_key, action)

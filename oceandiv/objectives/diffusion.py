@@ -258,8 +258,10 @@ class DiffusionLoss(LossModule):
             weights = self._weights(tensordict, chunk[..., 0, :], out)
 
         n = lead.numel()
-        x0 = chunk.reshape(n, *chunk.shape[-2:])
-        state = obs.reshape(n, obs.shape[-1]).to(x0.dtype)  # as DiffusionActor.propose casts it
+        first = next(self.actor_network.denoiser.parameters(), None)
+        dtype = first.dtype if first is not None else chunk.dtype  # as DiffusionActor.propose casts
+        x0 = chunk.reshape(n, *chunk.shape[-2:]).to(dtype)
+        state = obs.reshape(n, obs.shape[-1]).to(dtype)
         schedule = self.actor_network.schedule
         t = torch.randint(schedule.alphas_cumprod.shape[0], (n,), generator=self.generator, device=x0.device)
         noise = torch.randn(x0.shape, generator=self.generator, dtype=x0.dtype, device=x0.device)
