@@ -11,7 +11,10 @@ import numbers
 import typing
 from typing import Optional
 
-__all__ = ["is_int", "is_real", "checked_seed", "field_types", "whole_floats_as_ints"]
+__all__ = ["is_int", "is_real", "checked_seed", "field_types", "whole_floats_as_ints", "SEED_RANGE"]
+
+#: Seeds are int64 (torch generators, the per-env streams of :mod:`oceandiv.rng`).
+SEED_RANGE = (-(2**63), 2**63 - 1)
 
 
 def is_int(v) -> bool:
@@ -27,8 +30,9 @@ def is_real(v) -> bool:
 def checked_seed(seed, key: str = "seed") -> int:
     """``seed`` as an ``int``; ``ValueError`` naming ``key`` unless it is an integer (not a bool, not
     None: streams are seeded explicitly, so a missing seed is an error rather than a silent 0)."""
-    if not is_int(seed):
-        raise ValueError(f"{key} must be an integer, got {seed!r}")
+    if not (is_int(seed) and SEED_RANGE[0] <= seed <= SEED_RANGE[1]):
+        raise ValueError(f"{key} must be an integer, got {seed!r}" if not is_int(seed) else
+                         f"{key} must be an integer in [-2**63, 2**63 - 1] (int64), got {seed!r}")
     return int(seed)
 
 

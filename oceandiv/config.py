@@ -19,7 +19,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from oceandiv.checks import field_types, is_real, whole_floats_as_ints
+from oceandiv.checks import SEED_RANGE, field_types, is_real, whole_floats_as_ints
 from oceandiv.control.autopilot import CONTROLLERS
 from oceandiv.physics.ocean import SeaState
 
@@ -148,15 +148,17 @@ def check_against(schema: type, cfg: Mapping[str, Any], group: str) -> dict:
     return {k: v for k, v in OmegaConf.to_container(merged, resolve=True).items() if k in init}
 
 
-def int_setting(cfg: Mapping[str, Any], key: str, minimum: int | None = None) -> int:
-    """A recipe's own top-level ``cfg[key]`` as an int, at least ``minimum``. A whole float (``2e3``)
-    counts; ``1.5``, a bool or a string raise a ValueError naming ``key`` and what is allowed."""
+def int_setting(cfg: Mapping[str, Any], key: str, minimum: int | None = None, maximum: int | None = None) -> int:
+    """A recipe's own top-level ``cfg[key]`` as an int in [``minimum``, ``maximum``]. A whole float
+    (``2e3``) counts; ``1.5``, a bool or a string raise a ValueError naming ``key`` and what is allowed."""
     v = cfg[key]
     allowed = "an integer" + (f" >= {minimum}" if minimum is not None else "")
     if isinstance(v, bool) or not (isinstance(v, int) or (isinstance(v, float) and v.is_integer())):
         raise ValueError(f"{key} must be {allowed}, got {v!r}")
     if minimum is not None and v < minimum:
         raise ValueError(f"{key} must be {allowed}, got {v!r}")
+    if maximum is not None and v > maximum:
+        raise ValueError(f"{key} must be <= {maximum}, got {v!r}")
     return int(v)
 
 
@@ -254,7 +256,7 @@ def set_threads(n: int | None) -> None:
 def run_seed(cfg: Mapping[str, Any]) -> int:
     """The run's top-level ``seed`` (default 0) as an int >= 0; a fraction, bool or string raises a
     ValueError naming ``seed`` (``int()`` would turn ``seed=1.5`` into seed 1 without a word)."""
-    return int_setting({"seed": cfg.get("seed", 0)}, "seed", minimum=0)
+    return int_setting({"seed": cfg.get("seed", 0)}, "seed", minimum=0, maximum=SEED_RANGE[1])
 
 
 def time_hidden_of(diffusion_cfg: Mapping[str, Any]) -> int:

@@ -14,8 +14,10 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
+from oceandiv.checks import SEED_RANGE
 from oceandiv.config import (CONF_DIR, bool_setting, float_setting, group_overrides, int_setting, resolve_device,
                              set_threads)
+from oceandiv.training.checkpoint import run_dir_of
 from oceandiv.training.evaluation import evaluate_agent, format_table, load_trained_agent, write_table
 from oceandiv.viz.recording import record_trained_episode, recording_summary
 
@@ -25,9 +27,11 @@ def main(cfg: DictConfig) -> dict:
     set_threads(cfg.threads)
     device = resolve_device(cfg.device)
     # checked before the checkpoint is loaded
-    episodes, seeds, seed = int_setting(cfg, "episodes", 1), int_setting(cfg, "seeds", 1), int_setting(cfg, "seed")
+    episodes, seeds = int_setting(cfg, "episodes", 1), int_setting(cfg, "seeds", 1)
+    seed = int_setting(cfg, "seed", *SEED_RANGE)  # the streams (seed, i) are int64
     episode_s = None if cfg.episode_s is None else float_setting(cfg, "episode_s", above=0.0)
     baseline, record = bool_setting(cfg, "baseline"), bool_setting(cfg, "record")
+    out = Path(cfg.out_dir) if cfg.out_dir else run_dir_of(cfg.checkpoint, "out_dir") / "eval"
     overrides = group_overrides(cfg)
     agent, train_cfg = load_trained_agent(cfg.checkpoint, device=device, overrides=overrides)
     if episode_s is not None:
@@ -37,7 +41,6 @@ def main(cfg: DictConfig) -> dict:
     print(f"checkpoint {cfg.checkpoint}: agent={agent.name} sea_state={train_cfg['sea_state']['name']} "
           f"controller={train_cfg['controller']['name']} seeds={seeds} episodes={episodes}")
     print(format_table(summaries))
-    out = Path(cfg.out_dir) if cfg.out_dir else Path(cfg.checkpoint).resolve().parent.parent / "eval"
     paths = write_table(summaries, rows, out, name="evaluation")
     print(f"wrote {paths['csv']} and {paths['json']}")
     if record:

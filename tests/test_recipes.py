@@ -88,6 +88,10 @@ def test_resume_continues_the_run_with_its_own_config_and_refuses_another(tmp_pa
 
 @pytest.mark.parametrize("recipe, overrides, message", [
     ("evaluate.py", ["checkpoint=none.pt", "seeds=0"], "seeds must be an integer >= 1, got 0"),
+    ("evaluate.py", ["checkpoint=none.pt", "seed=9223372036854775808"], "seed must be <= 9223372036854775807"),
+    # its files would land in the checkpoint's grandparent, beside unrelated files
+    ("evaluate.py", ["checkpoint=models/best.pt"], "checkpoint='models/best.pt' is not inside a run's checkpoints/ "
+                                                   "directory, so it has no run directory to write into: set out_dir="),
     ("baselines.py", ["episodes=1.5"], "episodes must be an integer >= 1, got 1.5"),
     ("record.py", ["candidate_steps=0"], "candidate_steps must be an integer >= 1, got 0"),
     ("simulate.py", ["rpm=2000"], r"rpm must be in (0, 1525.0] (remus100.rpm_max), got 2000.0"),

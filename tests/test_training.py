@@ -395,7 +395,8 @@ def test_resume_with_another_agent_is_rejected(tmp_path):
     tr = Trainer(tiny_cfg("td3", episodes=2), tmp_path)
     tr.run()
     other = Trainer(tiny_cfg("diffusion_td3", episodes=2), tmp_path / "b")
-    with pytest.raises(ValueError, match="agent"):
+    # not match="agent": pytest's tmp_path (test_resume_with_another_agent0) holds the word
+    with pytest.raises(ValueError, match=r"is a run of another config \(differs at \[.*'agent"):
         other.load(tmp_path / "checkpoints" / "last.pt")
 
 
@@ -542,7 +543,8 @@ def test_resume_without_in_flight_step_restarts_the_running_returns(tmp_path):
     Trainer(tiny_cfg("td3", episodes=4), tmp_path).run()
     path = tmp_path / "checkpoints" / "last.pt"
     data = load_checkpoint(path)
-    data["carrier"] = None
+    data["config"]["collector"] = {**data["config"]["collector"], "backend": "ray"}
+    data["carrier"] = data["env"] = None  # as collector=ray writes it
     data["progress"]["returns"] = [1.0e6, 1.0e6]
     save_checkpoint(path, data)
     resumed = Trainer(tiny_cfg("td3", episodes=6), tmp_path)
@@ -596,6 +598,70 @@ def test_a_checkpoint_whose_parts_do_not_fit_names_the_file_and_the_part(tmp_pat
     torch.save(edited, bad)
     with pytest.raises(CheckpointError, match=rf"module 'td3_loss' of '.*bad.pt' does not fit .*{first}"):
         load_trained_agent(bad, device="cpu")
+
+
+def test_a_checkpoint_missing_or_garbling_a_part_is_refused_by_name(tmp_path):
+    """Every part a resume reads is checked at load, naming the file and the part: a buffer, env
+    state or in-flight step left out used to resume silently from an empty buffer or a reset env,
+    and garbled parts failed with bare KeyErrors (some only inside run())."""
+    Trainer(tiny_cfg("td3", episodes=2), tmp_path).run()
+    ckpt = tmp_path / "checkpoints" / "last.pt"
+    bad = tmp_path / "checkpoints" / "bad.pt"
+    for edit, message in [
+        (lambda d: d.pop("buffer"), r"'.*bad.pt' lacks entry 'buffer'"),
+        (lambda d: d.update(buffer={"x": 1}), r"entry 'buffer' of '.*bad.pt' does not fit"),
+        (lambda d: d["rng"].pop("torch"), r"entry 'rng' of '.*bad.pt' does not fit .*no generator state \['torch'\]"),
+        (lambda d: d.update(config="hello"), r"'.*bad.pt' entry 'config' must be a mapping, got str"),
+        (lambda d: d.update(modules=[1, 2]), r"'.*bad.pt' entry 'modules' must be a mapping, got list"),
+        (lambda d: d.update(env=torch.zeros(2)), r"entry 'env' must be a TensorDict or None, got Tensor"),
+        (lambda d: d.update(env=None), r"'.*bad.pt' lacks entry 'env'"),
+        (lambda d: d.update(carrier=None), r"'.*bad.pt' lacks entry 'carrier'"),
+        (lambda d: d["progress"].update(frames="40"),
+         r"entry 'progress' of '.*bad.pt' does not fit .*progress.frames must be an integer >= 0, got '40'"),
+    ]:
+        edited = torch.load(ckpt, weights_only=False)
+        edit(edited)
+        torch.save(edited, bad)
+        with pytest.raises(CheckpointError, match=message):
+            Trainer(tiny_cfg("td3", episodes=4), tmp_path / "other").load(bad)
+
+
+def test_an_evaluation_of_a_checkpoint_without_its_noise_scale_is_refused(tmp_path):
+    """A diffusion run's proposal noise scale is part of its policy: evaluating with the initial
+    one instead (what a missing entry did, silently) evaluates another policy."""
+    from oceandiv.training.evaluation import load_trained_agent
+
+    tr = Trainer(tiny_cfg(episodes=2), tmp_path)
+    data = torch.load(tr.checkpoint(), weights_only=False)
+    data.pop("noise_scale")
+    torch.save(data, tmp_path / "checkpoints" / "bad.pt")
+    with pytest.raises(CheckpointError, match=r"'.*bad.pt' lacks entry 'noise_scale'"):
+        load_trained_agent(tmp_path / "checkpoints" / "bad.pt", device="cpu")
+
+
+def test_non_finite_collected_data_is_refused_before_it_reaches_the_buffer(tmp_path):
+    tr = Trainer(tiny_cfg("td3", episodes=2), tmp_path)
+    tr.run()
+    batch = tr.buffer[:4].clone()
+    for k in ("done", "terminated"):  # the root flags a collector writes (the buffer keeps the group's)
+        batch["next", k] = batch["next", "agents", k][:, 0].clone()
+    reward = batch["next", "agents", "reward"]
+    reward[1] = float("nan")
+    stored = len(tr.buffer)
+    with pytest.raises(NonFiniteError, match=r"non-finite \[\('next', 'agents', 'reward'\)\] in the batch collected after "
+                                             r"frame 40; it was not stored \(last good checkpoint: .*last.pt\)"):
+        tr.store(batch)
+    assert len(tr.buffer) == stored
+
+
+def test_episodes_cut_short_do_not_stretch_the_run_past_its_episode_count(tmp_path):
+    """The frame budget is train.episodes full episodes: with every step a collision ending the
+    episode (terminate_on_collision), it held 80 one-step episodes; the run stops at the batch that
+    reaches the count."""
+    tr = Trainer(tiny_cfg("td3", episodes=4, extra=["env.terminate_on_collision=true", "env.collision_m=1000",
+                                                    "train.steps_per_batch=2"]), tmp_path)
+    p = tr.run()
+    assert p.episodes == 4 and p.frames == 4  # 2 envs x 2 steps: one batch of four one-step episodes
 
 
 def test_a_resumed_run_continues_in_the_directory_of_its_checkpoint(tmp_path):

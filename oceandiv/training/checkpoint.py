@@ -88,11 +88,15 @@ def checkpoint_path(run_dir: str | Path, name: str = "last.pt") -> Path:
     return Path(run_dir) / "checkpoints" / name
 
 
-def run_dir_of(checkpoint: str | Path) -> Path:
+def run_dir_of(checkpoint: str | Path, instead: str | None = None) -> Path:
     """The run directory of a training checkpoint ``<run_dir>/checkpoints/<name>``, where a resumed
     run goes on writing. A file elsewhere raises :class:`CheckpointError`: its parent's parent is no
-    run directory, and the run's logs and evaluation files would land beside unrelated files."""
+    run directory, and the run's logs and evaluation files would land beside unrelated files. With
+    ``instead`` (a setting naming another directory, e.g. ``out_dir``) the error says to set that."""
     path = Path(checkpoint).resolve()
+    if path.parent.name != "checkpoints" and instead is not None:
+        raise CheckpointError(f"checkpoint={str(checkpoint)!r} is not inside a run's checkpoints/ directory, so it has "
+                              f"no run directory to write into: set {instead}=<a directory>")
     if path.parent.name != "checkpoints":
         raise CheckpointError(f"resume={str(checkpoint)!r} is not inside a run's checkpoints/ directory; a run "
                               "continues in its own directory (<run_dir>/checkpoints/<name>.pt): copy the file to "

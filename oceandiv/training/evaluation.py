@@ -194,6 +194,6 @@ def load_trained_agent(path, device=None, overrides: Mapping | None = None):
     agent = make_agent(cfg["agent"], env, keys, seed=run_seed(cfg))
     for name, module in agent.modules().items():
         restore_part(path, "module", name, module.load_state_dict, data["modules"].get(name))
-    if agent.diffusion_actor is not None and data.get("noise_scale") is not None:
-        agent.diffusion_actor.set_noise_scale(float(data["noise_scale"]))  # sigma where training stopped
+    if agent.diffusion_actor is not None:  # sigma where training stopped: without it, another policy
+        restore_part(path, "entry", "noise_scale", agent.diffusion_actor.set_noise_scale, data.get("noise_scale"))
     return agent, cfg

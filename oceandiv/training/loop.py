@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
 from tqdm import tqdm
 
 from oceandiv.checks import is_int, is_real
@@ -35,8 +35,8 @@ from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.rng import stream_seed
 from oceandiv.training.builders import (Agent, Keys, keys_for, make_agent, make_collector, make_env,
                                         make_logger, make_replay_buffer, make_transformed_env)
-from oceandiv.training.checkpoint import (buffer_state, checkpoint_path, load_buffer_state, load_checkpoint,
-                                         restore_part, save_checkpoint)
+from oceandiv.training.checkpoint import (CheckpointError, buffer_state, checkpoint_path, load_buffer_state,
+                                         load_checkpoint, restore_part, save_checkpoint)
 from oceandiv.training.distributed import collector_settings
 from oceandiv.training.evaluation import EvalSettings
 
@@ -103,6 +103,19 @@ class Progress:
     episode_rows: list = field(default_factory=list)  # per finished episode: metrics + episode index
     returns: list = field(default_factory=list)  # running return of each env's current episode
     wall_s: float = 0.0  # seconds spent in run() up to this state, over all resumes (0 in older checkpoints)
+
+    def __post_init__(self):
+        # a checkpoint's progress entry is read back into this: a wrong type would fail much later
+        for name in ("frames", "episodes", "updates", "critic_updates"):
+            v = getattr(self, name)
+            if not (is_int(v) and v >= 0):
+                raise TypeError(f"progress.{name} must be an integer >= 0, got {v!r}")
+        for name in ("update_credit", "wall_s"):
+            if not (is_real(getattr(self, name)) and getattr(self, name) >= 0):
+                raise TypeError(f"progress.{name} must be a finite number >= 0, got {getattr(self, name)!r}")
+        for name in ("episode_rows", "returns"):
+            if not isinstance(getattr(self, name), list):
+                raise TypeError(f"progress.{name} must be a list, got {type(getattr(self, name)).__name__}")
 
 
 #: What may change when a run continues from its checkpoint: the keys that do not change what it
@@ -247,6 +260,7 @@ class Trainer:
                                          f"checkpoint {self.last_checkpoint}")
         modules = {k: m.state_dict() for k, m in a.modules().items()}
         env_state = self.base_env.snapshot() if hasattr(type(self.base_env), "snapshot") else None
+        carrier = self._carrier if env_state is not None else None
         if a.exploration is not None:
             modules["exploration"] = a.exploration.state_dict()
         payload = {
@@ -257,8 +271,10 @@ class Trainer:
             "progress": vars(self.progress).copy(),
             # envs without snapshot() (a plain TorchRL env) resume from a fresh reset instead, and
             # the in-flight step belongs to the state it came from
-            "env": env_state,
-            "carrier": self._carrier if env_state is not None else None,
+            # the env's state only with the step in flight from it: a worker collector's learner env
+            # never ran, and a resume continues from both or neither
+            "env": env_state if carrier is not None else None,
+            "carrier": carrier,
             "buffer": buffer_state(self.buffer) if self.settings.checkpoint_buffer else None,
             "noise_scale": None if a.diffusion_actor is None else a.diffusion_actor.noise_scale,
         }
@@ -271,6 +287,14 @@ class Trainer:
         checkpoint's except :data:`RESUMABLE_KEYS` (else a ValueError names the keys that differ)."""
         data = load_checkpoint(path, map_location=self.device)
         a = self.agent
+        for part in ("config", "modules", "optimizers", "rng", "progress"):
+            if not isinstance(data[part], Mapping):
+                raise CheckpointError(f"checkpoint: {str(path)!r} entry {part!r} must be a mapping, got "
+                                      f"{type(data[part]).__name__}")
+        for part in ("env", "carrier"):
+            if data.get(part) is not None and not isinstance(data[part], TensorDictBase):
+                raise CheckpointError(f"checkpoint: {str(path)!r} entry {part!r} must be a TensorDict or None, got "
+                                      f"{type(data[part]).__name__}")
         diff = config_differences(data["config"], self.cfg, ignore=RESUMABLE_KEYS)
         if diff:
             raise ValueError(f"resume: {path} is a run of another config (differs at {diff}); build the "
@@ -288,12 +312,33 @@ class Trainer:
             # a checkpoint from before the noise module was saved: its annealed sigma, as run() sets it,
             # not the initial one for the first batch after the resume
             a.exploration.sigma.fill_(a.noise_schedule.value(self.progress.frames))
-        if data.get("buffer") is not None:
-            load_buffer_state(self.buffer, data["buffer"])
+        restore_part(path, "entry", "rng", self._check_rng, data["rng"])
+        if config_get(data["config"], "train.checkpoint_buffer", True):
+            restore_part(path, "entry", "buffer", lambda b: load_buffer_state(self.buffer, b), data.get("buffer"))
+        env, carrier = data.get("env"), data.get("carrier")
+        if (self.progress.frames and hasattr(type(self.base_env), "snapshot")
+                and config_get(data["config"], "collector.backend", "local") == "local"):
+            # a local collector's checkpoint holds the env's state and the step in flight from it
+            restore_part(path, "entry", "env", lambda v: None, env)
+            restore_part(path, "entry", "carrier", lambda v: None, carrier)
+        if carrier is None:
+            # the env's state without the step in flight from it (a worker collector's checkpoint: the
+            # learner's own env never ran) is no state to continue from: the collector's reset stands
+            env = None
         # RNG streams, env state and the collector's in-flight step are applied by run() once the
         # new collector exists: building a collector resets the env and runs the policy once.
-        self._runtime = {"rng": data["rng"], "env": data.get("env"), "carrier": data.get("carrier")}
+        self._runtime = {"rng": data["rng"], "env": env, "carrier": carrier}
         self.last_checkpoint = Path(path)
+
+    def _check_rng(self, rng: Mapping) -> None:
+        """The generator states :meth:`_restore_runtime` reads (KeyError naming the missing ones)."""
+        need = ["torch"]
+        saved = rng.get("device_type", "cuda" if "cuda" in rng else "cpu")  # as _restore_runtime reads it
+        if self.agent.diffusion_actor is not None and saved == self.device.type:
+            need += ["diffusion_actor", "selector", "diffusion_loss"]
+        missing = [k for k in need if k not in rng]
+        if missing:
+            raise KeyError(f"no generator state {missing}")
 
     def _restore_runtime(self, collector) -> None:
         rt, a = self._runtime, self.agent
@@ -385,7 +430,14 @@ class Trainer:
         batch = batch.reshape(-1)
         if self.keys.group is not None:
             expand_done_to_group(batch, group=self.keys.group)
-        self.buffer.extend(batch.select(*_buffer_keys(self.keys)))
+        kept = batch.select(*_buffer_keys(self.keys))
+        floats = [(k, v) for k, v in kept.items(True, True) if v.is_floating_point()]
+        # one host sync a batch: a NaN stored would surface updates later, and in every checkpoint since
+        if floats and not bool(torch.stack([torch.isfinite(v).all() for _, v in floats]).all()):
+            bad = [k for k, v in floats if not bool(torch.isfinite(v).all())]
+            raise NonFiniteError(f"non-finite {bad} in the batch collected after frame {self.progress.frames}; it "
+                                 f"was not stored (last good checkpoint: {self.last_checkpoint})")
+        self.buffer.extend(kept)
         return batch
 
     def _episode_returns(self, batch, rows: slice | None = None, num_envs: int | None = None) -> list[float]:
@@ -510,6 +562,10 @@ class Trainer:
                     self.checkpoint()
                     # from the episode count, as a resumed run computes it
                     next_ckpt = (p.episodes // s.checkpoint_every + 1) * s.checkpoint_every
+                if p.episodes >= self.episodes:
+                    # the frame budget assumes full episodes: ones cut short (env.terminate_on_collision)
+                    # would leave frames for more episodes than train.episodes
+                    break
         finally:  # also on a stop (a failed resume, NaN guard, failed worker, Ctrl-C): no worker outlives it
             bar.close()
             collector.shutdown()
