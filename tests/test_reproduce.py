@@ -379,6 +379,15 @@ def test_results_md_claims_an_order_only_beyond_ties_and_the_spread():
                                                        "by the t-test: not distinguishable; paper S.")
     assert _order_note("SSN", {**wide, "smc": {**wide["smc"], "std": 1.0, "mean": 8.0}}, max, "s", name) == \
         "SSN: highest ours S (11.1); paper S (agrees)."
+    # a NaN mean (a NaN in the stage CSV) is left out and named, wherever it sits: it used to empty the
+    # leaders (an IndexError that lost the whole section) or rank as "not separated from PID (nan)"
+    for first in (True, False):
+        nan = {"pid": {"mean": float("nan"), "std": 0.0, "n": 9}}
+        got = _order_note("EC", {**nan, **cells(s=(10.0, 1.0), smc=(11.1, 1.0))} if first else
+                          {**cells(s=(10.0, 1.0), smc=(11.1, 1.0)), **nan}, min, "s", name)
+        assert got == "EC (PID: no finite mean, not ranked): lowest ours S (10.0); paper S (agrees).", got
+    assert _order_note("EC", {"pid": {"mean": float("nan"), "std": 0.0, "n": 9}, **cells(s=(10.0, 1.0))}, min, "s",
+                       name) == "EC: fewer than two cells with a finite mean, no order (PID: no finite mean, not ranked)."
 
 
 def test_fig4_statements_count_the_separated_sea_states_by_direction(tmp_path):
@@ -1099,7 +1108,8 @@ def test_fig4_convergence_table_and_notes_come_from_each_seeds_settling_episode(
     assert "(no bound: seeds of both agents not settled)" in next(n for n in notes if "convergence of SSN" in n)
     (tmp_path / "fig4_training" / "fig4_convergence.csv").unlink()  # a report made before the file existed
     text, notes = _fig4_section(tmp_path, lambda *a: "")
-    assert "Convergence" not in text and not any("convergence" in n for n in notes)
+    assert "Convergence: *Not in this reproduction: `" in text and "fig4_convergence.csv` is missing (run the `fig4` " \
+        "stage).*" in text and not any("convergence" in n for n in notes)  # said, not silently dropped
 
 
 def test_fig4_end_window_is_the_exact_fraction_of_the_episodes(tmp_path):

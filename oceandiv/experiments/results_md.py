@@ -19,6 +19,7 @@ import shutil
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from oceandiv.checks import is_real
 from oceandiv.config import time_hidden_of
 from oceandiv.experiments.io import read_csv
 from oceandiv.experiments.pipeline import STAGE_DIRS
@@ -149,6 +150,15 @@ def _order_note(prefix: str, stats: Mapping[str, Mapping], best, paper_choice: s
     """A Table II / Fig. 5 statement: which of ``stats`` is best (``best``: max or min), said only as far
     as ties and the spread allow (``units``: paired, see :func:`_ranked`), and whether it agrees with
     the paper's ``paper_choice``."""
+    # a cell without a finite mean (a NaN in its CSV) cannot be ranked: left out, and said so
+    unranked = [k for k, v in stats.items() if not (is_real(v.get("mean")))]
+    stats = {k: v for k, v in stats.items() if k not in unranked}
+    left_out = (f" ({', '.join(name(k) for k in unranked)}: no finite mean, not ranked)" if unranked else "")
+    if len(stats) < 2:
+        return f"{prefix}: fewer than two cells with a finite mean, no order{left_out}."
+    if units is not None:
+        units = {k: v for k, v in units.items() if k in stats}
+    prefix += left_out
     leaders, runner, separated = _ranked(stats, best, units)
     word = "lowest" if best is min else "highest"
     paper = f"; paper {name(paper_choice)}" if paper_choice else ""
@@ -628,13 +638,15 @@ def _fig4_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
         notes.append(f"Fig. 4, end-of-training {_LABELS[m]}: diffusion-TD3 / TD3 = {ratios} (mean above TD3's in {above} "
                      f"of {len(pairs)} sea states{spread}); the paper reports {want} for Diffusion+RL.")
     conv = results / "fig4_training" / "fig4_convergence.csv"
-    if conv.is_file():  # reports made before the stage wrote it have no convergence part
+    if conv.is_file():
         man = results / "manifest.json"
         envs = {int((r.get("env") or {}).get("n_envs") or 1)
                 for r in (json.loads(man.read_text()).get("runs", {}) if man.is_file() else {}).values()}
         text, more = _fig4_convergence(read_csv(conv), metrics, envs.pop() if len(envs) == 1 else None)
         out.append(text)
         notes += more
+    else:  # a stage run before it wrote the file: the paper's convergence claim goes unchecked, visibly
+        out.append("Convergence: " + _missing("fig4", conv.relative_to(results)))  # the same wherever regenerated
     return "\n".join(out) + "\n", notes
 
 
