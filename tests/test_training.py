@@ -664,6 +664,27 @@ def test_episodes_cut_short_do_not_stretch_the_run_past_its_episode_count(tmp_pa
     assert p.episodes == 4 and p.frames == 4  # 2 envs x 2 steps: one batch of four one-step episodes
 
 
+def test_a_resume_from_an_earlier_checkpoint_logs_each_step_once(tmp_path):
+    """A run stopped past its last checkpoint logged steps the resume runs again; the CSV logger
+    appends, so they were in its files twice (episode/return.csv: steps 0, 1, 2, 3, 2, 3)."""
+    import shutil
+
+    Trainer(tiny_cfg("td3", episodes=2), tmp_path).run()
+    ckpt = tmp_path / "checkpoints" / "last.pt"
+    shutil.copy(ckpt, tmp_path / "checkpoints" / "at2.pt")
+    on = Trainer(tiny_cfg("td3", episodes=4), tmp_path)
+    on.load(ckpt)
+    on.run()  # episodes 2, 3 logged; then the run "stops" and resumes from episode 2
+    again = Trainer(tiny_cfg("td3", episodes=4), tmp_path)
+    again.load(tmp_path / "checkpoints" / "at2.pt")
+    again.run()
+    scalars = tmp_path / "train" / "scalars"
+    steps = [int(ln.split(",")[0]) for ln in (scalars / "episode" / "return.csv").read_text().splitlines()]
+    assert steps == [0, 1, 2, 3]
+    frames = [int(ln.split(",")[0]) for ln in (scalars / "train" / "fps.csv").read_text().splitlines()]
+    assert frames == sorted(set(frames)) and frames[-1] == again.progress.frames
+
+
 def test_a_resumed_run_continues_in_the_directory_of_its_checkpoint(tmp_path):
     from oceandiv.training.checkpoint import run_dir_of
 

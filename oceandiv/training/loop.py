@@ -328,6 +328,7 @@ class Trainer:
         # RNG streams, env state and the collector's in-flight step are applied by run() once the
         # new collector exists: building a collector resets the env and runs the policy once.
         self._runtime = {"rng": data["rng"], "env": env, "carrier": carrier}
+        _trim_csv_logs(self.run_dir / "train" / "scalars", self.progress.frames, self.progress.episodes)
         self.last_checkpoint = Path(path)
 
     def _check_rng(self, rng: Mapping) -> None:
@@ -571,6 +572,18 @@ class Trainer:
             collector.shutdown()
         self.checkpoint()
         return p
+
+
+def _trim_csv_logs(scalars: Path, frames: int, episodes: int) -> None:
+    """Drop the CSV logger's rows past a checkpoint being resumed (``train/*`` are logged at frame
+    counts, ``episode/*`` at episode indices): TorchRL's CSV logger appends, so the steps run again
+    after a stop past the checkpoint would be in its files twice."""
+    for path in scalars.rglob("*.csv") if scalars.is_dir() else ():
+        last = episodes - 1 if path.parent.name == "episode" else frames
+        lines = path.read_text().splitlines(keepends=True)
+        kept = [ln for ln in lines if ln.strip() and int(float(ln.split(",", 1)[0])) <= last]
+        if len(kept) != len(lines):
+            path.write_text("".join(kept))
 
 
 def train(cfg: Mapping[str, Any], run_dir: str | Path, resume: str | Path | None = None) -> Trainer:
