@@ -1157,10 +1157,13 @@ def test_table2_orders_are_tested_over_training_seeds_not_episodes(tmp_path):
     _, notes = _table2_section(tmp_path, man)
     assert notes[0] == ("ES, SDR (Mbit/s) (t-test over each cell's 6 episodes, one training seed's policy): "
                         "highest ours PID (13.0); paper S-Surface (differs)."), notes
-    # without per-seed episodes (older results), over the cells' episodes pooled over the manifest's seeds
+    # without per-seed episodes (older results) the cells pool the manifest's seeds' episodes, which
+    # cluster by seed: no t-test over them as if independent, so no order claimed
     (tmp_path / "table2" / "table2_episodes.csv").unlink()
     _, notes = _table2_section(tmp_path, {"preset": {**man["preset"], "seeds": [0, 1]}})
-    assert notes[0].startswith("ES, SDR (Mbit/s) (t-test over each cell's 6 episodes, pooled over training seeds): "), notes
+    assert notes[0] == ("ES, SDR (Mbit/s): no order claimed: the cells pool 2 training seeds' episodes, and the "
+                        "per-episode rows that give each seed's mean (table2_episodes.csv) are missing or "
+                        "incomplete."), notes
     # a sea the paper's Table II has no row for (ideal): ordered all the same, with no paper to agree with
     write_csv([{**r, "train_seed": 0, "sea_state": "ideal"} for r in eps], tmp_path / "table2" / "table2_episodes.csv")
     write_csv([{**r, "sea_state": "ideal", "paper_mean": "", "paper_std": ""} for r in table],

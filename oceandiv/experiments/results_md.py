@@ -533,6 +533,13 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
                     pairs = _shared_units(sea_rows, lambda r: r["controller"],
                                           lambda r: (r.get("train_seed"), r.get("episode"), r.get("env")), m, ours,
                                           str(episodes_csv))
+                if n_seeds > 1 and not pairs and not all((c, sea, m) in units for c in ours):
+                    # a cell's episodes cluster by training seed (one policy each): over the pooled
+                    # episodes a t-test would count them as independent and overstate n
+                    notes.append(f"{SEA_NAMES.get(sea, sea)}, {_LABELS[m]}: no order claimed: the cells pool "
+                                 f"{n_seeds} training seeds' episodes, and the per-episode rows that give each "
+                                 f"seed's mean ({episodes_csv.name}) are missing or incomplete.")
+                    continue
                 over = _table2_unit(sea, m, ours, units, n_seeds, pairs)
                 notes.append(_order_note(f"{SEA_NAMES.get(sea, sea)}, {_LABELS[m]}{over}", ours, best,
                                          best(paper, key=paper.get) if paper else None,
@@ -544,8 +551,9 @@ def _table2_unit(sea: str, m: str, ours: Mapping, units: Mapping, n_seeds: int, 
     """What a Table II order note's t-test over the cells ``ours`` (controller -> stats) ran over: the
     training seeds' means (paired by seed with ``pairs``: one shared policy per seed), the evaluation
     episodes the cells share (``pairs``, one training seed),
-    or each cell's episodes (Welch's: an older results directory without per-episode rows, or rows
-    that do not pair one to one)."""
+    or each cell's episodes of one training seed (Welch's: rows that do not pair one to one).
+    Cells pooling several seeds' episodes without the rows of each seed get no test (the caller
+    claims no order)."""
     ctrls = list(ours)
     if all((c, sea, m) in units for c in ctrls):
         n = units[(ctrls[0], sea, m)]["n"]
@@ -556,7 +564,7 @@ def _table2_unit(sea: str, m: str, ours: Mapping, units: Mapping, n_seeds: int, 
         return _paired_over(pairs, "evaluation episodes the cells share, one training seed's policy")
     ns = sorted({int(ours[c].get("n", 1)) for c in ctrls})
     each = f"each cell's {ns[0]} episodes" if len(ns) == 1 else f"the cells' {'/'.join(map(str, ns))} episodes"
-    return f" (t-test over {each}, " + ("one training seed's policy)" if n_seeds == 1 else "pooled over training seeds)")
+    return f" (t-test over {each}, one training seed's policy)"
 
 
 def _seed_means(rows: Sequence[Mapping], metric: str) -> list[dict]:
