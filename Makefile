@@ -35,7 +35,9 @@ install: $(STAMP)
 
 install-distributed: $(DIST_STAMP)
 
+# the demo's run directory is fixed (demo_out/train): a rerun starts it afresh instead of appending to its logs
 demo: $(STAMP)
+	rm -rf demo_out/train
 	$(BIN)/python recipes/train.py experiment=demo
 
 test: $(TEST_DEPS)

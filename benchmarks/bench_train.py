@@ -94,7 +94,7 @@ def main():
         per_frame = 1 / fps + tr.settings.updates_per_step / ups
         hours = PAPER_FRAMES * per_frame / 3600
         print(f"n_envs {n:3d}: collection {fps:8.1f} frames/s, updates {ups:7.1f}/s, "
-              f"training iteration {1 / per_frame:7.1f} frames/s -> paper protocol (300k frames, "
+              f"training iteration (modelled: collection + updates, timed apart) {1 / per_frame:7.1f} frames/s -> paper protocol (300k frames, "
               f"{tr.settings.updates_per_step:g} update/frame) {hours:5.2f} h "
               f"(collection {PAPER_FRAMES / fps / 3600:.2f} h + updates "
               f"{PAPER_FRAMES * tr.settings.updates_per_step / ups / 3600:.2f} h)")
@@ -102,7 +102,7 @@ def main():
             fps_o = measure_overlapped(args.agent, n, args.override, args.compile, args.batches)
             print(f"n_envs {n:3d}, collector=process (overlapped): training iteration {fps_o:7.1f} frames/s "
                   f"-> paper protocol {PAPER_FRAMES / fps_o / 3600:5.2f} h; {fps_o * per_frame:.2f}x the "
-                  f"in-process iteration (same run)")
+                  f"modelled in-process iteration (same run; measured against the sum of the parts above)")
 
 
 if __name__ == "__main__":

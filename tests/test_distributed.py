@@ -287,9 +287,14 @@ def test_launcher_configs_compose_against_the_installed_plugins():
         slurm = compose("config", overrides=["hydra/launcher=oceandiv_slurm"], return_hydra_config=True).hydra.launcher
         local = compose("config", overrides=["hydra/launcher=oceandiv_local"], return_hydra_config=True).hydra.launcher
         ray_l = compose("config", overrides=["hydra/launcher=oceandiv_ray"], return_hydra_config=True).hydra.launcher
-    assert set(slurm) == {f.name for f in dataclasses.fields(SlurmQueueConf)} and slurm.timeout_min == 720
+    assert set(slurm) == {f.name for f in dataclasses.fields(SlurmQueueConf)} and slurm.timeout_min == 1440
     assert set(local) == {f.name for f in dataclasses.fields(LocalQueueConf)} and local.cpus_per_task == 1
     assert ray_l._target_.endswith("RayLauncher") and ray_l.ray.remote.num_cpus == 1
+    # hydra-ray-launcher 1.2.2 does init.setdefault("object_store_memory", 78643200) before ray.init,
+    # which refuses the key when it joins a running cluster (address=auto): the explicit null stays
+    init = ray_l.ray.init
+    init.setdefault("object_store_memory", 78643200)
+    assert init.object_store_memory is None
 
 
 @distributed_mark
@@ -397,3 +402,19 @@ def test_missing_launcher_plugin_package_names_the_extra(monkeypatch):
     monkeypatch.setattr(importlib.util, "find_spec", find_spec)
     with pytest.raises(SystemExit, match=r"hydra/launcher=oceandiv_local needs .*pip install -e '\.\[distributed\]'"):
         distributed.check_launcher(["-m", "hydra/launcher=oceandiv_local", "experiment=quick", "seed=0,1"])
+
+
+def test_a_worker_failure_names_the_workers_exception_not_only_its_header():
+    """A Ray task error's first line is the "ray::<task> (pid=...)" header; the worker's exception is at
+    its end, and that is what the run's error must say."""
+    from types import SimpleNamespace
+
+    from oceandiv.training.distributed import RemoteCollection
+
+    fake = SimpleNamespace(on_failure=None, shutdown=lambda force=False: None,
+                           settings=SimpleNamespace(backend="ray"), frames=80)
+    error = RuntimeError("ray::RayCollector.next() (pid=123, ip=10.0.0.1)\n  File \"x.py\", line 3, in next\n"
+                         "ValueError: env.action must be finite, got nan")
+    with pytest.raises(CollectorWorkerError, match=r"ray collection failed while collecting a batch after 80 frames "
+                                                   r"\(RuntimeError: .*ValueError: env.action must be finite, got nan\)"):
+        RemoteCollection._fail(fake, error, "collecting a batch")

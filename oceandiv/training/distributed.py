@@ -476,7 +476,8 @@ class RemoteCollection:
         return version
 
     def __iter__(self) -> Iterator[TensorDictBase]:
-        errors = (RuntimeError,) if self._ray is None else (self._ray.exceptions.RayError, RuntimeError)
+        # OSError / EOFError: a pipe to a worker that died mid-send (BrokenPipeError, ConnectionResetError)
+        errors = (RuntimeError, OSError, EOFError) + (() if self._ray is None else (self._ray.exceptions.RayError,))
         rows = self.num_envs if self.settings.sync else self.n_envs
         try:
             self.update_policy_weights_()
@@ -510,7 +511,10 @@ class RemoteCollection:
             except Exception as ce:  # the original error matters more; say both
                 note = f" Writing the checkpoint failed too: {type(ce).__name__}: {ce}."
         self.shutdown(force=True)
-        first = (str(error).strip().splitlines() or [""])[0][:300]
+        # the message's last lines: a Ray task error starts with a "ray::<task> (pid=...)" header and
+        # ends with the worker's exception
+        lines = [ln.strip() for ln in str(error).strip().splitlines() if ln.strip()]
+        first = " | ".join(lines[-3:])[-600:] if lines else ""
         where = (f" The learner state after the last full batch is in {path}: continue with resume={path}"
                  if path is not None else "")
         raise CollectorWorkerError(
@@ -518,8 +522,8 @@ class RemoteCollection:
             f"({type(error).__name__}: {first}). The run stopped.{where}{note}") from error
 
     def shutdown(self, force: bool = False) -> None:
-        """Stop the workers. A Ray instance stays up (TorchRL's ``shutdown_ray=False``): a later
-        ``collector=ray`` run in this process reuses it, with the resources it was started with."""
+        """Stop the workers. A Ray instance the collector started is shut down with it (TorchRL's
+        runtime lease releases what it initialised); one initialised before the run stays up."""
         collector = getattr(self, "collector", None)
         if collector is None:
             return

@@ -14,5 +14,8 @@ ray:
     address: null         # null: start a local instance | auto | ray://host:10001
     num_cpus: null        # local instance only (null: all cores)
     include_dashboard: false
+    # the plugin sets a default when the key is absent, which ray.init refuses when it connects to a
+    # running cluster (address=auto or ray://...): an explicit null keeps it out
+    object_store_memory: null
   remote:                 # ray.remote options of each run's task
     num_cpus: 1

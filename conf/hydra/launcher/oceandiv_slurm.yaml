@@ -8,7 +8,10 @@ defaults:
   - submitit_slurm
   - _self_
 
-timeout_min: 720          # minutes; the paper's 300 x 1000 s protocol took ~7 h on one GPU machine
+# minutes. The paper's 300 x 1000 s protocol took ~7 h on its GPU machine; on CPU (no gpus_per_node here)
+# the paper defaults took 10.3-11.3 h on our VM (BENCHMARKS.md), or 1.3-2.6 h with env.n_envs=30
+# env.compile_physics=true collector=process (preset paper_es's settings). A job at the limit is killed.
+timeout_min: 1440
 cpus_per_task: 4          # one training process (threads=1) plus headroom; raise it for collector=ray on the node
 mem_gb: 16
 max_num_timeout: 0        # requeues after a timeout; keep 0 unless the job passes resume=<checkpoint>
