@@ -46,21 +46,28 @@ def test_gymnasium_env_checker_and_torchrl_gymenv(env_id):
     assert td["next", "reward"].shape == (3, 1)
 
 
-def test_gymnasium_make_forwards_options():
+def test_gymnasium_make_forwards_options_and_takes_the_episode_statistics_wrapper():
     env = gymnasium.make("oceandiv/DataCollection-v0", sea_state="es", controller={"name": "pid"})
     obs, info = env.reset(seed=4)
     assert obs.shape == (2, SHORT.obs_dim)
     assert env.unwrapped.env.sea.name == "es"
-    assert set(info["episode"]) == set(EPISODE_METRICS)
+    assert set(info["metrics"]) == set(EPISODE_METRICS)
+    # info["episode"] is the episode-statistics wrappers' key: they run on top of the adapter
+    wrapped = gymnasium.wrappers.RecordEpisodeStatistics(gymnasium.make(
+        "oceandiv/DataCollection-v0", config=DataCollectionConfig(episode_s=5.0)))
+    wrapped.reset(seed=0)
+    for _ in range(5):
+        _, _, terminated, truncated, info = wrapped.step(wrapped.action_space.sample())
+    assert truncated and info["episode"]["l"] == 5 and set(info["metrics"]) == set(EPISODE_METRICS)
 
 
 def test_the_tracking_gym_env_reports_its_clipped_actions():
     env = gymnasium.make("oceandiv/Tracking-v0")
     _, info = env.reset(seed=0)
-    assert info == {"episode": {"actions_clipped": 0.0, "depth_ref_limited": 0.0}}
+    assert info == {"metrics": {"actions_clipped": 0.0, "depth_ref_limited": 0.0}}
     env.step(np.array([9.0, 0.5], dtype=np.float32))
     _, _, _, _, info = env.step(np.array([-2.0, 3.0], dtype=np.float32))
-    assert info["episode"]["actions_clipped"] == 3.0  # summed over the episode's steps
+    assert info["metrics"]["actions_clipped"] == 3.0  # summed over the episode's steps
 
 
 def test_seeded_episodes_are_identical():
@@ -128,7 +135,11 @@ def test_after_set_seed_each_env_starts_the_seeded_first_episode_at_its_own_rese
     td = used.reset()
     for _ in range(3):
         td = used.step(policy(td))["next"].clone()
+    streams = {n: (r.seed.clone(), r.counter.clone()) for n, r in used._streams().items()}
     used.set_seed(5)
+    # running episodes keep their streams: restarted, they would draw their successors' numbers again
+    assert all(torch.equal(r.seed, streams[n][0]) and torch.equal(r.counter, streams[n][1])
+               for n, r in used._streams().items())
     eta, layout = used.vehicles.eta.clone(), used.sensor_pos.clone()
     td = used.reset(td.set("_reset", torch.tensor([[True], [False]])))
     assert torch.equal(used.sensor_pos[0], first[0]) and torch.equal(used.sensor_pos[1], layout[1])
@@ -418,6 +429,8 @@ def test_wrong_action_shape_raises():
     (dict(data_rates=(4.0, True)), "env.data_rates must be a sequence of finite numbers"),
     (dict(data_rates=4), "env.data_rates must be a sequence of numbers, got 4"),
     (dict(data_rates="4"), "env.data_rates must be a sequence of numbers, got '4'"),
+    (dict(start_separation_m=3.0), r"env.start_separation_m must be >= collision_m = 5.0 \(the AUVs would start in "
+                                   r"collision\), got 3.0"),
 ])
 def test_bad_config_values_fail_at_construction_naming_the_key(kwargs, key):
     with pytest.raises(ValueError, match=key):
@@ -951,3 +964,13 @@ def test_fin_saturation_is_the_fraction_of_fin_commands_at_their_limit():
         if k == 1:
             assert count >= 40  # both rudders, every period
     assert 0 < frac < 1
+
+
+def test_near_empty_sensors_are_ranked_by_their_priority_in_float32_too():
+    """Near-empty SNs ranked below the others by a 1e6 offset: float32 resolves 0.06 there (a metre
+    and more of distance), so 34 of 512 AUVs of all-empty tasks took another target than in float64."""
+    cfg = DataCollectionConfig(episode_s=20.0, buffer_init_max=0)
+    single = DataCollectionEnv(cfg, batch_size=(256,), seed=3)
+    double = DataCollectionEnv(cfg, batch_size=(256,), seed=3, dtype=torch.float64)
+    single.reset(), double.reset()
+    assert torch.equal(single.target, double.target)

@@ -450,3 +450,19 @@ def test_differentiable_path_matches_and_has_gradients(gen):
     step[..., 2] = eps
     fd = (wf.orbital(pos + step, t)[0][..., 0] - wf.orbital(pos - step, t)[0][..., 0]) / (2 * eps)
     torch.testing.assert_close(p.grad[..., 2], fd, rtol=1e-5, atol=1e-8)  # du/dz
+
+
+def test_an_ocean_and_seabed_used_under_inference_mode_work_outside_it_after():
+    """The wave scratch buffer and the seabed's masked reset wrote in place into tensors made under
+    torch.inference_mode(): the next call outside it raised "Inplace update to inference tensor"."""
+    from oceandiv.envs.data_collection import DataCollectionConfig, DataCollectionEnv
+    from oceandiv.envs.baselines import GreedyPolicy
+
+    cfg = DataCollectionConfig(episode_s=20.0)
+    env = DataCollectionEnv(cfg, sea_state="ves", batch_size=(2,), seed=1)
+    policy = GreedyPolicy(cfg)
+    with torch.inference_mode():
+        td = env.step(policy(env.reset()))["next"]
+    td = env.step(policy(td.clone()))["next"]  # the waves' scratch buffer
+    env.reset(td.clone().set("_reset", torch.tensor([[True], [False]])))  # the seabed's masked reset
+    assert torch.isfinite(env.vehicles.eta).all()

@@ -188,6 +188,9 @@ class DataCollectionConfig:
             _fail("episode_s", f"a whole multiple of rl_dt_s = {self.rl_dt_s}", self.episode_s)
         if not self.data_rates or min(self.data_rates) <= 0:
             _fail("data_rates", "a non-empty tuple of rates > 0 (units/s)", self.data_rates)
+        if self.n_auv > 1 and self.start_separation_m < self.collision_m:
+            _fail("start_separation_m", f">= collision_m = {self.collision_m} (the AUVs would start in collision)",
+                  self.start_separation_m)
         if not (is_int(self.buffer_init_max) and 0 <= self.buffer_init_max <= self.buffer_capacity):
             _fail("buffer_init_max", f"an integer in [0, buffer_capacity={self.buffer_capacity}]",
                   self.buffer_init_max)
@@ -286,6 +289,10 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         if not (is_int(first_env) and first_env >= 0):
             raise ValueError(f"first_env must be an integer >= 0, got {first_env!r}")
         self.first_env = int(first_env)
+        # what ranks a near-empty SN below all others: just above the priority score's range
+        # (lambda b / capacity <= max rate; alpha d within 3 area + depth, an AUV well outside the
+        # area included). Not 1e6: float32 resolves only 0.06 there, a metre and more of distance.
+        self._low_penalty = 1.0 + max(cfg.data_rates) + cfg.priority_alpha * 3.0 * (cfg.area_m + cfg.seabed_depth_m[1])
         # the streams an env's first episode draws from, restarted by set_seed
         self._seeded = env_seeds(checked_seed(seed), E, first_env, device)
         self._fresh = torch.ones(E, dtype=torch.bool, device=device)
@@ -425,12 +432,11 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
 
     # ------------------------------------------------------------------ seeding
     def _set_seed(self, seed: int | None) -> None:
-        """Restart every env's streams from ``seed`` (an integer): each env's next reset, whichever
-        ``_reset`` mask it comes with, is the first episode of a fresh env built with that seed.
-        Envs that do not reset at once run their episodes on, their noise and sea streams restarted."""
+        """Seed every env with ``seed`` (an integer): each env's next reset, whichever ``_reset`` mask
+        it comes with, is the first episode of a fresh env built with that seed. Envs that do not reset
+        at once run their episodes on with their streams as they were (restarting them now would make
+        the rest of the episode draw the numbers its successor's first episode draws again)."""
         self._seeded = env_seeds(checked_seed(seed), self.n_envs, self.first_env, self.device)
-        self.rng.reseed(self._seeded)
-        self._reseed_derived()
         self._fresh = torch.ones_like(self._fresh)
 
     def _start_streams(self, m: torch.Tensor) -> None:
@@ -551,7 +557,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         # SNs with less than min_collect_fill rank below all others: an AUV that just emptied an SN
         # does not pick it again straight away (which would farm SSN/SDR from near-empty buffers).
         low = (self.buffers < cfg.min_collect_fill * cfg.buffer_capacity).unsqueeze(1)
-        score = score - low.to(score.dtype) * 1e6
+        score = score - low.to(score.dtype) * self._low_penalty
         N = cfg.n_sensors
         taken = torch.zeros(self.n_envs, N + 1, dtype=torch.bool, device=self.device)
         keep = ~need & (self.target >= 0)

@@ -1,7 +1,8 @@
 """gymnasium adapters of the oceandiv TorchRL envs, registered on ``import oceandiv``.
 
 - ``oceandiv/DataCollection-v0``: observation ``Box(n_auv, obs_dim)``, action ``Box(-1, 1, (n_auv, 3))``,
-  reward = sum of the AUVs' rewards (team reward); ``info["episode"]`` holds the episode metrics.
+  reward = sum of the AUVs' rewards (team reward); ``info["metrics"]`` holds the episode metrics
+  (not ``info["episode"]``, which gymnasium's ``RecordEpisodeStatistics`` and SB3's ``Monitor`` own).
 - ``oceandiv/Tracking-v0``: observation ``Box(10)``, action ``Box(-1, 1, (2,))``.
 
 Keyword arguments of ``gymnasium.make`` go to the env constructor (``sea_state="es"``,
@@ -26,7 +27,7 @@ class TorchRLGymAdapter(gymnasium.Env):
     Args:
         env: a TorchRL env with ``batch_size=[1]``.
         obs_key, action_key, reward_key: its keys.
-        info_key: optional key whose entries are returned in ``info["episode"]`` (e.g. episode
+        info_key: optional key whose entries are returned in ``info["metrics"]`` (e.g. episode
             metrics), or a tuple of the env's root entries to return there.
     """
 
@@ -47,7 +48,7 @@ class TorchRLGymAdapter(gymnasium.Env):
         if self.info_key is None:
             return {}
         entries = (td.select(*self.info_key) if isinstance(self.info_key, tuple) else td[self.info_key]).items()
-        return {"episode": {k: float(v[0]) for k, v in entries}}
+        return {"metrics": {k: float(v[0]) for k, v in entries}}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

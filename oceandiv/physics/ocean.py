@@ -360,7 +360,7 @@ class WaveField:
         self._omega, self._k, self._theta = zeros.clone(), zeros.clone(), zeros.clone()
         self._amp, self._phase = zeros.clone(), zeros.clone()
         self._packed = False
-        self._basis: dict[int, torch.Tensor] = {}
+        self._basis: dict[tuple[int, bool], torch.Tensor] = {}
 
     # -- public views --------------------------------------------------------------------------
     def _view(self, t: torch.Tensor) -> torch.Tensor:
@@ -507,10 +507,12 @@ class WaveField:
             basis = torch.cat([trig * pqp[..., : 2 * n], trig * pqp[..., n:]], dim=-1)
         else:
             # Eager: writing both products into a reused scratch tensor halves their cost.
-            basis = self._basis.get(n_auv)
+            # one scratch per inference-mode state: one made under torch.inference_mode() is an
+            # inference tensor, which may not be written outside it
+            key = (n_auv, torch.is_inference_mode_enabled())
+            basis = self._basis.get(key)
             if basis is None:
-                basis = self._basis[n_auv] = torch.empty(p.shape[0], n_auv, 4 * n,
-                                                         device=self.device, dtype=self.dtype)
+                basis = self._basis[key] = torch.empty(p.shape[0], n_auv, 4 * n, device=self.device, dtype=self.dtype)
             torch.mul(trig, pqp[..., : 2 * n], out=basis[..., : 2 * n])
             torch.mul(trig, pqp[..., n:], out=basis[..., 2 * n:])
         out = torch.bmm(basis, self._coef_t.transpose(1, 2))                  # [E, A, 6]

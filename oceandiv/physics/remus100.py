@@ -24,7 +24,9 @@ Departures from the reference implementation, on purpose:
 Integration: semi-implicit (symplectic) Euler at 0.05 s: velocities first, then positions with the
 new velocities: one right-hand-side evaluation per step (RK4 would cost four) and, unlike explicit
 Euler, it does not pump energy into the lightly damped roll mode. ``tests/test_remus100.py`` checks it
-against a ten times finer step (position error < 0.1 % of the distance run over 60 s).
+against a ten times finer step in still water (position error < 0.1 % of the distance run over 60 s);
+in waves the error is first order in dt and larger: against dt = 0.0025 s, 0.22 % (ES) and 0.43 % (VES)
+of the distance at 0.05 s, 0.10 % / 0.17 % at 0.025 s (a 60-s open-loop run, measured by a review).
 """
 
 from __future__ import annotations

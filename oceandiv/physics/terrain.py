@@ -111,11 +111,12 @@ class Seabed:
             self._kx, self._ky = kx.unsqueeze(1), ky.unsqueeze(1)
             self._phase, self._amp, self._offset = phase.unsqueeze(1), amp.unsqueeze(-1), offset
         else:
-            self._kx[sel] = kx[sel].unsqueeze(1)
-            self._ky[sel] = ky[sel].unsqueeze(1)
-            self._phase[sel] = phase[sel].unsqueeze(1)
-            self._amp[sel] = amp.unsqueeze(-1)
-            self._offset[sel] = offset
+            # out of place: the modes of a full reset under torch.inference_mode() are inference tensors
+            self._kx = self._kx.index_put((sel,), kx[sel].unsqueeze(1))
+            self._ky = self._ky.index_put((sel,), ky[sel].unsqueeze(1))
+            self._phase = self._phase.index_put((sel,), phase[sel].unsqueeze(1))
+            self._amp = self._amp.index_put((sel,), amp.unsqueeze(-1))
+            self._offset = self._offset.index_put((sel,), offset)
         self._ready = True
 
     def restored(self) -> None:
