@@ -12,6 +12,9 @@ PYTEST_ARGS ?=
 DISTRIBUTED ?=
 TEST_DEPS := $(STAMP) $(if $(filter 1 true,$(DISTRIBUTED) $(CI)),$(DIST_STAMP))
 PRESET  ?= paper
+# where torch comes from: empty = pip's configured index; PyPI's torch 2.13 for Linux is the CUDA
+# build (GBs of nvidia packages): TORCH_INDEX=https://download.pytorch.org/whl/cpu gets the CPU one
+TORCH_INDEX ?=
 REPRODUCE_ARGS ?=
 
 .PHONY: demo test test-slow bench bench-ray install install-distributed clean reproduce
@@ -21,7 +24,7 @@ REPRODUCE_ARGS ?=
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -c constraints.txt torch==2.13.0
+	$(BIN)/python -m pip install -q -c constraints.txt $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX)) torch==2.13.0
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[dev]'
 	if [ -f $(DIST_STAMP) ]; then $(BIN)/python -m pip install -q -c constraints-distributed.txt -e '.[distributed]' && touch $(DIST_STAMP); fi
 	touch $(STAMP)
