@@ -429,8 +429,6 @@ def test_wrong_action_shape_raises():
     (dict(data_rates=(4.0, True)), "env.data_rates must be a sequence of finite numbers"),
     (dict(data_rates=4), "env.data_rates must be a sequence of numbers, got 4"),
     (dict(data_rates="4"), "env.data_rates must be a sequence of numbers, got '4'"),
-    (dict(start_separation_m=3.0), r"env.start_separation_m must be >= collision_m = 5.0 \(the AUVs would start in "
-                                   r"collision\), got 3.0"),
 ])
 def test_bad_config_values_fail_at_construction_naming_the_key(kwargs, key):
     with pytest.raises(ValueError, match=key):

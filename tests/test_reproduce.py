@@ -513,6 +513,31 @@ def test_rank_zero_is_the_critics_choice_and_ranks_follow_q(tiny_agent):
             assert torch.equal(out["agents", "candidate_index"], ref["agents", "candidate_index"])
 
 
+def test_copies_of_one_start_propose_the_same_candidates(tiny_agent):
+    """Figs. 3 and 6 execute each candidate in an env of its own, all copies of one start: the
+    copies must rank / stage the very K candidates of one proposal, not each a fresh draw (a
+    figure's CA_r was the r-th best of another set than the one OA chose from)."""
+    cfg, env, agent = tiny_agent
+    actor, selector = agent.diffusion_actor, agent.policy.selector
+    k = actor.n_candidates
+    one = env.reset()[:1]
+    same = one.expand(k).clone()  # k copies of one state
+    actor.manual_seed(5)
+    ranked = RankedCandidatePolicy(actor, selector, torch.arange(k), copies=k)(same.clone())
+    q = ranked["agents", "candidate_q"]  # [k, A, K]
+    assert all(torch.equal(q[0], q[e]) for e in range(k))  # one candidate set, valued once
+    executed = ranked["agents", "executed_q"]
+    assert (executed[:-1] >= executed[1:]).all()  # OA, CA1, ...: the ranks of that one set
+    actor.manual_seed(5)
+    last = actor.n_steps - 1
+    staged = StageCandidatePolicy(actor, [0, last], torch.tensor([1] * k), torch.arange(k), copies=k)(same.clone())
+    actor.manual_seed(5)
+    chunks = actor.propose(one["agents", "state"])  # the one proposal of that state, same draws
+    torch.testing.assert_close(staged["agents", "action"], chunks[0, :, :, 0].clamp(-1, 1).movedim(1, 0))
+    with pytest.raises(ValueError, match="copies must divide the batch of 5 envs, got 2"):
+        RankedCandidatePolicy(actor, selector, torch.arange(k), copies=2)(same.clone())
+
+
 def test_shared_start_copies_one_state_exactly(tiny_agent):
     cfg, _, _ = tiny_agent
     st = shared_start(cfg, n_starts=2, copies=3, seed=21)

@@ -188,9 +188,6 @@ class DataCollectionConfig:
             _fail("episode_s", f"a whole multiple of rl_dt_s = {self.rl_dt_s}", self.episode_s)
         if not self.data_rates or min(self.data_rates) <= 0:
             _fail("data_rates", "a non-empty tuple of rates > 0 (units/s)", self.data_rates)
-        if self.n_auv > 1 and self.start_separation_m < self.collision_m:
-            _fail("start_separation_m", f">= collision_m = {self.collision_m} (the AUVs would start in collision)",
-                  self.start_separation_m)
         if not (is_int(self.buffer_init_max) and 0 <= self.buffer_init_max <= self.buffer_capacity):
             _fail("buffer_init_max", f"an integer in [0, buffer_capacity={self.buffer_capacity}]",
                   self.buffer_init_max)

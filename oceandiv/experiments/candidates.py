@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import math
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -23,9 +25,27 @@ from tensordict.utils import NestedKey
 from oceandiv.modules.diffusion_actor import DiffusionActor
 from oceandiv.modules.selection import CriticSelector, TwinQ, reduce_twins
 
-__all__ = ["stage_steps", "StageCandidatePolicy", "RankedCandidatePolicy", "ExecutedQ", "STAGE_OUTPUTS"]
+__all__ = ["stage_steps", "StageCandidatePolicy", "RankedCandidatePolicy", "ExecutedQ", "STAGE_OUTPUTS", "shared_noise"]
 
 STAGE_OUTPUTS = ("x", "x0")
+
+
+def shared_noise(actor: DiffusionActor, state: torch.Tensor, copies: int) -> torch.Tensor:
+    """The sampler noise of ``actor.propose(state, noise=...)`` (``[1 + n_sigma, N, H, A]``) drawn once
+    for every group of ``copies`` consecutive envs of ``state [E, *rest, state_dim]`` and repeated
+    over the group: copies of one start then propose the same K candidates from the same state (a
+    figure's "candidate k" is one sample, not a fresh draw per env executing it), and common random
+    numbers once their states part. From the actor's generator."""
+    lead = state.shape[:-1]
+    if copies < 1 or lead[0] % copies:
+        raise ValueError(f"copies must divide the batch of {lead[0]} envs, got {copies}")
+    net, k = actor.denoiser, actor.n_candidates
+    param = next(net.parameters())
+    per = k * math.prod(lead[1:])  # the rows of one env: (*rest, K) flattened, as propose lays them out
+    draws = actor.schedule.noise_draws(actor.n_steps, actor.method, actor.eta)
+    z = torch.randn((draws, lead[0] // copies, per, net.horizon, net.action_dim),
+                    generator=actor.generator(param.device), dtype=param.dtype, device=param.device)
+    return z.repeat_interleave(copies, dim=1).reshape(draws, lead[0] * per, net.horizon, net.action_dim)
 
 
 def stage_steps(stages: Sequence[float | int], n_steps: int) -> list[int]:
@@ -81,13 +101,16 @@ class StageCandidatePolicy(TensorDictModuleBase):
         selector: optional :class:`CriticSelector`; then the critic's value of the executed action
             is written to ``q_key`` (``[*batch, (n_auv,)]``).
         clip: actions are clamped to ``[-clip, clip]`` (the env's action range).
+        copies: consecutive envs that are copies of one start (Figs. 3/7: all of them); they share
+            the proposals' noise (:func:`shared_noise`), so "candidate k at stage s" is one sample.
     """
 
     def __init__(self, actor: DiffusionActor, stage_steps: Sequence[int], stage_index, candidate_index, *,
                  output: str = "x", action_key: NestedKey = ("agents", "action"),
                  selector: CriticSelector | None = None, q_key: NestedKey = ("agents", "executed_q"),
-                 clip: float = 1.0):
+                 clip: float = 1.0, copies: int = 1):
         super().__init__()
+        self.copies = int(copies)
         if output not in STAGE_OUTPUTS:
             raise ValueError(f"output must be one of {STAGE_OUTPUTS}, got {output!r}")
         steps = [int(s) for s in stage_steps]
@@ -110,7 +133,8 @@ class StageCandidatePolicy(TensorDictModuleBase):
         if state.shape[0] != self.stage_index.numel():
             raise ValueError(f"StageCandidatePolicy was built for {self.stage_index.numel()} envs, "
                              f"got a batch of {state.shape[0]}")
-        _, stages = self.actor.propose(state, return_stages=self.stage_steps)
+        _, stages = self.actor.propose(state, noise=shared_noise(self.actor, state, self.copies),
+                                       return_stages=self.stage_steps)
         x = stages[self.output][..., 0, :]  # [E, *rest, K, S, A]: first action of each chunk
         x = x.movedim((-3, -2), (1, 2))  # [E, K, S, *rest, A]
         env = torch.arange(x.shape[0], device=x.device)
@@ -128,12 +152,15 @@ class RankedCandidatePolicy(TensorDictModuleBase):
     The K candidates of every env and AUV are proposed by ``actor`` and valued by ``selector``'s
     critic exactly as in :class:`~oceandiv.modules.selection.DiffusionPolicy`; rank ``r`` picks
     the ``r``-th largest value per AUV. Writes the action, the chosen index, every candidate's Q
-    (``selector``'s keys) and the executed action's Q at ``q_key``.
+    (``selector``'s keys) and the executed action's Q at ``q_key``. ``copies`` consecutive envs are
+    copies of one start (Fig. 6: the K strategies of a start) and share the proposals' noise
+    (:func:`shared_noise`): at the start they rank the very candidates OA chose from.
     """
 
     def __init__(self, actor: DiffusionActor, selector: CriticSelector, rank, *,
-                 q_key: NestedKey = ("agents", "executed_q")):
+                 q_key: NestedKey = ("agents", "executed_q"), copies: int = 1):
         super().__init__()
+        self.copies = int(copies)
         if getattr(selector, "actor", None) is not None:
             # the agent would also offer the TD3 actor's action: rank 0 would not be the agent's choice
             raise ValueError("RankedCandidatePolicy ranks the K diffusion candidates only; the selector has "
@@ -147,9 +174,11 @@ class RankedCandidatePolicy(TensorDictModuleBase):
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict = self.actor(tensordict)
         sel = self.selector
-        cand = tensordict.get(sel.candidates_key)  # [E, *rest, K, A]
+        state = tensordict.get(self.actor.observation_key)
+        chunks = self.actor.propose(state, noise=shared_noise(self.actor, state, self.copies), return_stages=False)
+        cand = chunks[..., 0, :]  # [E, *rest, K, A]: the first action of each chunk, as the agent executes
+        tensordict.set(sel.candidates_key, cand)
         if cand.shape[0] != self.rank.numel():
             raise ValueError(f"RankedCandidatePolicy was built for {self.rank.numel()} envs, got a batch of "
                              f"{cand.shape[0]}")

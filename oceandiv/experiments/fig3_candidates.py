@@ -92,7 +92,7 @@ def execute_stage_candidates(agent, cfg: Mapping, snapshot: TensorDictBase, td: 
     q_key = sibling_key(selector.q_key, "executed_q")
     policy = StageCandidatePolicy(actor, st, torch.arange(s).repeat_interleave(k), torch.arange(k).repeat(s),
                                   output=stage_output, action_key=selector.action_key, selector=selector,
-                                  q_key=q_key)
+                                  q_key=q_key, copies=s * k)
     log = TrajectoryLog(env, {"q": q_key})
     log.capture()
     # energy_j is a state of its own (the metrics entry is only written when observed)

@@ -69,7 +69,8 @@ def selection_experiment(diffusion_checkpoint: str | Path, td3_checkpoint: str |
     agent.diffusion_actor.manual_seed(seed)
     start = shared_start(cfg, n_starts, k, seed, device)
     ranks = torch.arange(k).repeat(n_starts)
-    runs = {"diffusion": (start, RankedCandidatePolicy(agent.diffusion_actor, selector, ranks, q_key=q_key), labels)}
+    runs = {"diffusion": (start, RankedCandidatePolicy(agent.diffusion_actor, selector, ranks, q_key=q_key, copies=k),
+                          labels)}
     if td3_checkpoint is not None:
         td3, cfg_td3 = load_trained_agent(td3_checkpoint, device=device)
         if episode_s is not None:

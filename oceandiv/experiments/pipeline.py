@@ -21,7 +21,7 @@ stage       what                                                  runs it needs
 default ``preset.seeds``, may add seeds to Fig. 4's curves alone.) Fig. 4 reads only the runs'
 training curves, so a run no other requested stage reads is usable without its checkpoint: curves
 committed with a report (``<docs_dir>/data/runs/``) can be combined with newly trained seeds. A stage whose
-outputs exist with the same settings and the same trained runs is skipped too (``stage.json``),
+outputs exist with the same settings, the same trained runs and the same code is skipped too (``stage.json``),
 so an interrupted reproduction continues where it stopped. Everything lands in ``out_dir``:
 ``runs/<run>/``, one folder per stage, and ``manifest.json`` (preset, command, machine, runs,
 stage timings) that RESULTS.md is generated from.
@@ -281,9 +281,11 @@ def _stage_spec(stage: str, preset: Mapping, runs: Mapping[RunSpec, dict], devic
     # finished_at tells a retrained run (same budget) from the one the outputs were made with
     used = {spec.name: {k: runs[spec].get(k) for k in ("episodes", "frames", "finished_at")}
             for spec in stage_runs(stage, preset)}
+    # the code too: outputs of code since fixed are not "up to date" (the trained runs are checked by
+    # their configs, not their code: retraining costs hours, a stage minutes)
     spec = {"settings": copy.deepcopy(preset.get(stage, {})), "controller": preset["controller"],
             "seeds": stage_seeds(stage, preset), "eval": copy.deepcopy(preset.get("eval", {})), "runs": used,
-            "device": str(device)}
+            "device": str(device), "code": code_version()}
     # Fig. 5 and Table II evaluate autopilots from conf/controller/: a retuned gain redoes them
     evaluated = (preset.get(stage) or {}).get("controllers") if stage in ("fig5", "table2") else None
     if evaluated:

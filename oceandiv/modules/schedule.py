@@ -135,6 +135,12 @@ class DDPMSchedule(nn.Module):
         names = ("timesteps", "c_x", "c_eps", "coef_x0", "coef_xt", "sigma")
         return {k: torch.tensor(v, dtype=torch.float64) for k, v in zip(names, coefs)}
 
+    def noise_draws(self, n_steps: int, method: str, eta: float = 0.0) -> int:
+        """How many standard-normal draws per sample the sampler takes: ``x_T`` plus one per step
+        after the first when it is stochastic (the leading size of :meth:`sample`'s ``noise``)."""
+        ts, *_, sigma = self._coefficients(n_steps, method, eta)
+        return 1 + (len(ts) - 1 if sigma[0] > 0.0 else 0)
+
     def _coefficients(self, n_steps: int, method: str, eta: float) -> tuple[list, ...]:
         if method not in SAMPLING_METHODS:
             raise ValueError(f"method must be one of {SAMPLING_METHODS}, got {method!r}")
@@ -211,7 +217,7 @@ class DDPMSchedule(nn.Module):
         shape = tuple(shape)
         n = len(ts)
         stochastic = sigma[0] > 0.0
-        n_noise = 1 + (n - 1 if stochastic else 0)
+        n_noise = self.noise_draws(n_steps, method, eta)
         if noise is None:
             noise = torch.randn((n_noise, *shape), generator=generator, dtype=dtype, device=device)
         elif tuple(noise.shape) != (n_noise, *shape):
