@@ -26,7 +26,7 @@ from oceandiv.physics.ocean import SeaState
 __all__ = ["CONF_DIR", "compose_config", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against", "time_hidden_of",
            "group_overrides", "RUN_INDEPENDENT_KEYS", "config_differences", "config_get", "config_set",
            "config_pop", "under", "int_setting", "float_setting", "bool_setting", "names_setting",
-           "run_seed"]
+           "run_seed", "seed_setting", "refuse_multirun", "EVAL_SEED_OFFSET"]
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 """The repository's ``conf/`` directory (for ``hydra.initialize_config_dir``)."""
@@ -253,10 +253,29 @@ def set_threads(n: int | None) -> None:
         torch.set_num_threads(n)
 
 
+#: A run's evaluation envs are seeded ``seed + EVAL_SEED_OFFSET`` (recipes/train.py).
+EVAL_SEED_OFFSET = 10_000
+
+
+def seed_setting(cfg: Mapping[str, Any], key: str = "seed", headroom: int = 0) -> int:
+    """``cfg[key]`` as a seed: an integer in [0, 2**63 - 1 - ``headroom``] (int64 streams; the headroom
+    for the seeds derived from it by an offset); else a ValueError naming ``key``."""
+    return int_setting(cfg, key, minimum=0, maximum=SEED_RANGE[1] - headroom)
+
+
 def run_seed(cfg: Mapping[str, Any]) -> int:
     """The run's top-level ``seed`` (default 0) as an int >= 0; a fraction, bool or string raises a
-    ValueError naming ``seed`` (``int()`` would turn ``seed=1.5`` into seed 1 without a word)."""
-    return int_setting({"seed": cfg.get("seed", 0)}, "seed", minimum=0, maximum=SEED_RANGE[1])
+    ValueError naming ``seed`` (``int()`` would turn ``seed=1.5`` into seed 1 without a word). Its
+    evaluation seed ``seed + EVAL_SEED_OFFSET`` must fit int64 too."""
+    return seed_setting({"seed": cfg.get("seed", 0)}, headroom=EVAL_SEED_OFFSET)
+
+
+def refuse_multirun(argv: Sequence[str], recipe: str, why: str) -> None:
+    """``SystemExit`` when ``argv`` asks Hydra for a sweep (``-m`` / ``--multirun``) of a recipe that
+    runs one job: ``why`` says what its jobs would share (one output path, overwritten job by job)."""
+    if any(a in ("-m", "--multirun") or a.replace(" ", "").lower() == "hydra.mode=multirun" for a in argv):
+        raise SystemExit(f"{recipe} runs one job, not a sweep (-m): {why}. Run it once per setting, each with "
+                         "its own output path")
 
 
 def time_hidden_of(diffusion_cfg: Mapping[str, Any]) -> int:

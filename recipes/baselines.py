@@ -8,10 +8,11 @@ Prints the metrics table (mean +- std over seeds x episodes) and writes CSV + JS
 
 from __future__ import annotations
 
+import sys
 import hydra
 from omegaconf import DictConfig
 
-from oceandiv.config import CONF_DIR, int_setting, names_setting, set_threads
+from oceandiv.config import CONF_DIR, int_setting, names_setting, refuse_multirun, seed_setting, set_threads
 from oceandiv.envs.baselines import make_baseline
 from oceandiv.training.builders import make_env
 from oceandiv.training.evaluation import format_table, run_episodes, summarize, write_table
@@ -20,8 +21,10 @@ from oceandiv.training.evaluation import format_table, run_episodes, summarize, 
 @hydra.main(config_path=str(CONF_DIR), config_name="baselines", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
     set_threads(cfg.threads)
-    seeds, episodes, seed = int_setting(cfg, "seeds", 1), int_setting(cfg, "episodes", 1), int_setting(cfg, "seed")
+    seeds, episodes, seed = int_setting(cfg, "seeds", 1), int_setting(cfg, "episodes", 1), seed_setting(cfg)
     policies = names_setting(cfg, "policies")
+    if not policies:
+        raise ValueError("policies must name at least one baseline (greedy, random), got []")
     if cfg.env.name != "data_collection":
         raise ValueError(f"the scripted baselines drive the data-collection task (env=data_collection), got "
                          f"env={cfg.env.name}")
@@ -43,4 +46,5 @@ def main(cfg: DictConfig) -> dict:
 
 
 if __name__ == "__main__":
+    refuse_multirun(sys.argv[1:], "baselines.py", "every job would write out_dir's baselines table")
     main()

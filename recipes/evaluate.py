@@ -9,14 +9,14 @@ evaluation.json (and episode.rrd) to ``out_dir``.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
 
-from oceandiv.checks import SEED_RANGE
-from oceandiv.config import (CONF_DIR, bool_setting, float_setting, group_overrides, int_setting, resolve_device,
-                             set_threads)
+from oceandiv.config import (CONF_DIR, bool_setting, float_setting, group_overrides, int_setting, refuse_multirun,
+                             resolve_device, seed_setting, set_threads)
 from oceandiv.training.checkpoint import run_dir_of
 from oceandiv.training.evaluation import evaluate_agent, format_table, load_trained_agent, write_table
 from oceandiv.viz.recording import record_trained_episode, recording_summary
@@ -28,7 +28,7 @@ def main(cfg: DictConfig) -> dict:
     device = resolve_device(cfg.device)
     # checked before the checkpoint is loaded
     episodes, seeds = int_setting(cfg, "episodes", 1), int_setting(cfg, "seeds", 1)
-    seed = int_setting(cfg, "seed", *SEED_RANGE)  # the streams (seed, i) are int64
+    seed = seed_setting(cfg)
     episode_s = None if cfg.episode_s is None else float_setting(cfg, "episode_s", above=0.0)
     baseline, record = bool_setting(cfg, "baseline"), bool_setting(cfg, "record")
     out = Path(cfg.out_dir) if cfg.out_dir else run_dir_of(cfg.checkpoint, "out_dir") / "eval"
@@ -50,4 +50,5 @@ def main(cfg: DictConfig) -> dict:
 
 
 if __name__ == "__main__":
+    refuse_multirun(sys.argv[1:], "evaluate.py", "every job would write out_dir's evaluation files")
     main()

@@ -10,11 +10,12 @@ Then: ``rerun runs/episode.rrd``; ``runs/episode.png`` beside it is a still draw
 
 from __future__ import annotations
 
+import sys
 import hydra
 from omegaconf import DictConfig, ListConfig
 
 from oceandiv.config import (CONF_DIR, bool_setting, compose_config, float_setting, group_overrides, int_setting,
-                             resolve_device, set_threads)
+                             refuse_multirun, resolve_device, seed_setting, set_threads)
 from oceandiv.envs.baselines import GreedyPolicy
 from oceandiv.experiments.candidates import STAGE_OUTPUTS, stage_steps
 from oceandiv.training.builders import make_env, make_transformed_env
@@ -28,7 +29,7 @@ def main(cfg: DictConfig) -> None:
     set_threads(cfg.threads)
     device = resolve_device(cfg.device)
     # checked before the checkpoint is loaded (the stages against its denoising steps, right after)
-    seed, candidate_steps = int_setting(cfg, "seed"), int_setting(cfg, "candidate_steps", 1)
+    seed, candidate_steps = seed_setting(cfg), int_setting(cfg, "candidate_steps", 1)
     steps = None if cfg.steps is None else int_setting(cfg, "steps", 1)  # 0 would record nothing
     png = bool_setting(cfg, "png")
     candidates_at = None if cfg.candidates_at is None else int_setting(cfg, "candidates_at", 0)
@@ -73,4 +74,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    refuse_multirun(sys.argv[1:], "record.py", "every job would write the same out recording")
     main()

@@ -10,13 +10,14 @@ docs/figures/paper_es/ for results/paper_es); ``out`` and ``docs_dir`` send them
 
 from __future__ import annotations
 
+import sys
 import json
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
 
-from oceandiv.config import CONF_DIR
+from oceandiv.config import CONF_DIR, refuse_multirun
 from oceandiv.experiments.results_md import report_targets, write_results_md
 
 PRESET_DOCS = "preset"
@@ -38,4 +39,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    refuse_multirun(sys.argv[1:], "results.py", "every job would write the same report")
     main()

@@ -8,6 +8,7 @@ Prints the tracking-metrics table and writes ``<out_dir>/tracking.png`` and ``me
 
 from __future__ import annotations
 
+import sys
 import json
 import math
 from pathlib import Path
@@ -16,8 +17,8 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
-from oceandiv.config import (CONF_DIR, controller_from_cfg, float_setting, int_setting, resolve_device,
-                             sea_state_from_cfg, set_threads)
+from oceandiv.config import (CONF_DIR, controller_from_cfg, float_setting, int_setting, refuse_multirun,
+                             resolve_device, sea_state_from_cfg, seed_setting, set_threads)
 from oceandiv.control.autopilot import Autopilot, build_controller
 from oceandiv.control.metrics import step_response_metrics, total_variation
 from oceandiv.physics.kinematics import wrap_angle
@@ -39,6 +40,11 @@ def main(cfg: DictConfig) -> dict:
         raise ValueError(f"step_at_s={step_at}, second_at_s={second_at} and duration_s={duration} must satisfy "
                          f"physics_dt_s={dt} <= step_at_s < second_at_s <= duration_s (the first step's response "
                          "is measured between them)")
+    for key, at in (("step_at_s", step_at), ("second_at_s", second_at)):
+        # the references change at the first physics period at or after it: the metrics are measured
+        # from the sample of a whole multiple (a fraction would start them before the step)
+        if abs(at / dt - round(at / dt)) > 1e-9:
+            raise ValueError(f"{key} must be a whole multiple of physics_dt_s={dt}, got {at}")
     vehicle = Remus100(dt=dt, device=device)
     rpm_max = vehicle.params.rpm_max
     rpm = float_setting(cfg, "rpm", above=0.0)
@@ -49,7 +55,7 @@ def main(cfg: DictConfig) -> dict:
         raise ValueError(f"start_depth_m must be in [0, water_depth_m={water_depth}), got {start_depth}")
 
     sea = sea_state_from_cfg(cfg.sea_state)
-    rng = BatchRNG([int_setting(cfg, "seed")], device=device)
+    rng = BatchRNG([seed_setting(cfg)], device=device)
     ocean = Ocean(sea, (1,), water_depth_m=water_depth, device=device)
     ocean.reset(rng)
     ctrl = build_controller(controller_from_cfg(cfg.controller, dt=dt))
@@ -104,4 +110,5 @@ def main(cfg: DictConfig) -> dict:
 
 
 if __name__ == "__main__":
+    refuse_multirun(sys.argv[1:], "simulate.py", "every job would write out_dir's tracking.png and metrics.json")
     main()

@@ -22,7 +22,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from oceandiv.config import CONF_DIR
+from oceandiv.config import CONF_DIR, EVAL_SEED_OFFSET
 from oceandiv.experiments.io import write_csv
 from oceandiv.training.checkpoint import run_dir_of
 from oceandiv.training.distributed import check_launcher
@@ -58,7 +58,7 @@ def main(cfg: DictConfig) -> float:
     print(f"trained {progress.episodes} episodes ({progress.frames} frames, {progress.updates} updates); "
           f"curves: {png}")
     score = rows[-1][metrics[0]]
-    ev, seed = trainer.eval_settings, int(plain["seed"]) + 10_000
+    ev, seed = trainer.eval_settings, int(plain["seed"]) + EVAL_SEED_OFFSET
     if ev.episodes > 0:
         summaries, ev_rows = evaluate_agent(trainer.agent, plain, ev.episodes, ev.seeds, seed=seed,
                                             device=trainer.device)

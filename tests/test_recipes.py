@@ -89,6 +89,13 @@ def test_resume_continues_the_run_with_its_own_config_and_refuses_another(tmp_pa
 @pytest.mark.parametrize("recipe, overrides, message", [
     ("evaluate.py", ["checkpoint=none.pt", "seeds=0"], "seeds must be an integer >= 1, got 0"),
     ("evaluate.py", ["checkpoint=none.pt", "seed=9223372036854775808"], "seed must be <= 9223372036854775807"),
+    ("evaluate.py", ["checkpoint=none.pt", "seed=-1"], "seed must be an integer >= 0, got -1"),
+    ("record.py", ["seed=-1"], "seed must be an integer >= 0, got -1"),
+    ("baselines.py", ["policies=[]"], "policies must name at least one baseline (greedy, random), got []"),
+    # the references step at the first physics period at or after it: 10.02 s measured from before the step
+    ("simulate.py", ["step_at_s=10.02"], "step_at_s must be a whole multiple of physics_dt_s=0.05, got 10.02"),
+    ("simulate.py", ["-m", "sea_state=es,ves"], "simulate.py runs one job, not a sweep (-m): every job would write"),
+    ("evaluate.py", ["--multirun", "checkpoint=none.pt", "seed=1,2"], "evaluate.py runs one job, not a sweep (-m)"),
     # its files would land in the checkpoint's grandparent, beside unrelated files
     ("evaluate.py", ["checkpoint=models/best.pt"], "checkpoint='models/best.pt' is not inside a run's checkpoints/ "
                                                    "directory, so it has no run directory to write into: set out_dir="),
@@ -113,3 +120,4 @@ def test_recipes_refuse_bad_values_of_their_own_keys_by_name(recipe, overrides, 
     out = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600,
                          env={**os.environ, "HYDRA_FULL_ERROR": "1"})
     assert out.returncode != 0 and message in out.stderr, out.stderr[-2000:]
+    assert not (tmp_path / "multirun").exists()  # a refused sweep leaves no Hydra folder behind

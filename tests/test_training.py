@@ -438,6 +438,8 @@ def test_resume_config_keeps_the_run_and_takes_only_what_may_change(tmp_path):
     ("seed=1.5", r"seed must be an integer >= 0, got 1.5"),  # int() made it seed 1
     ("seed=abc", r"seed must be an integer >= 0, got 'abc'"),
     ("seed=true", r"seed must be an integer >= 0, got True"),
+    # its evaluation envs are seeded seed + 10000, which must fit int64 too
+    ("seed=9223372036854775800", r"seed must be <= 9223372036854765807, got 9223372036854775800"),
     ("threads=1.5", r"threads must be an integer >= 0, got 1.5"),
     ("+collector.num_workers=3", r"collector.num_workers applies to collector=process or collector=ray, not to "
                                  r"collector=local"),

@@ -29,7 +29,7 @@ from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from oceandiv.checks import is_int
-from oceandiv.config import int_setting
+from oceandiv.config import int_setting, seed_setting
 from oceandiv.viz.rerun_log import EpisodeRecorder, record_episode
 
 __all__ = ["TrainingRecorder", "record_agent_episode", "record_trained_episode", "recording_summary",
@@ -47,7 +47,7 @@ class RecordSettings:
         # int_setting: a whole float (1e2) counts, a bool (True is 1) or a fraction is refused by name
         self.every = int_setting({"record.every": every}, "record.every", minimum=0)
         self.steps = None if steps is None else int_setting({"record.steps": steps}, "record.steps", minimum=1)
-        self.seed = int_setting({"record.seed": seed}, "record.seed")
+        self.seed = seed_setting({"record.seed": seed}, "record.seed")
 
     @classmethod
     def from_config(cls, cfg: Mapping | None) -> "RecordSettings":
