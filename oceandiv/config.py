@@ -280,8 +280,10 @@ def refuse_multirun(argv: Sequence[str], recipe: str, why: str) -> None:
 
 def time_hidden_of(diffusion_cfg: Mapping[str, Any]) -> int:
     """The U-Net's time-MLP width of an ``agent.diffusion`` config; configs written before the
-    ``time_hidden`` key existed trained Diffusion Policy's ``4 x embed_dim``."""
-    return int(diffusion_cfg.get("time_hidden", 4 * int(diffusion_cfg.get("embed_dim", 256))))
+    ``time_hidden`` key existed (or with it null, which the settings take as missing) trained
+    Diffusion Policy's ``4 x embed_dim``."""
+    width = diffusion_cfg.get("time_hidden")
+    return 4 * int(diffusion_cfg.get("embed_dim", 256)) if width is None else int(width)
 
 
 def compose_config(overrides: Sequence[str] = (), config_name: str = "config") -> dict:

@@ -2,7 +2,7 @@
 
     python recipes/figures.py figure=fig3 preset=medium       # Figs. 3 and 7 (candidates per stage)
     python recipes/figures.py figure=fig4 preset=medium       # training curves
-    python recipes/figures.py figure=fig5 | fig6 | table2 | results
+    python recipes/figures.py figure=table2 preset=medium     # or figure=fig5, fig6, results
 
 Same settings as recipes/reproduce.py (conf/reproduce.yaml + preset); writes under
 ``out_dir/<figure folder>/`` (``results`` writes RESULTS.md from what is there).
@@ -23,6 +23,9 @@ def main(cfg: DictConfig) -> None:
     if cfg.figure not in STAGES:
         raise ValueError(f"figure must be one of {list(STAGES)}, got {cfg.figure!r}")
     plain = OmegaConf.to_container(cfg, resolve=True)
+    if any(o.lstrip("+~").split("=", 1)[0] == "stages" for o in HydraConfig.get().overrides.task):
+        raise ValueError("figures.py runs the one stage named by figure=...; stages is reproduce.py's key "
+                         "(python recipes/reproduce.py stages=[...])")
     plain["stages"] = [plain.pop("figure")]
     command = " ".join(["python recipes/figures.py", *HydraConfig.get().overrides.task])
     reproduce(plain, command=command)

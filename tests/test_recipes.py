@@ -114,6 +114,8 @@ def test_resume_continues_the_run_with_its_own_config_and_refuses_another(tmp_pa
     ("baselines.py", ["policies=greedy", "episodes=0"], "episodes must be an integer >= 1, got 0"),
     ("baselines.py", ["env.n_envs=5", "seeds=1"], "env.n_envs=5 is not used here: the batch is one env per seed"),
     ("reproduce.py", ["force=no", "plan_only=true"], "force must be true or false, got 'no'"),
+    ("figures.py", ["figure=fig4", "stages=[fig5,table2]", "plan_only=true"], "figures.py runs the one stage named by "
+                                                                              "figure=...; stages is reproduce.py's key"),
 ])
 def test_recipes_refuse_bad_values_of_their_own_keys_by_name(recipe, overrides, message, tmp_path):
     cmd = [sys.executable, str(ROOT / "recipes" / recipe), *overrides, f"hydra.run.dir={tmp_path}/hydra"]

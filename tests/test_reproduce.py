@@ -787,6 +787,7 @@ def test_reproduce_refuses_a_flag_it_would_misread_and_takes_one_stage_by_name(t
     assert not list(tmp_path.iterdir())  # refused before anything was written
     with pytest.raises(ValueError, match=r"^train_jobs must be an integer >= 1"):  # also when only planning
         reproduce({**cfg, "train_jobs": 0}, log=lambda m: None)
+    assert reproduce({**cfg, "train_jobs": 2.0}, log=lambda m: None)["plan"]  # a whole float counts
     one = reproduce({**cfg, "stages": "fig6"}, log=lambda m: None)["plan"]
     assert [r["run"] for r in one] == ["diffusion_td3_es_s_surface_s0", "td3_es_s_surface_s0"]
 

@@ -565,6 +565,7 @@ def test_time_hidden_comes_from_the_config_and_older_configs_keep_their_width(tm
     old = tiny_cfg()
     del old["agent"]["diffusion"]["time_hidden"]  # a checkpoint's config from before the key existed
     assert width(old) == 4 * 32  # Diffusion Policy's 4 x embed_dim, the width those runs trained with
+    assert width(tiny_cfg(extra=["agent.diffusion.time_hidden=null"])) == 4 * 32  # null reads as missing
 
 
 def test_configs_from_before_the_preconditioner_build_the_plain_unet(tmp_path):

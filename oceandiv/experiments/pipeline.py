@@ -40,7 +40,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from oceandiv.checks import is_int, is_real
-from oceandiv.config import compose_config
+from oceandiv.config import compose_config, int_setting
 from oceandiv.experiments.runs import (RunSpec, Unusable, code_version, ensure_trained, read_run, run_config,
                                        train_parallel, unusable_because)
 from oceandiv.training.checkpoint import checkpoint_path
@@ -411,9 +411,8 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     out = Path(cfg["out_dir"])
     force = bool_setting(cfg, "force", False)
     train = bool_setting(cfg, "train", True)
-    jobs = cfg.get("train_jobs", 1)
-    if not is_int(jobs) or jobs < 1:
-        raise ValueError(f"train_jobs must be an integer >= 1 (training runs in parallel processes), got {jobs!r}")
+    # a whole float (train_jobs=2.0) counts, as for the other recipe keys
+    jobs = int_setting({"train_jobs": cfg.get("train_jobs", 1)}, "train_jobs", minimum=1)
     set_threads(cfg.get("threads", 1))
     device = resolve_device(cfg.get("device", "cpu"))
     if bool_setting(cfg, "plan_only", False):  # after the checks: a plan is of a run that could start
