@@ -308,6 +308,19 @@ def test_fig5_and_table2_refuse_a_policy_whose_episodes_may_end_early(tmp_path, 
     ckpt = Trainer(compose_config([*TINY, "agent=td3", "env.terminate_on_collision=true"]), tmp_path).checkpoint()
     with pytest.raises(ValueError, match=r"trained with env.terminate_on_collision=true; Fig. 5 needs episodes"):
         controller_experiment(ckpt, {"pid": {"name": "pid"}}, tmp_path / "fig5")
+    # Figs. 6 and 3 compare lock-step episodes too (Fig. 6 crashed after the work, or compared unequal lengths)
+    from oceandiv.experiments.fig3_candidates import candidate_stages_experiment
+    from oceandiv.experiments.fig6_selection import selection_experiment
+
+    diff = Trainer(compose_config([*TINY, *TINY_DIFFUSION, "env.terminate_on_collision=true"]), tmp_path / "d").checkpoint()
+    with pytest.raises(ValueError, match=r"trained with env.terminate_on_collision=true; Fig. 6 needs episodes"):
+        selection_experiment(diff, None, tmp_path / "fig6")
+    with pytest.raises(ValueError, match=r"trained with env.terminate_on_collision=true; the Fig. 3 / 7 experiment needs"):
+        candidate_stages_experiment(diff, tmp_path / "fig3")
+    full = Trainer(compose_config([*TINY, *TINY_DIFFUSION]), tmp_path / "full").checkpoint()
+    with pytest.raises(ValueError, match=r"steps=15 from the shared state at step [0-9]+ \(start_steps=0\) run past the "
+                                         r"episode's 10 steps: at most [0-9]+ fit"):
+        candidate_stages_experiment(full, tmp_path / "fig3", steps=15, record=False)
     from oceandiv.experiments.table2 import Table2Cell, evaluate_table2
 
     with pytest.raises(ValueError, match=r"Table II cell \(pid, es\): .* trained with env.terminate_on_collision=true; "

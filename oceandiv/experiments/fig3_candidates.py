@@ -23,7 +23,7 @@ from tensordict import TensorDictBase
 from oceandiv.envs.transforms import unwrap
 from oceandiv.experiments.candidates import StageCandidatePolicy, stage_steps as to_stage_steps
 from oceandiv.experiments.io import write_csv
-from oceandiv.experiments.rollouts import TrajectoryLog, run_from, start_state, tile
+from oceandiv.experiments.rollouts import TrajectoryLog, require_full_episodes, run_from, start_state, tile
 
 __all__ = ["CandidateRollout", "execute_stage_candidates", "candidate_stages_experiment", "sibling_key"]
 
@@ -129,6 +129,7 @@ def candidate_stages_experiment(checkpoint: str | Path, out_dir: str | Path, *, 
     agent, cfg = load_trained_agent(checkpoint, device=device, overrides=overrides)
     if agent.diffusion_actor is None:
         raise ValueError(f"checkpoint {str(checkpoint)!r} holds agent {agent.name!r}; Figs. 3/7 need diffusion_td3")
+    require_full_episodes(cfg, checkpoint, "candidate_stages_experiment", "the Fig. 3 / 7 experiment")
     agent.diffusion_actor.manual_seed(seed)
     # From start_steps on, the first state where no AUV hovers at a sensor (a hovering AUV ignores
     # its action, so its candidates would all coincide).
@@ -136,6 +137,11 @@ def candidate_stages_experiment(checkpoint: str | Path, out_dir: str | Path, *, 
                             until=lambda b: not bool((b.hover_left > 0).any()), max_extra_steps=max_wait_steps,
                             reserve_steps=steps + 1)
     base0 = unwrap(env0)
+    left = base0.cfg.max_steps - int(base0.steps[0])
+    if steps > left:  # the candidates' rollouts would stop at the episode's end, shorter than asked
+        raise ValueError(f"candidate_stages_experiment: steps={steps} from the shared state at step "
+                         f"{int(base0.steps[0])} (start_steps={start_steps}) run past the episode's "
+                         f"{base0.cfg.max_steps} steps: at most {left} fit")
     run = execute_stage_candidates(agent, cfg, base0.snapshot(), td0, stages, steps, stage_output=stage_output,
                                    device=device)
     S, K, T1, A, _ = run.paths.shape

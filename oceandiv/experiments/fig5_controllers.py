@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from oceandiv.experiments.io import write_csv
-from oceandiv.experiments.rollouts import TrajectoryLog
+from oceandiv.experiments.rollouts import TrajectoryLog, require_full_episodes
 
 __all__ = ["FIG5_METRICS", "controller_experiment"]
 
@@ -52,11 +52,8 @@ def controller_experiment(checkpoint: str | Path, controllers: Mapping[str, Mapp
     agent, cfg = load_trained_agent(checkpoint, device=device, overrides=overrides)
     if episode_s is not None:
         cfg["env"] = {**cfg["env"], "episode_s": float(episode_s)}
-    if cfg["env"].get("terminate_on_collision", False):
-        # the tracking statistics average whole trajectories: an env that ended early would add
-        # the steps after its end
-        raise ValueError(f"controller_experiment: {checkpoint} was trained with env.terminate_on_collision=true; "
-                         "Fig. 5 needs episodes that run to their full length")
+    # the tracking statistics average whole trajectories: an env that ended early would add the steps after its end
+    require_full_episodes(cfg, checkpoint, "controller_experiment", "Fig. 5")
     ep_rows, traj_rows, plot_traj, stats = [], [], {}, {}
     for name, ctrl in controllers.items():
         c = {**cfg, "controller": dict(ctrl)}

@@ -21,7 +21,7 @@ from oceandiv.envs.data_collection import DataCollectionEnv
 from oceandiv.envs.transforms import unwrap
 from oceandiv.training.builders import keys_for, make_env, make_transformed_env
 
-__all__ = ["SharedStart", "start_state", "tile", "shared_start", "run_from", "TrajectoryLog"]
+__all__ = ["SharedStart", "start_state", "tile", "shared_start", "run_from", "TrajectoryLog", "require_full_episodes"]
 
 
 @dataclass
@@ -36,6 +36,15 @@ class SharedStart:
     start_td: TensorDictBase
     n_starts: int
     copies: int
+
+
+def require_full_episodes(cfg: Mapping, checkpoint, what: str, figure: str) -> None:
+    """Refuse a run trained with ``env.terminate_on_collision=true`` for an experiment (``what``,
+    ``figure``) that compares whole lock-step episodes: an env that ended early would stop the batch
+    (:func:`run_from`) or be compared over fewer steps."""
+    if cfg["env"].get("terminate_on_collision", False):
+        raise ValueError(f"{what}: {checkpoint} was trained with env.terminate_on_collision=true; {figure} needs "
+                         "episodes that run to their full length")
 
 
 def _check_count(name: str, v) -> None:
