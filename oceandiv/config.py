@@ -26,7 +26,7 @@ from oceandiv.physics.ocean import SeaState
 __all__ = ["CONF_DIR", "compose_config", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against", "time_hidden_of",
            "group_overrides", "RUN_INDEPENDENT_KEYS", "config_differences", "config_get", "config_set",
            "config_pop", "under", "int_setting", "float_setting", "bool_setting", "names_setting",
-           "run_seed", "seed_setting", "refuse_multirun", "EVAL_SEED_OFFSET"]
+           "run_seed", "seed_setting", "refuse_multirun", "EVAL_SEED_OFFSET", "path_setting"]
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 """The repository's ``conf/`` directory (for ``hydra.initialize_config_dir``)."""
@@ -268,6 +268,15 @@ def run_seed(cfg: Mapping[str, Any]) -> int:
     ValueError naming ``seed`` (``int()`` would turn ``seed=1.5`` into seed 1 without a word). Its
     evaluation seed ``seed + EVAL_SEED_OFFSET`` must fit int64 too."""
     return seed_setting({"seed": cfg.get("seed", 0)}, headroom=EVAL_SEED_OFFSET)
+
+
+def path_setting(cfg: Mapping[str, Any], key: str) -> Path:
+    """A recipe's output path ``cfg[key]`` (a non-empty string); else a ValueError naming ``key``,
+    before the work whose results it would hold (``Path(None)`` failed after it, naming nothing)."""
+    v = cfg[key]
+    if not (isinstance(v, (str, Path)) and str(v).strip()):
+        raise ValueError(f"{key} must be a path (a non-empty string), got {v!r}")
+    return Path(v)
 
 
 def refuse_multirun(argv: Sequence[str], recipe: str, why: str) -> None:

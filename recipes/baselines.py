@@ -12,7 +12,8 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from oceandiv.config import CONF_DIR, int_setting, names_setting, refuse_multirun, seed_setting, set_threads
+from oceandiv.config import (CONF_DIR, int_setting, names_setting, path_setting, refuse_multirun, seed_setting,
+                             set_threads)
 from oceandiv.envs.baselines import make_baseline
 from oceandiv.training.builders import make_env
 from oceandiv.training.evaluation import format_table, run_episodes, summarize, write_table
@@ -22,7 +23,7 @@ from oceandiv.training.evaluation import format_table, run_episodes, summarize, 
 def main(cfg: DictConfig) -> dict:
     set_threads(cfg.threads)
     seeds, episodes, seed = int_setting(cfg, "seeds", 1), int_setting(cfg, "episodes", 1), seed_setting(cfg)
-    policies = names_setting(cfg, "policies")
+    policies, out_dir = names_setting(cfg, "policies"), path_setting(cfg, "out_dir")
     if not policies:
         raise ValueError("policies must name at least one baseline (greedy, random), got []")
     if cfg.env.name != "data_collection":
@@ -40,7 +41,7 @@ def main(cfg: DictConfig) -> dict:
     print(f"sea_state={env.sea.name} controller={cfg.controller.name} seeds={seeds} episodes={episodes} "
           f"episode_s={env.cfg.episode_s:g}")
     print(format_table(summaries))
-    paths = write_table(summaries, rows, cfg.out_dir, name="baselines")
+    paths = write_table(summaries, rows, out_dir, name="baselines")
     print(f"wrote {paths['csv']} and {paths['json']}")
     return summaries
 

@@ -15,7 +15,7 @@ import hydra
 from omegaconf import DictConfig, ListConfig
 
 from oceandiv.config import (CONF_DIR, bool_setting, compose_config, float_setting, group_overrides, int_setting,
-                             refuse_multirun, resolve_device, seed_setting, set_threads)
+                             path_setting, refuse_multirun, resolve_device, seed_setting, set_threads)
 from oceandiv.envs.baselines import GreedyPolicy
 from oceandiv.experiments.candidates import STAGE_OUTPUTS, stage_steps
 from oceandiv.training.builders import make_env, make_transformed_env
@@ -30,6 +30,7 @@ def main(cfg: DictConfig) -> None:
     device = resolve_device(cfg.device)
     # checked before the checkpoint is loaded (the stages against its denoising steps, right after)
     seed, candidate_steps = seed_setting(cfg), int_setting(cfg, "candidate_steps", 1)
+    out = path_setting(cfg, "out")
     steps = None if cfg.steps is None else int_setting(cfg, "steps", 1)  # 0 would record nothing
     png = bool_setting(cfg, "png")
     candidates_at = None if cfg.candidates_at is None else int_setting(cfg, "candidates_at", 0)
@@ -63,7 +64,7 @@ def main(cfg: DictConfig) -> None:
         env, policy = base, GreedyPolicy(base.cfg)
     else:
         env, policy = make_transformed_env(base, int(run_cfg["agent"]["history_length"])), agent.eval_policy
-    path = record_agent_episode(env, policy, cfg.out, steps=steps, agent=agent, cfg=run_cfg,
+    path = record_agent_episode(env, policy, out, steps=steps, agent=agent, cfg=run_cfg,
                                 candidates_at=candidates_at, candidate_steps=candidate_steps,
                                 stages=stages, stage_output=cfg.stage_output, device=device)
     who = "greedy baseline" if agent is None else f"agent={agent.name}"

@@ -11,14 +11,13 @@ from __future__ import annotations
 import sys
 import json
 import math
-from pathlib import Path
 
 import hydra
 import torch
 from omegaconf import DictConfig
 
-from oceandiv.config import (CONF_DIR, controller_from_cfg, float_setting, int_setting, refuse_multirun,
-                             resolve_device, sea_state_from_cfg, seed_setting, set_threads)
+from oceandiv.config import (CONF_DIR, controller_from_cfg, float_setting, int_setting, path_setting,
+                             refuse_multirun, resolve_device, sea_state_from_cfg, seed_setting, set_threads)
 from oceandiv.control.autopilot import Autopilot, build_controller
 from oceandiv.control.metrics import step_response_metrics, total_variation
 from oceandiv.physics.kinematics import wrap_angle
@@ -35,6 +34,7 @@ def main(cfg: DictConfig) -> dict:
     device = resolve_device(cfg.device)
     dt, duration = float_setting(cfg, "physics_dt_s", above=0.0), float_setting(cfg, "duration_s", above=0.0)
     n_auv, steps = int_setting(cfg, "n_auv", 1), int(round(duration / dt))
+    out = path_setting(cfg, "out_dir")
     step_at, second_at = float_setting(cfg, "step_at_s"), float_setting(cfg, "second_at_s")
     if not dt <= step_at < second_at <= duration:
         raise ValueError(f"step_at_s={step_at}, second_at_s={second_at} and duration_s={duration} must satisfy "
@@ -100,7 +100,6 @@ def main(cfg: DictConfig) -> dict:
     print("|---|" + "---|" * len(rows))
     for c in cols:
         print(f"| {c} | " + " | ".join(f"{rows[r][c]:.3f}" for r in rows) + " |")
-    out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     png = plot_tracking({cfg.controller.name: run}, out / "tracking.png",
                         title=f"REMUS 100, {sea.name} sea, {cfg.controller.name}")

@@ -92,6 +92,10 @@ def test_resume_continues_the_run_with_its_own_config_and_refuses_another(tmp_pa
     ("evaluate.py", ["checkpoint=none.pt", "seed=-1"], "seed must be an integer >= 0, got -1"),
     ("record.py", ["seed=-1"], "seed must be an integer >= 0, got -1"),
     ("baselines.py", ["policies=[]"], "policies must name at least one baseline (greedy, random), got []"),
+    # checked before the work, not a bare TypeError after it
+    ("baselines.py", ["out_dir=null"], "out_dir must be a path (a non-empty string), got None"),
+    ("simulate.py", ["out_dir=null"], "out_dir must be a path (a non-empty string), got None"),
+    ("record.py", ["out=null"], "out must be a path (a non-empty string), got None"),
     # the references step at the first physics period at or after it: 10.02 s measured from before the step
     ("simulate.py", ["step_at_s=10.02"], "step_at_s must be a whole multiple of physics_dt_s=0.05, got 10.02"),
     ("simulate.py", ["-m", "sea_state=es,ves"], "simulate.py runs one job, not a sweep (-m): every job would write"),
