@@ -822,6 +822,13 @@ def test_plan_lists_each_needed_run_once_and_presets_are_checked(tmp_path):
         reproduce({**cfg, "stages": ["fig9"]})
     with pytest.raises(ValueError, match="unknown preset key"):
         reproduce({**cfg, "preset": {**cfg["preset"], "sea_state": "es"}})
+    # refused before training, where stage fig5 / fig6 would refuse it after all of it
+    with pytest.raises(ValueError, match=r"give run .* env.terminate_on_collision=true, which stage fig3 refuses"):
+        reproduce({**cfg, "preset": {**cfg["preset"], "train_overrides": ["env.terminate_on_collision=true"]}})
+    with pytest.raises(ValueError, match=r"give run diffusion_td3_es_s_surface_s0 agent.diffusion.include_actor=true, "
+                                         r"which Fig. 6 refuses"):
+        reproduce({**cfg, "stages": ["fig6"], "preset": {**cfg["preset"], "agent_overrides": {
+            "diffusion_td3": ["agent.diffusion.include_actor=true"]}}})
     with pytest.raises(ValueError, match=r"preset.seeds must be a non-empty list of distinct integers, got \[True\]"):
         reproduce({**cfg, "preset": {**cfg["preset"], "seeds": [True]}})  # not seed 1
 

@@ -204,6 +204,28 @@ def checkpointed_runs(stages: Sequence[str], preset: Mapping) -> dict[RunSpec, l
     return readers
 
 
+#: The stages that compare lock-step episodes from one state (they refuse a policy whose episodes may end early).
+FULL_EPISODE_STAGES = ("fig3", "fig5", "fig6", "table2")
+
+
+def _check_stage_runs(stages: Sequence[str], preset: Mapping) -> None:
+    """Refuse, before any training, a run config a requested stage would refuse after it (hours to
+    days later at the paper's scale): episodes that may end early, or Fig. 6's ranking of the K
+    diffusion candidates beside an included TD3 action."""
+    for stage in stages:
+        if stage not in FULL_EPISODE_STAGES:
+            continue
+        for spec in stage_runs(stage, preset):
+            cfg = preset_run_config(spec, preset)
+            if cfg["env"].get("terminate_on_collision", False):
+                raise ValueError(f"preset.train_overrides / agent_overrides give run {spec.name} "
+                                 f"env.terminate_on_collision=true, which stage {stage} refuses (it compares episodes "
+                                 "that run to their full length)")
+            if stage == "fig6" and spec.agent == "diffusion_td3" and cfg["agent"]["diffusion"].get("include_actor"):
+                raise ValueError(f"preset overrides give run {spec.name} agent.diffusion.include_actor=true, which "
+                                 "Fig. 6 refuses (it ranks the K diffusion candidates only)")
+
+
 def preset_run_config(spec: RunSpec, preset: Mapping) -> dict:
     """The composed training config of ``spec`` under the preset: ``preset.train_overrides`` then
     ``preset.agent_overrides[spec.agent]``."""
@@ -408,6 +430,7 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     if bad:
         raise ValueError(f"unknown stage(s) {bad}; stages: {list(STAGES)}")
     _check_preset(preset, stages)
+    _check_stage_runs(stages, preset)
     out = Path(cfg["out_dir"])
     force = bool_setting(cfg, "force", False)
     train = bool_setting(cfg, "train", True)
