@@ -10,7 +10,7 @@ defaults:
 checkpoint: ???        # required: <run_dir>/checkpoints/last.pt
 episodes: 1            # per seed
 seeds: 2               # evaluated as one batched env, streams (seed, 0 .. seeds-1)
-seed: 10000            # evaluation seeds differ from the training seeds
+seed: null             # null: the run's own evaluation seed (its seed + 10000, as train.py evaluated it)
 episode_s: null        # override the episode length (s); null keeps the trained one
 baseline: true         # also run the greedy policy on the same episodes
 record: true           # rerun .rrd of one episode

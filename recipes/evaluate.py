@@ -15,8 +15,8 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from oceandiv.config import (CONF_DIR, bool_setting, float_setting, group_overrides, int_setting, refuse_multirun,
-                             resolve_device, seed_setting, set_threads)
+from oceandiv.config import (CONF_DIR, EVAL_SEED_OFFSET, bool_setting, float_setting, group_overrides, int_setting,
+                             refuse_multirun, resolve_device, run_seed, seed_setting, set_threads)
 from oceandiv.training.checkpoint import run_dir_of
 from oceandiv.training.evaluation import evaluate_agent, format_table, load_trained_agent, write_table
 from oceandiv.viz.recording import record_trained_episode, recording_summary
@@ -28,18 +28,20 @@ def main(cfg: DictConfig) -> dict:
     device = resolve_device(cfg.device)
     # checked before the checkpoint is loaded
     episodes, seeds = int_setting(cfg, "episodes", 1), int_setting(cfg, "seeds", 1)
-    seed = seed_setting(cfg)
+    seed = None if cfg.seed is None else seed_setting(cfg)
     episode_s = None if cfg.episode_s is None else float_setting(cfg, "episode_s", above=0.0)
     baseline, record = bool_setting(cfg, "baseline"), bool_setting(cfg, "record")
     out = Path(cfg.out_dir) if cfg.out_dir else run_dir_of(cfg.checkpoint, "out_dir") / "eval"
     overrides = group_overrides(cfg)
     agent, train_cfg = load_trained_agent(cfg.checkpoint, device=device, overrides=overrides)
+    if seed is None:  # the envs train.py evaluated the run on: its evaluation.csv again
+        seed = run_seed(train_cfg) + EVAL_SEED_OFFSET
     if episode_s is not None:
         train_cfg["env"] = {**train_cfg["env"], "episode_s": episode_s}
     summaries, rows = evaluate_agent(agent, train_cfg, episodes, seeds, seed=seed,
                                      baseline=baseline, device=device)
     print(f"checkpoint {cfg.checkpoint}: agent={agent.name} sea_state={train_cfg['sea_state']['name']} "
-          f"controller={train_cfg['controller']['name']} seeds={seeds} episodes={episodes}")
+          f"controller={train_cfg['controller']['name']} seed={seed} seeds={seeds} episodes={episodes}")
     print(format_table(summaries))
     paths = write_table(summaries, rows, out, name="evaluation")
     print(f"wrote {paths['csv']} and {paths['json']}")

@@ -35,12 +35,14 @@ def test_baselines_print_the_table_for_each_policy(tmp_path):
 
 
 def test_train_then_evaluate_a_checkpoint(tmp_path):
-    run("train.py", "experiment=quick", "agent=td3", "train.episodes=2", "eval.episodes=0", "eval.record=true",
-        f"hydra.run.dir={tmp_path}/run", cwd=tmp_path)
+    run("train.py", "experiment=quick", "agent=td3", "train.episodes=2", "seed=3", "eval.episodes=1", "eval.seeds=1",
+        "eval.record=true", f"hydra.run.dir={tmp_path}/run", cwd=tmp_path)
     ckpt = tmp_path / "run" / "checkpoints" / "last.pt"
     out = run("evaluate.py", f"checkpoint={ckpt}", "seeds=1", "record=true", f"out_dir={tmp_path}/eval", cwd=tmp_path)
-    assert "| td3 |" in out and "| greedy |" in out
-    assert (tmp_path / "eval" / "evaluation.csv").read_text().startswith("policy,metric,mean,std,n")
+    assert "| td3 |" in out and "| greedy |" in out and "seed=10003 " in out
+    table = (tmp_path / "eval" / "evaluation.csv").read_text()
+    # by default on the run's own evaluation envs (seed + 10000): the table train.py wrote, again
+    assert table.startswith("policy,metric,mean,std,n") and table == (tmp_path / "run" / "evaluation.csv").read_text()
     for d in ("run", "eval"):  # each recording, and the still drawn from it
         assert (tmp_path / d / "episode.rrd").stat().st_size > 0
         assert (tmp_path / d / "episode.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
