@@ -44,7 +44,7 @@ from oceandiv.compiling import compile_step
 from oceandiv.control.autopilot import Autopilot, build_controller, controller_config
 from oceandiv.control.metrics import TrackingStats
 from oceandiv.envs.snapshot import SnapshotMixin
-from oceandiv.envs.specs import done_spec, step_action
+from oceandiv.envs.specs import done_spec, reset_mask, step_action
 from oceandiv.physics.acoustics import AcousticChannel
 from oceandiv.physics.energy import PropulsionEnergy
 from oceandiv.physics.kinematics import wrap_angle
@@ -447,15 +447,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         E, A, N, cfg = self.n_envs, self.n_auv, self.cfg.n_sensors, self.cfg
-        mask = None
-        if tensordict is not None and "_reset" in tensordict.keys():
-            mask = tensordict["_reset"].reshape(E)
-        if not self._started and mask is not None:
-            # TorchRL merges only the masked envs' outputs, and the others have no episode yet
-            if not bool(mask.all()):
-                raise ValueError(f"the first reset of a DataCollectionEnv must reset all {E} envs; its "
-                                 f"'_reset' mask selects {int(mask.sum())} (call reset() without one)")
-            mask = None
+        mask = reset_mask(tensordict, E, self._started, "DataCollectionEnv")
         if mask is not None:
             # Envs that do not reset keep their streams as they were: a batch then draws what its
             # envs would draw one by one, whenever the others reset

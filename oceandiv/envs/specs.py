@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.data import Categorical, Composite
 
-__all__ = ["done_spec", "step_action"]
+__all__ = ["done_spec", "step_action", "reset_mask"]
 
 
 def done_spec(n_envs: int, device) -> Composite:
@@ -14,6 +14,22 @@ def done_spec(n_envs: int, device) -> Composite:
     def flag():
         return Categorical(2, (n_envs, 1), dtype=torch.bool, device=device)
     return Composite(done=flag(), terminated=flag(), truncated=flag(), shape=(n_envs,), device=device)
+
+
+def reset_mask(tensordict: TensorDictBase | None, n_envs: int, started: bool, env: str) -> torch.Tensor | None:
+    """The ``_reset`` mask ``[n_envs]`` of a reset's input, None when it resets every env (no mask, or
+    the first reset with an all-true one). A first reset (``started`` False) with a partial mask is
+    refused, naming ``env``: TorchRL merges only the masked envs' outputs, and the others have no
+    episode yet."""
+    if tensordict is None or "_reset" not in tensordict.keys():
+        return None
+    mask = tensordict["_reset"].reshape(n_envs)
+    if started:
+        return mask
+    if not bool(mask.all()):
+        raise ValueError(f"the first reset of a {env} must reset all {n_envs} envs; its '_reset' mask selects "
+                         f"{int(mask.sum())} (call reset() without one)")
+    return None
 
 
 def step_action(tensordict: TensorDictBase, key) -> torch.Tensor:

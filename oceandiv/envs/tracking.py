@@ -25,7 +25,7 @@ from oceandiv.physics.ocean import Ocean, SeaState, get_sea_state, ocean_stream_
 from oceandiv.physics.remus100 import Remus100, Remus100Params
 from oceandiv.rng import BatchRNG, env_seeds
 from oceandiv.envs.snapshot import SnapshotMixin
-from oceandiv.envs.specs import done_spec, step_action
+from oceandiv.envs.specs import done_spec, reset_mask, step_action
 from oceandiv.simulation import ClosedLoop
 
 __all__ = ["TrackingConfig", "TrackingEnv"]
@@ -168,13 +168,9 @@ class TrackingEnv(SnapshotMixin, EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         E, cfg, dt = self.n_envs, self.cfg, self.sim_dtype
-        mask = torch.ones(E, dtype=torch.bool, device=self.device)
-        if tensordict is not None and "_reset" in tensordict.keys():
-            mask = tensordict["_reset"].reshape(E)
-            # TorchRL merges only the masked envs' outputs, and the others have no episode yet
-            if not self._started and not bool(mask.all()):
-                raise ValueError(f"the first reset of a TrackingEnv must reset all {E} envs; its '_reset' "
-                                 f"mask selects {int(mask.sum())} (call reset() without one)")
+        mask = reset_mask(tensordict, E, self._started, "TrackingEnv")
+        if mask is None:
+            mask = torch.ones(E, dtype=torch.bool, device=self.device)
         self._started = True
         # every env draws, the envs that do not reset then get their counters back: a batch draws
         # what its envs would draw one by one, whenever the others reset

@@ -13,9 +13,8 @@ over envs or candidates).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import math
+from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDictBase

@@ -94,10 +94,10 @@ def run_dir_of(checkpoint: str | Path, instead: str | None = None) -> Path:
     run directory, and the run's logs and evaluation files would land beside unrelated files. With
     ``instead`` (a setting naming another directory, e.g. ``out_dir``) the error says to set that."""
     path = Path(checkpoint).resolve()
-    if path.parent.name != "checkpoints" and instead is not None:
-        raise CheckpointError(f"checkpoint={str(checkpoint)!r} is not inside a run's checkpoints/ directory, so it has "
-                              f"no run directory to write into: set {instead}=<a directory>")
     if path.parent.name != "checkpoints":
+        if instead is not None:
+            raise CheckpointError(f"checkpoint={str(checkpoint)!r} is not inside a run's checkpoints/ directory, so it "
+                                  f"has no run directory to write into: set {instead}=<a directory>")
         raise CheckpointError(f"resume={str(checkpoint)!r} is not inside a run's checkpoints/ directory; a run "
                               "continues in its own directory (<run_dir>/checkpoints/<name>.pt): copy the file to "
                               "<some run_dir>/checkpoints/ to continue it there")

@@ -22,6 +22,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -72,21 +73,16 @@ def _generators(agent) -> list[torch.Generator]:
     return [g for g in gens if g is not None]
 
 
-class _kept_generators:
-    """Context: the listed generators' states (and torch's global one) are restored on exit."""
-
-    def __init__(self, gens: Sequence[torch.Generator]):
-        self.gens = list(gens)
-
-    def __enter__(self):
-        self.saved, self.cpu = [g.get_state() for g in self.gens], torch.get_rng_state()
-        return self
-
-    def __exit__(self, *exc):
-        for g, s in zip(self.gens, self.saved):
+@contextmanager
+def _kept_generators(gens: Sequence[torch.Generator]):
+    """The listed generators' states (and torch's global one) are restored on exit."""
+    saved, cpu = [g.get_state() for g in gens], torch.get_rng_state()
+    try:
+        yield
+    finally:
+        for g, s in zip(gens, saved):
             g.set_state(s)
-        torch.set_rng_state(self.cpu)
-        return False
+        torch.set_rng_state(cpu)
 
 
 class TrainingRecorder:
