@@ -287,9 +287,10 @@ def test_autopilot_depth_rate_and_inner_pitch_term():
     assert cmd[0, 0].item() == 0.0
 
 
-def test_autopilot_error_rates_are_the_measured_yaw_and_heave_rates():
-    """e_dot = (-r, -z_dot) with z_dot = -u sin(theta) + cos(theta)(v sin(phi) + w cos(phi))
-    (third row of R(Theta) nu, Fossen 2021 eq. 2.18), at a general attitude and body velocity."""
+def test_autopilot_error_rates_are_the_heading_and_heave_rates():
+    """e_dot = (-psi_dot, -z_dot) with psi_dot = (q sin(phi) + r cos(phi)) / cos(theta) (Fossen 2021
+    eq. 2.41, not the body rate r) and z_dot = -u sin(theta) + cos(theta)(v sin(phi) + w cos(phi))
+    (third row of R(Theta) nu, eq. 2.18), at a general attitude and body velocity."""
     seen = {}
 
     class Spy:
@@ -303,12 +304,13 @@ def test_autopilot_error_rates_are_the_measured_yaw_and_heave_rates():
             pass
 
     ap = Autopilot(Spy(), pitch_gain=0.0, pitch_rate_gain=0.0)
-    st = _state(1, psi=3.0, z=20.0, theta=0.1, u=2.0, r=0.05)
+    st = _state(1, psi=3.0, z=20.0, theta=0.1, u=2.0, q=-0.04, r=0.05)
     phi, v, w = 0.2, 0.1, 0.3
     st.eta[:, 3], st.nu[:, 1], st.nu[:, 2] = phi, v, w
     ap(st, t(-3.0), t(22.0), t(1000.0))
+    psi_dot = (-0.04 * math.sin(phi) + 0.05 * math.cos(phi)) / math.cos(0.1)
     z_dot = -2.0 * math.sin(0.1) + math.cos(0.1) * (v * math.sin(phi) + w * math.cos(phi))
-    torch.testing.assert_close(seen["e_dot"], torch.tensor([[-0.05, -z_dot]], dtype=D), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(seen["e_dot"], torch.tensor([[-psi_dot, -z_dot]], dtype=D), rtol=1e-12, atol=1e-12)
     # yaw error wrapped the short way round (-3 - 3 = -6 rad is +0.28 rad), depth error ref - z
     torch.testing.assert_close(seen["e"], torch.tensor([[2 * math.pi - 6.0, 2.0]], dtype=D), rtol=1e-12, atol=1e-12)
 
@@ -343,6 +345,8 @@ YAW_STEP, DEPTH_STEP = math.radians(30.0), 10.0
 # Measured at 1300 rpm, float64 (s; to 2 deg / 0.5 m), at f87c363:  yaw  S 8.95, PID 16.05, SMC 6.30;
 # depth  S 16.6, PID 15.65, SMC 15.5.  Overshoot (%): yaw S 1.8, PID 6.8, SMC 0.1; depth 1.3/1.9/0.3.
 # Fin total variation over 60 s (rad): rudder S 0.13, PID 0.14, SMC 9.8; stern 0.27/0.27/2.4.
+# With the heading rate psi_dot as the yaw error rate (was r) the settling times and overshoots
+# are unchanged to these digits; SMC's rudder total variation is 10.1 rad (79x S-surface's).
 BOUNDS = {  # (yaw settle s, depth settle s, yaw overshoot %, depth overshoot %)
     "s_surface": (12.0, 22.0, 5.0, 5.0),
     "pid": (20.0, 22.0, 12.0, 5.0),
@@ -389,7 +393,7 @@ def test_closed_loop_heading_and_depth_steps_settle(name, closed_loop_runs):
 def test_smc_chatters_more_than_s_surface(closed_loop_runs):
     tv_s = total_variation(closed_loop_runs["s_surface"][2])  # [2 rows, (rudder, stern)]
     tv_smc = total_variation(closed_loop_runs["smc"][2])
-    assert tv_smc[0, 0] > 10 * tv_s[0, 0]  # rudder during the heading step (measured 76x)
+    assert tv_smc[0, 0] > 10 * tv_s[0, 0]  # rudder during the heading step (measured 79x)
     assert tv_smc[1, 1] > 4 * tv_s[1, 1]  # stern plane during the depth step (measured ~9x)
 
 

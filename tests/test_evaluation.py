@@ -42,7 +42,8 @@ def test_episode_return_is_the_sum_of_the_env_rewards_over_steps_and_auvs():
         returns = td["next", "agents", "reward"].sum((1, 2, 3))
         for i in range(2):
             row = rows[2 * ep + i]
-            assert row["return"] == pytest.approx(returns[i].item(), rel=1e-6)
+            # float32 sums in another order (step by step vs at once): about 1e-6 apart
+            assert row["return"] == pytest.approx(returns[i].item(), rel=1e-5)
             assert row["ssn"] == td["next", "episode", "ssn"][i, -1].item()
             assert row["ec_w"] == pytest.approx(td["next", "episode", "ec_w"][i, -1].item())
     assert rows[0]["return"] != rows[2]["return"]  # the second episode is a new one

@@ -3,9 +3,11 @@
 The autopilot turns a vehicle state and references into the ``[*B, 3]`` command (rudder rad,
 stern plane rad, propeller rpm) of :meth:`oceandiv.physics.remus100.Remus100.step`:
 
-- errors: yaw e = wrap(psi_ref - psi) (rad, in (-pi, pi]), e_dot = -r; depth e = z_ref - z (m),
-  e_dot = -z_dot with z_dot the NED heave rate (Fossen 2021, eq. 2.18, third row of R(Theta) times
-  the body velocity). Taking e_dot from the measured rates rather than from a finite difference of
+- errors: yaw e = wrap(psi_ref - psi) (rad, in (-pi, pi]), e_dot = -psi_dot with psi_dot the
+  heading rate (q sin(phi) + r cos(phi)) / cos(theta) (Fossen 2021, eq. 2.41; not the body rate r,
+  which it differs from once the vehicle rolls or pitches); depth e = z_ref - z (m), e_dot = -z_dot
+  with z_dot the NED heave rate (Fossen 2021, eq. 2.18, third row of R(Theta) times the body
+  velocity). Taking e_dot from the measured rates rather than from a finite difference of
   e treats the reference as slowly varying: a step of the reference (the high level changes it
   once per second) then gives no derivative kick, and no noise is differentiated;
 - one batched two-channel law (:class:`~oceandiv.control.s_surface.SSurfaceController`,
@@ -36,7 +38,7 @@ from oceandiv.checks import is_real
 from oceandiv.control.pid import PIDConfig, PIDController
 from oceandiv.control.s_surface import SSurfaceConfig, SSurfaceController
 from oceandiv.control.smc import SMCConfig, SMCController
-from oceandiv.physics.kinematics import wrap_angle
+from oceandiv.physics.kinematics import wrap_angle, yaw_rate
 from oceandiv.physics.remus100 import VehicleState
 
 __all__ = ["CONTROLLERS", "Autopilot", "make_controller", "build_controller", "build_autopilot", "controller_config"]
@@ -173,7 +175,7 @@ class Autopilot(nn.Module):
         # -z_dot = u sin(theta) - cos(theta) (v sin(phi) + w cos(phi))
         neg_z_dot = torch.addcmul(u * sth, cth, torch.addcmul(v * sphi, w, cphi), value=-1.0)
         error = torch.stack((wrap_angle(yaw_ref - psi), depth_ref - z), -1)
-        error_rate = torch.stack((torch.neg(r), neg_z_dot), -1)
+        error_rate = torch.stack((torch.neg(yaw_rate(cphi, sphi, cth, q, r)), neg_z_dot), -1)
         cmd = self.controller(error, error_rate)
         cmd = cmd + torch.stack((theta, q), -1) @ self._inner
         fins = torch.clamp(cmd, self._neg_one, self._one) * self._fin

@@ -1,7 +1,7 @@
 """PID controller with anti-windup for the yaw and depth channels of an AUV.
 
 Discrete parallel-form PID (Astrom & Hagglund 2006, "Advanced PID Control", §3.5), with the
-derivative taken on the measured rate (the caller passes e_dot = -r or -z_dot, so a step of the
+derivative taken on the measured rate (the caller passes e_dot = -psi_dot or -z_dot, so a step of the
 reference gives no derivative kick) and two anti-windup measures (ibid. §3.5, "integrator windup"):
 
 - conditional integration: the integrator is frozen on steps where the unclipped command is already

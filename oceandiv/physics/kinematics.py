@@ -11,7 +11,7 @@ import math
 
 import torch
 
-__all__ = ["wrap_angle", "rotation_matrix", "euler_rates"]
+__all__ = ["wrap_angle", "rotation_matrix", "euler_rates", "yaw_rate"]
 
 
 def wrap_angle(a: torch.Tensor) -> torch.Tensor:
@@ -45,6 +45,18 @@ def euler_rates(cos: torch.Tensor, sin: torch.Tensor, omega: torch.Tensor) -> to
     cphi, cth, _ = cos.unbind(-1)
     sphi, sth, _ = sin.unbind(-1)
     p, q, r = omega.unbind(-1)
-    cth = torch.where(cth < 0, cth.clamp_max(-1e-6), cth.clamp_min(1e-6))
+    cth = _floor_cos(cth)
     qr = q * sphi + r * cphi
     return torch.stack((p + qr * sth / cth, q * cphi - r * sphi, qr / cth), -1)
+
+
+def yaw_rate(cos_phi: torch.Tensor, sin_phi: torch.Tensor, cos_theta: torch.Tensor,
+             q: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
+    """Heading rate psi_dot = (q sin(phi) + r cos(phi)) / cos(theta) (rad/s), the third row of
+    Fossen (2021) eq. (2.41), with :func:`euler_rates`' floor on |cos(theta)|. It differs from the
+    body yaw rate r once the vehicle rolls or pitches (in VES rolls reach about 26 deg)."""
+    return (q * sin_phi + r * cos_phi) / _floor_cos(cos_theta)
+
+
+def _floor_cos(cth: torch.Tensor) -> torch.Tensor:
+    return torch.where(cth < 0, cth.clamp_max(-1e-6), cth.clamp_min(1e-6))
