@@ -130,6 +130,44 @@ def test_tracking_stats_streaming_equals_trajectory_functions_with_masked_reset(
     assert bool(stats.compute()["steps"].eq(0).all())
 
 
+def test_tracking_stats_moving_only_statistics_are_those_of_the_moving_steps():
+    gen = torch.Generator().manual_seed(3)
+    T, B = 50, 3
+    yaw = torch.randn(T, B, generator=gen, dtype=D) * 0.1
+    depth = torch.randn(T, B, generator=gen, dtype=D)
+    fins = torch.randn(T, B, 2, generator=gen, dtype=D) * 0.2
+    moving = torch.rand(T, B, generator=gen) < 0.6
+    moving[:, 2] = True  # always under way: the same as the all-steps statistics
+    stats = TrackingStats()
+    for k in range(T):
+        stats.update(yaw[k], depth[k], fins[k], moving[k])
+    out = stats.compute()
+    for b in range(B):
+        sel = moving[:, b]
+        ys, ds, ya, da = error_stats(yaw[sel, b]), error_stats(depth[sel, b]), error_stats(yaw[:, b]), error_stats(depth[:, b])
+        assert out["steps_moving"][b].item() == int(sel.sum()) and out["steps"][b].item() == T
+        for key in ("mean", "std", "mse"):
+            assert out[f"yaw_{key}_moving"][b].item() == pytest.approx(ys[key].item(), rel=1e-9)
+            assert out[f"depth_{key}_moving"][b].item() == pytest.approx(ds[key].item(), rel=1e-9)
+            assert out[f"yaw_{key}"][b].item() == pytest.approx(ya[key].item(), rel=1e-9)  # every step still counts
+            assert out[f"depth_{key}"][b].item() == pytest.approx(da[key].item(), rel=1e-9)
+        assert out["rudder_tv"][b].item() == pytest.approx(total_variation(fins[:, b])[0].item(), rel=1e-12)
+    assert out["yaw_mean_moving"][0] != out["yaw_mean"][0]
+    stats.reset(torch.tensor([True, False, False]))
+    assert stats.compute()["steps_moving"].tolist() == [0, int(moving[:, 1].sum()), T]
+    # a row at rest keeps a non-finite error out of its moving statistics (a 0/1 weight would not)
+    stats.update(yaw[0].clone().fill_(math.inf), depth[0], fins[0], torch.tensor([False, True, True]))
+    after = stats.compute()
+    assert math.isinf(after["yaw_mean"][0].item()) and after["steps_moving"][0].item() == 0
+    assert math.isnan(after["yaw_mean_moving"][0].item())  # no moving step since the reset: 0 / 0
+    stats.reset(torch.tensor([True, False, False]))
+    stats.update(yaw[1].clone().fill_(math.inf), depth[1], fins[1], torch.tensor([False, True, True]))
+    stats.update(yaw[2], depth[2], fins[2], torch.tensor([True, True, True]))
+    assert stats.compute()["yaw_mean_moving"][0].item() == pytest.approx(abs(yaw[2, 0].item()))
+    with pytest.raises(ValueError, match=r"moving must have the batch shape \(3,\), got \(2,\)"):
+        stats.update(yaw[0], depth[0], fins[0], moving[0, :2])
+
+
 def test_tracking_stats_rejects_bad_shapes():
     stats = TrackingStats()
     with pytest.raises(ValueError, match="fin_cmd must have shape"):

@@ -288,6 +288,24 @@ def test_a_tracking_env_restored_into_another_continues_exactly():
     assert torch.equal(continue_(other, before), first)
 
 
+def test_a_snapshot_from_before_the_moving_statistics_restores_with_a_warning():
+    env = make(2, "es", seed=21)
+    policy = RandomPolicy(seed=1)
+    td = env.reset()
+    for _ in range(3):
+        td = env.step(policy(td))["next"].clone()
+    snap = env.snapshot()
+    old = snap.exclude(*[("tracking", k) for k in ("_n_moving", "_sum_abs_moving", "_sum_sq_moving")])
+    fresh = make(2, "es", seed=5)
+    fresh.reset()
+    with pytest.warns(UserWarning, match="predates the moving-only tracking statistics"):
+        fresh.restore(old)
+    tr = fresh.tracking.compute()
+    for k in ("yaw_mean", "depth_std", "steps"):  # the steps so far count as moving, not as none
+        assert torch.equal(tr[f"{k}_moving"], tr[k])
+    assert tr["steps"].eq(3 * env.cfg.substeps).all()
+
+
 def test_snapshot_restore_reproduces_the_continuation_exactly():
     env = make(2, "es", seed=21, cfg=NOISY)
     policy = RandomPolicy(seed=1)
@@ -665,8 +683,19 @@ def test_a_collection_books_its_reward_hover_time_and_data():
         _step(env)
         assert env.rpm_ref[0, 0].item() == 0.0
     assert env.target[0, 0].item() != n and env.hover_left[0, 0].item() == 0
-    _step(env)
+    last = _step(env)
     assert env.rpm_ref[0, 0].item() > 0.0
+    # the moving-only tracking statistics leave out AUV 0's hovering steps (the collecting step and
+    # the one after the hover are under way), the all-steps ones count every step
+    tr, sub = env.tracking.compute(), env.cfg.substeps
+    assert tr["steps"][0].tolist() == [(need + 2) * sub] * 2
+    assert tr["steps_moving"][0].tolist() == [2 * sub, (need + 2) * sub]
+    ep = last["episode"]
+    for m in ("yaw", "depth"):
+        for k in ("mean", "std"):
+            assert ep[f"{m}_err_{k}_moving"].item() == pytest.approx(tr[f"{m}_{k}_moving"][0].mean().item(), rel=1e-6)
+            assert ep[f"{m}_err_{k}"].item() == pytest.approx(tr[f"{m}_{k}"][0].mean().item(), rel=1e-6)
+    assert tr["yaw_mean_moving"][0, 0] != tr["yaw_mean"][0, 0] and tr["yaw_mean_moving"][0, 1] == tr["yaw_mean"][0, 1]
 
 
 def _greedy_reference(score: torch.Tensor) -> list[int]:

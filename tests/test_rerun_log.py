@@ -414,3 +414,21 @@ def test_the_picture_of_a_recording_is_drawn_from_the_file(tmp_path):
         episode_arrays(tmp_path / "other.rrd")
     with pytest.raises(FileNotFoundError, match="no recording"):
         episode_arrays(tmp_path / "missing.rrd")
+
+
+def test_kept_generators_restore_the_cuda_global_rng_too(monkeypatch):
+    """On CUDA a policy may draw from the CUDA global RNG during a recording; training's stream must
+    not shift. CPU-only here, so the CUDA RNG is a stand-in that records what it is given."""
+    from oceandiv.viz.recording import _kept_generators
+
+    state = {"cuda": [torch.tensor([1, 2, 3], dtype=torch.uint8)]}
+    monkeypatch.setattr(torch.cuda, "is_initialized", lambda: True)
+    monkeypatch.setattr(torch.cuda, "get_rng_state_all", lambda: [s.clone() for s in state["cuda"]])
+    monkeypatch.setattr(torch.cuda, "set_rng_state_all", lambda states: state.update(cuda=list(states)))
+    gen = torch.Generator().manual_seed(5)
+    cpu_before, gen_before = torch.get_rng_state(), gen.get_state()
+    with _kept_generators([gen]):
+        torch.rand(3), torch.rand(3, generator=gen)
+        state["cuda"] = [torch.tensor([9, 9, 9], dtype=torch.uint8)]  # the recording drew on the GPU
+    assert torch.equal(state["cuda"][0], torch.tensor([1, 2, 3], dtype=torch.uint8))
+    assert torch.equal(torch.get_rng_state(), cpu_before) and torch.equal(gen.get_state(), gen_before)

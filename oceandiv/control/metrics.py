@@ -20,6 +20,8 @@ variation sum_k |u_k - u_{k-1}| measures chattering (rad).
 from __future__ import annotations
 
 import math
+import warnings
+from collections.abc import Sequence
 
 import torch
 
@@ -112,6 +114,10 @@ class TrackingStats:
     ``yaw_mse``, ``depth_mean``, ``depth_std``, ``depth_mse``), the fin total variations
     ``rudder_tv`` and ``stern_tv`` (rad) and ``steps``; the error statistics of a row with no
     update since its reset are NaN.
+    ``moving [*B]`` (bool, optional) marks the rows under way at that step: the same error statistics
+    over those steps alone come as ``yaw_mean_moving`` ... ``depth_mse_moving`` with their count
+    ``steps_moving``. A vehicle holding still (a data-collecting AUV hovers at 0 rpm) has no fin
+    authority, so its errors say little about the controller; without ``moving`` every step counts.
     Accumulators are sums in the dtype of the inputs (std from E[e^2] - E[|e|]^2, clamped at 0),
     allocated on the first update.
     """
@@ -123,21 +129,39 @@ class TrackingStats:
         self._n = torch.zeros(e.shape[:-1], dtype=e.dtype, device=e.device)
         self._sum_abs = torch.zeros_like(e)
         self._sum_sq = torch.zeros_like(e)
+        self._n_moving = torch.zeros_like(self._n)
+        self._sum_abs_moving = torch.zeros_like(e)
+        self._sum_sq_moving = torch.zeros_like(e)
         self._tv = torch.zeros_like(e)
         # NaN previous command: the next update adds no variation for that row.
         self._prev = torch.full_like(e, math.nan)
         self._key = (e.shape, e.dtype, e.device)
 
-    def update(self, yaw_err: torch.Tensor, depth_err: torch.Tensor, fin_cmd: torch.Tensor) -> None:
-        """Accumulate one step: ``yaw_err [*B]`` (rad), ``depth_err [*B]`` (m), ``fin_cmd [*B, 2]`` (rad)."""
+    def update(self, yaw_err: torch.Tensor, depth_err: torch.Tensor, fin_cmd: torch.Tensor,
+               moving: torch.Tensor | None = None) -> None:
+        """Accumulate one step: ``yaw_err [*B]`` (rad), ``depth_err [*B]`` (m), ``fin_cmd [*B, 2]``
+        (rad), ``moving [*B]`` (bool, default all) the rows under way."""
         e = torch.stack((yaw_err, depth_err), -1)
         if fin_cmd.shape != e.shape:
             raise ValueError(f"fin_cmd must have shape {tuple(e.shape)} ([*B, 2]), got {tuple(fin_cmd.shape)}")
+        if moving is not None and moving.shape != e.shape[:-1]:
+            raise ValueError(f"moving must have the batch shape {tuple(e.shape[:-1])}, got {tuple(moving.shape)}")
         if self._n is None or self._key != (e.shape, e.dtype, e.device):
             self._allocate(e)
         self._n = self._n + 1.0
-        self._sum_abs = self._sum_abs + e.abs()
-        self._sum_sq = torch.addcmul(self._sum_sq, e, e)
+        abs_e, sq_e = e.abs(), e * e
+        self._sum_abs = self._sum_abs + abs_e
+        self._sum_sq = self._sum_sq + sq_e
+        if moving is None:
+            self._n_moving = self._n_moving + 1.0
+            self._sum_abs_moving = self._sum_abs_moving + abs_e
+            self._sum_sq_moving = self._sum_sq_moving + sq_e
+        else:
+            # where, not a 0/1 weight: a non-finite error of a row at rest must stay out (0 * inf = nan)
+            m = moving.unsqueeze(-1)
+            self._n_moving = self._n_moving + moving.to(e.dtype)
+            self._sum_abs_moving = self._sum_abs_moving + torch.where(m, abs_e, 0.0)
+            self._sum_sq_moving = self._sum_sq_moving + torch.where(m, sq_e, 0.0)
         # NaN marks "no previous command" (after a reset); a NaN or Inf command itself propagates
         self._tv = self._tv + torch.where(self._prev.isnan(), 0.0, (fin_cmd - self._prev).abs())
         self._prev = fin_cmd
@@ -154,20 +178,37 @@ class TrackingStats:
         self._n = self._n.masked_fill(mask, 0.0)
         self._sum_abs = self._sum_abs.masked_fill(m, 0.0)
         self._sum_sq = self._sum_sq.masked_fill(m, 0.0)
+        self._n_moving = self._n_moving.masked_fill(mask, 0.0)
+        self._sum_abs_moving = self._sum_abs_moving.masked_fill(m, 0.0)
+        self._sum_sq_moving = self._sum_sq_moving.masked_fill(m, 0.0)
         self._tv = self._tv.masked_fill(m, 0.0)
         self._prev = self._prev.masked_fill(m, math.nan)
+
+    def restore_missing(self, names: Sequence[str]) -> None:
+        """An env snapshot from before the ``*_moving`` statistics: the episode's steps so far count
+        as under way (so its moving statistics include them), with a warning."""
+        if not any(n.endswith("_moving") for n in names) or self._n is None:
+            return
+        warnings.warn("the env snapshot predates the moving-only tracking statistics: its episode's steps so far "
+                      "count as moving in yaw/depth_err_*_moving", stacklevel=2)
+        self._n_moving, self._sum_abs_moving, self._sum_sq_moving = (
+            self._n.clone(), self._sum_abs.clone(), self._sum_sq.clone())
 
     def compute(self) -> dict[str, torch.Tensor]:
         """Per-row statistics since the last reset (see the class docstring); ``{}`` before any update."""
         if self._n is None:
             return {}
-        n = self._n.unsqueeze(-1)
-        mean = self._sum_abs / n
-        mse = self._sum_sq / n
-        std = (mse - mean * mean).clamp_min(0.0).sqrt()
-        return {
-            "yaw_mean": mean[..., 0], "yaw_std": std[..., 0], "yaw_mse": mse[..., 0],
-            "depth_mean": mean[..., 1], "depth_std": std[..., 1], "depth_mse": mse[..., 1],
-            "rudder_tv": self._tv[..., 0], "stern_tv": self._tv[..., 1],
-            "steps": self._n,
-        }
+        out = {**_error_moments(self._n, self._sum_abs, self._sum_sq, ""),
+               **_error_moments(self._n_moving, self._sum_abs_moving, self._sum_sq_moving, "_moving")}
+        return {**out, "rudder_tv": self._tv[..., 0], "stern_tv": self._tv[..., 1],
+                "steps": self._n, "steps_moving": self._n_moving}
+
+
+def _error_moments(n: torch.Tensor, sum_abs: torch.Tensor, sum_sq: torch.Tensor, suffix: str) -> dict:
+    """Mean and std of |e| and the MSE per channel from the sums of |e| and e^2 over n steps."""
+    n = n.unsqueeze(-1)
+    mean = sum_abs / n
+    mse = sum_sq / n
+    std = (mse - mean * mean).clamp_min(0.0).sqrt()
+    return {f"{ch}_{k}{suffix}": v[..., i] for i, ch in enumerate(("yaw", "depth"))
+            for k, v in (("mean", mean), ("std", std), ("mse", mse))}

@@ -26,6 +26,10 @@ Model (the predecessor task of Xu et al., see the paper's ref. [30]):
 - Reward per AUV (weights in :class:`RewardWeights`): approach to the target (m gained), collection
   bonus, energy (per kJ), AUV-AUV proximity inside ``proximity_m``, leaving the area, seabed or
   surface clearance violations.
+- Tracking metrics (20 Hz, fleet mean of each AUV's episode statistics): ``yaw_err_mean`` /
+  ``yaw_err_std`` (mean and std of |yaw ref - yaw|, rad), ``depth_err_*`` (m) over every step, and
+  the same ``*_moving`` over the steps an AUV is under way (hovering AUVs hold still at 0 rpm,
+  without fin authority; the mean is over the AUVs that have moved).
 """
 
 from __future__ import annotations
@@ -80,6 +84,7 @@ EPISODE_METRICS = (
     "sdr_mbps", "data_mbit", "ec_w", "energy_j", "ssn", "collisions", "border_violations",
     "seabed_violations", "surface_violations", "overflows", "yaw_err_mean", "yaw_err_std",
     "depth_err_mean", "depth_err_std", "fin_tv", "actions_clipped", "depth_ref_limited", "fin_saturation_frac",
+    "yaw_err_mean_moving", "yaw_err_std_moving", "depth_err_mean_moving", "depth_err_std_moving",
 )
 
 
@@ -409,7 +414,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         "waves": ("_omega", "_k", "_theta", "_amp", "_phase", "_depth"),
         "autopilot": ("_rpm",),
         "controller": ("_du", "_integral"),
-        "tracking": ("_n", "_sum_abs", "_sum_sq", "_tv", "_prev"),
+        "tracking": ("_n", "_sum_abs", "_sum_sq", "_n_moving", "_sum_abs_moving", "_sum_sq_moving", "_tv", "_prev"),
     }
     _DERIVED_STREAMS = {"noise_rng": _noise_seeds, "ocean_rng": ocean_stream_seeds}
 
@@ -627,6 +632,12 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         for ours, theirs in (("yaw_err_mean", "yaw_mean"), ("yaw_err_std", "yaw_std"),
                              ("depth_err_mean", "depth_mean"), ("depth_err_std", "depth_std")):
             m[ours] = torch.where(started, tr[theirs], torch.zeros_like(tr[theirs])).mean(-1)
+        # under way only: the mean over the AUVs that have moved (a hovering AUV has no fin authority)
+        moved = tr["steps_moving"] > 0
+        n_moved = moved.sum(-1).clamp_min(1)
+        for ours, theirs in (("yaw_err_mean_moving", "yaw_mean_moving"), ("yaw_err_std_moving", "yaw_std_moving"),
+                             ("depth_err_mean_moving", "depth_mean_moving"), ("depth_err_std_moving", "depth_std_moving")):
+            m[ours] = torch.where(moved, tr[theirs], torch.zeros_like(tr[theirs])).sum(-1) / n_moved
         m["fin_tv"] = (tr["rudder_tv"] + tr["stern_tv"]).sum(-1)
         m["fin_saturation_frac"] = self.sat_count / (2 * self.n_auv * steps).clamp_min(1.0)
         return m
@@ -639,9 +650,10 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
 
         state, t, sat_count = self.vehicles, self.t_s, self.sat_count
         speed_sum = torch.zeros_like(self.yaw_ref)
+        moving = ~hovering
         for _ in range(cfg.substeps // self._periods_per_call):
             state, t, sat_count, speed_sum = self._advance_fn(state, t, self.yaw_ref, self.depth_ref, self.rpm_ref,
-                                                              sat_count, speed_sum)
+                                                              moving, sat_count, speed_sum)
         self.vehicles, self.t_s, self.sat_count = state, t, sat_count
 
         feats, metrics, reward, flags = self._task_fn(hovering, speed_sum)
@@ -675,10 +687,10 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         return hovering
 
     def _advance(self, state: VehicleState, t: torch.Tensor, yaw_ref: torch.Tensor, depth_ref: torch.Tensor,
-                 rpm_ref: torch.Tensor, sat_count: torch.Tensor, speed_sum: torch.Tensor):
+                 rpm_ref: torch.Tensor, moving: torch.Tensor, sat_count: torch.Tensor, speed_sum: torch.Tensor):
         """``self._periods_per_call`` control periods at fixed references, with their statistics.
 
-        Updates the tracking statistics and returns (state, time ``[E]``, fin saturation count
+        Updates the tracking statistics (``moving [E, A]``: the AUVs under way, not hovering) and returns (state, time ``[E]``, fin saturation count
         ``[E]``, sum of the speeds through the water ``[E, A]``). One function so that, compiled, the
         bookkeeping fuses with the physics instead of costing ~20 eager ops per period.
         """
@@ -690,7 +702,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
             # contiguous: the tracker keeps this as its previous command, and a strided view would
             # flip that tensor's strides between steps and resets, recompiling the graph
             self.tracking.update(wrap_angle(yaw_ref - state.eta[..., 5]), depth_ref - state.eta[..., 2],
-                                 fins.contiguous())
+                                 fins.contiguous(), moving)
             sat_count = sat_count + saturated[..., :2].sum((-1, -2))
             speed_sum = speed_sum + speed
         return state, t, sat_count, speed_sum

@@ -87,6 +87,9 @@ class SnapshotMixin:
                 continue
             for k, val in snap[name].items():
                 setattr(obj, k, val)
+            missing = [k for k in self._COMPONENT_STATE[name] if k not in snap[name].keys()]
+            if missing and hasattr(obj, "restore_missing"):  # a snapshot from before the part existed
+                obj.restore_missing(missing)
             if hasattr(obj, "restored"):
                 obj.restored()
         self._started = True  # a snapshot is of running episodes: the next reset starts new ones

@@ -10,7 +10,8 @@ trajectories still diverge, since the policy reacts to what the vehicles do). Wr
   reference, per controller; (b) error statistics;
 - ``fig5_trajectories.csv``: that episode for every env and AUV, at the 1 Hz decision rate;
 - ``fig5_episodes.csv``: per controller, episode and env: the env's 20 Hz tracking statistics
-  (``yaw_err_mean`` / ``yaw_err_std``: mean and std of |e| (rad), ``depth_err_*`` (m), fleet-averaged),
+  (``yaw_err_mean`` / ``yaw_err_std``: mean and std of |e| (rad), ``depth_err_*`` (m), fleet-averaged;
+  ``*_moving`` the same over the steps each AUV is under way, leaving out its hovering steps),
   the MSE of the 1 Hz samples (``yaw_mse`` rad^2, ``depth_mse`` m^2), fin total variation and the
   task metrics (SDR, EC, SSN);
 - ``fig5_errors.csv``: their mean and std over episodes x envs per controller.
@@ -29,6 +30,7 @@ from oceandiv.experiments.rollouts import TrajectoryLog, require_full_episodes
 __all__ = ["FIG5_METRICS", "controller_experiment"]
 
 FIG5_METRICS = ("yaw_err_mean", "yaw_err_std", "yaw_mse", "depth_err_mean", "depth_err_std", "depth_mse", "fin_tv",
+                "yaw_err_mean_moving", "yaw_err_std_moving", "depth_err_mean_moving", "depth_err_std_moving",
                 "sdr_mbps", "ec_w", "ssn")
 
 

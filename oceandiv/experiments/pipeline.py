@@ -43,7 +43,7 @@ from oceandiv.checks import is_int, is_real
 from oceandiv.config import compose_config, int_setting
 from oceandiv.experiments.runs import (RunSpec, Unusable, code_version, ensure_trained, read_run, run_config,
                                        train_parallel, unusable_because)
-from oceandiv.training.checkpoint import checkpoint_path
+from oceandiv.training.checkpoint import checkpoint_path, load_checkpoint
 
 __all__ = ["STAGES", "STAGE_DIRS", "plan_runs", "stage_runs", "stage_seeds", "checkpointed_runs",
            "preset_run_config", "reproduce", "machine_info", "PRESET_KEYS"]
@@ -287,6 +287,14 @@ def _group(name: str, choice: str) -> dict:
     return compose_config([f"{name}={choice}"])[name]
 
 
+def _evaluated_controllers(names: Sequence[str], checkpoint: str | Path) -> dict[str, dict]:
+    """The autopilot Fig. 5 / Table II swap in per controller name: the one ``checkpoint`` trained
+    with keeps its own config (its gains as trained, ``controller.*`` train overrides included);
+    the others come from ``conf/controller/``."""
+    trained = dict(load_checkpoint(checkpoint, mmap=True)["config"]["controller"])
+    return {c: trained if c == trained["name"] else _group("controller", c) for c in names}
+
+
 class _Manifest:
     def __init__(self, out: Path):
         self.path = out / "manifest.json"
@@ -308,7 +316,7 @@ def _stage_spec(stage: str, preset: Mapping, runs: Mapping[RunSpec, dict], devic
     spec = {"settings": copy.deepcopy(preset.get(stage, {})), "controller": preset["controller"],
             "seeds": stage_seeds(stage, preset), "eval": copy.deepcopy(preset.get("eval", {})), "runs": used,
             "device": str(device), "code": code_version()}
-    # Fig. 5 and Table II evaluate autopilots from conf/controller/: a retuned gain redoes them
+    # Fig. 5 and Table II evaluate the other autopilots from conf/controller/: a retuned gain redoes them
     evaluated = (preset.get(stage) or {}).get("controllers") if stage in ("fig5", "table2") else None
     if evaluated:
         spec["controller_configs"] = {c: _group("controller", c) for c in evaluated}
@@ -355,7 +363,7 @@ def _run_stage(stage: str, preset: Mapping, out: Path, run_dirs: Mapping[RunSpec
         from oceandiv.experiments.fig5_controllers import controller_experiment
 
         f = preset["fig5"]
-        ctrls = {c: _group("controller", c) for c in f["controllers"]}
+        ctrls = _evaluated_controllers(f["controllers"], ckpt(specs[0]))
         return controller_experiment(ckpt(specs[0]), ctrls, stage_dir, seeds=int(f["seeds"]),
                                      episodes=int(f["episodes"]), seed=eval_seed, episode_s=episode_s, device=device)
     if stage == "fig6":
@@ -374,8 +382,9 @@ def _run_stage(stage: str, preset: Mapping, out: Path, run_dirs: Mapping[RunSpec
             for c in t["controllers"]:
                 trained = preset["controller"] if shared else c
                 ck = [ckpt(RunSpec("diffusion_td3", sea, trained, seed)) for seed in preset["seeds"]]
-                cells.append(Table2Cell(c, sea, ck, overrides={"controller": _group("controller", c)},
-                                        trained_with=trained))
+                # each seed's policy keeps its own autopilot where c is the one it trained with
+                swap = {} if c == trained else {"controller": _group("controller", c)}
+                cells.append(Table2Cell(c, sea, ck, overrides=swap, trained_with=trained))
         return evaluate_table2(cells, stage_dir, seeds=int(t["seeds"]), episodes=int(t["episodes"]), seed=eval_seed,
                                episode_s=episode_s, device=device)
     raise ValueError(f"unknown stage {stage!r}")

@@ -39,7 +39,10 @@ FIGURES = {"fig3_candidates": ("fig3_candidates_2d.png", "fig7_candidates_3d.png
 _LABELS = {"sdr_mbps": "SDR (Mbit/s)", "ec_w": "EC (W)", "ssn": "SSN", "expected_q": "E[Q]",
            "yaw_err_mean": "yaw mean abs err (rad)", "yaw_err_std": "yaw std abs err (rad)", "yaw_mse": "yaw MSE (rad²)",
            "depth_err_mean": "depth mean abs err (m)", "depth_err_std": "depth std abs err (m)",
-           "depth_mse": "depth MSE (m²)", "fin_tv": "fin TV (rad)"}
+           "depth_mse": "depth MSE (m²)", "fin_tv": "fin TV (rad)",
+           "yaw_err_mean_moving": "yaw mean abs err under way (rad)", "yaw_err_std_moving": "yaw std abs err under way (rad)",
+           "depth_err_mean_moving": "depth mean abs err under way (m)",
+           "depth_err_std_moving": "depth std abs err under way (m)"}
 
 
 def _pm(mean, std) -> str:
@@ -733,14 +736,17 @@ def _fig5_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
     out.append(fig("fig5_controllers", "fig5_tracking.png",
                    "Fig. 5: yaw and depth tracking of the three autopilots under the same trained policy"))
     metrics = [m for m in ("yaw_err_mean", "yaw_err_std", "yaw_mse", "depth_err_mean", "depth_err_std", "depth_mse",
-                           "fin_tv") if any(r["metric"] == m for r in rows)]
+                           "fin_tv", "yaw_err_mean_moving", "yaw_err_std_moving", "depth_err_mean_moving",
+                           "depth_err_std_moving") if any(r["metric"] == m for r in rows)]
     by = _by(rows, "controller", "metric")
     ctrls = list(dict.fromkeys(r["controller"] for r in rows))
     out.append("Mean ± std over evaluation episodes; `*_err_mean` / `*_err_std` are the mean and std of |e| within an "
                "episode (20 Hz, fleet mean), MSE from the 1 Hz samples. The paper's S-Surface row is its text's "
                "μ / σ (" + ", ".join(f"{k} {format_value(mu)} / {format_value(sd)}" for k, (mu, sd) in PAPER_FIG5_S_SURFACE.items())
                + "), set under our |e| mean and std: its Fig. 5(b) is "
-               "labelled MSE, but a μ and σ read as an error's mean and spread, which is our reading.\n")
+               "labelled MSE, but a μ and σ read as an error's mean and spread, which is our reading."
+               + (" \"Under way\" leaves out each AUV's hovering steps (collecting at 0 rpm, without fin authority)."
+                  if any(m.endswith("_moving") for m in metrics) else "") + "\n")
     table_rows = [[CONTROLLER_NAMES.get(c, c), *[_pm(by[(c, m)]["mean"], by[(c, m)]["std"]) for m in metrics]]
                   for c in ctrls]
     table_rows.append(["paper, S-Surface", *[format_value(PAPER_FIG5_S_SURFACE[m.split("_")[0]][0 if m.endswith("mean") else 1])
@@ -749,7 +755,7 @@ def _fig5_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
     notes = []
     episodes_csv = results / "fig5_controllers" / "fig5_episodes.csv"
     ep_rows = _read(episodes_csv)
-    for m in ("yaw_err_mean", "depth_err_mean"):
+    for m in ("yaw_err_mean", "depth_err_mean", "yaw_err_mean_moving", "depth_err_mean_moving"):
         if len(ctrls) >= 2 and all((c, m) in by for c in ctrls):
             cells = {c: by[(c, m)] for c in ctrls}
             # the controllers run the same env seeds and proposal noise: paired where the episodes are kept

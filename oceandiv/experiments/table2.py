@@ -67,7 +67,19 @@ def evaluate_table2(cells: Sequence[Table2Cell], out_dir: str | Path, *, seeds: 
         if not cell.checkpoints:
             raise ValueError(f"Table II cell ({cell.controller}, {cell.sea_state}) has no checkpoint")
         for ckpt in cell.checkpoints:
-            env = {**load_checkpoint(ckpt, mmap=True)["config"], **dict(cell.overrides)}["env"]
+            trained = load_checkpoint(ckpt, mmap=True)["config"]
+            evaluated = {**trained, **dict(cell.overrides)}
+            # the labels name the row the episodes are pooled into: a wrong one files them under another cell
+            for label, got in (("controller", evaluated["controller"]["name"]),
+                               ("sea_state", evaluated["sea_state"]["name"]),
+                               ("trained_with", trained["controller"]["name"])):
+                want = getattr(cell, label) or cell.controller
+                if got != want:
+                    raise ValueError(f"Table II cell ({cell.controller}, {cell.sea_state}): {label}={want!r}, but "
+                                     f"{ckpt} {'was trained with' if label == 'trained_with' else 'evaluates'} "
+                                     f"{label.replace('trained_with', 'controller')} {got!r} (set the cell's "
+                                     "overrides or its label)")
+            env = evaluated["env"]
             if env.get("terminate_on_collision", False):
                 # a cell's SSN and energy are per-episode sums: episodes cut at a collision would
                 # compare controllers over unequal lengths (the cell that collides more, less time)

@@ -44,7 +44,8 @@ class EvalSettings:
 
 TABLE_METRICS = ("return", "sdr_mbps", "data_mbit", "ec_w", "ssn", "collisions", "border_violations",
                  "seabed_violations", "surface_violations", "overflows", "yaw_err_mean", "yaw_err_std",
-                 "depth_err_mean", "depth_err_std", "fin_tv")
+                 "depth_err_mean", "depth_err_std", "fin_tv", "yaw_err_mean_moving", "yaw_err_std_moving",
+                 "depth_err_mean_moving", "depth_err_std_moving")
 """Columns of the evaluation table, in order."""
 
 

@@ -75,14 +75,18 @@ def _generators(agent) -> list[torch.Generator]:
 
 @contextmanager
 def _kept_generators(gens: Sequence[torch.Generator]):
-    """The listed generators' states (and torch's global one) are restored on exit."""
+    """The listed generators' states (and torch's global ones, CPU and CUDA) are restored on exit."""
     saved, cpu = [g.get_state() for g in gens], torch.get_rng_state()
+    # a policy drawing from the CUDA global RNG during a recording would otherwise shift training's stream
+    cuda = torch.cuda.get_rng_state_all() if torch.cuda.is_initialized() else None
     try:
         yield
     finally:
         for g, s in zip(gens, saved):
             g.set_state(s)
         torch.set_rng_state(cpu)
+        if cuda is not None:
+            torch.cuda.set_rng_state_all(cuda)
 
 
 class TrainingRecorder:
