@@ -432,3 +432,25 @@ def test_kept_generators_restore_the_cuda_global_rng_too(monkeypatch):
         state["cuda"] = [torch.tensor([9, 9, 9], dtype=torch.uint8)]  # the recording drew on the GPU
     assert torch.equal(state["cuda"][0], torch.tensor([1, 2, 3], dtype=torch.uint8))
     assert torch.equal(torch.get_rng_state(), cpu_before) and torch.equal(gen.get_state(), gen_before)
+
+
+def test_fig5_plot_sets_the_under_way_errors_beside_the_all_steps_ones(tmp_path, monkeypatch):
+    from oceandiv.viz import plots
+
+    drawn = {}
+    monkeypatch.setattr(plots, "save", lambda fig, path, pdf=False: drawn.setdefault("fig", fig) and path)
+    t = np.arange(5.0)
+    traj = {c: {"t_s": t, "yaw": t * 0.1, "yaw_ref": t * 0.0, "depth": t + 20, "depth_ref": t * 0 + 20} for c in ("pid", "smc")}
+    base = {"yaw_err_mean": (0.1, 0.01), "yaw_err_std": (0.05, 0.0), "depth_err_mean": (1.0, 0.1),
+            "depth_err_std": (0.5, 0.0), "yaw_mse": (0.02, 0.0), "depth_mse": (1.5, 0.0)}
+    moving = {"yaw_err_mean_moving": (0.3, 0.02), "yaw_err_std_moving": (0.1, 0.0),
+              "depth_err_mean_moving": (2.0, 0.2), "depth_err_std_moving": (0.7, 0.0)}
+
+    def heights(stats):
+        drawn.clear()
+        plots.plot_controller_comparison(traj, stats, tmp_path / "f.png")
+        yaw_panel = next(ax for ax in drawn["fig"].axes if ax.get_ylabel() == "yaw error mean |e| (rad)")
+        return sorted(round(p.get_height(), 6) for p in yaw_panel.patches)
+
+    assert heights({c: base for c in traj}) == [0.1, 0.1]
+    assert heights({c: {**base, **moving} for c in traj}) == [0.1, 0.1, 0.3, 0.3]

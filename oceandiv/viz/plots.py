@@ -263,11 +263,13 @@ def _wrap_deg(x) -> np.ndarray:
     return np.degrees(np.arctan2(np.sin(x), np.cos(x)))
 
 
-def _bars(ax, labels: Sequence[str], stats: Mapping[str, Mapping], metric: str, ylabel: str, paper=None) -> None:
+def _bars(ax, labels: Sequence[str], stats: Mapping[str, Mapping], metric: str, ylabel: str, paper=None,
+          shift: float = 0.0, width: float = 0.8, **bar) -> None:
     means = [stats[lb][metric][0] if metric in stats[lb] else np.nan for lb in labels]
     stds = [stats[lb][metric][1] if metric in stats[lb] else 0.0 for lb in labels]
     x = np.arange(len(labels))
-    ax.bar(x, means, yerr=stds, color=[f"C{i}" for i in range(len(labels))], capsize=3, alpha=0.85)
+    ax.bar(x + shift, means, width, yerr=stds, color=[f"C{i}" for i in range(len(labels))], capsize=3, alpha=0.85,
+           **bar)
     if paper is not None:
         for i, lb in enumerate(labels):
             if lb in paper:
@@ -280,7 +282,8 @@ def _bars(ax, labels: Sequence[str], stats: Mapping[str, Mapping], metric: str, 
 def plot_controller_comparison(traj: Mapping[str, Mapping], stats: Mapping[str, Mapping[str, tuple]],
                                path: str | Path, title: str | None = None, pdf: bool = False) -> Path:
     """Paper Fig. 5: (a) yaw and depth, actual vs reference, of one AUV per controller; (b) the
-    tracking-error statistics (mean |e| with the std of |e| as error bar, and the MSE).
+    tracking-error statistics (mean |e| with the std of |e| as error bar, beside it, hatched, the same
+    under way when ``stats`` has the ``*_moving`` metrics; and the MSE).
 
     Args:
         traj: controller -> ``t_s, yaw, yaw_ref`` (rad), ``depth, depth_ref`` (m), arrays ``[T]``.
@@ -314,10 +317,17 @@ def plot_controller_comparison(traj: Mapping[str, Mapping], stats: Mapping[str, 
         if head:
             ax.set_title(head, fontsize=9)
         if m.endswith("_err_mean"):
-            std_m = m.replace("_mean", "_std")
             # error bar: the std of |e| within episodes (the paper's sigma), averaged over episodes
-            st = {lb: {m: (stats[lb][m][0], stats[lb].get(std_m, (0.0, 0.0))[0])} for lb in labels}
-            _bars(ax, labels, st, m, ylabel)
+            def within(metric):
+                std_m = metric.replace("_mean", "_std")
+                return {lb: {metric: (stats[lb][metric][0], stats[lb].get(std_m, (0.0, 0.0))[0])} for lb in labels}
+            moving = f"{m}_moving"
+            if all(moving in stats[lb] for lb in labels):  # beside it, the same under way (hovering left out)
+                _bars(ax, labels, within(m), m, ylabel, shift=-0.2, width=0.4, label="every step")
+                _bars(ax, labels, within(moving), moving, ylabel, shift=0.2, width=0.4, hatch="//", label="under way")
+                ax.legend(fontsize=6)
+            else:
+                _bars(ax, labels, within(m), m, ylabel)
         else:
             _bars(ax, labels, stats, m, ylabel)
     if title:
