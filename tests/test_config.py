@@ -324,6 +324,22 @@ def test_agent_defaults_are_the_papers_table_one():
     assert a.noise_clip == 0.5
 
 
+def test_a_diffusion_setting_in_a_sweep_over_both_agents_takes_the_plus_plus_form():
+    """td3 has no `diffusion` block: `agent.diffusion.n_steps=10` fails its jobs; `++` sets it on
+    diffusion_td3 (its other settings kept) and adds a block td3 validates and ignores."""
+    from hydra.errors import ConfigCompositionException
+    from omegaconf import OmegaConf
+
+    from oceandiv.training.agent_settings import check_agent_config
+
+    with pytest.raises(ConfigCompositionException, match="Could not override 'agent.diffusion.n_steps'"):
+        _compose(["agent=td3", "agent.diffusion.n_steps=10"])
+    d = _compose(["agent=diffusion_td3", "++agent.diffusion.n_steps=10"]).agent
+    assert d.diffusion.n_steps == 10 and d.diffusion.n_candidates == 5
+    t = OmegaConf.to_container(_compose(["agent=td3", "++agent.diffusion.n_steps=10"]).agent)
+    assert t["name"] == "td3" and check_agent_config(t)["diffusion"] == {"n_steps": 10}
+
+
 def test_hydra_multirun_runs_as_a_subprocess_into_a_sweep_dir(tmp_path):
     import subprocess
     import sys
