@@ -64,6 +64,8 @@ def main(cfg: DictConfig) -> None:
         env, policy = base, GreedyPolicy(base.cfg)
     else:
         env, policy = make_transformed_env(base, int(run_cfg["agent"]["history_length"])), agent.eval_policy
+        if agent.diffusion_actor is not None:  # the proposals from the env's seed, as eval.record's recordings
+            agent.diffusion_actor.manual_seed(seed)
     path = record_agent_episode(env, policy, out, steps=steps, agent=agent, cfg=run_cfg,
                                 candidates_at=candidates_at, candidate_steps=candidate_steps,
                                 stages=stages, stage_output=cfg.stage_output, device=device)

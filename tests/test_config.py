@@ -224,6 +224,10 @@ def test_the_agents_generators_share_no_stream_across_purposes_or_run_seeds():
     ("agent.exploration_sigma_end=0.5", r"agent.exploration_sigma_end \(0.5\) must be <= agent.exploration_sigma "
                                         r"\(0.3\)"),
     ("agent.exploration_sigma=0", r"agent.exploration_sigma_end \(0.05\) must be <= agent.exploration_sigma \(0.0\)"),
+    ("agent.diffusion.noise_scale_start=0.1", r"agent.diffusion.noise_scale_end \(0.2\) must be <= noise_scale_start "
+                                              r"\(0.1\): the proposal noise decays"),
+    ("agent.diffusion.beta_end=0.5", r"agent.diffusion.train_steps=1000, beta_start=0.0001 and beta_end=0.5 give "
+                                     r"abar_T = [0-9.e-]+, below 1e-14"),
 ])
 def test_bad_agent_configs_name_the_key(override, message):
     from oceandiv.training.agent_settings import check_agent_config

@@ -174,6 +174,26 @@ def test_bad_constructor_values():
         DiffusionActor(net, method="ddim", eta=-1.0)
     with pytest.raises(ValueError, match="clip"):
         DiffusionActor(net, clip=0.0)
+    for seed in (True, 1.5):
+        with pytest.raises(ValueError, match=f"seed must be an integer, got {seed}"):
+            DiffusionActor(net, seed=seed)
+        with pytest.raises(ValueError, match=f"seed must be an integer, got {seed}"):
+            DiffusionActor(net).manual_seed(seed)
+
+
+def test_a_gaussian_prior_denoiser_brings_its_schedule_and_refuses_another():
+    """c(t) is built from one schedule: the actor defaults to it (it used to make a fresh 1000-step
+    one and fail with an IndexError at the first decision) and refuses another."""
+    from oceandiv.modules.precondition import GaussianPriorDenoiser
+
+    net = ConditionalUnet1D(3, 1, OBS, channels=(16, 32), embed_dim=32)
+    den = GaussianPriorDenoiser(net, DDPMSchedule(200, 1e-4, 0.05))
+    actor = DiffusionActor(den, n_steps=5, seed=0)
+    assert actor.schedule.args == (200, 1e-4, 0.05)
+    assert actor(agents_td([2], 2, torch.Generator().manual_seed(0)))["agents", "candidates"].shape[-3] == 5
+    with pytest.raises(ValueError, match=r"Gaussian prior was built for the schedule \(200, 0.0001, 0.05\) .* the "
+                                         r"actor was given \(1000, 0.0001, 0.02\)"):
+        DiffusionActor(den, DDPMSchedule())
 
 
 @pytest.mark.parametrize("precondition", [False, True])

@@ -831,6 +831,11 @@ def test_recordings_of_a_trained_agent_are_repeatable_and_candidates_leave_the_e
                                     cfg=cfg, **kw)
         return episode_arrays(path)["paths"]
 
+    # record.py seeds the proposals from its env seed too: its recording is the same episode
+    run_recipe("record.py", f"checkpoint={out / 'runs' / 'diffusion_td3_es_s_surface_s0' / 'checkpoints' / 'last.pt'}",
+               "seed=3", f"out={tmp_path / 'r.rrd'}", "png=false", cwd=tmp_path)
+    assert all(np.array_equal(x, y) for x, y in zip(first, episode_arrays(tmp_path / "r.rrd")["paths"]))
+
     plain, with_candidates = episode(), episode(candidates_at=2, candidate_steps=3)
     assert all(np.array_equal(x, y) for x, y in zip(plain, with_candidates))
     base = make_env(cfg, n_envs=1, seed=3)

@@ -242,6 +242,27 @@ def test_bad_constructor_values():
         DDPMSchedule(0)
     with pytest.raises(ValueError, match="beta"):
         DDPMSchedule(beta_start=0.03, beta_end=0.02)
+    # 0.4^1000 underflows: the sampler would divide by sqrt(0) (a bare ZeroDivisionError before)
+    with pytest.raises(ValueError, match=r"abar_T = 0 \(num_train_steps=1000, beta_start=0.6, beta_end=0.6\) is below"):
+        DDPMSchedule(1000, 0.6, 0.6)
+    assert DDPMSchedule(1000, 1e-4, 0.05).args == (1000, 1e-4, 0.05)  # abar_T ~ 1e-11 is usable
+    fn = perfect_predictor(torch.zeros(4, 1, 1, dtype=torch.float64))
+    for bad in (0, 49, "0", [0.5]):  # an int used to fail with "int object is not iterable"
+        with pytest.raises(ValueError, match=r"return_stages must be True, False or a sequence of step indices"):
+            DDPMSchedule().sample(fn, (4, 1, 1), 10, "ddim", return_stages=bad)
+
+
+def test_dtype_casts_leave_the_buffers_float64():
+    """`.half()` / `.to(bfloat16)` on an actor used to cast the schedule: abar_0 = 0.9999 rounds to 1
+    in half precision, and q_sample added no noise at t = 0."""
+    ref = DDPMSchedule()
+    for cast in (lambda m: m.half(), lambda m: m.to(torch.bfloat16), lambda m: m.float()):
+        s = cast(DDPMSchedule())
+        for name, buf in s.named_buffers():
+            assert buf.dtype == torch.float64 and torch.equal(buf, getattr(ref, name)), name
+    x0 = torch.zeros(3, 1, 2, dtype=torch.float16)
+    noisy = DDPMSchedule().half().q_sample(x0, torch.zeros(3, dtype=torch.long), torch.ones_like(x0))
+    assert (noisy > 0).all()
 
 
 F64 = torch.float64

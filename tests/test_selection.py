@@ -97,6 +97,28 @@ def test_softmax_frequencies_follow_boltzmann_weights():
     assert (idx == 0).all() and torch.equal(g.get_state(), state)
 
 
+def test_joint_softmax_samples_one_k_from_the_fleet_mean_q():
+    """k ~ softmax(mean over AUVs of Q / T), one draw per env: averaging per-AUV Gumbel draws (one per
+    AUV) would sharpen the distribution with the fleet size."""
+    n, n_auv, temp = 40000, 4, 0.5
+    q_levels = torch.tensor([0.0, -0.3, -0.6, -1.0, -2.0])
+    offset = torch.tensor([0.0, 0.2, 0.4, 0.6])  # AUV a's Q is q_levels - offset[a]: the AUVs' Qs differ
+    cand = torch.zeros(n, n_auv, K, ACT)
+    cand[..., 0] = (offset[:, None] - q_levels).sqrt()  # Q = -||a||^2 at obs 0
+    td = TensorDict({"agents": TensorDict({"observation": torch.zeros(n, n_auv, OBS), "candidate_actions": cand},
+                                          [n, n_auv])}, [n])
+    sel = CriticSelector(critic_module(), mode="softmax", temperature=temp, joint=True,
+                         generator=torch.Generator().manual_seed(3))
+    out = sel(td)
+    mean_q = out["agents", "candidate_q"].mean(-2)[0]
+    idx = out["agents", "candidate_index"]
+    assert (idx == idx[:, :1]).all()
+    counts = torch.bincount(idx[:, 0], minlength=K).double()
+    expected = torch.softmax(mean_q.double() / temp, 0) * n
+    chi2 = ((counts - expected) ** 2 / expected).sum()
+    assert chi2 < 18.47, (counts, expected)  # chi-square, 4 dof, p = 0.001
+
+
 def test_include_actor_adds_a_candidate(gen):
     td = batch(gen)
 
@@ -210,6 +232,8 @@ def test_diffusion_policy_composition_and_errors(gen):
         CriticSelector(critic_module(), reduce="max")
     with pytest.raises(ValueError, match="temperature"):
         CriticSelector(critic_module(), mode="softmax", temperature=0.0)
+    with pytest.raises(ValueError, match="temperature must be a finite number > 0, got inf"):
+        CriticSelector(critic_module(), mode="softmax", temperature=float("inf"))
     with pytest.raises(ValueError, match="mode"):
         CriticSelector(critic_module(), mode="greedy")
 

@@ -19,7 +19,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
-from oceandiv.checks import is_real
+from oceandiv.checks import checked_seed, is_real
 from oceandiv.modules.schedule import DDPMSchedule
 from oceandiv.modules.unet1d import ConditionalUnet1D
 
@@ -64,13 +64,15 @@ class DiffusionActor(TensorDictModuleBase):
     Args:
         denoiser: the noise predictor; ``actor.denoiser(x_t [N,H,A], t [N] long, state [N,S]) -> eps``
             is also the training call of the diffusion loss.
-        schedule: the DDPM schedule (``actor.schedule``); default ``DDPMSchedule()``.
+        schedule: the DDPM schedule (``actor.schedule``); default ``DDPMSchedule()``, or for a
+            :class:`~oceandiv.modules.precondition.GaussianPriorDenoiser` the schedule its prior was
+            built for (another one is refused).
         n_candidates: K.
         n_steps, method, eta, clip: sampler settings (see ``DDPMSchedule.sample``).
         noise_scale: initial sigma; change it with ``set_noise_scale``.
         return_stages: False, True (every step) or the step indices to record.
-        seed: seeds the actor's own ``torch.Generator`` (created on the denoiser's device); None
-            draws from torch's global generator.
+        seed: an integer seeding the actor's own ``torch.Generator`` (created on the denoiser's
+            device); None draws from torch's global generator.
         compile: denoise through the denoiser's compiled body (``conditioned(..., compiled=True)``,
             inductor): about 2x faster decisions on CPU, ~15 s of compilation for each new number of
             rows (envs x AUVs x K). Used without autograd only (``forward``, or ``propose`` under
@@ -105,10 +107,20 @@ class DiffusionActor(TensorDictModuleBase):
         if clip is not None and not clip > 0.0:
             raise ValueError(f"clip must be > 0 or None, got {clip!r}")
         self.denoiser = denoiser
-        # a default schedule lives with the denoiser: training indexes its buffers on the data's device
-        first = next(denoiser.parameters(), None)
-        self.schedule = (DDPMSchedule().to(first.device if first is not None else "cpu") if schedule is None
-                         else schedule)
+        # a Gaussian-prior denoiser's c(t) was built from one schedule: the actor samples (and the loss
+        # trains) on that one, by default, and refuses another
+        prior = getattr(denoiser, "schedule_args", None)
+        if schedule is None:
+            # a default schedule lives with the denoiser: training indexes its buffers on the data's device
+            first = next(denoiser.parameters(), None)
+            schedule = DDPMSchedule(*(prior or ())).to(first.device if first is not None else "cpu")
+        elif prior is not None and tuple(prior) != schedule.args:
+            raise ValueError(f"the denoiser's Gaussian prior was built for the schedule {tuple(prior)} (num_train_steps, "
+                             f"beta_start, beta_end), the actor was given {schedule.args}; pass the same schedule "
+                             "to both")
+        self.schedule = schedule
+        if seed is not None:
+            checked_seed(seed, "seed")
         self.schedule.step_coefficients(n_steps, method, eta)  # validates n_steps, method and eta
         self.n_candidates, self.n_steps, self.method = int(n_candidates), int(n_steps), method
         self.eta, self.clip = float(eta), clip
@@ -149,8 +161,8 @@ class DiffusionActor(TensorDictModuleBase):
         self.noise_scale = float(noise_scale)
 
     def manual_seed(self, seed: int) -> None:
-        """Restart the actor's generator from ``seed``."""
-        self.seed = seed
+        """Restart the actor's generator from ``seed`` (an integer)."""
+        self.seed = checked_seed(seed, "seed")
         self._generator = None
 
     def generator(self, device: torch.device) -> torch.Generator | None:

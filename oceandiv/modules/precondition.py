@@ -54,6 +54,7 @@ class GaussianPriorDenoiser(nn.Module):
             raise ValueError(f"prior_std must be a finite number > 0, got {prior_std!r}")
         self.net = net
         self.prior_std = float(prior_std)
+        self.schedule_args = schedule.args  # the actor samples on this schedule (DiffusionActor checks it)
         abar = schedule.alphas_cumprod.detach().to(torch.float64).cpu()
         skip = (1.0 - abar).sqrt() / (abar * self.prior_std**2 + 1.0 - abar)
         self._skip_list = skip.tolist()  # Python floats for the sampler's per-step closure

@@ -33,9 +33,15 @@ from collections.abc import Callable, Sequence
 import torch
 from torch import nn
 
-__all__ = ["DDPMSchedule", "SAMPLING_METHODS"]
+from oceandiv.checks import is_int
+
+__all__ = ["DDPMSchedule", "SAMPLING_METHODS", "ABAR_FLOOR"]
 
 SAMPLING_METHODS = ("ddpm", "ddim")
+
+#: Smallest abar_T a schedule may reach: the first step's x0_hat = (x_T - sqrt(1 - abar_T) eps_hat) /
+#: sqrt(abar_T) magnifies float32's relative 1e-7 by 1 / sqrt(abar_T), which must stay below 1e7.
+ABAR_FLOOR = 1e-14
 
 DenoiserFn = Callable[[torch.Tensor, int], torch.Tensor]
 
@@ -61,9 +67,16 @@ class DDPMSchedule(nn.Module):
                 f"beta_end={beta_end}"
             )
         self.num_train_steps = int(num_train_steps)
+        self.beta_start, self.beta_end = float(beta_start), float(beta_end)
         betas = torch.linspace(beta_start, beta_end, self.num_train_steps, dtype=torch.float64)
         alphas = 1.0 - betas
         abar = torch.cumprod(alphas, 0)
+        if not float(abar[-1]) >= ABAR_FLOOR:
+            raise ValueError(
+                f"the schedule's abar_T = {float(abar[-1]):.3g} (num_train_steps={self.num_train_steps}, "
+                f"beta_start={beta_start}, beta_end={beta_end}) is below {ABAR_FLOOR:g}: the first denoising "
+                "step divides by sqrt(abar_T), which leaves nothing of a float32 prediction; use fewer steps "
+                "or smaller betas")
         abar_prev = torch.cat([abar.new_ones(1), abar[:-1]])
         buffers = {
             "betas": betas,
@@ -76,9 +89,24 @@ class DDPMSchedule(nn.Module):
         }
         for name, value in buffers.items():
             self.register_buffer(name, value)
+        self._host64 = {name: value.clone() for name, value in buffers.items()}  # see _apply
         # Float64 host copy: sampler coefficients must not depend on the buffers' dtype or device.
         self._abar64: list[float] = abar.tolist()
         self._coef_cache: dict[tuple, tuple[list[float], ...]] = {}
+
+    @property
+    def args(self) -> tuple[int, float, float]:
+        """``(num_train_steps, beta_start, beta_end)``: what builds this schedule again."""
+        return self.num_train_steps, self.beta_start, self.beta_end
+
+    def _apply(self, fn, recurse=True):
+        # The buffers follow the module's device but stay float64: `.half()`, `.float()` or
+        # `.to(torch.bfloat16)` on an actor would otherwise round abar_t ~ 0.9999 to 1 (no noise at t = 0).
+        super()._apply(fn, recurse)
+        for name, buf in self._buffers.items():
+            if buf is not None and buf.dtype != torch.float64:
+                self._buffers[name] = self._host64[name].to(buf.device)
+        return self
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         # The sampler's coefficients come from the constructor's betas (a float64 host copy), so a
@@ -260,6 +288,10 @@ class DDPMSchedule(nn.Module):
             return frozenset(range(n))
         if return_stages is False or return_stages is None:
             return frozenset()
+        if not isinstance(return_stages, Sequence) or isinstance(return_stages, str) or not all(
+                is_int(s) for s in return_stages):
+            raise ValueError(f"return_stages must be True, False or a sequence of step indices (integers in "
+                             f"[0, {n - 1}]), got {return_stages!r}")
         steps = [int(s) for s in return_stages]
         bad = [s for s in steps if not 0 <= s < n]
         if bad:

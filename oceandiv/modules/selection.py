@@ -29,6 +29,8 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.modules import MLP
 
+from oceandiv.checks import is_real
+
 __all__ = ["TwinQ", "CriticSelector", "DiffusionPolicy", "reduce_twins", "REDUCE_MODES", "SELECT_MODES"]
 
 REDUCE_MODES = ("min", "mean", "first")
@@ -185,7 +187,8 @@ class CriticSelector(TensorDictModuleBase):
             is appended as candidate ``K``.
         generator: torch.Generator (on the data's device) for softmax sampling.
         critic_value_key, critic_action_key: keys of a plain critic module (ignored for TwinQ).
-        joint: one candidate index per env for all AUVs, ranked by the mean of the AUVs' Qs. A
+        joint: one candidate index per env for all AUVs, ranked by the mean of the AUVs' Qs (the
+            softmax mode samples it from ``softmax(mean Q / temperature)``). A
             centralised critic (MADDPG) scores candidate ``k`` of every AUV jointly with the other
             AUVs' candidate ``k``: without ``joint`` each AUV would take its own argmax and the fleet
             execute a joint action the critic never scored. Needs an agent dim (``[*batch, n_auv, K, A]``).
@@ -221,8 +224,8 @@ class CriticSelector(TensorDictModuleBase):
             raise ValueError(f"reduce must be one of {REDUCE_MODES}, got {reduce!r}")
         if mode not in SELECT_MODES:
             raise ValueError(f"mode must be one of {SELECT_MODES}, got {mode!r}")
-        if not temperature > 0.0:
-            raise ValueError(f"temperature must be > 0, got {temperature!r}")
+        if not (is_real(temperature) and temperature > 0.0):
+            raise ValueError(f"temperature must be a finite number > 0, got {temperature!r}")
         if not isinstance(critic, TwinQ):
             if not isinstance(critic, TensorDictModuleBase):
                 raise ValueError(f"critic must be a TwinQ or a TensorDictModule, got {type(critic).__name__}")
@@ -272,14 +275,13 @@ class CriticSelector(TensorDictModuleBase):
             own = self.actor(tensordict.select(*self.actor.in_keys)).get(self.actor.out_keys[0])
             candidates = torch.cat([candidates, own.unsqueeze(-2).to(candidates.dtype)], -2)
         q = self.candidate_values(tensordict, candidates)
-        score = q
+        # one k for the fleet under joint: the joint action the centralised critic scored, ranked by
+        # the fleet's mean Q (and sampled from softmax(mean Q / T): one Gumbel draw per env and candidate)
+        score = q.mean(-2, keepdim=True) if self.joint else q
         if self.mode == "softmax" and interaction_type() not in _DETERMINISTIC:
-            u = torch.rand(q.shape, generator=self.generator, dtype=q.dtype, device=q.device)
-            score = q / self.temperature - torch.log(-torch.log(u))
-        if self.joint:  # one k for the fleet: the joint action the centralised critic scored
-            index = score.mean(-2, keepdim=True).argmax(-1).expand(score.shape[:-1])
-        else:
-            index = score.argmax(-1)
+            u = torch.rand(score.shape, generator=self.generator, dtype=q.dtype, device=q.device)
+            score = score / self.temperature - torch.log(-torch.log(u))
+        index = score.argmax(-1).expand(q.shape[:-1])
         gather = index[..., None, None].expand(*index.shape, 1, candidates.shape[-1])
         action = candidates.gather(-2, gather).squeeze(-2)
         tensordict.set(self.action_key, action)

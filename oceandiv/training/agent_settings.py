@@ -12,9 +12,11 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, List, Optional
 
+import torch
+
 from oceandiv.checks import is_int, is_real
 from oceandiv.config import check_against, to_dict
-from oceandiv.modules.schedule import SAMPLING_METHODS
+from oceandiv.modules.schedule import ABAR_FLOOR, SAMPLING_METHODS
 from oceandiv.modules.selection import REDUCE_MODES, SELECT_MODES
 from oceandiv.objectives.diffusion import DIFFUSION_TARGETS
 
@@ -91,6 +93,13 @@ class DiffusionSettings:
         if not 0.0 < self.beta_start <= self.beta_end < 1.0:  # equal: constant betas, as DDPMSchedule takes
             raise ValueError(f"{g}.beta_start and beta_end must satisfy 0 < beta_start <= beta_end < 1, got "
                              f"{self.beta_start!r}, {self.beta_end!r}")
+        abar_t = float(torch.linspace(self.beta_start, self.beta_end, self.train_steps, dtype=torch.float64)
+                       .neg().log1p().sum().exp())
+        if not abar_t >= ABAR_FLOOR:
+            raise ValueError(f"{g}.train_steps={self.train_steps}, beta_start={self.beta_start!r} and beta_end="
+                             f"{self.beta_end!r} give abar_T = {abar_t:.3g}, below {ABAR_FLOOR:g}: the first "
+                             "denoising step divides by sqrt(abar_T), which leaves nothing of a float32 prediction; "
+                             "use fewer train_steps or smaller betas")
         if self.embed_dim % 2 or self.embed_dim < 4:
             raise ValueError(f"{g}.embed_dim must be an even integer >= 4 (sinusoidal embedding), got {self.embed_dim!r}")
         _widths(g, "channels", self.channels)
@@ -100,6 +109,9 @@ class DiffusionSettings:
             _finite(g, key, getattr(self, key), 0.0, strict=True)
         for key in ("noise_scale_start", "noise_scale_end"):
             _finite(g, key, getattr(self, key), 0.0, strict=False)
+        if self.noise_scale_end > self.noise_scale_start:
+            raise ValueError(f"{g}.noise_scale_end ({self.noise_scale_end!r}) must be <= noise_scale_start "
+                             f"({self.noise_scale_start!r}): the proposal noise decays over training (paper eq. 5)")
 
 
 @dataclass(frozen=True)
