@@ -316,6 +316,16 @@ def test_every_env_config_builds(env):
     cfg = OmegaConf.to_container(_compose([f"env={env}", "device=cpu"]), resolve=False)
     built = make_env(cfg, n_envs=2)
     assert tuple(built.batch_size) == (2,)
+    # without keys, the builders take the env's own (single-agent tracking: plain keys; they used to
+    # assume the multi-agent ones and fail with a bare KeyError ('agents', 'state'))
+    from oceandiv.training.builders import keys_for, make_agent, make_transformed_env
+
+    for agent in ("td3", "diffusion_td3"):
+        acfg = OmegaConf.to_container(_compose([f"env={env}", f"agent={agent}", "agent.diffusion.n_steps=2"]
+                                               if agent == "diffusion_td3" else [f"env={env}"]).agent)
+        tenv = make_transformed_env(built, 2)
+        td = tenv.step(make_agent(acfg, tenv).policy(tenv.reset()))  # the policy's action steps the env
+        assert keys_for(built).reward in td["next"].keys(True)
 
 
 def test_agent_defaults_are_the_papers_table_one():

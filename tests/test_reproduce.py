@@ -299,6 +299,11 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     (edited / "manifest.json").write_text(json.dumps(man))
     full = results_markdown(edited, edited / "RESULTS.md")
     assert "(100 % of the paper's 300000)" in full and "may be less converged" not in full
+    # Table II's caption states the settings its stage ran with, not a later invocation's preset
+    assert "x 1 evaluation envs x 1 episode(s) (n)" in full
+    man["preset"]["table2"].update(seeds=9, episodes=4)
+    (edited / "manifest.json").write_text(json.dumps(man))
+    assert "x 1 evaluation envs x 1 episode(s) (n)" in results_markdown(edited, edited / "RESULTS.md")
     # a missing stage is reported, not fatal
     shutil.rmtree(edited / "fig5_controllers")
     assert "Not in this reproduction" in results_markdown(edited, edited / "RESULTS.md")

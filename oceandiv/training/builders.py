@@ -154,11 +154,12 @@ def keys_for(env) -> Keys:
 
 
 def make_transformed_env(env, history_length: int, keys: Keys | None = None):
-    """Wrap ``env`` with the paper's history encoding (eq. 3) writing ``keys.state``.
+    """Wrap ``env`` with the paper's history encoding (eq. 3) writing ``keys.state`` (default keys:
+    :func:`keys_for` the env, multi-agent or single-agent).
 
     A float64 simulation (``env.dtype=float64``) is cast at its boundary: the agents' networks are
     float32, so observation and reward reach them as float32 and their actions go back as float64."""
-    keys = keys or Keys()
+    keys = keys or keys_for(env)
     if history_length < 1:
         raise ValueError(f"agent.history_length must be >= 1, got {history_length}")
     history = HistoryEncoding(history_length, observation_key=keys.observation, action_key=keys.action,
@@ -190,13 +191,14 @@ def _check_unit_box(spec, key) -> None:
 def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int = 0) -> Agent:
     """Build the agent ``cfg["name"]`` (one of :data:`AGENTS`) for a (history-encoded) env.
 
-    The networks read ``keys.state``; actions are ``keys.action`` in [-1, 1]. ``seed`` is the run's
+    The networks read ``keys.state``; actions are ``keys.action`` in [-1, 1] (default keys:
+    :func:`keys_for` the env). ``seed`` is the run's
     seed: the diffusion actor's, the selector's and the diffusion loss's generators each take a seed
     derived from it by purpose (:func:`oceandiv.rng.stream_seed`), so no two of them, in this run or
     in a run of another seed, share a stream."""
     a = check_agent_config(cfg)
     name = a["name"]
-    keys = keys or Keys()
+    keys = keys or keys_for(env)
     device = env.device
     state_dim = env.observation_spec[keys.state].shape[-1]
     action_spec = env.full_action_spec[keys.action]
