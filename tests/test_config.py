@@ -226,6 +226,8 @@ def test_the_agents_generators_share_no_stream_across_purposes_or_run_seeds():
     ("agent.exploration_sigma=0", r"agent.exploration_sigma_end \(0.05\) must be <= agent.exploration_sigma \(0.0\)"),
     ("agent.diffusion.noise_scale_start=0.1", r"agent.diffusion.noise_scale_end \(0.2\) must be <= noise_scale_start "
                                               r"\(0.1\): the proposal noise decays"),
+    ("agent.diffusion.ddim_eta=1.5", r"agent.diffusion.ddim_eta must be in \[0, 1\], got 1.5"),
+    ("agent.diffusion.ddim_eta=-0.1", r"agent.diffusion.ddim_eta must be a finite number >= 0.0, got -0.1"),
     ("agent.diffusion.beta_end=0.5", r"agent.diffusion.train_steps=1000, beta_start=0.0001 and beta_end=0.5 give "
                                      r"abar_T = [0-9.e-]+, below 1e-14"),
 ])
@@ -385,7 +387,8 @@ def test_agent_config_values_reach_the_built_modules():
         "agent.diffusion.q_eta=0.02", "agent.diffusion.select_temperature=0.5", "agent.diffusion.prior_std=0.7",
         "agent.diffusion.precondition=gaussian_prior", "agent.diffusion.noise_scale_start=0.9",
         "agent.diffusion.noise_scale_end=0.3", "agent.diffusion.noise_decay_frames=5000",
-        "agent.diffusion.beta_start=0.0002", "agent.diffusion.beta_end=0.03", "agent.diffusion.train_steps=500"]),
+        "agent.diffusion.beta_start=0.0002", "agent.diffusion.beta_end=0.03", "agent.diffusion.train_steps=500",
+        "agent.diffusion.ddim_eta=0.4"]),
         resolve=False)
     env = make_transformed_env(make_env(cfg, n_envs=1), int(cfg["agent"]["history_length"]))
     a = make_agent(cfg["agent"], env)
@@ -394,7 +397,7 @@ def test_agent_config_values_reach_the_built_modules():
     assert (loss.policy_noise, loss.noise_clip) == pytest.approx((0.3, 0.4))
     assert a.target_updater.eps == pytest.approx(0.99)  # SoftUpdate keeps 1 - tau
     d = a.diffusion_actor
-    assert (d.n_candidates, d.n_steps, d.method, d.compiled_sampler) == (3, 7, "ddim", True)
+    assert (d.n_candidates, d.n_steps, d.method, d.compiled_sampler, d.eta) == (3, 7, "ddim", True, 0.4)
     sel = a.policy.selector
     assert (sel.mode, sel.reduce) == ("softmax", "mean") and sel.actor is not None
     assert a.diffusion_loss.target == "q_weighted"

@@ -10,6 +10,7 @@ diffusion:
   horizon: 1              # action chunk length H; the training loop needs 1 (its replay buffer stores single actions)
   n_steps: 50             # denoising steps at decision time
   method: ddpm            # ddpm (strided ancestral) | ddim
+  ddim_eta: 0.0           # DDIM stochasticity in [0, 1] (Song et al. 2021 eq. 12; 0: deterministic); ddpm ignores it
   train_steps: 1000       # T
   beta_start: 1.0e-4
   beta_end: 0.02

@@ -221,8 +221,8 @@ def _hours(s: float) -> str:
 
 
 #: agent.diffusion settings RESULTS.md states, read from the runs' configs (defaults change between versions).
-_DIFFUSION_SETTINGS = ("target", "precondition", "n_candidates", "n_steps", "method", "select_mode", "include_actor",
-                       "time_hidden")
+_DIFFUSION_SETTINGS = ("target", "precondition", "n_candidates", "n_steps", "method", "ddim_eta", "select_mode",
+                       "include_actor", "time_hidden")
 
 
 def _run_configs(runs: Mapping, results: Path) -> dict[str, dict]:

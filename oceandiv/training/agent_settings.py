@@ -64,6 +64,7 @@ class DiffusionSettings:
     time_hidden: Optional[int] = None  # configs written before the key existed: 4 x embed_dim
     precondition: Optional[str] = None  # configs written before the key existed: none (the builder's reading)
     prior_std: float = 0.5
+    ddim_eta: float = 0.0  # configs written before the key existed: 0 (what the builder passed)
     lr: float = 1.0e-4
     batch_size: int = 32
     target: str = "q_best"
@@ -109,6 +110,9 @@ class DiffusionSettings:
             _finite(g, key, getattr(self, key), 0.0, strict=True)
         for key in ("noise_scale_start", "noise_scale_end"):
             _finite(g, key, getattr(self, key), 0.0, strict=False)
+        _finite(g, "ddim_eta", self.ddim_eta, 0.0, strict=False)
+        if self.ddim_eta > 1.0:  # above 1, sigma^2 can exceed 1 - abar_s: the step loses the forward marginals
+            raise ValueError(f"{g}.ddim_eta must be in [0, 1], got {self.ddim_eta!r}")
         if self.noise_scale_end > self.noise_scale_start:
             raise ValueError(f"{g}.noise_scale_end ({self.noise_scale_end!r}) must be <= noise_scale_start "
                              f"({self.noise_scale_start!r}): the proposal noise decays over training (paper eq. 5)")

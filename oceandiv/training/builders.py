@@ -241,7 +241,8 @@ def make_agent(cfg: Mapping[str, Any], env, keys: Keys | None = None, seed: int 
     if precondition == "gaussian_prior":
         denoiser = GaussianPriorDenoiser(denoiser, schedule, float(d.get("prior_std", 0.5))).to(device)
     dactor = DiffusionActor(denoiser, schedule, n_candidates=int(d["n_candidates"]), n_steps=int(d["n_steps"]),
-                            method=str(d["method"]), noise_scale=float(d["noise_scale_start"]),
+                            method=str(d["method"]), eta=float(d.get("ddim_eta", 0.0)),
+                            noise_scale=float(d["noise_scale_start"]),
                             observation_key=keys.state, candidates_key=keys.candidates,
                             candidate_actions_key=keys.candidate_actions, seed=stream_seed(seed, "diffusion_actor"),
                             compile=bool(d.get("compile", False)))
