@@ -28,12 +28,12 @@ one denoising step costs about seven tensor ops on top of the denoiser, in any d
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Callable, Sequence
 
 import torch
 from torch import nn
 
-from oceandiv.checks import is_int
 
 __all__ = ["DDPMSchedule", "SAMPLING_METHODS", "ABAR_FLOOR"]
 
@@ -288,11 +288,15 @@ class DDPMSchedule(nn.Module):
             return frozenset(range(n))
         if return_stages is False or return_stages is None:
             return frozenset()
-        if not isinstance(return_stages, Sequence) or isinstance(return_stages, str) or not all(
-                is_int(s) for s in return_stages):
+        steps = None
+        if not isinstance(return_stages, str):
+            try:  # any iterable of integers (list, range, numpy or torch integer arrays); not a bare int
+                steps = [operator.index(s) for s in return_stages]
+            except TypeError:
+                pass
+        if steps is None or any(isinstance(s, bool) for s in return_stages):
             raise ValueError(f"return_stages must be True, False or a sequence of step indices (integers in "
                              f"[0, {n - 1}]), got {return_stages!r}")
-        steps = [int(s) for s in return_stages]
         bad = [s for s in steps if not 0 <= s < n]
         if bad:
             raise ValueError(f"return_stages indices must be in [0, {n - 1}] for n_steps={n}, got {bad}")
