@@ -101,10 +101,16 @@ def config_set(cfg: dict, dotted: str, value: Any) -> None:
     cfg[last] = value
 
 
+#: Keys added after runs were saved, with the value their absence means (what the code did before
+#: the key existed): a saved config without one equals a config that sets it to that value.
+ABSENT_MEANS = {"agent.diffusion.ddim_eta": 0.0}
+
+
 def config_differences(a: Mapping[str, Any], b: Mapping[str, Any],
                        ignore: Sequence[str] = RUN_INDEPENDENT_KEYS) -> list[str]:
-    """The dotted keys at which configs ``a`` and ``b`` differ (a key missing on one side counts),
-    leaving out the ``ignore`` keys and everything under them."""
+    """The dotted keys at which configs ``a`` and ``b`` differ (a key missing on one side counts,
+    unless :data:`ABSENT_MEANS` gives the other side's value for its absence), leaving out the
+    ``ignore`` keys and everything under them."""
 
     def walk(x: Any, y: Any, prefix: str) -> list[str]:
         if isinstance(x, Mapping) and isinstance(y, Mapping):
@@ -113,7 +119,10 @@ def config_differences(a: Mapping[str, Any], b: Mapping[str, Any],
                 key = f"{prefix}.{k}" if prefix else str(k)
                 if under(key, ignore):
                     continue
-                out += walk(x[k], y[k], key) if k in x and k in y else [key]
+                if k in x and k in y:
+                    out += walk(x[k], y[k], key)
+                elif key not in ABSENT_MEANS or (x[k] if k in x else y[k]) != ABSENT_MEANS[key]:
+                    out.append(key)
             return out
         return [] if x == y else [prefix or "<root>"]
 

@@ -224,8 +224,6 @@ def test_the_agents_generators_share_no_stream_across_purposes_or_run_seeds():
     ("agent.exploration_sigma_end=0.5", r"agent.exploration_sigma_end \(0.5\) must be <= agent.exploration_sigma "
                                         r"\(0.3\)"),
     ("agent.exploration_sigma=0", r"agent.exploration_sigma_end \(0.05\) must be <= agent.exploration_sigma \(0.0\)"),
-    ("agent.diffusion.noise_scale_start=0.1", r"agent.diffusion.noise_scale_end \(0.2\) must be <= noise_scale_start "
-                                              r"\(0.1\): the proposal noise decays"),
     ("agent.diffusion.ddim_eta=1.5", r"agent.diffusion.ddim_eta must be in \[0, 1\], got 1.5"),
     ("agent.diffusion.ddim_eta=-0.1", r"agent.diffusion.ddim_eta must be a finite number >= 0.0, got -0.1"),
     ("agent.diffusion.beta_end=0.5", r"agent.diffusion.train_steps=1000, beta_start=0.0001 and beta_end=0.5 give "

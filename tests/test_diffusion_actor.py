@@ -1,5 +1,6 @@
 """DiffusionActor: TensorDict keys and shapes, one state encoding per decision, batching, seeding."""
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -179,6 +180,15 @@ def test_bad_constructor_values():
             DiffusionActor(net, seed=seed)
         with pytest.raises(ValueError, match=f"seed must be an integer, got {seed}"):
             DiffusionActor(net).manual_seed(seed)
+
+
+def test_return_stages_given_as_an_iterator_or_array_records_every_call(gen):
+    net = ConditionalUnet1D(3, 1, OBS, channels=(16, 32), embed_dim=32)
+    for stages in (iter([3, 0]), np.array([0, 3])):
+        actor = DiffusionActor(net, n_steps=4, seed=0, return_stages=stages)
+        for _ in range(2):  # an iterator spent by the check used to record nothing from then on
+            out = actor(agents_td([2], 2, gen))
+            assert out["agents", "diffusion_stages", "step"][0, 0].tolist() == [0, 3]
 
 
 def test_a_gaussian_prior_denoiser_brings_its_schedule_and_refuses_another():

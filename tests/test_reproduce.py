@@ -1567,3 +1567,24 @@ def test_the_report_names_the_commands_of_runs_trained_elsewhere():
         "`python r.py preset=p preset.seeds=[2] out_dir=x` (a_s2, c_s2); "
         "not recorded then `python r.py preset=p preset.seeds=[2] out_dir=x` (b_s2)")
     assert _training_commands({k: runs[k] for k in ("a_s0", "b_s0")}, man) == ""
+
+
+@pytest.mark.parametrize("preset, sea", [("paper_es", "es"), ("paper_ves", "ves"), ("paper_ideal", "ideal")])
+def test_committed_runs_are_still_the_runs_their_presets_ask_for(preset, sea):
+    """A key added to conf/ since (agent.diffusion.ddim_eta) must not make the committed runs "a run
+    of another config": the pipeline would refuse to rerun their experiments (train=false) or retrain them."""
+    from oceandiv.config import config_differences
+    from oceandiv.experiments.runs import RunSpec
+
+    p = compose_config([f"preset={preset}"], config_name="reproduce")["preset"]
+    for agent in ("diffusion_td3", "td3"):
+        rec = json.loads((ROOT / "docs" / "figures" / preset / "data" / "runs" / f"{agent}_{sea}_s_surface_s0"
+                          / "run.json").read_text())
+        assert config_differences(rec["config"], preset_run_config(RunSpec(agent, sea, "s_surface", 0), p)) == []
+    # what the absence means is the only value it matches
+    d = preset_run_config(RunSpec("diffusion_td3", sea, "s_surface", 0), p)
+    other = json.loads(json.dumps(d))
+    other["agent"]["diffusion"]["ddim_eta"] = 0.5
+    trimmed = json.loads(json.dumps(d))
+    del trimmed["agent"]["diffusion"]["ddim_eta"]
+    assert config_differences(trimmed, d) == [] and config_differences(trimmed, other) == ["agent.diffusion.ddim_eta"]

@@ -248,9 +248,9 @@ def test_bad_constructor_values():
         DDPMSchedule(1000, 0.6, 0.6)
     assert DDPMSchedule(1000, 1e-4, 0.05).args == (1000, 1e-4, 0.05)  # abar_T ~ 1e-11 is usable
     fn = perfect_predictor(torch.zeros(4, 1, 1, dtype=torch.float64))
-    for good in ((0, 9), range(0, 10, 9), np.array([0, 9]), torch.tensor([0, 9])):
+    for good in ((0, 9), range(0, 10, 9), np.array([0, 9]), torch.tensor([0, 9]), iter([9, 0])):
         assert DDPMSchedule().stage_indices(good, 10) == {0, 9}
-    for bad in (0, 49, "0", [0.5], [True]):  # an int used to fail with "int object is not iterable"
+    for bad in (0, 49, "0", [0.5], [True], torch.tensor([True, False]), np.array([True])):  # an int used to fail with "int object is not iterable"
         with pytest.raises(ValueError, match=r"return_stages must be True, False or a sequence of step indices"):
             DDPMSchedule().sample(fn, (4, 1, 1), 10, "ddim", return_stages=bad)
 

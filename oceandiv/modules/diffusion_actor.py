@@ -145,7 +145,8 @@ class DiffusionActor(TensorDictModuleBase):
     @return_stages.setter
     def return_stages(self, value: bool | Sequence[int]) -> None:
         keep = self.schedule.stage_indices(value, self.n_steps)  # validates indices
-        self._return_stages = value
+        # kept as the sorted indices: an iterator would be spent by the check, an array is ambiguous as a bool
+        self._return_stages = value if isinstance(value, bool) else sorted(keep)
         keys = [self.candidates_key]
         if self.candidate_actions_key is not None:
             keys.append(self.candidate_actions_key)

@@ -289,12 +289,13 @@ class DDPMSchedule(nn.Module):
         if return_stages is False or return_stages is None:
             return frozenset()
         steps = None
-        if not isinstance(return_stages, str):
+        if not isinstance(return_stages, str) and getattr(return_stages, "dtype", None) not in (torch.bool, bool):
             try:  # any iterable of integers (list, range, numpy or torch integer arrays); not a bare int
-                steps = [operator.index(s) for s in return_stages]
+                items = list(return_stages)
+                steps = None if any(isinstance(s, bool) for s in items) else [operator.index(s) for s in items]
             except TypeError:
                 pass
-        if steps is None or any(isinstance(s, bool) for s in return_stages):
+        if steps is None:
             raise ValueError(f"return_stages must be True, False or a sequence of step indices (integers in "
                              f"[0, {n - 1}]), got {return_stages!r}")
         bad = [s for s in steps if not 0 <= s < n]

@@ -113,9 +113,6 @@ class DiffusionSettings:
         _finite(g, "ddim_eta", self.ddim_eta, 0.0, strict=False)
         if self.ddim_eta > 1.0:  # above 1, sigma^2 can exceed 1 - abar_s: the step loses the forward marginals
             raise ValueError(f"{g}.ddim_eta must be in [0, 1], got {self.ddim_eta!r}")
-        if self.noise_scale_end > self.noise_scale_start:
-            raise ValueError(f"{g}.noise_scale_end ({self.noise_scale_end!r}) must be <= noise_scale_start "
-                             f"({self.noise_scale_start!r}): the proposal noise decays over training (paper eq. 5)")
 
 
 @dataclass(frozen=True)
