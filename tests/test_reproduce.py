@@ -390,6 +390,11 @@ def test_fig5_and_table2_evaluate_the_trained_autopilot_with_the_gains_it_traine
             pipeline._run_stage("table2", t2, tmp_path, run_dirs, "cpu")
     assert {k: evaluated[0][k] for k in gains} == gains
     assert dict(evaluated[1]) == defaults["pid"]
+    # and the stage records the gains it evaluated (a stage is redone when they change)
+    trained = load_checkpoint(run / "checkpoints" / "last.pt", mmap=True)["config"]
+    records = {spec: {"config": trained} for spec in run_dirs}
+    recorded = pipeline._stage_spec("fig5", preset, records, "cpu")["controller_configs"]
+    assert {k: recorded["s_surface"][k] for k in gains} == gains and recorded["pid"] == defaults["pid"]
 
 
 def test_stage_steps_reads_fractions_or_indices_and_refuses_a_mix():

@@ -316,10 +316,13 @@ def _stage_spec(stage: str, preset: Mapping, runs: Mapping[RunSpec, dict], devic
     spec = {"settings": copy.deepcopy(preset.get(stage, {})), "controller": preset["controller"],
             "seeds": stage_seeds(stage, preset), "eval": copy.deepcopy(preset.get("eval", {})), "runs": used,
             "device": str(device), "code": code_version()}
-    # Fig. 5 and Table II evaluate the other autopilots from conf/controller/: a retuned gain redoes them
+    # Fig. 5 and Table II evaluate each autopilot a policy trained with by the run's own config and
+    # the others from conf/controller/ (_evaluated_controllers): a retuned gain redoes them
     evaluated = (preset.get(stage) or {}).get("controllers") if stage in ("fig5", "table2") else None
     if evaluated:
-        spec["controller_configs"] = {c: _group("controller", c) for c in evaluated}
+        trained = {s.controller: runs[s]["config"]["controller"] for s in stage_runs(stage, preset)
+                   if "config" in runs.get(s, {})}
+        spec["controller_configs"] = {c: trained.get(c) or _group("controller", c) for c in evaluated}
     return spec
 
 
