@@ -628,16 +628,14 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         m["ec_w"] = torch.where(self.t_s > 0, m["energy_j"] / dur, torch.zeros_like(dur))
         tr = self.tracking.compute()
         steps = tr["steps"][:, 0]
-        started = (steps > 0).unsqueeze(-1)
-        for ours, theirs in (("yaw_err_mean", "yaw_mean"), ("yaw_err_std", "yaw_std"),
-                             ("depth_err_mean", "depth_mean"), ("depth_err_std", "depth_std")):
-            m[ours] = torch.where(started, tr[theirs], torch.zeros_like(tr[theirs])).mean(-1)
-        # under way only: the mean over the AUVs that have moved (a hovering AUV has no fin authority)
-        moved = tr["steps_moving"] > 0
-        n_moved = moved.sum(-1).clamp_min(1)
-        for ours, theirs in (("yaw_err_mean_moving", "yaw_mean_moving"), ("yaw_err_std_moving", "yaw_std_moving"),
-                             ("depth_err_mean_moving", "depth_mean_moving"), ("depth_err_std_moving", "depth_std_moving")):
-            m[ours] = torch.where(moved, tr[theirs], torch.zeros_like(tr[theirs])).sum(-1) / n_moved
+        # the fleet mean over the AUVs with steps (under way only: those that have moved; a hovering
+        # AUV has no fin authority), 0 before any
+        for suffix in ("", "_moving"):
+            counted = tr["steps" + suffix] > 0
+            n = counted.sum(-1).clamp_min(1)
+            for name in ("yaw_mean", "yaw_std", "depth_mean", "depth_std"):
+                v = tr[name + suffix]
+                m[name.replace("_", "_err_") + suffix] = torch.where(counted, v, torch.zeros_like(v)).sum(-1) / n
         m["fin_tv"] = (tr["rudder_tv"] + tr["stern_tv"]).sum(-1)
         m["fin_saturation_frac"] = self.sat_count / (2 * self.n_auv * steps).clamp_min(1.0)
         return m
