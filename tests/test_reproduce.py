@@ -1178,6 +1178,10 @@ def test_settling_episode_is_where_the_trailing_mean_last_leaves_the_band():
         settling_episode(np.where(np.arange(10) == 2, np.nan, step), window=2, tail=2, tol=0.1)
     with pytest.raises(ValueError, match="settle_tol must be > 0, got -0.1"):
         settling_episode(step, window=2, tail=2, tol=-0.1)
+    # a first window overlapping the end level would call even a flat curve unsettled
+    assert settling_episode(np.ones(10), window=5, tail=5, tol=0.1)["settled_episode"] == 5
+    with pytest.raises(ValueError, match=r"window \(6\) \+ tail \(5\) must be <= 10"):
+        settling_episode(np.ones(10), window=6, tail=5, tol=0.1)
 
 
 def test_fig4_convergence_table_and_notes_come_from_each_seeds_settling_episode(tmp_path):
@@ -1217,7 +1221,11 @@ def test_fig4_convergence_table_and_notes_come_from_each_seeds_settling_episode(
               runs[("es", "diffusion_td3")][0] / "training_curves.csv")  # now diffusion-TD3 too: no bound either way
     training_curves_experiment(runs, tmp_path / "fig4_training", window=2, final_frac=0.1)
     _, notes = _fig4_section(tmp_path, lambda *a: "")
-    assert "(no bound: seeds of both agents not settled)" in next(n for n in notes if "convergence of SSN" in n)
+    conv = next(n for n in notes if "convergence of SSN" in n)
+    assert "(no bound: seeds of both agents not settled)" in conv
+    # diffusion-TD3 reads as earlier (8.5 < 9.5), but its unsettled seed's true episode may be later: no order
+    assert "settles earlier in 0 of 1 sea states, undecided in 1 where the agent reading as earlier has seeds " \
+        "not settled; separated by the t-test over the seeds: earlier in 0, later in 0)" in conv
     (tmp_path / "fig4_training" / "fig4_convergence.csv").unlink()  # a report made before the file existed
     text, notes = _fig4_section(tmp_path, lambda *a: "")
     assert "Convergence: *Not in this reproduction: `" in text and "fig4_convergence.csv` is missing (run the `fig4` " \
@@ -1233,6 +1241,17 @@ def test_fig4_end_window_is_the_exact_fraction_of_the_episodes(tmp_path):
     final = {r["metric"]: r for r in read_csv(paths["final_csv"])}["sdr_mbps"]
     # 0.07 x 100 is 7.000000000000001 in floating point: its ceiling must still be 7 episodes, 93..99
     assert (final["last_episodes"], final["mean"]) == (7, 96.0)
+
+
+def test_fig4_refuses_curves_too_short_for_the_settling_test(tmp_path):
+    from oceandiv.experiments.fig4_training import training_curves_experiment
+
+    write_csv([{"episode": i, "sdr_mbps": 1.0, "ssn": 0.0, "ec_w": 0.0} for i in range(4)],
+              tmp_path / "s0" / "training_curves.csv")
+    # 3 + ceil(0.5 x 4) = 5 > 4: even this flat curve's first window overlaps its end level
+    with pytest.raises(ValueError, match=r"es / td3: curves of 4 episodes are too short .* window=3 and "
+                                         r"final_frac=0.5 \(the last 2 episodes\).*lower fig4.window"):
+        training_curves_experiment({("es", "td3"): [tmp_path / "s0"]}, tmp_path / "fig4", window=3, final_frac=0.5)
 
 
 def test_table2_orders_are_tested_over_training_seeds_not_episodes(tmp_path):

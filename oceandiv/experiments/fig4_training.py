@@ -60,11 +60,15 @@ def settling_episode(x: np.ndarray, window: int, tail: int, tol: float) -> dict[
     at ``len(x) + 1`` (not within the budget); one that never leaves it, at ``window``. So does a
     curve that enters the band only within the last ``tail`` episodes: there the trailing mean
     overlaps the episodes that define the end level (with ``window == tail`` its last value *is*
-    the end level), so being inside says nothing about having settled. Returns
+    the end level), so being inside says nothing about having settled. ``window + tail`` must not
+    exceed ``len(x)`` (else even a flat curve's first window overlaps its end level). Returns
     ``{"start", "end", "band", "settled_episode"}``."""
     n = len(x)
     if not 1 <= window <= n or not 1 <= tail <= n:
         raise ValueError(f"window ({window}) and tail ({tail}) must be in [1, {n}] for a curve of {n} episodes")
+    if window + tail > n:  # the first window would overlap the end level: inside it says nothing
+        raise ValueError(f"window ({window}) + tail ({tail}) must be <= {n} for a curve of {n} episodes: "
+                         "the first window and the end-of-training episodes must not overlap")
     if not tol > 0:
         raise ValueError(f"settle_tol must be > 0, got {tol!r}")
     x = np.asarray(x, dtype=float)
@@ -118,6 +122,11 @@ def training_curves_experiment(runs: Mapping[tuple[str, str], Sequence[str | Pat
                 final.append({"sea_state": sea, "agent": agent, "metric": m, "episodes": n, "episodes_cut": cut, "last_episodes": tail,
                               "mean": float(per_seed.mean()), "std": float(per_seed.std()), "seeds": arr.shape[0]})
                 w = max(1, min(int(window), n))
+                if w + tail > n:
+                    raise ValueError(f"Fig. 4, {sea} / {agent}: curves of {n} episodes are too short for the settling "
+                                     f"test with window={window} and final_frac={final_frac} (the last {tail} "
+                                     f"episodes): window + last episodes must be <= {n}; lower fig4.window or "
+                                     "fig4.final_frac, or train more episodes")
                 for i, (d, x) in enumerate(zip(runs[(sea, agent)], arr)):
                     settle.append({"sea_state": sea, "agent": agent, "metric": m, "run": Path(d).name, "seed_index": i,
                                    "episodes": n, "window": w, "tol": settle_tol,

@@ -690,8 +690,9 @@ def _fig4_convergence(rows: Sequence[Mapping], metrics: Sequence[str], n_envs: i
 
     text = [f"\nConvergence: the episode from which a seed's trailing mean over {r0['window']} episodes stays within "
             f"{format_value(100 * float(r0['tol']))} % of its change (its first {r0['window']} episodes to its end-of-training level) "
-            "around the end-of-training level; \"> N\": still outside at the last episode (a seed not settled counts as "
-            f"N + 1 in a mean). {'One seed' if n_seeds == 1 else 'Mean ± std over seeds'}; the curves have "
+            "around the end-of-training level; \"> N\": not settled within the budget (still outside at the last episode, "
+            "or inside only within the end-of-training episodes; a seed not settled counts as N + 1 in a mean, below "
+            f"its unknown settling episode). {'One seed' if n_seeds == 1 else 'Mean ± std over seeds'}; the curves have "
             f"{'/'.join(map(str, n_eps))} episodes"
             + ("" if not n_envs or n_envs < 2 else
                f", ending in rounds of {n_envs} (the {n_envs} envs run side by side): settling episodes less than "
@@ -716,15 +717,21 @@ def _fig4_convergence(rows: Sequence[Mapping], metrics: Sequence[str], n_envs: i
                         (True, True): " (no bound: seeds of both agents not settled)"}[(bool(d["unsettled"]),
                                                                                        bool(t["unsettled"]))]
             said.append(f"{SEA_NAMES.get(s, s)} {_ratio(t['mean'] / d['mean'])}{censored}")
-        earlier = sum(d["mean"] < t["mean"] for _, d, t in pairs)
+        # the order stands only if the agent that reads as earlier had all its seeds settled: the N + 1
+        # of an unsettled one is below its true value, so the later agent can only be later still
+        decided = [(s, d, t) for s, d, t in pairs if not (d if d["mean"] < t["mean"] else t)["unsettled"]]
+        earlier = sum(d["mean"] < t["mean"] for _, d, t in decided)
+        undecided = len(pairs) - len(decided)
         spread = ""
         if n_seeds > 1:
-            separated = [s for s, d, t in pairs if _ranked({"d": d, "t": t}, min)[2]]
+            separated = [s for s, d, t in decided if _ranked({"d": d, "t": t}, min)[2]]
             ahead = sum(cells[(s, "diffusion_td3", m)]["mean"] < cells[(s, "td3", m)]["mean"] for s in separated)
             spread = f"; separated by the t-test over the seeds: earlier in {ahead}, later in {len(separated) - ahead}"
+        undecided = ("" if not undecided else
+                     f", undecided in {undecided} where the agent reading as earlier has seeds not settled")
         notes.append(f"Fig. 4, convergence of {_LABELS[m]}: TD3's / diffusion-TD3's settling episode = "
-                     f"{', '.join(said)} (diffusion-TD3 settles earlier in {earlier} of {len(pairs)} sea states{spread}); "
-                     "the paper reports about 2 (\"almost twice as fast\").")
+                     f"{', '.join(said)} (diffusion-TD3 settles earlier in {earlier} of {len(pairs)} sea states"
+                     f"{undecided}{spread}); the paper reports about 2 (\"almost twice as fast\").")
     return "\n".join(text) + "\n", notes
 
 
