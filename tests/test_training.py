@@ -826,3 +826,48 @@ def test_each_batch_logs_the_losses_of_its_last_update(tmp_path, monkeypatch):
         logged = {int(float(r[0])): float(r[1]) for r in rows}
         assert logged, f"{path} holds no rows"
         assert {f: logged[f] for f in last} == pytest.approx({f: v[name] for f, v in last.items()}, rel=1e-6)
+
+
+def test_update_credit_never_goes_below_zero_so_its_checkpoint_resumes():
+    """10 frames a batch at 1/3 update per frame: the third batch's credit sums to 4 less a rounding
+    (3.9999999999999996), 4 updates are due, and the carry was -4e-16, which a checkpoint's
+    progress refuses (the run could not resume from its own checkpoint)."""
+    from oceandiv.training.loop import Progress
+
+    p = Progress()
+    dues = [p.owe(10, 1 / 3) for _ in range(30)]
+    assert dues[:3] == [3, 3, 4] and sum(dues) == 100
+    assert p.update_credit >= 0.0
+    Progress(**vars(p))  # what resuming reads back
+
+
+def test_a_bad_history_length_is_refused_by_name_before_the_env_is_wrapped(tmp_path):
+    with pytest.raises(ValueError, match="agent.history_length"):
+        Trainer(tiny_cfg("td3", extra=["agent.history_length=abc"]), tmp_path)
+
+
+def test_a_resumed_run_logs_the_losses_an_uninterrupted_one_does_when_updates_skip_batches(tmp_path):
+    """At 0.5 updates a batch, a batch without an update logs the last update's losses again; after
+    a resume it logged nothing until the next update, so the resumed run's loss curves had gaps."""
+    extra = ["train.updates_per_step=0.025"]  # 20 frames a batch: an update every other batch
+    Trainer(tiny_cfg("td3", episodes=8, extra=extra), tmp_path / "full").run()
+    Trainer(tiny_cfg("td3", episodes=4, extra=extra), tmp_path / "half").run()
+    resumed = Trainer(tiny_cfg("td3", episodes=8, extra=extra), tmp_path / "half")
+    resumed.load(tmp_path / "half" / "checkpoints" / "last.pt")
+    resumed.run()
+    for name in ("loss_qvalue", "loss_actor"):
+        full, half = ((tmp_path / d / "train" / "scalars" / "train" / f"{name}.csv").read_text().splitlines()
+                      for d in ("full", "half"))
+        assert half == full, name
+        if name == "loss_qvalue":  # every update's (the actor's only on delayed ones)
+            assert len(full) == 7  # batches 2-8 (batch 1 had no update yet)
+
+
+def test_a_run_moved_to_another_gpu_continues_the_stream_of_the_gpu_it_drew_on():
+    from oceandiv.training.loop import cuda_rng_restores
+
+    states = [torch.tensor([0]), torch.tensor([1])]  # get_rng_state_all() of a run on cuda:0
+    assert cuda_rng_restores(states, 0, 1, 2) == [(0, states[0]), (1, states[0])]
+    assert cuda_rng_restores(states, 0, 0, 2) == [(0, states[0]), (1, states[1])]
+    assert cuda_rng_restores(states, 1, 0, 1) == [(0, states[1])]  # from cuda:1 onto a one-GPU machine
+    assert cuda_rng_restores(states, None, 1, 2) == [(0, states[0]), (1, states[1])]  # older checkpoints: by position

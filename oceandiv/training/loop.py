@@ -35,6 +35,7 @@ from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.rng import stream_seed
 from oceandiv.training.builders import (Agent, Keys, keys_for, make_agent, make_collector, make_env,
                                         make_logger, make_replay_buffer, make_transformed_env)
+from oceandiv.training.agent_settings import check_agent_config
 from oceandiv.training.checkpoint import (CheckpointError, buffer_state, checkpoint_path, load_buffer_state,
                                          load_checkpoint, restore_part, save_checkpoint)
 from oceandiv.training.distributed import collector_settings
@@ -93,6 +94,23 @@ def _finite(name: str, value: torch.Tensor, where: str, modules: Mapping[str, to
 
 
 
+def _cuda_index(device: torch.device) -> int:
+    return device.index if device.index is not None else torch.cuda.current_device()
+
+
+def cuda_rng_restores(states: Sequence[torch.Tensor], saved_index: int | None, index: int,
+                      count: int) -> list[tuple[int, torch.Tensor]]:
+    """The ``(GPU index, generator state)`` pairs a resume sets from a checkpoint's
+    ``get_rng_state_all()`` ``states``: each GPU both machines have gets its saved state, and the
+    run's GPU ``index`` the state of the GPU the checkpointed run drew on (``saved_index``), so a
+    run moved from ``cuda:0`` to ``cuda:1`` continues its streams rather than replaying the start of
+    one. Checkpoints without ``saved_index`` restore by position."""
+    out = dict(enumerate(states[:count]))
+    if saved_index is not None and saved_index < len(states) and index < count:
+        out[index] = states[saved_index]
+    return sorted(out.items(), key=lambda kv: kv[0])
+
+
 @dataclass
 class Progress:
     frames: int = 0
@@ -103,6 +121,8 @@ class Progress:
     episode_rows: list = field(default_factory=list)  # per finished episode: metrics + episode index
     returns: list = field(default_factory=list)  # running return of each env's current episode
     wall_s: float = 0.0  # seconds spent in run() up to this state, over all resumes (0 in older checkpoints)
+    # the last update's losses, which a batch without an update logs again ({} in older checkpoints)
+    losses: dict = field(default_factory=dict)
 
     def __post_init__(self):
         # a checkpoint's progress entry is read back into this: a wrong type would fail much later
@@ -116,6 +136,19 @@ class Progress:
         for name in ("episode_rows", "returns"):
             if not isinstance(getattr(self, name), list):
                 raise TypeError(f"progress.{name} must be a list, got {type(getattr(self, name)).__name__}")
+        if not (isinstance(self.losses, dict) and all(isinstance(k, str) and is_real(v)
+                                                      for k, v in self.losses.items())):
+            raise TypeError(f"progress.losses must be a dict of loss names to numbers, got {self.losses!r}")
+
+    def owe(self, frames: int, per_frame: float) -> int:
+        """Add the updates ``frames x per_frame`` owes and return the whole ones due; the fraction
+        carries over, so a run takes exactly ``per_frame`` updates per frame. A sum a rounding below a
+        whole number (3 x 10/3) counts as that number, and the carry stays >= 0 (a checkpoint's
+        progress is refused otherwise)."""
+        self.update_credit += frames * per_frame
+        due = int(self.update_credit + 1e-9)
+        self.update_credit = max(0.0, self.update_credit - due)
+        return due
 
 
 #: What may change when a run continues from its checkpoint: the keys that do not change what it
@@ -186,7 +219,8 @@ class Trainer:
         self.device = resolve_device(self.cfg.get("device", "auto"))
         self.base_env = make_env(self.cfg, device=self.device)
         self.keys = keys_for(self.base_env)
-        agent_cfg = self.cfg["agent"]
+        # checked before the env is wrapped with its history_length (make_agent checks it again)
+        agent_cfg = check_agent_config(self.cfg["agent"])
         self.env = make_transformed_env(self.base_env, int(agent_cfg["history_length"]), self.keys)
         self.agent: Agent = make_agent(agent_cfg, self.env, self.keys, seed=self.seed)
         self.buffer = make_replay_buffer(self.settings.buffer_size, self.device)
@@ -244,6 +278,7 @@ class Trainer:
         out = {"torch": torch.get_rng_state(), "device_type": self.device.type}
         if self.device.type == "cuda":  # replay sampling, TD3 target and exploration noise draw here
             out["cuda"] = torch.cuda.get_rng_state_all()
+            out["cuda_index"] = _cuda_index(self.device)
         if a.diffusion_actor is not None:
             out["diffusion_actor"] = a.diffusion_actor.generator(self.device).get_state()
             out["selector"] = a.policy.selector.generator.get_state()
@@ -347,8 +382,9 @@ class Trainer:
         # Generator states are CPU byte tensors whatever the generator's device (load() maps
         # the checkpoint to the run's device)
         torch.set_rng_state(rng["torch"].cpu())
-        if "cuda" in rng and self.device.type == "cuda":  # as many GPUs as both machines have
-            for i, state in enumerate(rng["cuda"][:torch.cuda.device_count()]):
+        if "cuda" in rng and self.device.type == "cuda":
+            for i, state in cuda_rng_restores(rng["cuda"], rng.get("cuda_index"), _cuda_index(self.device),
+                                              torch.cuda.device_count()):
                 torch.cuda.set_rng_state(state.cpu(), i)
         # checkpoints before the key: a CUDA run's also holds the CUDA generator states
         saved = rng.get("device_type", "cuda" if "cuda" in rng else "cpu")
@@ -512,7 +548,7 @@ class Trainer:
                     p.returns = []
                 self._restore_runtime(collector)
             next_ckpt = (p.episodes // s.checkpoint_every + 1) * s.checkpoint_every if s.checkpoint_every else None
-            losses: dict[str, float] = {}
+            losses: dict[str, float] = dict(p.losses)
             t0, frames0, wall0 = time.perf_counter(), p.frames, p.wall_s
             for batch in collector:
                 self._carrier = None if collector._carrier is None else collector._carrier.clone()
@@ -525,14 +561,11 @@ class Trainer:
                 if a.exploration is not None:
                     a.exploration.sigma.fill_(a.noise_schedule.value(p.frames))
                 if p.frames >= s.warmup_frames and len(self.buffer) >= int(a.cfg["batch_size"]):
-                    # Fractional ratios carry over between batches: exactly updates_per_step per frame
-                    p.update_credit += n * s.updates_per_step
-                    due = int(p.update_credit + 1e-9)
-                    p.update_credit -= due
+                    due = p.owe(n, s.updates_per_step)
                     if due:
                         for _ in range(due):
                             last_losses = self._update()
-                        losses = {k: v.item() for k, v in last_losses.items()}
+                        losses = p.losses = {k: v.item() for k, v in last_losses.items()}
                 done = batch["next", "done"].reshape(-1)
                 if bool(done.any()):
                     has_metrics = "episode" in batch["next"].keys()
