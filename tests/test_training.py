@@ -614,6 +614,8 @@ def test_a_checkpoint_missing_or_garbling_a_part_is_refused_by_name(tmp_path):
         (lambda d: d.pop("buffer"), r"'.*bad.pt' lacks entry 'buffer'"),
         (lambda d: d.update(buffer={"x": 1}), r"entry 'buffer' of '.*bad.pt' does not fit"),
         (lambda d: d["rng"].pop("torch"), r"entry 'rng' of '.*bad.pt' does not fit .*no generator state \['torch'\]"),
+        (lambda d: d["rng"].update(torch=[1, 2]), r"entry 'rng' .* generator state 'torch' must be a uint8 tensor"),
+        (lambda d: d["rng"].update(torch=torch.zeros(3, dtype=torch.uint8)), r"entry 'rng' of '.*bad.pt' does not fit"),
         (lambda d: d.update(config="hello"), r"'.*bad.pt' entry 'config' must be a mapping, got str"),
         (lambda d: d.update(modules=[1, 2]), r"'.*bad.pt' entry 'modules' must be a mapping, got list"),
         (lambda d: d.update(env=torch.zeros(2)), r"entry 'env' must be a TensorDict or None, got Tensor"),

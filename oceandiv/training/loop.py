@@ -375,6 +375,11 @@ class Trainer:
         missing = [k for k in need if k not in rng]
         if missing:
             raise KeyError(f"no generator state {missing}")
+        for k in need:  # else a garbled state fails only in run(), with a bare torch error
+            if not (isinstance(rng[k], torch.Tensor) and rng[k].dtype == torch.uint8):
+                raise TypeError(f"generator state {k!r} must be a uint8 tensor, got {rng[k]!r:.80}")
+            if k == "torch" or saved == "cpu":  # a trial on a scratch generator of its kind
+                torch.Generator().set_state(rng[k].cpu())
 
     def _restore_runtime(self, collector) -> None:
         rt, a = self._runtime, self.agent
