@@ -357,11 +357,19 @@ def test_partial_reset_only_touches_masked_envs():
     for _ in range(3):
         td = env.step(policy(td))["next"].clone()
     before = env.vehicles.eta.clone()
-    out = env.reset(TensorDict({"_reset": torch.tensor([[False], [True]])}, batch_size=[2]))
+    metrics = td["episode"].clone()
+    assert metrics["ec_w"].gt(0).all() and metrics["yaw_err_mean"].gt(0).all()  # running: something to keep
+    td.set("_reset", torch.tensor([[False], [True]]))  # as a collector resets: into the step's output
+    out = env.reset(td)
     assert torch.equal(env.vehicles.eta[0], before[0])
     assert not torch.equal(env.vehicles.eta[1], before[1])
     assert env.steps.tolist() == [3, 0]
     assert out["episode", "ssn"].shape == (2,)
+    for k, v in out["episode"].items():  # env 1's metrics restart, env 0's are its step's
+        assert torch.equal(v[0], metrics[k][0]) and torch.equal(v[1], torch.zeros_like(v[1])), k
+    # and the env's running sums agree: env 0's energy goes on from its 3 steps, env 1's from zero
+    one = env.step(policy(out))["next"]["episode", "energy_j"]
+    assert one[0] > metrics["energy_j"][0] and one[1] < 0.5 * metrics["energy_j"][1]
 
 
 def test_nan_action_raises_and_out_of_range_is_clipped_and_counted():
