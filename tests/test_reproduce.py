@@ -776,6 +776,58 @@ def test_recording_during_training_writes_rrds_and_leaves_training_unchanged(tmp
     assert (RecordSettings(every=1e2).every, RecordSettings(seed=7.0).seed) == (100, 7)
 
 
+def test_a_resumed_run_skips_the_recordings_an_uninterrupted_one_skips(tmp_path):
+    """One env, 10-step episodes, no update before frame 25: episode 2's recording falls due with the
+    policy of episode 1's, and is skipped; a run resumed after episode 1 recorded it (the update count
+    of the last recording was not in the checkpoint)."""
+    from oceandiv.training.loop import Trainer
+    from oceandiv.viz.recording import TrainingRecorder
+
+    class Stop(Exception):
+        pass
+
+    def run(out, resume=False, stop_at=None):
+        cfg = compose_config([*TINY, *TINY_DIFFUSION, "record.every=1", "record.steps=2", "env.n_envs=1",
+                              "train.episodes=4", "train.warmup_frames=25", "train.steps_per_batch=5",
+                              "agent.batch_size=8", "train.checkpoint_every=1"])
+        trainer = Trainer(cfg, out)
+        if resume:
+            trainer.load(out / "checkpoints" / "last.pt")
+        hook = TrainingRecorder.from_config(trainer)
+
+        def on_episode(row):
+            hook(row)
+            if row["episode"] + 1 == stop_at:  # the run stops here, its checkpoint after episode 1
+                raise Stop
+
+        try:
+            trainer.run(on_episode=on_episode)
+        except Stop:
+            pass
+        return sorted(p.name for p in (out / "recordings").glob("*.rrd"))
+
+    full = run(tmp_path / "full")
+    assert full == ["episode_00001.rrd", "episode_00003.rrd", "episode_00004.rrd"]
+    assert run(tmp_path / "resumed", stop_at=2) == full[:1]
+    assert run(tmp_path / "resumed", resume=True) == full
+
+
+def test_a_failed_recording_during_training_warns_and_training_goes_on(tmp_path, monkeypatch):
+    import oceandiv.viz.recording as recording
+    from oceandiv.training.loop import Trainer
+
+    def broken(*args, **kwargs):
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(recording, "record_episode", broken)
+    cfg = compose_config([*TINY, *TINY_DIFFUSION, "record.every=2", "record.steps=2", "train.episodes=4"])
+    trainer = Trainer(cfg, tmp_path)
+    with pytest.warns(UserWarning, match=r"recording of episode 2 failed and training goes on \(OSError: No space"):
+        progress = trainer.run(on_episode=recording.TrainingRecorder.from_config(trainer))
+    assert progress.episodes == 4 and (tmp_path / "checkpoints" / "last.pt").exists()
+    assert "recorded_at_updates" not in progress.hooks  # a failed one is not "the last recording"
+
+
 def test_record_recipe_draws_the_candidates_of_every_stage(quick, tmp_path):
     from rerun.chunk import RrdReader
 

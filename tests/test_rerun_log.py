@@ -286,6 +286,22 @@ def test_log_candidates_rejects_bad_shapes(tmp_path):
             rec.log_candidates(good, ["a", "b"], q_values=np.zeros(4))
 
 
+def test_an_episode_interrupted_by_an_error_stays_a_part_file(tmp_path):
+    """A recording grows at <name>.part and takes its name only on a clean close: an error mid-episode
+    used to leave a truncated episode.rrd passing for a whole one."""
+    env = DataCollectionEnv(CFG)
+    env.reset()
+    with pytest.raises(RuntimeError, match="disk full") as info:
+        with EpisodeRecorder(tmp_path / "ep.rrd", env) as rec:
+            rec.log_step(env)
+            raise RuntimeError("disk full")
+    assert not (tmp_path / "ep.rrd").exists() and (tmp_path / "ep.rrd.part").stat().st_size > 0
+    assert any("ep.rrd.part (1 frames), not" in n for n in info.value.__notes__)
+    with EpisodeRecorder(tmp_path / "ep.rrd", env) as rec:
+        rec.log_step(env)
+    assert (tmp_path / "ep.rrd").stat().st_size > 0 and not (tmp_path / "ep.rrd.part").exists()
+
+
 def test_recorders_are_independent_of_each_other_and_of_the_global_stream(tmp_path):
     env = DataCollectionEnv(CFG)
     env.reset()

@@ -123,6 +123,8 @@ class Progress:
     wall_s: float = 0.0  # seconds spent in run() up to this state, over all resumes (0 in older checkpoints)
     # the last update's losses, which a batch without an update logs again ({} in older checkpoints)
     losses: dict = field(default_factory=dict)
+    # state of run()'s on_episode hook, resumed with the run (e.g. TrainingRecorder's last recording)
+    hooks: dict = field(default_factory=dict)
 
     def __post_init__(self):
         # a checkpoint's progress entry is read back into this: a wrong type would fail much later
@@ -139,6 +141,8 @@ class Progress:
         if not (isinstance(self.losses, dict) and all(isinstance(k, str) and is_real(v)
                                                       for k, v in self.losses.items())):
             raise TypeError(f"progress.losses must be a dict of loss names to numbers, got {self.losses!r}")
+        if not isinstance(self.hooks, dict):
+            raise TypeError(f"progress.hooks must be a dict, got {type(self.hooks).__name__}")
 
     def owe(self, frames: int, per_frame: float) -> int:
         """Add the updates ``frames x per_frame`` owes and return the whole ones due; the fraction

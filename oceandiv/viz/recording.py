@@ -7,9 +7,11 @@
   ``<run_dir>/recordings/episode_<n>.rrd``: always the same episode (the env and the proposals'
   noise restart from ``record.seed``), so recordings show the policy's progress on one task, and a
   resumed run records what an uninterrupted one would. Episodes of a batched env end together: a
-  recording due while the policy has not been updated since the last one is skipped. The agent's
-  random generators (diffusion proposal, selector, torch's global one) are saved before and
-  restored after, so recording does not change the training run either.
+  recording due while the policy has not been updated since the last one is skipped (the update
+  count of the last one is saved with the run's checkpoints). The agent's random generators
+  (diffusion proposal, selector, torch's global one) are saved before and restored after, so
+  recording does not change the training run either. A recording that fails warns, leaves its
+  partial file at ``episode_<n>.rrd.part``, and training goes on.
 - :func:`record_trained_episode` records one deterministic episode of a trained agent on a fresh
   env of its run (``eval.record`` of ``recipes/train.py``, ``record`` of ``recipes/evaluate.py``),
   the proposals' noise seeded with the env, so a checkpoint and seed give one recording.
@@ -21,6 +23,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -109,7 +112,6 @@ class TrainingRecorder:
         self.trainer, self.settings = trainer, settings
         self.out_dir = Path(out_dir) if out_dir is not None else Path(trainer.run_dir) / "recordings"
         self._env = None
-        self._recorded_at: int | None = None  # the update count of the last recording
         self.paths: list[Path] = []
 
     @classmethod
@@ -120,8 +122,17 @@ class TrainingRecorder:
 
     def __call__(self, row: Mapping) -> None:
         n = int(row["episode"]) + 1
-        if n % self.settings.every == 0 and self.trainer.progress.updates != self._recorded_at:
-            self.record(n)
+        # the update count of the last recording lives in the run's progress, so a resumed run
+        # skips what an uninterrupted one would
+        hooks = self.trainer.progress.hooks
+        if n % self.settings.every == 0 and self.trainer.progress.updates != hooks.get("recorded_at_updates"):
+            try:
+                self.record(n)
+            except Exception as e:  # a failed picture must not cost the training since the last checkpoint
+                warnings.warn(f"record.every: the recording of episode {n} failed and training goes on "
+                              f"({type(e).__name__}: {e})", stacklevel=2)
+                return
+            hooks["recorded_at_updates"] = self.trainer.progress.updates
 
     def record(self, n: int) -> Path:
         """Record now, to ``episode_<n>.rrd``, the episode of ``record.seed``; the agent's RNG states are
@@ -136,7 +147,6 @@ class TrainingRecorder:
                 proposals.manual_seed(self.settings.seed)
             path = record_episode(self._env, agent.eval_policy, self.out_dir / f"episode_{n:05d}.rrd",
                                   steps=self.settings.steps)
-        self._recorded_at = self.trainer.progress.updates
         self.paths.append(path)
         return path
 

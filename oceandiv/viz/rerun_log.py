@@ -23,6 +23,7 @@ state after each step, with one batched device-to-host copy per step.
 
 from __future__ import annotations
 
+import os
 import uuid
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -117,6 +118,10 @@ class EpisodeRecorder:
       ``auv<a>`` and ``auv<a> ref`` in that order, AUV after AUV);
     - ``world/candidates/stage_<s>/k<k>`` from :meth:`log_candidates`.
 
+    The file is written as ``<path>.part`` and renamed to ``path`` by :meth:`close`: an episode
+    interrupted by an error stays at the ``.part`` name (the error says so), never passing for a
+    whole one.
+
     Args:
         path: the ``.rrd`` file to write (parent folders are created).
         env: a :class:`~oceandiv.envs.data_collection.DataCollectionEnv`, possibly inside
@@ -155,7 +160,8 @@ class EpisodeRecorder:
         # Only the simulation's own timelines (step, sim_time): wall-clock log_time would make
         # files of the same episode differ and clutter the viewer's timeline choice.
         self.rec.set_log_time_enabled(False)
-        self.rec.save(self.path, default_blueprint=bp)
+        self.part = self.path.with_name(self.path.name + ".part")  #: where the file grows until close()
+        self.rec.save(self.part, default_blueprint=bp)
         self.rec.send_recording_name(self.path.stem)
         self.frames = 0  #: log_step calls so far
         self._static_done = False
@@ -244,7 +250,7 @@ class EpisodeRecorder:
         paired_colors = np.stack((colors, ref_colors), 1).reshape(-1, 3)
         rec.log("plots/reward", rr.SeriesLines(names=names, colors=colors), static=True)
         rec.log("plots/sdr_mbps", rr.SeriesLines(names=["SDR (cumulative)"]), static=True)
-        rec.log("plots/power_w", rr.SeriesLines(names=names + ["EC (fleet mean)"],
+        rec.log("plots/power_w", rr.SeriesLines(names=names + ["EC (fleet energy / time)"],
                                                 colors=np.concatenate((colors, _BLACK[None]))), static=True)
         rec.log("plots/yaw_rad", rr.SeriesLines(names=paired, colors=paired_colors), static=True)
         rec.log("plots/depth_m", rr.SeriesLines(names=paired, colors=paired_colors), static=True)
@@ -389,25 +395,30 @@ class EpisodeRecorder:
             best = int(np.argmax(q[s])) if q is not None else -1
             for k in range(K):
                 text = f"{labels[s]} k{k}" + (f" Q={q[s, k]:.3g}" if q is not None else "")
-                n = view.shape[3]
+                n = view.shape[3]  # a strip per AUV
                 self.rec.log(f"world/candidates/stage_{s}/k{k}",
                              rr.LineStrips3D(list(view[s, k].swapaxes(0, 1)), radii=[0.5 if k == best else 0.2] * n,
-                                             colors=[palette[k]] * n, labels=[text] * n))
+                                             colors=[palette[k]] * n, labels=[f"{text} auv{a}" for a in range(n)]))
 
     # ------------------------------------------------------------------ closing
-    def close(self) -> None:
-        """Flush everything and finalise the file (idempotent)."""
+    def close(self, complete: bool = True) -> None:
+        """Flush everything and finalise the file (idempotent): renamed to :attr:`path` when
+        ``complete``, else left at :attr:`part`."""
         if self._closed:
             return
         self.rec.flush()
         self.rec.disconnect()
         self._closed = True
+        if complete:
+            os.replace(self.part, self.path)
 
     def __enter__(self) -> EpisodeRecorder:
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(complete=exc_type is None)
+        if exc is not None and self.part.exists():
+            exc.add_note(f"the recording so far is in {self.part} ({self.frames} frames), not {self.path}")
 
 
 def record_episode(env, policy: Callable[[TensorDictBase], TensorDictBase], path: str | Path,
