@@ -15,7 +15,8 @@ def gain_pair(owner: Any, key: str, *, positive: bool = False) -> tuple[float, f
     back on the frozen dataclass ``owner`` as a tuple of floats; errors name ``controller.<key>``."""
     value = getattr(owner, key)
     try:
-        if any(isinstance(v, bool) for v in value):  # float(True) would be a gain of 1
+        # float(True) would be a gain of 1, and the string "12" the pair (1, 2)
+        if isinstance(value, (str, bytes)) or any(isinstance(v, bool) for v in value):
             raise TypeError
         pair = tuple(float(v) for v in value)
     except (TypeError, ValueError):

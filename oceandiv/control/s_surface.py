@@ -67,8 +67,9 @@ class SSurfaceConfig:
             gain_pair(self, key)
         if self.disturbance not in DISTURBANCE_MODES:
             raise ValueError(f"controller.disturbance must be one of {DISTURBANCE_MODES}, got {self.disturbance!r}")
-        if not (self.du_tau_s > 0):  # inf allowed, nan rejected
-            raise ValueError(f"controller.du_tau_s must be > 0 (inf for no leak), got {self.du_tau_s}")
+        tau = self.du_tau_s
+        if not ((is_real(tau) or tau == math.inf) and tau > 0):  # inf allowed; nan, bools, strings not
+            raise ValueError(f"controller.du_tau_s must be a number > 0 (inf for no leak), got {tau!r}")
         if not (is_real(self.dt) and self.dt > 0):
             raise ValueError(f"controller.dt must be a finite number > 0, got {self.dt}")
 
