@@ -40,7 +40,7 @@ record:                   # rerun recordings during training (oceandiv.viz.recor
 hydra:
   run:
     # a resume=... writes its Hydra files to <run>/resumes/<time> (oceandiv.config._hydra_run_dir)
-    dir: ${oceandiv_run_dir:${resume},outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${agent.name}_${sea_state.name}_${controller.name},${now:%Y-%m-%d_%H-%M-%S}}
+    dir: ${oceandiv_run_dir:${resume},outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${agent.name}_${sea_state.name}_${controller.name}_s${seed},${now:%Y-%m-%d_%H-%M-%S}}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${hydra.job.num}_${agent.name}_${sea_state.name}_${controller.name}_s${seed}

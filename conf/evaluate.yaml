@@ -16,7 +16,7 @@ baseline: true         # also run the greedy policy on the same episodes
 record: true           # rerun .rrd of one episode
 threads: 1
 device: cpu
-out_dir: null          # default: <run_dir>/eval
+out_dir: null          # default: <run_dir>/eval, or eval_<sea>_<controller>_seed<N>... for other conditions (eval_dir_name)
 
 # Results go to out_dir; Hydra leaves no outputs/<date>/<time> folder behind.
 hydra:

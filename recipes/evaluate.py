@@ -18,7 +18,7 @@ from omegaconf import DictConfig
 from oceandiv.config import (CONF_DIR, EVAL_SEED_OFFSET, bool_setting, float_setting, group_overrides, int_setting,
                              refuse_multirun, resolve_device, run_seed, seed_setting, set_threads)
 from oceandiv.training.checkpoint import run_dir_of
-from oceandiv.training.evaluation import evaluate_agent, format_table, load_trained_agent, write_table
+from oceandiv.training.evaluation import eval_dir_name, evaluate_agent, format_table, load_trained_agent, write_table
 from oceandiv.viz.recording import record_trained_episode, recording_summary
 
 
@@ -31,8 +31,9 @@ def main(cfg: DictConfig) -> dict:
     seed = None if cfg.seed is None else seed_setting(cfg)
     episode_s = None if cfg.episode_s is None else float_setting(cfg, "episode_s", above=0.0)
     baseline, record = bool_setting(cfg, "baseline"), bool_setting(cfg, "record")
-    out = Path(cfg.out_dir) if cfg.out_dir else run_dir_of(cfg.checkpoint, "out_dir") / "eval"
     overrides = group_overrides(cfg)
+    out = (Path(cfg.out_dir) if cfg.out_dir else
+           run_dir_of(cfg.checkpoint, "out_dir") / eval_dir_name(cfg.checkpoint, overrides, seed, episode_s))
     agent, train_cfg = load_trained_agent(cfg.checkpoint, device=device, overrides=overrides)
     if seed is None:  # the envs train.py evaluated the run on: its evaluation.csv again
         seed = run_seed(train_cfg) + EVAL_SEED_OFFSET

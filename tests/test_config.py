@@ -438,3 +438,19 @@ def test_compiling_the_sampler_or_an_older_config_without_the_key_is_the_same_ru
     assert config_differences(old, new) == []
     new["agent"]["diffusion"]["n_steps"] = 10
     assert config_differences(old, new) == ["agent.diffusion.n_steps"]
+
+
+def test_default_output_folders_name_each_condition_and_seed():
+    """Runs of two seeds started in one second shared the default run folder (its name had no seed),
+    and every baselines.py run wrote results/baselines."""
+    from omegaconf import OmegaConf
+
+    def run_dir(*over):
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+            cfg = compose("config", overrides=list(over), return_hydra_config=True)
+            return OmegaConf.select(cfg, "hydra.run.dir").split("/")[-1].split("_", 1)[1]  # the time left out
+
+    assert run_dir("seed=3") == "diffusion_td3_es_s_surface_s3"
+    assert run_dir("seed=4", "agent=td3", "sea_state=ves", "controller=pid") == "td3_ves_pid_s4"
+    assert _compose(["sea_state=ves", "controller=smc", "seed=2"], name="baselines").out_dir \
+        == "results/baselines/ves_smc_s2"

@@ -46,6 +46,20 @@ def _env_and_agent(cfg):
 
 
 # ------------------------------------------------------------------ without the extra
+def test_a_collector_group_given_by_its_backend_alone_gets_that_backends_defaults():
+    """collector.backend=process (or a key removed with ~) took the dataclass's 2 synchronous workers,
+    where collector=process gives 1 that overlaps the updates: each backend's defaults are its yaml's."""
+    from oceandiv.training.distributed import BACKEND_DEFAULTS, BACKENDS
+
+    for backend, defaults in BACKEND_DEFAULTS.items():
+        composed = tiny_cfg(collector=backend)["collector"]
+        assert {k: composed[k] for k in defaults} == defaults, backend  # the yaml says the same
+        s = collector_settings({"collector": {"backend": backend}})
+        assert {k: getattr(s, k) for k in defaults} == defaults, backend
+    assert collector_settings({"collector": {"backend": "process", "sync": True}}).sync is True  # given wins
+    assert set(BACKEND_DEFAULTS) | {"local"} == set(BACKENDS)  # local takes no worker settings
+
+
 def test_collector_group_defaults_to_local_and_validates_its_keys():
     assert collector_settings(tiny_cfg(collector="local")).backend == "local"
     assert collector_settings({}).backend == "local"  # configs without the group (older checkpoints)
@@ -53,6 +67,8 @@ def test_collector_group_defaults_to_local_and_validates_its_keys():
     assert (s.backend, s.num_workers, s.address) == ("ray", 3, "auto")
     assert s.ray_init_config()["address"] == "auto" and "num_cpus" not in s.ray_init_config()
     assert collector_settings(tiny_cfg()).ray_init_config()["num_cpus"] == 2
+    # null address: a new local instance ("local"), not whatever RAY_ADDRESS or `ray start` left up
+    assert collector_settings(tiny_cfg()).ray_init_config()["address"] == "local"
     s = collector_settings(tiny_cfg(collector="process"))
     assert (s.backend, s.num_workers, s.sync) == ("process", 1, False)
     for over, key in [("collector.num_workers=0", "num_workers"), ("+collector.bogus=1", "bogus"),
@@ -295,6 +311,7 @@ def test_launcher_configs_compose_against_the_installed_plugins():
     init = ray_l.ray.init
     init.setdefault("object_store_memory", 78643200)
     assert init.object_store_memory is None
+    assert init.address == "local"  # a new instance, not one RAY_ADDRESS or `ray start` left up
 
 
 @distributed_mark

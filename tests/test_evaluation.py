@@ -112,3 +112,12 @@ def test_a_loaded_agent_is_the_trained_one(agent, tmp_path):
     _, cfg_es = load_trained_agent(path, overrides={"sea_state": es})
     assert cfg_es["sea_state"]["name"] == "es" and cfg["sea_state"]["name"] == "ideal"
     assert make_env(cfg_es, n_envs=1).sea.name == "es"
+
+
+def test_an_evaluation_under_other_conditions_gets_a_folder_of_its_own():
+    from oceandiv.training.evaluation import eval_dir_name
+
+    assert eval_dir_name("run/checkpoints/last.pt") == "eval"  # the run's own: its evaluation again
+    assert eval_dir_name("run/checkpoints/last.pt", {"sea_state": {"name": "ves"}, "controller": {"name": "pid"}},
+                         seed=7, episode_s=200.0) == "eval_ves_pid_seed7_200s"
+    assert eval_dir_name("run/checkpoints/ep100.pt") == "eval_ep100"

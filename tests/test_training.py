@@ -873,3 +873,29 @@ def test_a_run_moved_to_another_gpu_continues_the_stream_of_the_gpu_it_drew_on()
     assert cuda_rng_restores(states, 0, 0, 2) == [(0, states[0]), (1, states[1])]
     assert cuda_rng_restores(states, 1, 0, 1) == [(0, states[1])]  # from cuda:1 onto a one-GPU machine
     assert cuda_rng_restores(states, None, 1, 2) == [(0, states[0]), (1, states[1])]  # older checkpoints: by position
+
+
+def test_a_fresh_run_refuses_a_directory_holding_a_run_and_clears_a_stopped_attempts_logs(tmp_path):
+    """Two runs started into one directory (the demo's fixed folder, or the same second's default)
+    overwrote one checkpoint and appended to one set of CSV logs."""
+    Trainer(tiny_cfg("td3", episodes=2), tmp_path / "a").run()
+    with pytest.raises(ValueError, match=r"already holds a run \(.*last.pt\): continue it with resume="):
+        Trainer(tiny_cfg("td3", episodes=2), tmp_path / "a").run()
+    stale = tmp_path / "b" / "train" / "scalars" / "episode" / "return.csv"
+    stale.parent.mkdir(parents=True)
+    stale.write_text("0,1.0\n1,2.0\n2,3.0\n")  # an attempt that stopped before its first checkpoint
+    with pytest.warns(UserWarning, match="stopped before its first checkpoint .*cleared"):
+        Trainer(tiny_cfg("td3", episodes=2), tmp_path / "b").run()
+    assert [ln.split(",")[0] for ln in stale.read_text().splitlines()] == ["0", "1"]  # this run's 2 episodes only
+
+
+def test_td3_exploration_settings_on_a_diffusion_run_are_said_to_do_nothing(tmp_path):
+    import warnings
+
+    with pytest.warns(UserWarning, match=r"agent.exploration_sigma=0.9: TD3's Gaussian exploration, which "
+                                         r"diffusion_td3 does not use"):
+        Trainer(tiny_cfg("diffusion_td3", extra=["agent.exploration_sigma=0.9"]), tmp_path / "d")
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*TD3's Gaussian exploration")
+        Trainer(tiny_cfg("td3", extra=["agent.exploration_sigma=0.9"]), tmp_path / "t")  # TD3's own: used
+        Trainer(tiny_cfg("diffusion_td3"), tmp_path / "d2")  # the inherited defaults: nothing to say

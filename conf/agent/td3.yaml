@@ -11,7 +11,7 @@ policy_noise: 0.2         # target-policy smoothing noise ...
 noise_clip: 0.5           # ... clipped at c = 0.5
 actor_hidden: [128, 128, 128]
 critic_hidden: [128, 128]
-exploration_sigma: 0.3    # Gaussian exploration noise, annealed linearly
+exploration_sigma: 0.3    # Gaussian exploration noise, annealed linearly (td3 only: diffusion_td3 explores by agent.diffusion.noise_scale_*)
 exploration_sigma_end: 0.05
 exploration_anneal_frames: 200000
 warmup: random            # replay seeding before learning: uniform random actions (train.warmup_frames, rounded up to whole collector batches)

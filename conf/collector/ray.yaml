@@ -7,7 +7,7 @@
 backend: ray
 num_workers: 2          # Ray actors; a batch = num_workers x env.n_envs x train.steps_per_batch frames (sync: true)
 sync: true              # true: one batch of every worker per round | false: each worker's batch when ready
-address: null           # null: start a local Ray instance | auto | host:port | ray://host:10001 (join a cluster)
+address: null           # null: start a new local Ray instance (ray.init(address="local")) | auto | host:port | ray://host:10001 (join a cluster)
 num_cpus: null          # CPUs of the local instance (null: num_workers x cpus_per_worker); ignored with address
 cpus_per_worker: 1.0    # Ray resources reserved by each worker
 gpus_per_worker: 0.0

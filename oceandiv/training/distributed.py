@@ -199,7 +199,9 @@ class CollectorSettings:
         if self.address is not None:
             return {"address": self.address, **self.init_kwargs}
         cpus = self.num_cpus if self.num_cpus is not None else math.ceil(self.num_workers * self.cpus_per_worker)
-        out = {"num_cpus": cpus, "include_dashboard": False}  # no dashboard process on a local instance
+        # "local": a new instance, as documented; without an address Ray joins RAY_ADDRESS or a
+        # cluster `ray start`ed on this machine, and then refuses num_cpus
+        out = {"address": "local", "num_cpus": cpus, "include_dashboard": False}  # no dashboard on a local instance
         return {**out, **self.init_kwargs}
 
     def remote_config(self) -> dict:
@@ -213,13 +215,19 @@ class CollectorSettings:
 #: The settings only a Ray collector reads.
 RAY_ONLY_KEYS = ("address", "num_cpus", "cpus_per_worker", "gpus_per_worker", "init_kwargs")
 
+#: Per backend, the defaults of ``conf/collector/<backend>.yaml`` that differ between backends: a
+#: group given as ``collector.backend=process`` (or a key removed with ``~``) gets these, not the
+#: dataclass's (tested against the yaml files).
+BACKEND_DEFAULTS = {"process": {"num_workers": 1, "sync": False}, "ray": {"num_workers": 2, "sync": True}}
+
 
 def collector_settings(cfg: Mapping[str, Any] | None) -> CollectorSettings:
     """:class:`CollectorSettings` from a composed config's ``collector`` group (absent: ``local``).
 
     Unknown keys and wrong types fail naming ``collector.<key>``; bad values name the key too."""
     group = to_dict((cfg or {}).get("collector")) or {"backend": "local"}
-    settings = CollectorSettings(**check_against(CollectorSettings, group, "collector"))
+    filled = {**BACKEND_DEFAULTS.get(group.get("backend"), {}), **group}
+    settings = CollectorSettings(**check_against(CollectorSettings, filled, "collector"))
     extra = sorted(set(group) - {"backend"})
     if settings.backend == "local" and extra:  # they would be ignored: one in-process collector
         raise ValueError(f"collector.{extra[0]} applies to collector=process or collector=ray, not to "

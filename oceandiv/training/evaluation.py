@@ -20,7 +20,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from oceandiv.checks import is_int
 
 __all__ = ["run_episodes", "summarize", "format_table", "write_table", "TABLE_METRICS", "EvalSettings", "evaluate_agent",
-           "load_trained_agent"]
+           "load_trained_agent", "eval_dir_name"]
 
 
 @dataclass(frozen=True)
@@ -172,6 +172,22 @@ def evaluate_agent(agent, cfg: Mapping, episodes: int, seeds: int, seed: int, ba
     if baseline and "episode" in base.observation_spec.keys():
         rows["greedy"] = run_episodes(base, GreedyPolicy(base.cfg), episodes, seed=seed)
     return {k: summarize(v) for k, v in rows.items()}, rows
+
+
+def eval_dir_name(checkpoint: str | Path, overrides: Mapping[str, Mapping] | None = None, seed: int | None = None,
+                  episode_s: float | None = None) -> str:
+    """The folder, inside its run, of an evaluation of ``checkpoint`` (``recipes/evaluate.py``):
+    ``eval`` for the run's own conditions, with a suffix for each one it changes (the groups of
+    ``overrides`` by name, ``seed``, ``episode_s``, a checkpoint other than ``last.pt``), so an
+    evaluation under other conditions does not overwrite the run's, e.g. ``eval_ves_pid_seed7``."""
+    parts = [str(v.get("name", k)) for k, v in (overrides or {}).items()]
+    if seed is not None:
+        parts.append(f"seed{seed}")
+    if episode_s is not None:
+        parts.append(f"{episode_s:g}s")
+    if Path(checkpoint).name != "last.pt":
+        parts.append(Path(checkpoint).stem)
+    return "_".join(["eval", *parts])
 
 
 def load_trained_agent(path, device=None, overrides: Mapping | None = None):

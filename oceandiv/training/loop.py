@@ -94,6 +94,26 @@ def _finite(name: str, value: torch.Tensor, where: str, modules: Mapping[str, to
 
 
 
+#: TD3's Gaussian exploration settings, which diffusion_td3 inherits from conf/agent/td3.yaml and ignores.
+TD3_EXPLORATION_KEYS = ("exploration_sigma", "exploration_sigma_end", "exploration_anneal_frames")
+
+
+def _warn_ignored_exploration(agent_cfg: Mapping[str, Any]) -> None:
+    """A diffusion_td3 run given TD3's exploration settings is told they do nothing (its proposals'
+    noise is ``agent.diffusion.noise_scale_start / noise_scale_end / noise_decay_frames``); a
+    warning, not an error, so that a sweep over both agents may set them for TD3."""
+    if agent_cfg.get("name") != "diffusion_td3":
+        return
+    from oceandiv.training.agent_settings import AgentSettings
+
+    changed = [f"agent.{k}={agent_cfg[k]!r}" for k in TD3_EXPLORATION_KEYS
+               if k in agent_cfg and agent_cfg[k] != getattr(AgentSettings, k)]
+    if changed:
+        warnings.warn(f"{', '.join(changed)}: TD3's Gaussian exploration, which diffusion_td3 does not use (it explores "
+                      "by its proposals' noise, agent.diffusion.noise_scale_start / noise_scale_end / "
+                      "noise_decay_frames)", stacklevel=3)
+
+
 def _cuda_index(device: torch.device) -> int:
     return device.index if device.index is not None else torch.cuda.current_device()
 
@@ -225,6 +245,7 @@ class Trainer:
         self.keys = keys_for(self.base_env)
         # checked before the env is wrapped with its history_length (make_agent checks it again)
         agent_cfg = check_agent_config(self.cfg["agent"])
+        _warn_ignored_exploration(agent_cfg)
         self.env = make_transformed_env(self.base_env, int(agent_cfg["history_length"]), self.keys)
         self.agent: Agent = make_agent(agent_cfg, self.env, self.keys, seed=self.seed)
         self.buffer = make_replay_buffer(self.settings.buffer_size, self.device)
@@ -519,11 +540,30 @@ class Trainer:
         self.progress.returns = running.tolist()
         return (at_end - before).tolist()
 
+    def _check_fresh_run_dir(self) -> None:
+        """A run started from scratch refuses a directory holding another run's checkpoint (it would
+        be overwritten, and the CSV logger appends to that run's logs) and clears the logs of an
+        attempt that stopped before its first checkpoint, with a warning."""
+        ckpt = checkpoint_path(self.run_dir)
+        if ckpt.exists():
+            raise ValueError(f"{self.run_dir} already holds a run ({ckpt}): continue it with resume={ckpt}, or "
+                             "train into another directory (hydra.run.dir=... or out_dir=...)")
+        scalars = self.run_dir / "train" / "scalars"
+        stale = sorted(scalars.rglob("*.csv")) if scalars.is_dir() else []
+        if stale:
+            warnings.warn(f"{self.run_dir} holds the logs of a run that stopped before its first checkpoint "
+                          f"({len(stale)} files under {scalars}): cleared, so this run's logs are its own",
+                          stacklevel=3)
+            for path in stale:
+                path.unlink()
+
     # ------------------------------------------------------------------ main loop
     def run(self, on_episode=None) -> Progress:
         """Train until ``train.episodes`` episodes are done (continuing after :meth:`load`)."""
         s, a, p = self.settings, self.agent, self.progress
         if self.logger is None:
+            if self.last_checkpoint is None:
+                self._check_fresh_run_dir()
             self.logger = make_logger(self.cfg.get("logger", {}), str(self.run_dir), "train")
         remaining = self.total_frames - p.frames
         if p.frames and (self._workers_reset_envs or self._runtime is not None and self._runtime["carrier"] is None):

@@ -1,5 +1,5 @@
 # Sweeps on Ray: hydra-ray-launcher's `ray` launcher (optional extra: pip install -e '.[distributed]').
-# Each run of the sweep is one Ray task, on a local instance (address: null) or on a running
+# Each run of the sweep is one Ray task, on a new local instance (address: local) or on a running
 # cluster (hydra.launcher.ray.init.address=auto or ray://host:10001):
 #   python recipes/train.py -m hydra/launcher=oceandiv_ray hydra.launcher.ray.init.address=auto \
 #       controller=s_surface,pid,smc sea_state=es,ves seed=0,1,2
@@ -11,7 +11,7 @@ defaults:
 
 ray:
   init:                   # ray.init arguments
-    address: null         # null: start a local instance | auto | ray://host:10001
+    address: local        # local: start a new local instance (null would join RAY_ADDRESS or a `ray start` cluster) | auto | ray://host:10001
     num_cpus: null        # local instance only (null: all cores)
     include_dashboard: false
     # the plugin sets a default when the key is absent, which ray.init refuses when it connects to a
