@@ -26,7 +26,8 @@ from oceandiv.physics.ocean import SeaState
 __all__ = ["CONF_DIR", "compose_config", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against", "time_hidden_of",
            "group_overrides", "RUN_INDEPENDENT_KEYS", "config_differences", "config_get", "config_set",
            "config_pop", "under", "int_setting", "float_setting", "bool_setting", "names_setting",
-           "run_seed", "seed_setting", "refuse_multirun", "EVAL_SEED_OFFSET", "path_setting"]
+           "run_seed", "seed_setting", "refuse_multirun", "EVAL_SEED_OFFSET", "path_setting", "TOP_LEVEL_KEYS",
+           "check_top_level_keys"]
 
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 """The repository's ``conf/`` directory (for ``hydra.initialize_config_dir``)."""
@@ -58,6 +59,19 @@ def to_dict(cfg: Mapping[str, Any] | DictConfig | None) -> dict:
     if isinstance(cfg, DictConfig):
         return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
     return dict(cfg)
+
+
+#: The top-level keys of a training run's config (``conf/config.yaml``: its groups and settings).
+TOP_LEVEL_KEYS = ("threads", "seed", "device", "resume", "run_dir", "train", "eval", "record", "sea_state",
+                  "controller", "env", "agent", "logger", "collector")
+
+
+def check_top_level_keys(cfg: Mapping[str, Any]) -> None:
+    """``ValueError`` naming an unknown top-level key of a run's config: Hydra's ``+`` / ``++`` add keys
+    unchecked, so a misspelt ``++trian.episodes=3`` would train the default 300 episodes."""
+    unknown = sorted(set(cfg) - set(TOP_LEVEL_KEYS))
+    if unknown:
+        raise ValueError(f"unknown top-level config key(s) {unknown} (a typo? allowed: {list(TOP_LEVEL_KEYS)})")
 
 
 #: Config keys that do not change what a training run computes, its length aside: two runs whose
@@ -291,7 +305,7 @@ def path_setting(cfg: Mapping[str, Any], key: str) -> Path:
 def refuse_multirun(argv: Sequence[str], recipe: str, why: str) -> None:
     """``SystemExit`` when ``argv`` asks Hydra for a sweep (``-m`` / ``--multirun``) of a recipe that
     runs one job: ``why`` says what its jobs would share (one output path, overwritten job by job)."""
-    if any(a in ("-m", "--multirun") or a.replace(" ", "").lower() == "hydra.mode=multirun" for a in argv):
+    if any(a in ("-m", "--multirun") or a.replace(" ", "").lower().lstrip("+") == "hydra.mode=multirun" for a in argv):
         raise SystemExit(f"{recipe} runs one job, not a sweep (-m): {why}. Run it once per setting, each with "
                          "its own output path")
 

@@ -454,3 +454,12 @@ def test_default_output_folders_name_each_condition_and_seed():
     assert run_dir("seed=4", "agent=td3", "sea_state=ves", "controller=pid") == "td3_ves_pid_s4"
     assert _compose(["sea_state=ves", "controller=smc", "seed=2"], name="baselines").out_dir \
         == "results/baselines/ves_smc_s2"
+
+
+def test_a_sweep_asked_for_in_any_form_is_refused_by_one_job_recipes():
+    from oceandiv.config import refuse_multirun
+
+    for argv in (["-m"], ["--multirun"], ["hydra.mode=MULTIRUN"], ["++hydra.mode=MULTIRUN"], ["+hydra.mode=multirun"]):
+        with pytest.raises(SystemExit, match="x.py runs one job, not a sweep"):
+            refuse_multirun(["seed=1", *argv], "x.py", "one output")
+    refuse_multirun(["seed=1", "hydra.mode=RUN"], "x.py", "one output")  # a single run passes

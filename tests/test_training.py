@@ -899,3 +899,8 @@ def test_td3_exploration_settings_on_a_diffusion_run_are_said_to_do_nothing(tmp_
         warnings.filterwarnings("error", message=".*TD3's Gaussian exploration")
         Trainer(tiny_cfg("td3", extra=["agent.exploration_sigma=0.9"]), tmp_path / "t")  # TD3's own: used
         Trainer(tiny_cfg("diffusion_td3"), tmp_path / "d2")  # the inherited defaults: nothing to say
+
+
+def test_a_misspelt_top_level_key_is_refused_by_name(tmp_path):
+    with pytest.raises(ValueError, match=r"unknown top-level config key\(s\) \['trian'\] \(a typo\?"):
+        Trainer(tiny_cfg("td3", extra=["++trian.episodes=3"]), tmp_path)

@@ -29,8 +29,8 @@ from tensordict import TensorDict, TensorDictBase
 from tqdm import tqdm
 
 from oceandiv.checks import is_int, is_real
-from oceandiv.config import (RUN_INDEPENDENT_KEYS, check_against, config_differences, config_get, config_pop,
-                             config_set, resolve_device, run_seed, set_threads, to_dict, under)
+from oceandiv.config import (RUN_INDEPENDENT_KEYS, check_against, check_top_level_keys, config_differences,
+                             config_get, config_pop, config_set, resolve_device, run_seed, set_threads, to_dict, under)
 from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.rng import stream_seed
 from oceandiv.training.builders import (Agent, Keys, keys_for, make_agent, make_collector, make_env,
@@ -233,6 +233,7 @@ class Trainer:
 
     def __init__(self, cfg: Mapping[str, Any], run_dir: str | Path):
         self.cfg = to_dict(cfg)
+        check_top_level_keys(self.cfg)
         self.run_dir = Path(run_dir)
         self.settings = TrainSettings(**check_against(TrainSettings, self.cfg.get("train", {}), "train"))
         # checked here, before hours of training, though only the recipe's evaluation afterwards reads it
