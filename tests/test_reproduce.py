@@ -956,6 +956,9 @@ def test_plan_lists_each_needed_run_once_and_presets_are_checked(tmp_path):
     ("table2", "seeds", 0, r"preset.table2.seeds must be an integer >= 1, got 0"),
     ("fig4", "final_frac", 1.5, r"preset.fig4.final_frac must be a fraction in \(0, 1\], got 1.5"),
     ("fig4", "settle_tol", 0, r"preset.fig4.settle_tol must be a number > 0 \(the settling band"),
+    # quick: 2 episodes a run; 2 + ceil(0.1 x 2) > 2 failed only in the fig4 stage, after the training
+    ("fig4", "window", 2, r"preset.fig4.window=2 and preset.fig4.final_frac=0.1 \(the last 1 episodes\) do not fit "
+                          r"the runs' 2 episodes"),
     ("fig6", "sea_state", "calm", r"preset.fig6.sea_state must be one of \['es', 'ideal', 'ves'\], got 'calm'"),
     ("fig3", "stages", [0, 0.5, 1], r"preset.fig3.stages \[0, 0.5, 1\] mixes step indices"),
     ("fig3", "stages", [0, 5], r"preset.fig3.stages: step index 5 outside \[0, 4\] for n_steps=5"),  # quick: 5 steps

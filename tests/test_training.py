@@ -904,3 +904,11 @@ def test_td3_exploration_settings_on_a_diffusion_run_are_said_to_do_nothing(tmp_
 def test_a_misspelt_top_level_key_is_refused_by_name(tmp_path):
     with pytest.raises(ValueError, match=r"unknown top-level config key\(s\) \['trian'\] \(a typo\?"):
         Trainer(tiny_cfg("td3", extra=["++trian.episodes=3"]), tmp_path)
+
+
+def test_a_checkpoint_from_before_progress_owe_with_a_credit_a_rounding_below_zero_resumes():
+    from oceandiv.training.loop import Progress
+
+    assert Progress(update_credit=-4e-16).update_credit == 0.0
+    with pytest.raises(TypeError, match="progress.update_credit must be a finite number >= 0, got -0.5"):
+        Progress(update_credit=-0.5)

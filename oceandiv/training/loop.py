@@ -152,6 +152,9 @@ class Progress:
             v = getattr(self, name)
             if not (is_int(v) and v >= 0):
                 raise TypeError(f"progress.{name} must be an integer >= 0, got {v!r}")
+        if is_real(self.update_credit) and -1e-9 < self.update_credit < 0:
+            # a rounding below zero, as checkpoints before Progress.owe could hold (-4e-16)
+            self.update_credit = 0.0
         for name in ("update_credit", "wall_s"):
             if not (is_real(getattr(self, name)) and getattr(self, name) >= 0):
                 raise TypeError(f"progress.{name} must be a finite number >= 0, got {getattr(self, name)!r}")
@@ -548,13 +551,13 @@ class Trainer:
         ckpt = checkpoint_path(self.run_dir)
         if ckpt.exists():
             raise ValueError(f"{self.run_dir} already holds a run ({ckpt}): continue it with resume={ckpt}, or "
-                             "train into another directory (hydra.run.dir=... or out_dir=...)")
+                             "train into another directory (train.py: hydra.run.dir=...)")
         scalars = self.run_dir / "train" / "scalars"
         stale = sorted(scalars.rglob("*.csv")) if scalars.is_dir() else []
         if stale:
-            warnings.warn(f"{self.run_dir} holds the logs of a run that stopped before its first checkpoint "
-                          f"({len(stale)} files under {scalars}): cleared, so this run's logs are its own",
-                          stacklevel=3)
+            warnings.warn(f"{self.run_dir} holds the CSV logs of a run that stopped before its first checkpoint "
+                          f"({len(stale)} files under {scalars}): cleared, so this run's CSV logs are its own "
+                          "(other loggers' files are left)", stacklevel=3)
             for path in stale:
                 path.unlink()
 
