@@ -50,6 +50,12 @@ def load_curves(runs: Mapping[tuple[str, str], Sequence[str | Path]], metrics: S
     return curves
 
 
+def end_episodes(n: int, final_frac: float) -> int:
+    """How many of a curve's ``n`` last episodes are "the end of training" at ``final_frac``
+    (at least 1; 0.07 x 100 is 7.000000000000001 in floating point, and its ceiling must be 7)."""
+    return max(1, math.ceil(round(final_frac * n, 9)))
+
+
 def settling_episode(x: np.ndarray, window: int, tail: int, tol: float) -> dict[str, float | int]:
     """When one seed's per-episode curve ``x`` settles: the first episode ``e`` (1-based) from which
     on the trailing mean over ``window`` episodes stays within ``tol`` x |end - start| of the end
@@ -117,7 +123,7 @@ def training_curves_experiment(runs: Mapping[tuple[str, str], Sequence[str | Pat
                     rows.append({"sea_state": sea, "agent": agent, "metric": m, "episode": e + 1,
                                  "mean": float(col.mean()), "std": float(col.std()), "min": float(col.min()),
                                  "max": float(col.max()), "seeds": arr.shape[0]})
-                tail = max(1, math.ceil(round(final_frac * n, 9)))  # 0.07 x 100 is 7.000000000000001
+                tail = end_episodes(n, final_frac)
                 per_seed = arr[:, -tail:].mean(1)
                 final.append({"sea_state": sea, "agent": agent, "metric": m, "episodes": n, "episodes_cut": cut, "last_episodes": tail,
                               "mean": float(per_seed.mean()), "std": float(per_seed.std()), "seeds": arr.shape[0]})

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import copy
 import json
-import math
 import os
 import platform
 import shutil
@@ -100,12 +99,14 @@ def _check_preset(p: Mapping, stages: Sequence[str] = STAGES) -> None:
         raise ValueError(f"preset.eval.seed={eval_seed} is one of preset.seeds {list(seeds)}: the experiments "
                          "would evaluate on that run's training envs; pick an eval seed outside the training seeds")
     if "fig4" in stages:
+        from oceandiv.experiments.fig4_training import end_episodes
+
         # the settling test needs the first window and the end-of-training episodes apart: else the
         # stage fails once every run is trained
         f = p.get("fig4") or {}
         n = int(preset_run_config(stage_runs("fig4", p)[0], p)["train"]["episodes"])
         window, frac = min(int(f.get("window", 10)), n), float(f.get("final_frac", 0.1))
-        tail = max(1, math.ceil(round(frac * n, 9)))
+        tail = end_episodes(n, frac)
         if window + tail > n:
             raise ValueError(f"preset.fig4.window={f.get('window', 10)} and preset.fig4.final_frac={frac} (the last "
                              f"{tail} episodes) do not fit the runs' {n} episodes: window + last episodes must be "

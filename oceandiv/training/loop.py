@@ -35,7 +35,7 @@ from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.rng import stream_seed
 from oceandiv.training.builders import (Agent, Keys, keys_for, make_agent, make_collector, make_env,
                                         make_logger, make_replay_buffer, make_transformed_env)
-from oceandiv.training.agent_settings import check_agent_config
+from oceandiv.training.agent_settings import AgentSettings, check_agent_config
 from oceandiv.training.checkpoint import (CheckpointError, buffer_state, checkpoint_path, load_buffer_state,
                                          load_checkpoint, restore_part, save_checkpoint)
 from oceandiv.training.distributed import collector_settings
@@ -104,8 +104,6 @@ def _warn_ignored_exploration(agent_cfg: Mapping[str, Any]) -> None:
     warning, not an error, so that a sweep over both agents may set them for TD3."""
     if agent_cfg.get("name") != "diffusion_td3":
         return
-    from oceandiv.training.agent_settings import AgentSettings
-
     changed = [f"agent.{k}={agent_cfg[k]!r}" for k in TD3_EXPLORATION_KEYS
                if k in agent_cfg and agent_cfg[k] != getattr(AgentSettings, k)]
     if changed:
