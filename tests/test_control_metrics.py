@@ -168,6 +168,26 @@ def test_tracking_stats_moving_only_statistics_are_those_of_the_moving_steps():
         stats.update(yaw[0], depth[0], fins[0], moving[0, :2])
 
 
+def test_tracking_stats_std_survives_float32_cancellation_over_an_episode():
+    # 20,000 float32 steps (1000 s at 20 Hz) of an error 10 +- 0.001: E[e^2] - E[|e|]^2 = 1e-6 is below
+    # float32's resolution of E[e^2] = 100, so float32 sums would give a std of 0 or of a few 1e-3
+    gen = torch.Generator().manual_seed(0)
+    T, B = 20000, 3
+    yaw = (10.0 + 0.001 * torch.randn(T, B, generator=gen, dtype=torch.float64)).float()
+    depth = (-4.0 + 0.01 * torch.randn(T, B, generator=gen, dtype=torch.float64)).float()
+    fins = (0.3 + 1e-4 * torch.randn(T, B, 2, generator=gen, dtype=torch.float64)).float()
+    stats = TrackingStats()
+    for k in range(T):
+        stats.update(yaw[k], depth[k], fins[k])
+    out = stats.compute()
+    assert out["yaw_std"].dtype == torch.float32 and out["steps"].dtype == torch.float32
+    ys, ds = error_stats(yaw.double()), error_stats(depth.double())
+    torch.testing.assert_close(out["yaw_std"].double(), ys["std"], rtol=1e-4, atol=0.0)
+    torch.testing.assert_close(out["depth_std"].double(), ds["std"], rtol=1e-4, atol=0.0)
+    torch.testing.assert_close(out["yaw_mean"].double(), ys["mean"], rtol=1e-6, atol=0.0)
+    torch.testing.assert_close(out["rudder_tv"].double(), total_variation(fins.double())[..., 0], rtol=1e-5, atol=0.0)
+
+
 def test_tracking_stats_rejects_bad_shapes():
     stats = TrackingStats()
     with pytest.raises(ValueError, match="fin_cmd must have shape"):

@@ -118,21 +118,24 @@ class TrackingStats:
     over those steps alone come as ``yaw_mean_moving`` ... ``depth_mse_moving`` with their count
     ``steps_moving``. A vehicle holding still (a data-collecting AUV hovers at 0 rpm) has no fin
     authority, so its errors say little about the controller; without ``moving`` every step counts.
-    Accumulators are sums in the dtype of the inputs (std from E[e^2] - E[|e|]^2, clamped at 0),
-    allocated on the first update.
+    Accumulators are float64 sums (std from E[e^2] - E[|e|]^2, clamped at 0), allocated on the
+    first update; :meth:`compute` returns the inputs' dtype. In float32 that difference cancels: a
+    1000-s episode at 20 Hz sums 20,000 steps, and an error of 10 +- 0.001 has E[e^2] - E[|e|]^2 =
+    1e-6, below float32's resolution of E[e^2] = 100 (about 1e-5).
     """
 
     def __init__(self) -> None:
         self._n: torch.Tensor | None = None
 
     def _allocate(self, e: torch.Tensor) -> None:
-        self._n = torch.zeros(e.shape[:-1], dtype=e.dtype, device=e.device)
-        self._sum_abs = torch.zeros_like(e)
-        self._sum_sq = torch.zeros_like(e)
+        acc = torch.float64
+        self._n = torch.zeros(e.shape[:-1], dtype=acc, device=e.device)
+        self._sum_abs = torch.zeros_like(e, dtype=acc)
+        self._sum_sq = torch.zeros_like(e, dtype=acc)
         self._n_moving = torch.zeros_like(self._n)
-        self._sum_abs_moving = torch.zeros_like(e)
-        self._sum_sq_moving = torch.zeros_like(e)
-        self._tv = torch.zeros_like(e)
+        self._sum_abs_moving = torch.zeros_like(e, dtype=acc)
+        self._sum_sq_moving = torch.zeros_like(e, dtype=acc)
+        self._tv = torch.zeros_like(e, dtype=acc)
         # NaN previous command: the next update adds no variation for that row.
         self._prev = torch.full_like(e, math.nan)
         self._key = (e.shape, e.dtype, e.device)
@@ -149,7 +152,8 @@ class TrackingStats:
         if self._n is None or self._key != (e.shape, e.dtype, e.device):
             self._allocate(e)
         self._n = self._n + 1.0
-        abs_e, sq_e = e.abs(), e * e
+        e64 = e.to(torch.float64)
+        abs_e, sq_e = e64.abs(), e64 * e64
         self._sum_abs = self._sum_abs + abs_e
         self._sum_sq = self._sum_sq + sq_e
         if moving is None:
@@ -159,11 +163,11 @@ class TrackingStats:
         else:
             # where, not a 0/1 weight: a non-finite error of a row at rest must stay out (0 * inf = nan)
             m = moving.unsqueeze(-1)
-            self._n_moving = self._n_moving + moving.to(e.dtype)
+            self._n_moving = self._n_moving + moving.to(torch.float64)
             self._sum_abs_moving = self._sum_abs_moving + torch.where(m, abs_e, 0.0)
             self._sum_sq_moving = self._sum_sq_moving + torch.where(m, sq_e, 0.0)
         # NaN marks "no previous command" (after a reset); a NaN or Inf command itself propagates
-        self._tv = self._tv + torch.where(self._prev.isnan(), 0.0, (fin_cmd - self._prev).abs())
+        self._tv = self._tv + torch.where(self._prev.isnan(), 0.0, (fin_cmd - self._prev).abs()).to(torch.float64)
         self._prev = fin_cmd
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
@@ -199,9 +203,11 @@ class TrackingStats:
         if self._n is None:
             return {}
         out = {**_error_moments(self._n, self._sum_abs, self._sum_sq, ""),
-               **_error_moments(self._n_moving, self._sum_abs_moving, self._sum_sq_moving, "_moving")}
-        return {**out, "rudder_tv": self._tv[..., 0], "stern_tv": self._tv[..., 1],
-                "steps": self._n, "steps_moving": self._n_moving}
+               **_error_moments(self._n_moving, self._sum_abs_moving, self._sum_sq_moving, "_moving"),
+               "rudder_tv": self._tv[..., 0], "stern_tv": self._tv[..., 1],
+               "steps": self._n, "steps_moving": self._n_moving}
+        dtype = self._key[1]
+        return {k: v.to(dtype) for k, v in out.items()}
 
 
 def _error_moments(n: torch.Tensor, sum_abs: torch.Tensor, sum_sq: torch.Tensor, suffix: str) -> dict:
