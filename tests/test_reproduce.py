@@ -355,6 +355,32 @@ def test_fig5_and_table2_refuse_a_policy_whose_episodes_may_end_early(tmp_path, 
     assert not (tmp_path / "t2").exists()
 
 
+def test_experiments_run_where_the_agent_was_loaded_not_on_the_runs_config_device(tmp_path):
+    """device=None loads the agent on the CPU; the experiments' envs used to take the run's config device
+    instead (a run trained on CUDA: 'CUDA is not available' here, a device mismatch on a GPU machine)."""
+    from oceandiv.experiments.fig3_candidates import candidate_stages_experiment
+    from oceandiv.experiments.fig5_controllers import controller_experiment
+    from oceandiv.experiments.fig6_selection import selection_experiment
+    from oceandiv.training.evaluation import load_trained_agent
+    from oceandiv.training.loop import Trainer
+    from oceandiv.viz.recording import record_trained_episode
+
+    def on_cuda(ckpt):  # the checkpoint of a run whose config asked for CUDA
+        data = torch.load(ckpt, weights_only=False)
+        data["config"]["device"] = "cuda"
+        torch.save(data, ckpt)
+        return ckpt
+
+    diff = on_cuda(Trainer(compose_config([*TINY, *TINY_DIFFUSION]), tmp_path / "d").checkpoint())
+    td3 = on_cuda(Trainer(compose_config([*TINY, "agent=td3"]), tmp_path / "t").checkpoint())
+    assert (controller_experiment(td3, {"pid": {"name": "pid"}}, tmp_path / "fig5", seeds=1))["errors_csv"].is_file()
+    assert selection_experiment(diff, td3, tmp_path / "fig6")["metrics_csv"].is_file()
+    assert candidate_stages_experiment(diff, tmp_path / "fig3", steps=3, record=False)["paths_csv"].is_file()
+    agent, cfg = load_trained_agent(diff)
+    assert agent.device == torch.device("cpu") and cfg["device"] == "cuda"
+    assert record_trained_episode(agent, cfg, tmp_path / "ep.rrd", seed=1).is_file()
+
+
 def test_fig5_and_table2_evaluate_the_trained_autopilot_with_the_gains_it_trained_with(tmp_path, monkeypatch):
     """A `controller.*` training override is what the policy's own autopilot ran with; Fig. 5 and
     Table II used to evaluate it at the conf/controller defaults instead."""

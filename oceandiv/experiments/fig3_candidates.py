@@ -76,7 +76,8 @@ def execute_stage_candidates(agent, cfg: Mapping, snapshot: TensorDictBase, td: 
                              device=None) -> CandidateRollout:
     """Execute each of the K candidates at each denoising stage for ``steps`` decisions from the
     one-env state ``snapshot`` / ``td`` (see the module docstring). ``stages``: fractions in
-    [0, 1] or step indices (:func:`~oceandiv.experiments.candidates.stage_steps`)."""
+    [0, 1] or step indices (:func:`~oceandiv.experiments.candidates.stage_steps`). ``device``: where
+    the copies run (default: the agent's)."""
     actor = agent.diffusion_actor
     if actor is None:
         raise ValueError(f"agent {agent.name!r} has no diffusion actor; candidate stages need agent=diffusion_td3")
@@ -87,7 +88,7 @@ def execute_stage_candidates(agent, cfg: Mapping, snapshot: TensorDictBase, td: 
     k, n = actor.n_candidates, actor.n_steps
     st = to_stage_steps(list(stages), n)
     s = len(st)
-    env, tdk = tile(cfg, snapshot, td, s * k, device)
+    env, tdk = tile(cfg, snapshot, td, s * k, agent.device if device is None else device)
     selector = agent.policy.selector
     q_key = sibling_key(selector.q_key, "executed_q")
     policy = StageCandidatePolicy(actor, st, torch.arange(s).repeat_interleave(k), torch.arange(k).repeat(s),
@@ -127,6 +128,7 @@ def candidate_stages_experiment(checkpoint: str | Path, out_dir: str | Path, *, 
 
     out = Path(out_dir)
     agent, cfg = load_trained_agent(checkpoint, device=device, overrides=overrides)
+    device = agent.device  # device=None: where load_trained_agent put it (CPU), not the run's config device
     if agent.diffusion_actor is None:
         raise ValueError(f"checkpoint {str(checkpoint)!r} holds agent {agent.name!r}; Figs. 3/7 need diffusion_td3")
     require_full_episodes(cfg, checkpoint, "candidate_stages_experiment", "the Fig. 3 / 7 experiment")

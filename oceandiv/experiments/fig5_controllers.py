@@ -52,6 +52,7 @@ def controller_experiment(checkpoint: str | Path, controllers: Mapping[str, Mapp
     out = Path(out_dir)
     overrides = {"sea_state": dict(sea_state)} if sea_state is not None else None
     agent, cfg = load_trained_agent(checkpoint, device=device, overrides=overrides)
+    device = agent.device  # device=None: where load_trained_agent put it (CPU), not the run's config device
     if episode_s is not None:
         cfg["env"] = {**cfg["env"], "episode_s": float(episode_s)}
     # the tracking statistics average whole trajectories: an env that ended early would add the steps after its end

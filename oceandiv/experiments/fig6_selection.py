@@ -58,6 +58,7 @@ def selection_experiment(diffusion_checkpoint: str | Path, td3_checkpoint: str |
 
     out = Path(out_dir)
     agent, cfg = load_trained_agent(diffusion_checkpoint, device=device)
+    device = agent.device  # device=None: where load_trained_agent put it (CPU), not the run's config device
     if agent.diffusion_actor is None:
         raise ValueError(f"checkpoint {str(diffusion_checkpoint)!r} holds agent {agent.name!r}; Fig. 6 needs diffusion_td3")
     if episode_s is not None:

@@ -140,6 +140,11 @@ class Agent:
     noise_schedule: NoiseScaleSchedule | None = None
     cfg: dict = field(default_factory=dict)
 
+    @property
+    def device(self) -> torch.device:
+        """Where the agent's parameters are: the device its envs and rollouts must share."""
+        return next(self.td3_loss.parameters()).device
+
     def modules(self) -> dict[str, nn.Module]:
         """The trainable modules, by name (what a checkpoint stores)."""
         out = {"td3_loss": self.td3_loss}

@@ -160,7 +160,7 @@ def evaluate_agent(agent, cfg: Mapping, episodes: int, seeds: int, seed: int, ba
     from oceandiv.training.builders import keys_for, make_env, make_transformed_env
 
     if device is None:  # not the config's device: the agent may have been loaded elsewhere
-        device = next(agent.td3_loss.parameters()).device
+        device = agent.device
     base = make_env(cfg, n_envs=seeds, seed=seed, device=device)
     env = make_transformed_env(base, int(cfg["agent"]["history_length"]), keys_for(base))
     if agent.diffusion_actor is not None:

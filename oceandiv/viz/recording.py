@@ -161,7 +161,8 @@ def _recording_env(cfg: Mapping, seed: int, device):
 
 def record_trained_episode(agent, cfg: Mapping, path: str | Path, *, seed: int, device=None) -> Path | None:
     """Record one deterministic episode of a trained ``agent`` to ``path``, on a fresh single env of
-    its run's config ``cfg`` (seeded ``seed``, on ``device``) with the agent's history encoding.
+    its run's config ``cfg`` (seeded ``seed``, on ``device``, default the agent's) with the agent's
+    history encoding.
 
     Returns None, recording nothing, when ``cfg``'s env is not the data-collection task (e.g.
     ``env=tracking``): the recordings draw that task's scene.
@@ -172,7 +173,8 @@ def record_trained_episode(agent, cfg: Mapping, path: str | Path, *, seed: int, 
         # the proposals are sampled even in deterministic mode: without a seed, what is recorded would
         # depend on what used the actor before (training, an evaluation)
         agent.diffusion_actor.manual_seed(int(seed))
-    return record_episode(_recording_env(cfg, seed, device), agent.eval_policy, path)
+    return record_episode(_recording_env(cfg, seed, agent.device if device is None else device),
+                          agent.eval_policy, path)
 
 
 def recording_summary(path: Path | None, cfg: Mapping, setting: str) -> str:
