@@ -344,6 +344,10 @@ def test_fig5_and_table2_refuse_a_policy_whose_episodes_may_end_early(tmp_path, 
         evaluate_table2([Table2Cell("pid", "es", [good], swap["pid"], "s_surface"),
                          Table2Cell("smc", "es", [good, ckpt], swap["smc"], "s_surface")], tmp_path / "t2")
     assert not (tmp_path / "t2").exists()  # refused before any file is written
+    with pytest.raises(ValueError, match=r"Table II cell \(pid, es\): .* are both of training seed 0; give each cell one "
+                                         r"checkpoint per training seed"):
+        evaluate_table2([Table2Cell("pid", "es", [good, good], swap["pid"], "s_surface")], tmp_path / "t2")
+    assert not (tmp_path / "t2").exists()
     # a cell's labels must say what its checkpoints evaluate: its rows would be filed under another cell
     for cell, message in [
         (Table2Cell("pid", "es", [good]), r"controller='pid', but .* evaluates controller 's_surface'"),

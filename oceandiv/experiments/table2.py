@@ -66,8 +66,16 @@ def evaluate_table2(cells: Sequence[Table2Cell], out_dir: str | Path, *, seeds: 
     for cell in cells:  # every cell checked before any is evaluated (mapped, not read: only the config)
         if not cell.checkpoints:
             raise ValueError(f"Table II cell ({cell.controller}, {cell.sea_state}) has no checkpoint")
+        seen: dict[int, str] = {}
         for ckpt in cell.checkpoints:
             trained = load_checkpoint(ckpt, mmap=True)["config"]
+            # the rows are grouped by training seed (the report's tests run over the seeds' means): two
+            # policies of one seed would count as one seed
+            s = run_seed(trained)
+            if s in seen:
+                raise ValueError(f"Table II cell ({cell.controller}, {cell.sea_state}): {ckpt} and {seen[s]} are both "
+                                 f"of training seed {s}; give each cell one checkpoint per training seed")
+            seen[s] = str(ckpt)
             evaluated = {**trained, **dict(cell.overrides)}
             # the labels name the row the episodes are pooled into: a wrong one files them under another cell
             for label, got in (("controller", evaluated["controller"]["name"]),
