@@ -116,7 +116,7 @@ class TrackingStats:
     update since its reset are NaN.
     ``moving [*B]`` (bool, optional) marks the rows under way at that step: the same error statistics
     over those steps alone come as ``yaw_mean_moving`` ... ``depth_mse_moving`` with their count
-    ``steps_moving``. A vehicle holding still (a data-collecting AUV hovers at 0 rpm) has no fin
+    ``steps_moving``. A vehicle at 0 rpm (a data-collecting AUV hovering at its sensor node) has no fin
     authority, so its errors say little about the controller; without ``moving`` every step counts.
     Accumulators are float64 sums (std from E[e^2] - E[|e|]^2, clamped at 0), allocated on the
     first update; :meth:`compute` returns the inputs' dtype. In float32 that difference cancels: a

@@ -28,8 +28,11 @@ Model (the predecessor task of Xu et al., see the paper's ref. [30]):
   surface clearance violations.
 - Tracking metrics (20 Hz, fleet mean of each AUV's episode statistics): ``yaw_err_mean`` /
   ``yaw_err_std`` (mean and std of |yaw ref - yaw|, rad), ``depth_err_*`` (m) over every step, and
-  the same ``*_moving`` over the steps an AUV is under way (hovering AUVs hold still at 0 rpm,
-  without fin authority; the mean is over the AUVs that have moved).
+  the same ``*_moving`` over the steps an AUV is under way (hovering AUVs stop their propeller,
+  without fin authority, and drift with the water; the mean is over the AUVs that have moved).
+- Limits kept so that trained runs stay comparable (README, "Limits of the task model"): a
+  collection's SSN, SDR and data are booked when its hover starts (a hover the episode's end cuts
+  short counts in full), at the link rate of the distance where it started.
 """
 
 from __future__ import annotations
@@ -668,7 +671,8 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         return action.to(self.sim_dtype)
 
     def _steer(self, action: torch.Tensor) -> torch.Tensor:
-        """New depth, yaw and rpm references from the (clipped) action; hovering AUVs hold still.
+        """New depth, yaw and rpm references from the (clipped) action; hovering AUVs keep their
+        references at 0 rpm.
 
         Returns the AUVs hovering (collecting) at the start of the step ``[E, A]``."""
         cfg = self.cfg
