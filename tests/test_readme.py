@@ -76,7 +76,7 @@ def test_committed_reports_are_what_their_committed_inputs_say(report, data):
 
 
 # the reports committed since their runs' per-episode data is copied beside them
-@pytest.mark.parametrize("data", ["docs/figures/paper_ideal/data", "docs/figures/paper_es/data",
+@pytest.mark.parametrize("data", ["docs/figures/data", "docs/figures/paper_ideal/data", "docs/figures/paper_es/data",
                                   "docs/figures/paper_ves/data"])
 def test_committed_fig4_numbers_are_what_the_committed_training_curves_give(data, tmp_path):
     """Fig. 4's end-of-training means and stds (fig4_final.csv, which the report quotes) and its settling

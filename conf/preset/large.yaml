@@ -3,7 +3,8 @@
 # three rounds of 16 episodes, 48,000 frames, 16 % of the paper's 300,000; 0.5 updates per frame, the
 # paper: 1), and Table II with the S-surface policy of each sea state (autopilot swapped at
 # evaluation). The replay buffer holds every frame of a run (train.buffer_size=48000, about 0.25 GB
-# per checkpoint). With train_jobs=2 (two runs side by side) about 2 h; seeds 0 and 1 alone took 86 min.
+# per checkpoint). With train_jobs=2 (two runs side by side): 83 min of training and 23 min of
+# experiments on 2026-12-24 (commit bc8c0f0, BENCHMARKS.md); about 2.5 h on 2026-12-18 (slower VM state).
 defaults:
   - paper
   - _self_
