@@ -148,6 +148,14 @@ def test_csvs_hold_the_expected_shapes(quick):
         depth_e = np.array([t["depth_ref_m"] - t["depth_m"] for t in rows])
         assert r["yaw_mse"] == pytest.approx(float((yaw_e ** 2).mean()), rel=1e-5)
         assert r["depth_mse"] == pytest.approx(float((depth_e ** 2).mean()), rel=1e-5)
+        # the reference rates: mean |change| between consecutive decisions (1 s apart), yaw wrapped, per
+        # AUV (never across two AUVs' rows), then the fleet mean
+        by_auv = [[t for t in rows if t["auv"] == a] for a in sorted({t["auv"] for t in rows})]
+        yaw_d = [np.diff([t["yaw_ref_rad"] for t in ts]) for ts in by_auv]
+        depth_d = [np.diff([t["depth_ref_m"] for t in ts]) for ts in by_auv]
+        want_yaw = np.mean([np.abs((d + np.pi) % (2 * np.pi) - np.pi).mean() for d in yaw_d])
+        assert r["yaw_ref_rate"] == pytest.approx(float(want_yaw), rel=1e-5) and want_yaw > 0
+        assert r["depth_ref_rate"] == pytest.approx(float(np.mean([np.abs(d).mean() for d in depth_d])), rel=1e-5)
         # the statistics under way (hovering steps left out) are written beside the all-steps ones
         assert 0 < r["yaw_err_mean_moving"] and 0 < r["depth_err_mean_moving"]
     metrics = read_csv(out / "fig6_selection" / "fig6_metrics.csv")

@@ -12,8 +12,11 @@ trajectories still diverge, since the policy reacts to what the vehicles do). Wr
 - ``fig5_episodes.csv``: per controller, episode and env: the env's 20 Hz tracking statistics
   (``yaw_err_mean`` / ``yaw_err_std``: mean and std of |e| (rad), ``depth_err_*`` (m), fleet-averaged;
   ``*_moving`` the same over the steps each AUV is under way, leaving out its hovering steps),
-  the MSE of the 1 Hz samples (``yaw_mse`` rad^2, ``depth_mse`` m^2), fin total variation and the
-  task metrics (SDR, EC, SSN);
+  the MSE of the 1 Hz samples (``yaw_mse`` rad^2, ``depth_mse`` m^2), fin total variation, the task
+  metrics (SDR, EC, SSN) and how fast the policy moved the references (``yaw_ref_rate`` rad/s,
+  ``depth_ref_rate`` m/s: mean |change| between consecutive decisions over the decision period, fleet
+  mean; a hovering AUV holds its references, so its steps count as zero). The rates tell the policy's
+  share of the errors from the autopilot's: each controller's policy reacts to its own vehicles;
 - ``fig5_errors.csv``: their mean and std over episodes x envs per controller.
 """
 
@@ -31,7 +34,7 @@ __all__ = ["FIG5_METRICS", "controller_experiment"]
 
 FIG5_METRICS = ("yaw_err_mean", "yaw_err_std", "yaw_mse", "depth_err_mean", "depth_err_std", "depth_mse", "fin_tv",
                 "yaw_err_mean_moving", "yaw_err_std_moving", "depth_err_mean_moving", "depth_err_std_moving",
-                "sdr_mbps", "ec_w", "ssn")
+                "yaw_ref_rate", "depth_ref_rate", "sdr_mbps", "ec_w", "ssn")
 
 
 def _wrap(x: np.ndarray) -> np.ndarray:
@@ -76,9 +79,15 @@ def controller_experiment(checkpoint: str | Path, controllers: Mapping[str, Mapp
         depth_e = arr["depth_ref"].reshape(eta.shape[:-1]) - eta[..., 2]
         yaw_mse = (yaw_e ** 2).mean((1, 3))  # [episodes, envs], fleet mean
         depth_mse = (depth_e ** 2).mean((1, 3))
+        refs = {k: arr[k].reshape(eta.shape[:-1]) for k in ("yaw_ref", "depth_ref")}
+        dt = float(base.cfg.rl_dt_s)
+        yaw_rate = np.abs(_wrap(np.diff(refs["yaw_ref"], axis=1))).mean((1, 3)) / dt  # within episodes only
+        depth_rate = np.abs(np.diff(refs["depth_ref"], axis=1)).mean((1, 3)) / dt
         for r in rows:
             r2 = {"controller": name, "episode": r["episode"], "env": r["env"],
                   "yaw_mse": float(yaw_mse[r["episode"], r["env"]]), "depth_mse": float(depth_mse[r["episode"], r["env"]]),
+                  "yaw_ref_rate": float(yaw_rate[r["episode"], r["env"]]),
+                  "depth_ref_rate": float(depth_rate[r["episode"], r["env"]]),
                   **{m: r[m] for m in FIG5_METRICS if m in r}}
             ep_rows.append(r2)
         t = arr["t_s"].reshape(episodes, steps, seeds)[0]

@@ -42,7 +42,8 @@ _LABELS = {"sdr_mbps": "SDR (Mbit/s)", "ec_w": "EC (W)", "ssn": "SSN", "expected
            "depth_mse": "depth MSE (m²)", "fin_tv": "fin TV (rad)",
            "yaw_err_mean_moving": "yaw mean abs err under way (rad)", "yaw_err_std_moving": "yaw std abs err under way (rad)",
            "depth_err_mean_moving": "depth mean abs err under way (m)",
-           "depth_err_std_moving": "depth std abs err under way (m)"}
+           "depth_err_std_moving": "depth std abs err under way (m)",
+           "yaw_ref_rate": "yaw ref rate (rad/s)", "depth_ref_rate": "depth ref rate (m/s)"}
 
 
 def _pm(mean, std) -> str:
@@ -744,7 +745,8 @@ def _fig5_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
                    "Fig. 5: yaw and depth tracking of the three autopilots under the same trained policy"))
     metrics = [m for m in ("yaw_err_mean", "yaw_err_std", "yaw_mse", "depth_err_mean", "depth_err_std", "depth_mse",
                            "fin_tv", "yaw_err_mean_moving", "yaw_err_std_moving", "depth_err_mean_moving",
-                           "depth_err_std_moving") if any(r["metric"] == m for r in rows)]
+                           "depth_err_std_moving", "yaw_ref_rate", "depth_ref_rate")
+               if any(r["metric"] == m for r in rows)]
     by = _by(rows, "controller", "metric")
     ctrls = list(dict.fromkeys(r["controller"] for r in rows))
     out.append("Mean ± std over evaluation episodes; `*_err_mean` / `*_err_std` are the mean and std of |e| within an "
@@ -753,7 +755,11 @@ def _fig5_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
                + "), set under our |e| mean and std: its Fig. 5(b) is "
                "labelled MSE, but a μ and σ read as an error's mean and spread, which is our reading."
                + (" \"Under way\" leaves out each AUV's hovering steps (collecting at 0 rpm, without fin authority)."
-                  if any(m.endswith("_moving") for m in metrics) else "") + "\n")
+                  if any(m.endswith("_moving") for m in metrics) else "")
+               + (" The ref rates are how fast the policy moved the references (mean |change| a decision, over the "
+                  "decision period, fleet mean; hovering steps count as zero): the same policy reacts to each "
+                  "autopilot's vehicles, so a larger error beside a faster reference is partly the policy's."
+                  if "depth_ref_rate" in metrics else "") + "\n")
     table_rows = [[CONTROLLER_NAMES.get(c, c), *[_pm(by[(c, m)]["mean"], by[(c, m)]["std"]) for m in metrics]]
                   for c in ctrls]
     table_rows.append(["paper, S-Surface", *[format_value(PAPER_FIG5_S_SURFACE[m.split("_")[0]][0 if m.endswith("mean") else 1])
