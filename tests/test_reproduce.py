@@ -99,7 +99,7 @@ def test_quick_pipeline_trains_every_run_it_needs(quick):
         assert read_run(run)["commands"] == r["commands"] == [man["command"]]
     assert man["command"].startswith("python recipes/reproduce.py") and "preset=quick" in man["command"]
     if (ROOT / ".git").exists():  # the code that produced the results, stated in RESULTS.md
-        assert re.fullmatch(r"[0-9a-f]{12}( \+ uncommitted changes)?", man["machine"]["code"]), man["machine"]
+        assert re.fullmatch(r"[0-9a-f]{12}( \+ uncommitted changes [0-9a-f]{8})?", man["machine"]["code"]), man["machine"]
 
 
 @pytest.mark.parametrize("stage", sorted(STAGE_FILES))
@@ -670,6 +670,36 @@ def test_shared_start_copies_one_state_exactly(tiny_agent):
     for _ in range(3):
         rtd = ref.step(rtd.set(("agents", "action"), a[:1]))["next"]
     torch.testing.assert_close(obs[3:4], rtd["agents", "observation"])
+
+
+def test_code_version_tells_apart_uncommitted_code_but_not_docs(tmp_path):
+    from oceandiv.experiments.runs import code_version
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    git("init", "-q")
+    for name, text in (("oceandiv/a.py", "x = 1\n"), ("conf/c.yaml", "k: 1\n"), ("docs/R.md", "report\n")):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    git("add", "-A")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "first")
+    head = code_version(tmp_path)
+    assert re.fullmatch(r"[0-9a-f]{12}", head)
+    (tmp_path / "docs/R.md").write_text("the report the results stage rewrote\n")  # not code
+    (tmp_path / "notes.txt").write_text("untracked, outside the code paths\n")
+    assert code_version(tmp_path) == head
+    (tmp_path / "oceandiv/a.py").write_text("x = 2\n")
+    one = code_version(tmp_path)
+    (tmp_path / "oceandiv/a.py").write_text("x = 3\n")
+    two = code_version(tmp_path)
+    # two different edits of one commit are different code: a stage computed on one is stale on the other
+    assert one.startswith(head + " + uncommitted changes ") and two.startswith(head) and one != two
+    (tmp_path / "oceandiv/a.py").write_text("x = 1\n")
+    assert code_version(tmp_path) == head
+    (tmp_path / "conf/new.yaml").write_text("k: 2\n")  # an untracked config is code too
+    assert code_version(tmp_path) not in (head, one, two)
+    assert code_version(tmp_path / "docs" / "nowhere") is None  # outside a checkout
 
 
 def test_ensure_trained_skips_resumes_and_refuses_another_config(tmp_path, monkeypatch):

@@ -28,16 +28,12 @@ from pathlib import Path
 from typing import Any
 
 from oceandiv.checks import is_int
-from oceandiv.config import RUN_INDEPENDENT_KEYS, compose_config, config_differences, set_threads
+from oceandiv.config import compose_config, config_differences, set_threads
 from oceandiv.experiments.io import read_csv, write_csv
 from oceandiv.training.checkpoint import checkpoint_path
 
 __all__ = ["RunSpec", "compose_config", "run_config", "ensure_trained", "train_parallel", "read_run",
-           "training_rows", "code_version", "unusable_because", "Unusable", "UNUSABLE_KINDS", "IGNORED_KEYS"]
-
-#: Config keys that do not change what a run computes (budget length aside): a run that differs
-#: from the requested one only there is reused (:data:`oceandiv.config.RUN_INDEPENDENT_KEYS`).
-IGNORED_KEYS = RUN_INDEPENDENT_KEYS
+           "training_rows", "code_version", "CODE_PATHS", "unusable_because", "Unusable", "UNUSABLE_KINDS"]
 
 
 @dataclass(frozen=True, order=True)
@@ -130,20 +126,41 @@ def unusable_because(record: Mapping | None, cfg: Mapping, run_dir: str | Path, 
     return None
 
 
-def code_version() -> str | None:
-    """The git commit of the ``oceandiv`` package that runs (``+ uncommitted changes`` when its
-    tree is dirty), or None outside a git checkout: which code produced a set of results."""
+#: the paths whose contents make the results; the reports and data under docs/ that the results stage
+#: writes are tracked too, and must not read as changed code
+CODE_PATHS = ("oceandiv", "conf", "recipes")
+
+
+def code_version(root: str | Path | None = None) -> str | None:
+    """The git commit of the ``oceandiv`` package that runs (of the checkout at ``root`` when given),
+    or None outside a git checkout: which
+    code produced a set of results. Uncommitted changes under :data:`CODE_PATHS` (tracked edits and
+    untracked files) append ``+ uncommitted changes <hash>``, the hash of those changes, so two
+    different edits of one commit never read as the same code; changes elsewhere (docs, README) do not."""
+    import hashlib
     import subprocess
 
-    root = Path(__file__).resolve().parents[2]
+    root = Path(root) if root is not None else Path(__file__).resolve().parents[2]
+
+    def git(*args: str) -> bytes:
+        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, timeout=30, check=True).stdout
+
     try:
-        head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"], capture_output=True,
-                              text=True, timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+        head = git("rev-parse", "--short=12", "HEAD").decode().strip()
+        diff = git("diff", "--binary", "HEAD", "--", *CODE_PATHS)
+        untracked = git("ls-files", "--others", "--exclude-standard", "-z", "--", *CODE_PATHS).split(b"\0")
     except (OSError, subprocess.SubprocessError):
         return None
-    return head + (" + uncommitted changes" if dirty else "")
+    untracked = sorted(u for u in untracked if u)
+    if not diff and not untracked:
+        return head
+    h = hashlib.sha256(diff)
+    for name in untracked:
+        h.update(b"\0" + name + b"\0")
+        path = root / name.decode()
+        if path.is_file():
+            h.update(path.read_bytes())
+    return f"{head} + uncommitted changes {h.hexdigest()[:8]}"
 
 
 def ensure_trained(cfg: Mapping, run_dir: str | Path, *, force: bool = False,
