@@ -75,6 +75,35 @@ def test_committed_reports_are_what_their_committed_inputs_say(report, data):
     assert text_lines(regenerated) == text_lines((root / report).read_text())
 
 
+@pytest.mark.parametrize("report, data", REPORTS)
+def test_a_report_regenerated_from_its_committed_inputs_shows_the_committed_figures(report, data):
+    """The copied inputs hold no figures: regenerated from them (`recipes/results.py results_dir=<data>`)
+    the report linked the figures as missing instead of the copies beside its inputs."""
+    from oceandiv.experiments.results_md import results_markdown
+
+    root = README.parent
+    regenerated = results_markdown(root / data, root / report, docs_dir=(root / data).parent)
+    links = [ln for ln in regenerated.splitlines() if ln.startswith("![")]
+    assert links and links == [ln for ln in (root / report).read_text().splitlines() if ln.startswith("![")]
+    assert "missing.*" not in regenerated
+
+
+def test_a_single_sea_section_names_the_sea_its_stage_ran_in(tmp_path):
+    """A later invocation's preset (here one naming VES for Fig. 5) must not relabel the ES numbers."""
+    import json
+    import shutil
+
+    from oceandiv.experiments.results_md import results_markdown
+
+    data = tmp_path / "data"
+    shutil.copytree(README.parent / "docs/figures/paper_es/data", data)
+    man = json.loads((data / "manifest.json").read_text())
+    man["preset"]["fig5"]["sea_state"] = "ves"
+    (data / "manifest.json").write_text(json.dumps(man))
+    md = results_markdown(data, tmp_path / "R.md")
+    assert "## Fig. 5 — S-surface vs PID vs SMC under one policy (ES)" in md.splitlines()
+
+
 # the reports committed since their runs' per-episode data is copied beside them
 @pytest.mark.parametrize("data", ["docs/figures/data", "docs/figures/paper_ideal/data", "docs/figures/paper_es/data",
                                   "docs/figures/paper_ves/data"])

@@ -559,6 +559,37 @@ def test_results_md_refuses_a_directory_that_is_not_a_reproduction(tmp_path):
     assert md.read_text() == "the committed report"
 
 
+def test_a_failed_rerun_leaves_no_record_passing_its_outputs_as_up_to_date(quick, tmp_path, monkeypatch):
+    """A stage rerun rewrites its CSVs in place: a failure half-way left them beside the old settings'
+    stage.json, so going back to those settings skipped the stage as up to date on mixed outputs."""
+    import oceandiv.experiments.pipeline as pipeline
+
+    out = tmp_path / "quick"
+    shutil.copytree(quick[0], out)
+    cfg = compose_config(["preset=quick", f"out_dir={out}", "stages=[fig4]", "train=false"], config_name="reproduce")
+    logs = []
+    reproduce(cfg, log=logs.append)
+    assert any("[fig4] up to date, skipped" in m for m in logs)  # the copy's stage.json stands
+    record = out / "fig4_training" / "stage.json"
+    assert record.is_file()
+
+    def fail_half_way(stage, preset, out_dir, run_dirs, device):
+        (out_dir / "fig4_training" / "fig4_final.csv").write_text("half-written\n")
+        raise RuntimeError("killed half-way")
+
+    monkeypatch.setattr(pipeline, "_run_stage", fail_half_way)
+    wider = compose_config(["preset=quick", f"out_dir={out}", "stages=[fig4]", "train=false", "+preset.fig4.settle_tol=0.2"],
+                           config_name="reproduce")
+    with pytest.raises(RuntimeError, match="killed half-way"):
+        reproduce(wider, log=logs.append)
+    assert not record.exists()
+    monkeypatch.undo()
+    logs.clear()
+    reproduce(cfg, log=logs.append)  # the first settings again: recomputed, not skipped
+    assert any("[fig4] running" in m for m in logs) and record.is_file()
+    assert read_csv(out / "fig4_training" / "fig4_final.csv")
+
+
 def test_a_second_invocation_reuses_the_trained_runs(quick):
     out, _ = quick
     ckpt = out / "runs" / "td3_es_s_surface_s0" / "checkpoints" / "last.pt"
@@ -1026,7 +1057,7 @@ def test_plan_lists_each_needed_run_once_and_presets_are_checked(tmp_path):
     ("fig4", "settle_tol", 0, r"preset.fig4.settle_tol must be a number > 0 \(the settling band"),
     # quick: 2 episodes a run; 2 + ceil(0.1 x 2) > 2 failed only in the fig4 stage, after the training
     ("fig4", "window", 2, r"preset.fig4.window=2 and preset.fig4.final_frac=0.1 \(the last 1 episodes\) do not fit "
-                          r"the runs' 2 episodes"),
+                          r"the shortest run's 2 episodes"),
     ("fig6", "sea_state", "calm", r"preset.fig6.sea_state must be one of \['es', 'ideal', 'ves'\], got 'calm'"),
     ("fig3", "stages", [0, 0.5, 1], r"preset.fig3.stages \[0, 0.5, 1\] mixes step indices"),
     ("fig3", "stages", [0, 5], r"preset.fig3.stages: step index 5 outside \[0, 4\] for n_steps=5"),  # quick: 5 steps
@@ -1045,6 +1076,15 @@ def test_every_stage_setting_is_checked_before_any_training(stage, key, value, m
         reproduce({**cfg, "preset": missing}, log=lambda m: None)
     # a stage that does not run needs no settings
     assert reproduce({**cfg, "preset": missing, "stages": ["fig4"], "plan_only": True}, log=lambda m: None)["plan"]
+
+
+def test_fig4_window_is_checked_against_the_shortest_run(tmp_path):
+    """The check read the first run's budget only: a shorter TD3 budget passed, then failed after training."""
+    cfg = compose_config(["preset=quick", f"out_dir={tmp_path}"], config_name="reproduce")
+    preset = {**cfg["preset"], "agent_overrides": {**cfg["preset"]["agent_overrides"], "td3": ["train.episodes=1"]}}
+    with pytest.raises(ValueError, match=r"do not fit the shortest run's 1 episodes"):
+        reproduce({**cfg, "preset": preset, "stages": ["fig4"]}, log=lambda m: None)
+    assert not (tmp_path / "runs").exists()
 
 
 def test_record_recipe_refuses_candidates_of_a_td3_checkpoint_by_name(quick, tmp_path):

@@ -104,12 +104,12 @@ def _check_preset(p: Mapping, stages: Sequence[str] = STAGES) -> None:
         # the settling test needs the first window and the end-of-training episodes apart: else the
         # stage fails once every run is trained
         f = p.get("fig4") or {}
-        n = int(preset_run_config(stage_runs("fig4", p)[0], p)["train"]["episodes"])
+        n = min(int(preset_run_config(r, p)["train"]["episodes"]) for r in stage_runs("fig4", p))
         window, frac = min(int(f.get("window", 10)), n), float(f.get("final_frac", 0.1))
         tail = end_episodes(n, frac)
         if window + tail > n:
             raise ValueError(f"preset.fig4.window={f.get('window', 10)} and preset.fig4.final_frac={frac} (the last "
-                             f"{tail} episodes) do not fit the runs' {n} episodes: window + last episodes must be "
+                             f"{tail} episodes) do not fit the shortest run's {n} episodes: window + last episodes must be "
                              f"<= {n}")
     if "fig3" in stages:
         from oceandiv.experiments.candidates import stage_steps
@@ -473,7 +473,7 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     usable, to_train = [], []
     for r in states:
         kind = r.why.kind if r.why else None
-        if kind is None and (not r.loaded_by or not train):
+        if kind is None:  # complete (with its checkpoint where a stage loads it): nothing to train
             usable.append(r)
         elif not train:
             raise ValueError(f"run {r.spec.name} in {out / 'runs'} is {r.why}, and train=false")
@@ -547,6 +547,9 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
             continue
         if force and stage_dir.exists():
             shutil.rmtree(stage_dir)
+        # outputs rewritten in place: a run that fails half-way must not leave them beside the old
+        # settings' record, which would pass them as up to date for those settings
+        (stage_dir / "stage.json").unlink(missing_ok=True)
         log(f"[{stage}] running -> {stage_dir}")
         t0 = time.perf_counter()
         outputs = _run_stage(stage, preset, out, run_dirs, device)

@@ -88,30 +88,50 @@ def _by_list(rows: Sequence[Mapping], *keys: str) -> dict:
 
 
 class _Fig:
+    """A figure's markdown: the stage's PNG, copied into ``docs_dir`` when given; a report regenerated
+    from its copied inputs (``<docs_dir>/data``, which hold no figures) links the copy already in
+    ``docs_dir``. The caption names the folder the stage wrote the PNG and PDF to (its ``stage.json``)."""
+
     def __init__(self, results: Path, md_path: Path, docs_dir: Path | None):
         self.results, self.md_dir, self.docs = results, md_path.parent, docs_dir
 
     def __call__(self, stage_dir: str, name: str, caption: str) -> str:
         src = self.results / stage_dir / name
-        if not src.is_file():
+        copied = self.docs / name if self.docs is not None else None
+        if src.is_file():
+            dst = src
+            if copied is not None:
+                self.docs.mkdir(parents=True, exist_ok=True)
+                if not copied.exists() or not copied.samefile(src):
+                    shutil.copyfile(src, copied)
+                dst = copied
+        elif copied is not None and copied.is_file():
+            dst = copied
+        else:
             return f"*Figure `{name}` missing.*\n"
-        dst = src
-        if self.docs is not None:
-            self.docs.mkdir(parents=True, exist_ok=True)
-            dst = self.docs / name
-            shutil.copyfile(src, dst)
         rel = os.path.relpath(dst, self.md_dir)
         return (f"![{caption}]({rel})\n\n*{caption}* (`{name}`, PDF beside it in "
-                f"`{_shown_path(self.results / stage_dir, self.md_dir)}`)\n")
+                f"`{_shown_path(self._written_to(stage_dir, name), self.md_dir)}`)\n")
+
+    def _written_to(self, stage_dir: str, name: str) -> Path:
+        """The folder the stage wrote ``name`` to, from its ``stage.json`` outputs, else ``results/stage_dir``."""
+        rec = _read_json(self.results / stage_dir / "stage.json") or {}
+        for value in (rec.get("outputs") or {}).values():
+            if isinstance(value, str) and Path(value).name == name:
+                return Path(value).parent
+        return self.results / stage_dir
 
 
 def _shown_path(path: Path, md_dir: Path) -> str:
-    """``path`` relative to the report's folder when it lies below it (``results/large/...``), else as given."""
-    try:
-        if path.resolve() != md_dir.resolve() and path.resolve().is_relative_to(md_dir.resolve()):
-            return Path(os.path.relpath(path.resolve(), md_dir.resolve())).as_posix()
-    except (OSError, ValueError):
-        pass
+    """``path`` relative to the report's folder when it lies below it (``results/large/...``), else
+    relative to the checkout this package runs from when below it (an absolute ``out_dir`` in the
+    repository reads as the relative one, ``results/paper_es``), else as given."""
+    for base in (md_dir, Path(__file__).resolve().parents[2]):
+        try:
+            if path.resolve() != base.resolve() and path.resolve().is_relative_to(base.resolve()):
+                return Path(os.path.relpath(path.resolve(), base.resolve())).as_posix()
+        except (OSError, ValueError):
+            pass
     return str(path)
 
 
@@ -491,11 +511,12 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
     seas = list(dict.fromkeys(r["sea_state"] for r in rows))
     out[0] = "## Table II — controllers under " + " and ".join(SEA_NAMES.get(s, s) for s in seas)
     # the settings the stage ran with (a later invocation's preset may differ), else the preset's
-    t = (((_stage_record(results, "table2") or {}).get("spec") or {}).get("settings")
-         or man.get("preset", {}).get("table2", {}) or {})
+    spec = (_stage_record(results, "table2") or {}).get("spec") or {}
+    t = spec.get("settings") or man.get("preset", {}).get("table2", {}) or {}
     policy = t.get("policy", "per_controller")
+    trained_with = spec.get("controller") or man.get("preset", {}).get("controller")
     out.append(("Each controller's own diffusion-TD3 policy (trained with that controller)" if policy == "per_controller"
-                else f"One diffusion-TD3 policy per sea state, trained with {man.get('preset', {}).get('controller')}, "
+                else f"One diffusion-TD3 policy per sea state, trained with {trained_with}, "
                      "its autopilot swapped at evaluation") +
                f"; mean ± std over training seeds x {t.get('seeds')} evaluation envs x {t.get('episodes')} "
                f"episode(s) (n). Paper: {PAPER_SOURCE}, Table II.")
@@ -809,7 +830,10 @@ def _fig6_section(results: Path, fig: _Fig) -> tuple[str, list[str]]:
     if len(diff) >= 2:  # E[Q] is the selecting critic's value along each strategy's own episode
         q = {s: by[(s, "expected_q")] for s in diff}
         notes.append(note("Fig. 6, E[Q] among the diffusion candidates", q, "expected_q", max, "OA"))
-        notes.append(note("Fig. 6, E[Q] among the diffusion candidates", q, "expected_q", min, "CA4"))
+        # the paper's lowest is its last-ranked candidate (CA4 of its K = 5)
+        last = max((s for s in diff if s.startswith("CA") and s[2:].isdigit()), key=lambda s: int(s[2:]), default=None)
+        if last is not None:
+            notes.append(note("Fig. 6, E[Q] among the diffusion candidates", q, "expected_q", min, last))
     for m in ("sdr_mbps", "ssn"):
         if ("OA", m) in by and ("TD3", m) in by:
             notes.append(note(f"Fig. 6, {_LABELS[m]}, OA vs TD3", {s: by[(s, m)] for s in ("OA", "TD3")}, m, max, "OA"))
@@ -935,7 +959,9 @@ def results_markdown(results_dir: str | Path, md_path: str | Path, docs_dir: str
                                  (_fig5_section, "fig5", (results, fig)), (_fig6_section, "fig6", (results, fig)),
                                  (_fig3_section, "fig3", (results, fig))):
         text, n = safe(section, *args)
-        sea = ((man.get("preset") or {}).get(stage) or {}).get("sea_state")
+        # the sea the stage ran in (its stage.json; a later invocation's preset may name another), else the preset's
+        sea = ((((_stage_record(results, stage) or {}).get("spec") or {}).get("settings") or {}).get("sea_state")
+               or ((man.get("preset") or {}).get(stage) or {}).get("sea_state"))
         if text.startswith("## "):
             first, _, rest = text.partition("\n")
             if sea:  # the single-sea figures say which sea they were run in
