@@ -229,6 +229,31 @@ def test_table2_markdown_follows_an_edited_csv(tmp_path):
     assert body[0][4] == ""  # no paper value for this (made-up) cell
 
 
+def test_malformed_stage_csvs_are_named_with_what_is_wrong(tmp_path):
+    from oceandiv.experiments.fig4_training import load_curves
+    from oceandiv.experiments.results_md import _fig5_section
+
+    rows = [{"controller": "pid", "sea_state": "es", "metric": "ssn", "mean": 1.0, "std": 0.1, "n": 4,
+             "paper_mean": None}]
+    with pytest.raises(ValueError, match=r"t.csv is not a Table II CSV: it lacks columns \['paper_std'\]"):
+        table2_markdown(write_csv(rows, tmp_path / "t.csv"))
+    (tmp_path / "empty.csv").write_text("")
+    with pytest.raises(ValueError, match=r"empty.csv holds no rows"):
+        table2_markdown(tmp_path / "empty.csv")
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "training_curves.csv").write_text("episode,sdr_mbps,ssn,ec_w\n")  # a run stopped before its first episode
+    with pytest.raises(ValueError, match=r"training_curves.csv holds no episodes"):
+        load_curves({("es", "td3"): [run]})
+    stage = tmp_path / "res" / "fig5_controllers"
+    stage.mkdir(parents=True)
+    text, _ = _fig5_section(tmp_path / "res", None)
+    assert "fig5_errors.csv` is missing (run the `fig5` stage)" in text
+    (stage / "fig5_errors.csv").write_text("controller,metric,mean,std,n\n")
+    text, _ = _fig5_section(tmp_path / "res", None)
+    assert "fig5_errors.csv` holds no rows (run the `fig5` stage)" in text
+
+
 def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     out, _ = quick
     md = (out / "RESULTS.md").read_text()
@@ -341,7 +366,7 @@ def test_fig5_and_table2_refuse_a_policy_whose_episodes_may_end_early(tmp_path, 
 
     swap = {c: {"controller": compose_config([f"controller={c}"])["controller"]} for c in ("pid", "smc")}
     with pytest.raises(ValueError, match=r"Table II cell \(pid, es\): .* trained with env.terminate_on_collision=true; "
-                                         r"Table II compares episodes that run to their full length"):
+                                         r"Table II needs episodes that run to their full length"):
         evaluate_table2([Table2Cell("pid", "es", [ckpt], swap["pid"], "s_surface")], tmp_path / "t2")
     good = Trainer(compose_config([*TINY, "agent=td3"]), tmp_path / "good").checkpoint()
 
@@ -588,6 +613,27 @@ def test_a_failed_rerun_leaves_no_record_passing_its_outputs_as_up_to_date(quick
     reproduce(cfg, log=logs.append)  # the first settings again: recomputed, not skipped
     assert any("[fig4] running" in m for m in logs) and record.is_file()
     assert read_csv(out / "fig4_training" / "fig4_final.csv")
+
+
+def test_force_on_some_stages_keeps_the_records_of_the_others(quick, tmp_path):
+    """force=true emptied the whole manifest: the stages it did not redo kept their folders and CSVs
+    but lost their commits, outputs and wall times, and the report said "not recorded"."""
+    out = tmp_path / "quick"
+    shutil.copytree(quick[0], out)
+    before = json.loads((out / "manifest.json").read_text())
+    cfg = compose_config(["preset=quick", f"out_dir={out}", "stages=[fig4]", "train=false", "force=true"],
+                         config_name="reproduce")
+    logs = []
+    man = reproduce(cfg, log=logs.append)
+    assert any("[fig4] running" in m for m in logs)
+    assert man["stages"]["fig5"] == before["stages"]["fig5"] and man["stages"]["table2"] == before["stages"]["table2"]
+    assert man["stages"]["fig4"]["finished_at"] >= before["stages"]["fig4"]["finished_at"]
+    assert set(man["runs"]) == set(before["runs"])  # fig4's runs noted again, the others kept
+    assert [i["stages"] for i in man["invocations"]][-1] == ["fig4"] and len(man["invocations"]) > 1
+    # over every stage it records, force starts afresh
+    only_fig4 = {**man, "stages": {"fig4": man["stages"]["fig4"]}}
+    (out / "manifest.json").write_text(json.dumps(only_fig4))
+    assert len(reproduce(cfg, log=logs.append)["invocations"]) == 1
 
 
 def test_a_second_invocation_reuses_the_trained_runs(quick):
@@ -1466,6 +1512,16 @@ def test_table2_orders_are_tested_over_training_seeds_not_episodes(tmp_path):
     assert text.startswith("## Table II — controllers under ideal") and "Ours / paper" not in text
     assert notes[0] == ("ideal, SDR (Mbit/s) (t-test over each cell's 6 episodes, one training seed's policy): "
                         "highest ours PID (13.0)."), notes
+    # a controller of ours the paper's Table II lacks: still ordered (the note was dropped), the paper's
+    # choice among its own controllers not set against ours
+    one_seed = [{**r, "train_seed": 0} for r in eps]
+    write_csv(one_seed + [{**r, "controller": "mpc"} for r in one_seed if r["controller"] == "s_surface"],
+              tmp_path / "table2" / "table2_episodes.csv")
+    write_csv(table + [{**r, "controller": "mpc"} for r in table if r["controller"] == "s_surface"],
+              tmp_path / "table2" / "table2.csv")
+    _, notes = _table2_section(tmp_path, man)
+    assert notes[0] == ("ES, SDR (Mbit/s) (t-test over each cell's 6 episodes, one training seed's policy) (the "
+                        "paper has no mpc: its choice not compared): highest ours PID (13.0)."), notes
 
 
 def test_table2_pairs_the_seeds_means_when_each_seed_s_policy_ran_every_controller(tmp_path):
@@ -1706,7 +1762,7 @@ def test_fig4_seeds_add_runs_read_from_their_curves_alone(tmp_path, monkeypatch)
     reproduce({**cfg, "stages": ["results"]}, command="again", log=logs.append)
     md = (tmp_path / "RESULTS.md").read_text()
     when = r"[0-9-]+ [0-9:]+"
-    # force starts a new history; a command repeated in a row is shown once
+    # force over every stage computed before starts a new history; a command repeated in a row is shown once
     assert re.search(rf"- Commands recorded in the manifest, in order: `forced` \({when}; stages fig4\); then `again` "
                      rf"\(last at {when}, 2 invocations\)\n", md), md
     assert "- Machine (the latest invocation): " in md

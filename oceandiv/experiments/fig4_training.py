@@ -42,6 +42,8 @@ def load_curves(runs: Mapping[tuple[str, str], Sequence[str | Path]], metrics: S
         per = curves.setdefault(sea, {}).setdefault(agent, {m: [] for m in metrics})
         for d in dirs:
             rows = training_rows(d)
+            if not rows:
+                raise ValueError(f"{d}/training_curves.csv holds no episodes")
             missing = [m for m in metrics if m not in rows[0]]
             if missing:
                 raise ValueError(f"{d}/training_curves.csv lacks metrics {missing}")

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from oceandiv.experiments.io import write_csv
-from oceandiv.experiments.rollouts import TrajectoryLog, require_full_episodes
+from oceandiv.experiments.rollouts import TrajectoryLog, require_full_episodes, with_episode_s
 
 __all__ = ["FIG5_METRICS", "controller_experiment"]
 
@@ -56,8 +56,7 @@ def controller_experiment(checkpoint: str | Path, controllers: Mapping[str, Mapp
     overrides = {"sea_state": dict(sea_state)} if sea_state is not None else None
     agent, cfg = load_trained_agent(checkpoint, device=device, overrides=overrides)
     device = agent.device  # device=None: where load_trained_agent put it (CPU), not the run's config device
-    if episode_s is not None:
-        cfg["env"] = {**cfg["env"], "episode_s": float(episode_s)}
+    with_episode_s(cfg, episode_s)
     # the tracking statistics average whole trajectories: an env that ended early would add the steps after its end
     require_full_episodes(cfg, checkpoint, "controller_experiment", "Fig. 5")
     ep_rows, traj_rows, plot_traj, stats = [], [], {}, {}

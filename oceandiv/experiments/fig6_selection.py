@@ -24,7 +24,7 @@ from tensordict.nn import TensorDictSequential
 from oceandiv.experiments.candidates import ExecutedQ, RankedCandidatePolicy
 from oceandiv.experiments.fig3_candidates import sibling_key
 from oceandiv.experiments.io import write_csv
-from oceandiv.experiments.rollouts import TrajectoryLog, require_full_episodes, run_from, shared_start
+from oceandiv.experiments.rollouts import TrajectoryLog, require_full_episodes, run_from, shared_start, with_episode_s
 from oceandiv.training.evaluation import summarize
 
 __all__ = ["FIG6_METRICS", "ENV_GROUPS", "selection_experiment", "strategy_labels"]
@@ -61,8 +61,7 @@ def selection_experiment(diffusion_checkpoint: str | Path, td3_checkpoint: str |
     device = agent.device  # device=None: where load_trained_agent put it (CPU), not the run's config device
     if agent.diffusion_actor is None:
         raise ValueError(f"checkpoint {str(diffusion_checkpoint)!r} holds agent {agent.name!r}; Fig. 6 needs diffusion_td3")
-    if episode_s is not None:
-        cfg["env"] = {**cfg["env"], "episode_s": float(episode_s)}
+    with_episode_s(cfg, episode_s)
     require_full_episodes(cfg, diffusion_checkpoint, "selection_experiment", "Fig. 6")
     k = agent.diffusion_actor.n_candidates
     labels = strategy_labels(k)
@@ -75,8 +74,7 @@ def selection_experiment(diffusion_checkpoint: str | Path, td3_checkpoint: str |
                           labels)}
     if td3_checkpoint is not None:
         td3, cfg_td3 = load_trained_agent(td3_checkpoint, device=device)
-        if episode_s is not None:
-            cfg_td3["env"] = {**cfg_td3["env"], "episode_s": float(episode_s)}
+        with_episode_s(cfg_td3, episode_s)
         _check_same_task(cfg, cfg_td3, str(diffusion_checkpoint), str(td3_checkpoint))
         require_full_episodes(cfg_td3, td3_checkpoint, "selection_experiment", "Fig. 6")
         keys = td3.td3_loss.tensor_keys

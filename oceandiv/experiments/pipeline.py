@@ -444,7 +444,8 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     """Run the reproduction described by ``cfg`` (the composed ``conf/reproduce.yaml``): keys
     ``preset``, ``out_dir``, ``stages``, ``train`` (False: fail on a missing run instead of
     training it), ``train_jobs`` (runs trained at once, each in its own process), ``force``
-    (retrain and recompute everything in ``out_dir``), ``plan_only`` (only list the runs),
+    (recompute the requested stages and, with ``train``, retrain the runs they need; the other
+    stages' folders and manifest records stay), ``plan_only`` (only list the runs),
     ``device``, ``threads``. Returns the manifest (also written to
     ``<out_dir>/manifest.json``)."""
     from oceandiv.config import bool_setting, names_setting, resolve_device, set_threads
@@ -494,7 +495,14 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
 
     man = _Manifest(out)
     if force:
-        man.data = {}
+        # only the records of what this call redoes: the other stages' folders stay, and their
+        # records (commit, wall time, outputs) still describe them in the report
+        for stage in stages:
+            man.data.get("stages", {}).pop(stage, None)
+        for r in states:
+            man.data.get("runs", {}).pop(r.spec.name, None)
+        if not set(man.data.get("stages", {})) - {"results"}:  # nothing computed earlier remains (the
+            man.data = {}                                      # report is regenerated): a fresh record
     now = time.strftime("%Y-%m-%d %H:%M:%S")
     man.data.setdefault("started", now)
     # the invocations recorded here, in order: a report combining stages (or runs) of several names them

@@ -65,7 +65,8 @@ def _read(path: Path) -> list[dict] | None:
 
 
 def _missing(stage: str, path: Path) -> str:
-    return f"*Not in this reproduction: `{path}` is missing (run the `{stage}` stage).*\n"
+    what = "holds no rows" if path.is_file() else "is missing"
+    return f"*Not in this reproduction: `{path}` {what} (run the `{stage}` stage).*\n"
 
 
 def _open_section(title: str, stage: str, path: Path) -> tuple[list[str], list | None]:
@@ -544,7 +545,7 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
         for m, best in (("sdr_mbps", max), ("ssn", max), ("ec_w", min)):
             ours = {c: units.get((c, s, mm), r) for (c, s, mm), r in by.items() if s == sea and mm == m}
             paper = {c: v[m][0] for (c, s), v in PAPER_TABLE2.items() if s == sea and m in v and c in ours}
-            if len(ours) >= 2 and len(paper) in (0, len(ours)):
+            if len(ours) >= 2:
                 sea_rows = [r for r in ep_rows or [] if r["sea_state"] == sea]
                 if all((c, sea, m) in units for c in ours):
                     # over the seeds' means; with one policy per seed (shared), each seed's policy was
@@ -566,8 +567,12 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
                                  f"seed's mean ({episodes_csv.name}) are missing or incomplete.")
                     continue
                 over = _table2_unit(sea, m, ours, units, n_seeds, pairs)
+                # the paper's best is comparable only among the same controllers
+                uncovered = [CONTROLLER_NAMES.get(c, c) for c in ours if c not in paper]
+                if paper and uncovered:
+                    over += f" (the paper has no {', '.join(uncovered)}: its choice not compared)"
                 notes.append(_order_note(f"{SEA_NAMES.get(sea, sea)}, {_LABELS[m]}{over}", ours, best,
-                                         best(paper, key=paper.get) if paper else None,
+                                         best(paper, key=paper.get) if paper and not uncovered else None,
                                          lambda c: CONTROLLER_NAMES.get(c, c), pairs))
     return "\n".join(out) + "\n", notes
 

@@ -21,7 +21,8 @@ from oceandiv.envs.data_collection import DataCollectionEnv
 from oceandiv.envs.transforms import unwrap
 from oceandiv.training.builders import keys_for, make_env, make_transformed_env
 
-__all__ = ["SharedStart", "start_state", "tile", "shared_start", "run_from", "TrajectoryLog", "require_full_episodes"]
+__all__ = ["SharedStart", "start_state", "tile", "shared_start", "run_from", "TrajectoryLog", "require_full_episodes",
+           "with_episode_s"]
 
 
 @dataclass
@@ -45,6 +46,14 @@ def require_full_episodes(cfg: Mapping, checkpoint, what: str, figure: str) -> N
     if cfg["env"].get("terminate_on_collision", False):
         raise ValueError(f"{what}: {checkpoint} was trained with env.terminate_on_collision=true; {figure} needs "
                          "episodes that run to their full length")
+
+
+def with_episode_s(cfg: dict, episode_s: float | None) -> dict:
+    """``cfg`` with ``env.episode_s`` (s) replaced when ``episode_s`` is given: an experiment's episodes
+    may be shorter or longer than the run's training episodes. The ``env`` group is copied, not edited."""
+    if episode_s is not None:
+        cfg["env"] = {**cfg["env"], "episode_s": float(episode_s)}
+    return cfg
 
 
 def _check_count(name: str, v) -> None:

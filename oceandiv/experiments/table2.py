@@ -21,6 +21,7 @@ from pathlib import Path
 from oceandiv.config import run_seed
 from oceandiv.experiments.io import read_csv, write_csv
 from oceandiv.experiments.paper import PAPER_TABLE2
+from oceandiv.experiments.rollouts import require_full_episodes, with_episode_s
 from oceandiv.training.evaluation import summarize
 
 __all__ = ["TABLE2_METRICS", "Table2Cell", "evaluate_table2", "summarize_table2", "table2_markdown",
@@ -87,20 +88,15 @@ def evaluate_table2(cells: Sequence[Table2Cell], out_dir: str | Path, *, seeds: 
                                      f"{ckpt} {'was trained with' if label == 'trained_with' else 'evaluates'} "
                                      f"{label.replace('trained_with', 'controller')} {got!r} (set the cell's "
                                      "overrides or its label)")
-            env = evaluated["env"]
-            if env.get("terminate_on_collision", False):
-                # a cell's SSN and energy are per-episode sums: episodes cut at a collision would
-                # compare controllers over unequal lengths (the cell that collides more, less time)
-                raise ValueError(f"Table II cell ({cell.controller}, {cell.sea_state}): {ckpt} was trained with "
-                                 "env.terminate_on_collision=true; Table II compares episodes that run to their "
-                                 "full length (train with env.terminate_on_collision=false)")
+            # a cell's SSN and energy are per-episode sums: episodes cut at a collision would compare
+            # controllers over unequal lengths (the cell that collides more, less time)
+            require_full_episodes(evaluated, ckpt, f"Table II cell ({cell.controller}, {cell.sea_state})", "Table II")
     out = Path(out_dir)
     rows = []
     for cell in cells:
         for ckpt in cell.checkpoints:
             agent, cfg = load_trained_agent(ckpt, device=device, overrides=dict(cell.overrides))
-            if episode_s is not None:
-                cfg["env"] = {**cfg["env"], "episode_s": float(episode_s)}
+            with_episode_s(cfg, episode_s)
             if agent.diffusion_actor is not None:
                 agent.diffusion_actor.manual_seed(seed)
             _, ev = evaluate_agent(agent, cfg, episodes, seeds, seed=seed, baseline=False, device=device)
@@ -134,8 +130,10 @@ def table2_markdown(csv_path: str | Path) -> str:
     our ``mean ± std`` (n episodes) beside the paper's."""
     rows = read_csv(csv_path)
     need = {"controller", "sea_state", "metric", "mean", "std", "n", "paper_mean", "paper_std"}
-    if not rows or need - set(rows[0]):
-        raise ValueError(f"{csv_path} is not a Table II CSV (needs columns {sorted(need)})")
+    if not rows:
+        raise ValueError(f"{csv_path} holds no rows: it is not a Table II CSV (columns {sorted(need)})")
+    if missing := need - set(rows[0]):
+        raise ValueError(f"{csv_path} is not a Table II CSV: it lacks columns {sorted(missing)} (needs {sorted(need)})")
     cells = list(dict.fromkeys((r["controller"], r["sea_state"]) for r in rows))
     metrics = list(dict.fromkeys(r["metric"] for r in rows))
     by = {(r["controller"], r["sea_state"], r["metric"]): r for r in rows}
