@@ -17,7 +17,7 @@ out_dir: results/${preset.name}   # runs/, one folder per stage, manifest.json
 stages: [fig3, fig4, fig5, fig6, table2, results]
 train: true            # false: fail on a missing training run instead of training it
 train_jobs: 1          # training runs at once, one process each (e.g. the number of free cores)
-force: false           # retrain the requested stages' runs and recompute those stages
+force: false           # recompute the requested stages and, with train=true, retrain their runs
 plan_only: false       # true: list the training runs the stages need (and which exist), do nothing
 device: cpu            # of the experiments (training runs take theirs from the run config)
 threads: 1

@@ -116,6 +116,26 @@ def test_each_figure_stage_writes_non_empty_png_pdf_and_csv(quick, stage):
             assert len(read_csv(path)) >= 1
 
 
+def test_reference_rates_average_within_episodes_per_env_over_the_decision_period():
+    from oceandiv.experiments.fig5_controllers import reference_rates
+
+    episodes, steps, envs, auvs, dt = 2, 4, 3, 2, 0.5
+    depth = np.zeros((episodes, steps, envs, auvs))
+    yaw = np.zeros_like(depth)
+    depth[0, :, 1, 0] = [10.0, 11.0, 10.0, 12.0]  # |changes| 1, 1, 2 over 3 decisions of 0.5 s: 8/3 m/s
+    depth[1, :, 1, 0] = 50.0  # the next episode starts elsewhere: no change counted across the boundary
+    depth[0, :, 1, 1] = 20.0  # a hovering AUV holds its reference: zero
+    yaw[1, :, 2, 1] = [3.1, -3.1, -3.0, -3.0]  # across +-pi: wrapped changes 2 pi - 6.2 and 0.1
+    y, d = reference_rates(yaw, depth, dt)
+    assert y.shape == d.shape == (episodes, envs)
+    want_d = np.zeros((episodes, envs))
+    want_d[0, 1] = (8.0 / 3.0) / auvs
+    np.testing.assert_allclose(d, want_d, atol=1e-12)
+    want_y = np.zeros((episodes, envs))
+    want_y[1, 2] = ((2 * np.pi - 6.2 + 0.1) / 3 / dt) / auvs
+    np.testing.assert_allclose(y, want_y, atol=1e-9)
+
+
 def test_csvs_hold_the_expected_shapes(quick):
     out, _ = quick
     paths = read_csv(out / "fig3_candidates" / "fig3_paths.csv")
@@ -630,10 +650,36 @@ def test_force_on_some_stages_keeps_the_records_of_the_others(quick, tmp_path):
     assert man["stages"]["fig4"]["finished_at"] >= before["stages"]["fig4"]["finished_at"]
     assert set(man["runs"]) == set(before["runs"])  # fig4's runs noted again, the others kept
     assert [i["stages"] for i in man["invocations"]][-1] == ["fig4"] and len(man["invocations"]) > 1
+    # a forced call that fails before reaching its stage (here in training) leaves that stage to be
+    # recomputed, not skipped as up to date without a record
+    import oceandiv.experiments.pipeline as pipeline
+
+    def training_fails(*a, **k):
+        raise RuntimeError("training failed")
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(pipeline, "ensure_trained", training_fails)
+        with pytest.raises(RuntimeError, match="training failed"):
+            reproduce({**cfg, "train": True}, log=logs.append)
+    assert not (out / "fig4_training" / "stage.json").exists() and (out / "fig5_controllers" / "stage.json").is_file()
+    logs.clear()
+    man = reproduce(cfg, log=logs.append)
+    assert any("[fig4] running" in m for m in logs) and "code" in man["stages"]["fig4"]
     # over every stage it records, force starts afresh
     only_fig4 = {**man, "stages": {"fig4": man["stages"]["fig4"]}}
     (out / "manifest.json").write_text(json.dumps(only_fig4))
     assert len(reproduce(cfg, log=logs.append)["invocations"]) == 1
+
+
+def test_a_results_directory_without_its_figures_does_not_show_older_copies(tmp_path):
+    """Only a report regenerated from its copied inputs (<docs_dir>/data) links the copies in docs_dir;
+    a results directory whose PNGs are gone says so, not show the previous report's figures."""
+    from oceandiv.experiments.results_md import results_markdown
+
+    res = tmp_path / "results"
+    shutil.copytree(ROOT / "docs/figures/paper_es/data", res)
+    md = results_markdown(res, tmp_path / "R.md", docs_dir=ROOT / "docs/figures/paper_es")
+    assert md.count("*Figure `") == 5 and "![" not in md
 
 
 def test_a_second_invocation_reuses_the_trained_runs(quick):

@@ -30,7 +30,7 @@ import numpy as np
 from oceandiv.experiments.io import write_csv
 from oceandiv.experiments.rollouts import TrajectoryLog, require_full_episodes, with_episode_s
 
-__all__ = ["FIG5_METRICS", "controller_experiment"]
+__all__ = ["FIG5_METRICS", "controller_experiment", "reference_rates"]
 
 FIG5_METRICS = ("yaw_err_mean", "yaw_err_std", "yaw_mse", "depth_err_mean", "depth_err_std", "depth_mse", "fin_tv",
                 "yaw_err_mean_moving", "yaw_err_std_moving", "depth_err_mean_moving", "depth_err_std_moving",
@@ -39,6 +39,16 @@ FIG5_METRICS = ("yaw_err_mean", "yaw_err_std", "yaw_mse", "depth_err_mean", "dep
 
 def _wrap(x: np.ndarray) -> np.ndarray:
     return np.arctan2(np.sin(x), np.cos(x))
+
+
+def reference_rates(yaw_ref: np.ndarray, depth_ref: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """How fast a policy moved its references: the mean |change| between consecutive decisions of the
+    yaw (rad, wrapped) and depth (m) references ``[episodes, steps, envs, AUVs]``, over the decision
+    period ``dt`` (s), averaged over the steps of each episode (never across two) and the fleet:
+    ``(yaw rad/s, depth m/s)``, each ``[episodes, envs]``. A reference held (a hovering AUV) adds zero."""
+    yaw = np.abs(_wrap(np.diff(yaw_ref, axis=1))).mean((1, 3)) / dt
+    depth = np.abs(np.diff(depth_ref, axis=1)).mean((1, 3)) / dt
+    return yaw, depth
 
 
 def controller_experiment(checkpoint: str | Path, controllers: Mapping[str, Mapping], out_dir: str | Path, *,
@@ -78,10 +88,8 @@ def controller_experiment(checkpoint: str | Path, controllers: Mapping[str, Mapp
         depth_e = arr["depth_ref"].reshape(eta.shape[:-1]) - eta[..., 2]
         yaw_mse = (yaw_e ** 2).mean((1, 3))  # [episodes, envs], fleet mean
         depth_mse = (depth_e ** 2).mean((1, 3))
-        refs = {k: arr[k].reshape(eta.shape[:-1]) for k in ("yaw_ref", "depth_ref")}
-        dt = float(base.cfg.rl_dt_s)
-        yaw_rate = np.abs(_wrap(np.diff(refs["yaw_ref"], axis=1))).mean((1, 3)) / dt  # within episodes only
-        depth_rate = np.abs(np.diff(refs["depth_ref"], axis=1)).mean((1, 3)) / dt
+        yaw_rate, depth_rate = reference_rates(arr["yaw_ref"].reshape(eta.shape[:-1]),
+                                               arr["depth_ref"].reshape(eta.shape[:-1]), float(base.cfg.rl_dt_s))
         for r in rows:
             r2 = {"controller": name, "episode": r["episode"], "env": r["env"],
                   "yaw_mse": float(yaw_mse[r["episode"], r["env"]]), "depth_mse": float(depth_mse[r["episode"], r["env"]]),

@@ -481,7 +481,7 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
         elif kind == "other_config":
             # ensure_trained refuses it too, but only when it reaches it: after the runs before it trained
             raise ValueError(f"run {r.spec.name} in {out / 'runs'} is {r.why}; delete {r.run_dir}, pass "
-                             "force=true to retrain every run, or choose another out_dir")
+                             "force=true to retrain the requested stages' runs, or choose another out_dir")
         elif kind == "no_checkpoint" or kind == "short" and not checkpoint_path(r.run_dir).is_file():
             # finished, but its checkpoint is gone: retraining it from scratch (to load its policy, or to
             # extend it to more episodes) would silently replace its curves and cost its whole budget
@@ -499,6 +499,8 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
         # records (commit, wall time, outputs) still describe them in the report
         for stage in stages:
             man.data.get("stages", {}).pop(stage, None)
+            if stage in STAGE_DIRS:  # with its record: a call failing before the stage reruns must not skip it
+                (out / STAGE_DIRS[stage] / "stage.json").unlink(missing_ok=True)
         for r in states:
             man.data.get("runs", {}).pop(r.spec.name, None)
         if not set(man.data.get("stages", {})) - {"results"}:  # nothing computed earlier remains (the

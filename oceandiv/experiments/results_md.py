@@ -106,13 +106,19 @@ class _Fig:
                 if not copied.exists() or not copied.samefile(src):
                     shutil.copyfile(src, copied)
                 dst = copied
-        elif copied is not None and copied.is_file():
-            dst = copied
+        elif copied is not None and copied.is_file() and self._from_copied_inputs():
+            dst = copied  # not for a results directory that lost its PNG: that would show an older figure
         else:
             return f"*Figure `{name}` missing.*\n"
         rel = os.path.relpath(dst, self.md_dir)
         return (f"![{caption}]({rel})\n\n*{caption}* (`{name}`, PDF beside it in "
                 f"`{_shown_path(self._written_to(stage_dir, name), self.md_dir)}`)\n")
+
+    def _from_copied_inputs(self) -> bool:
+        try:
+            return self.results.resolve() == (self.docs / "data").resolve()
+        except OSError:
+            return False
 
     def _written_to(self, stage_dir: str, name: str) -> Path:
         """The folder the stage wrote ``name`` to, from its ``stage.json`` outputs, else ``results/stage_dir``."""

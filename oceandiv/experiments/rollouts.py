@@ -45,12 +45,13 @@ def require_full_episodes(cfg: Mapping, checkpoint, what: str, figure: str) -> N
     (:func:`run_from`) or be compared over fewer steps."""
     if cfg["env"].get("terminate_on_collision", False):
         raise ValueError(f"{what}: {checkpoint} was trained with env.terminate_on_collision=true; {figure} needs "
-                         "episodes that run to their full length")
+                         "episodes that run to their full length (train with env.terminate_on_collision=false)")
 
 
 def with_episode_s(cfg: dict, episode_s: float | None) -> dict:
-    """``cfg`` with ``env.episode_s`` (s) replaced when ``episode_s`` is given: an experiment's episodes
-    may be shorter or longer than the run's training episodes. The ``env`` group is copied, not edited."""
+    """Set ``cfg``'s ``env.episode_s`` (s) when ``episode_s`` is given, in place (and return ``cfg``): an
+    experiment's episodes may be shorter or longer than the run's training episodes. The ``env``
+    group is replaced by an edited copy, so a config sharing it is left alone."""
     if episode_s is not None:
         cfg["env"] = {**cfg["env"], "episode_s": float(episode_s)}
     return cfg

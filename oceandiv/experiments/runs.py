@@ -147,7 +147,10 @@ def code_version(root: str | Path | None = None) -> str | None:
 
     try:
         head = git("rev-parse", "--short=12", "HEAD").decode().strip()
-        diff = git("diff", "--binary", "HEAD", "--", *CODE_PATHS)
+        # the bytes of the change alone, whatever the user's git settings (colour, external diff
+        # tools, textconv) and however long abbreviated object ids grow
+        diff = git("diff", "--no-ext-diff", "--no-textconv", "--no-color", "--full-index", "--binary", "HEAD",
+                   "--", *CODE_PATHS)
         untracked = git("ls-files", "--others", "--exclude-standard", "-z", "--", *CODE_PATHS).split(b"\0")
     except (OSError, subprocess.SubprocessError):
         return None
