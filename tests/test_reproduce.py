@@ -822,7 +822,9 @@ def test_code_version_tells_apart_uncommitted_code_but_not_docs(tmp_path):
     assert code_version(tmp_path) == head
     (tmp_path / "conf/new.yaml").write_text("k: 2\n")  # an untracked config is code too
     assert code_version(tmp_path) not in (head, one, two)
-    assert code_version(tmp_path / "docs" / "nowhere") is None  # outside a checkout
+    plain = tmp_path.parent / f"{tmp_path.name}_plain"
+    plain.mkdir()
+    assert code_version(plain) is None  # outside a checkout
 
 
 def test_ensure_trained_skips_resumes_and_refuses_another_config(tmp_path, monkeypatch):
