@@ -748,6 +748,41 @@ def test_rank_zero_is_the_critics_choice_and_ranks_follow_q(tiny_agent):
             assert torch.equal(out["agents", "candidate_index"], ref["agents", "candidate_index"])
 
 
+def test_rank_zero_is_the_selectors_choice_on_ties_and_under_joint(tiny_agent, monkeypatch):
+    """Rank 0 (Fig. 6's OA) must be what the agent executes: argsort put a later tied candidate first,
+    and ranked each AUV alone where a joint selector picks one index for the fleet by the mean Q."""
+    cfg, env, agent = tiny_agent
+    actor, selector = agent.diffusion_actor, agent.policy.selector
+    td = env.reset()
+    actor.manual_seed(3)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        E, A, K = agent.eval_policy(td.clone())["agents", "candidate_q"].shape
+
+    def with_values(q):
+        monkeypatch.setattr(selector, "candidate_values", lambda tensordict, cand: q.clone())
+
+    def ranked(rank):
+        actor.manual_seed(3)
+        return RankedCandidatePolicy(actor, selector, torch.full((E,), rank))(td.clone())["agents", "candidate_index"]
+
+    def chosen():
+        actor.manual_seed(3)
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            return agent.eval_policy(td.clone())["agents", "candidate_index"]
+
+    tied = torch.zeros(E, A, K)
+    tied[..., 1] = tied[..., K - 1] = 1.0
+    with_values(tied)
+    assert (chosen() == 1).all() and torch.equal(ranked(0), chosen()) and (ranked(1) == K - 1).all()
+    assert A >= 2
+    q = torch.zeros(E, A, K)
+    q[:, 0, 1], q[:, 1, 1], q[:, 1, 2] = 3.0, 1.5, 2.0  # AUV 1 alone prefers 2; the fleet's mean, 1
+    with_values(q)
+    monkeypatch.setattr(selector, "joint", True)
+    assert (chosen() == 1).all() and torch.equal(ranked(0), chosen())
+    assert (ranked(1) == 2).all()  # the fleet's runner-up (mean 1.0), for every AUV
+
+
 def test_copies_of_one_start_propose_the_same_candidates(tiny_agent):
     """Figs. 3 and 6 execute each candidate in an env of its own, all copies of one start: the
     copies must rank / stage the very K candidates of one proposal, not each a fresh draw (a

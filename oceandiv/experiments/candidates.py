@@ -150,7 +150,8 @@ class RankedCandidatePolicy(TensorDictModuleBase):
 
     The K candidates of every env and AUV are proposed by ``actor`` and valued by ``selector``'s
     critic exactly as in :class:`~oceandiv.modules.selection.DiffusionPolicy`; rank ``r`` picks
-    the ``r``-th largest value per AUV. Writes the action, the chosen index, every candidate's Q
+    the ``r``-th largest value per AUV (of the fleet's mean value, one index for all AUVs, under the
+    selector's ``joint``), ties broken as argmax breaks them, so rank 0 is the agent's choice. Writes the action, the chosen index, every candidate's Q
     (``selector``'s keys) and the executed action's Q at ``q_key``. ``copies`` consecutive envs are
     copies of one start (Fig. 6: the K strategies of a start) and share the proposals' noise
     (:func:`shared_noise`): at the start they rank the very candidates OA chose from.
@@ -182,7 +183,10 @@ class RankedCandidatePolicy(TensorDictModuleBase):
             raise ValueError(f"RankedCandidatePolicy was built for {self.rank.numel()} envs, got a batch of "
                              f"{cand.shape[0]}")
         q = sel.candidate_values(tensordict, cand)  # [E, *rest, K]
-        order = q.argsort(-1, descending=True)
+        # ranked as the selector chooses: by the fleet's mean Q under joint, and ties in the order
+        # argmax breaks them (the first index), so that rank 0 is the agent's own choice
+        score = q.mean(-2, keepdim=True).expand_as(q) if getattr(sel, "joint", False) else q
+        order = score.argsort(dim=-1, descending=True, stable=True)
         rank = self.rank.view(-1, *([1] * (q.ndim - 1))).expand(*q.shape[:-1], 1)
         index = order.gather(-1, rank)  # [E, *rest, 1]
         action = cand.gather(-2, index.unsqueeze(-1).expand(*index.shape, cand.shape[-1])).squeeze(-2)
