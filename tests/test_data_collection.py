@@ -404,6 +404,19 @@ def test_autopilot_settings_the_env_owns_or_does_not_know_are_refused_by_name(ke
     assert make(1, autopilot={"pitch_gain": 2.0}).loop.autopilot.pitch_gain == 2.0
 
 
+def test_clipped_actions_are_counted_for_auvs_under_way_only():
+    """A hovering AUV's action is ignored (its references hold): out of range or not, nothing of it was
+    clipped into the simulation, so it is not counted as clipped."""
+    env = make(1, "ideal", seed=3)
+    td = env.reset()
+    env.hover_left[0, 1] = 5  # AUV 1 collecting
+    refs = env.depth_ref[0, 1].item(), env.yaw_ref[0, 1].item()
+    td.set(("agents", "action"), torch.tensor([[[2.0, 0.0, -3.0], [4.0, 4.0, 4.0]]]))
+    td = env.step(td)["next"]
+    assert td["episode", "actions_clipped"].item() == 2  # AUV 0's two entries
+    assert (env.depth_ref[0, 1].item(), env.yaw_ref[0, 1].item()) == refs
+
+
 def test_a_depth_reference_held_at_its_bound_is_counted():
     """a0 = 1 every step pushes AUV 0's reference down depth_step_m a step until it is held at the
     deepest seabed; each step that asks for more is counted (AUV 1, a0 = 0, never), and the count

@@ -678,8 +678,11 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
         cfg = self.cfg
         hovering = self.hover_left > 0
         clipped = action.clamp(-1.0, 1.0)
-        self.metrics["actions_clipped"] = self.metrics["actions_clipped"] + (clipped != action).sum((-1, -2))
         moving = ~hovering
+        # a hovering AUV's action is not applied at all (its references hold): only clipping that
+        # changed an applied action is counted
+        self.metrics["actions_clipped"] = (self.metrics["actions_clipped"]
+                                           + ((clipped != action) & moving.unsqueeze(-1)).sum((-1, -2)))
         asked = self.depth_ref + cfg.depth_step_m * clipped[..., 0]
         held = asked.clamp(cfg.min_depth_m * 0.5, cfg.seabed_depth_m[1])
         self.metrics["depth_ref_limited"] = self.metrics["depth_ref_limited"] + (moving & (held != asked)).sum(-1)
