@@ -503,6 +503,28 @@ def test_an_experiment_preset_on_the_tracking_task_says_which_key_to_drop():
         make_env(compose_config(["experiment=quick", "env=tracking", "device=cpu"]))
 
 
+def test_tracking_envs_of_a_batch_are_the_envs_run_alone_at_their_offset():
+    """first_env: a worker's tracking envs are those of one larger batch (make_env refused any offset,
+    so a second worker, or any resumed worker collection, failed inside its process)."""
+    from oceandiv.config import compose_config
+    from oceandiv.training.builders import make_env
+
+    cfg = compose_config(["env=tracking", "device=cpu", "sea_state=es"])
+    batch = make_env(cfg, n_envs=3, seed=4)
+    singles = [make_env(cfg, n_envs=1, seed=4, first_env=i) for i in range(3)]
+    action = torch.tensor([[0.3, -0.2]])
+    tdb = batch.reset()
+    tds = [s.reset() for s in singles]
+    for _ in range(4):
+        tdb = batch.step(tdb.set("action", action.expand(3, 2)))["next"].clone()
+        tds = [s.step(t.set("action", action))["next"].clone() for s, t in zip(singles, tds)]
+    for i in range(3):
+        torch.testing.assert_close(tdb["observation"][i], tds[i]["observation"][0])
+    assert not torch.equal(tdb["observation"][0], tdb["observation"][1])
+    with pytest.raises(ValueError, match="first_env must be an integer >= 0, got -1"):
+        TrackingEnv(first_env=-1)
+
+
 def test_tracking_refuses_non_finite_actions_and_counts_the_clipped_ones_per_episode():
     env = TrackingEnv(batch_size=2, sea_state="ideal")
     td = env.reset()

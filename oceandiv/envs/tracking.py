@@ -86,7 +86,9 @@ class TrackingEnv(SnapshotMixin, EnvBase):
     ``depth_ref_limited`` the steps whose depth reference was held at its bound (``depth_range_m``
     widened by 5 m, within the surface and ``water_depth_m``). A batch of envs draws what its envs
     would draw one by one, whenever some of them reset; the sea draws from a stream of its own, so a
-    seed gives the same start and targets in every sea state.
+    seed gives the same start and targets in every sea state. Env ``i`` draws from stream
+    ``(seed, first_env + i)`` (:func:`~oceandiv.rng.env_seeds`): a collection worker's envs are those
+    of one larger batch, and a resumed worker's new ones.
     :meth:`snapshot` / :meth:`restore` hold its full dynamic state (a run resumes exactly).
     """
 
@@ -94,8 +96,11 @@ class TrackingEnv(SnapshotMixin, EnvBase):
 
     def __init__(self, config: TrackingConfig | None = None, sea_state: SeaState | str = "ideal",
                  controller: str | dict | None = None, batch_size=(1,), seed: int = 0, device=None,
-                 dtype: torch.dtype = torch.float32):
+                 dtype: torch.dtype = torch.float32, first_env: int = 0):
         device = torch.device(device) if device is not None else torch.device("cpu")
+        if not (is_int(first_env) and first_env >= 0):
+            raise ValueError(f"first_env must be an integer >= 0, got {first_env!r}")
+        self.first_env = int(first_env)
         batch_size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
         if len(batch_size) != 1:
             raise ValueError(f"tracking batch_size must be [n_envs], got {list(batch_size)}")
@@ -105,7 +110,7 @@ class TrackingEnv(SnapshotMixin, EnvBase):
         E = batch_size[0]
         self.n_envs = E
         self.sim_dtype = dtype
-        self.rng = BatchRNG(env_seeds(checked_seed(seed), E), device=device)
+        self.rng = BatchRNG(env_seeds(checked_seed(seed), E, self.first_env), device=device)
         self.ocean_rng = BatchRNG(ocean_stream_seeds(self.rng.seed), device=device)
         ocean = Ocean(self.sea, (E,), water_depth_m=cfg.water_depth_m, device=device, dtype=dtype)
         ctrl = build_controller({**controller_config(controller), "dt": cfg.physics_dt_s})
@@ -157,7 +162,7 @@ class TrackingEnv(SnapshotMixin, EnvBase):
             snap["clipped"])
 
     def _set_seed(self, seed: int | None) -> None:
-        self.rng.reseed(env_seeds(checked_seed(seed), self.n_envs, device=self.device))
+        self.rng.reseed(env_seeds(checked_seed(seed), self.n_envs, self.first_env, device=self.device))
         self._reseed_derived()
 
     def _draw_targets(self, mask: torch.Tensor):

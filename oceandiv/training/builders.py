@@ -80,8 +80,8 @@ def make_env(cfg: Mapping[str, Any], n_envs: int | None = None, seed: int | None
     ``tracking`` (single-AUV reference tracking), with the ``sea_state`` and ``controller`` groups.
 
     ``n_envs``, ``seed`` and ``device`` override ``env.n_envs``, ``seed`` and ``device``; ``first_env``
-    is the index of the batch's first env among the run's (``data_collection`` only: a collection
-    worker's offset, so its envs are those of one larger batch)."""
+    is the index of the batch's first env among the run's (a collection worker's offset, so its envs
+    are those of one larger batch)."""
     env_cfg = to_dict(cfg["env"])
     name = env_cfg.pop("name", "data_collection")
     if name not in ENVS:
@@ -99,14 +99,13 @@ def make_env(cfg: Mapping[str, Any], n_envs: int | None = None, seed: int | None
                   seed=run_seed(cfg) if seed is None else int(seed),
                   device=resolve_device(cfg.get("device", "auto") if device is None else device), dtype=dtype)
     if name == "tracking":
-        if first_env:
-            raise ValueError(f"first_env is only available for env.name=data_collection, got {first_env}")
         if "episode_s" in env_cfg:  # the experiment presets (demo, quick, paper) set it for data collection
             raise ValueError("env.episode_s is the data-collection task's episode length (experiment=demo, quick "
                              "and paper set it); env=tracking counts env.episode_steps instead: drop the "
                              "experiment preset or the key")
         tcfg = TrackingConfig(**check_against(TrackingConfig, env_cfg, "env"))
-        return TrackingEnv(tcfg, controller=controller_from_cfg(cfg["controller"], dt=tcfg.physics_dt_s), **common)
+        return TrackingEnv(tcfg, controller=controller_from_cfg(cfg["controller"], dt=tcfg.physics_dt_s),
+                           first_env=int(first_env), **common)
     channel = AcousticChannel(**check_against(AcousticChannel, env_cfg.pop("channel", {}) or {}, "env.channel"))
     task = config_from_dict(env_cfg)
     return DataCollectionEnv(task, controller=controller_from_cfg(cfg["controller"], dt=task.physics_dt_s),
