@@ -370,7 +370,9 @@ def test_a_checkpoint_without_the_buffer_resumes_with_an_empty_one_and_refills_i
     ck = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
     assert ck["buffer"] is None and ck["progress"]["frames"] == 80
     resumed = Trainer(tiny_cfg("td3", episodes=6, extra=extra), tmp_path)
-    resumed.load(tmp_path / "checkpoints" / "last.pt")
+    with pytest.warns(UserWarning, match=r"train.checkpoint_buffer=false: the run continues from an empty replay "
+                                         r"buffer \(the 80 frames collected before are not in it\)"):
+        resumed.load(tmp_path / "checkpoints" / "last.pt")
     assert len(resumed.buffer) == 0
     updates = resumed.progress.updates
     resumed.run()

@@ -377,6 +377,10 @@ class Trainer:
         restore_part(path, "entry", "rng", self._check_rng, data["rng"])
         if config_get(data["config"], "train.checkpoint_buffer", True):
             restore_part(path, "entry", "buffer", lambda b: load_buffer_state(self.buffer, b), data.get("buffer"))
+        elif self.progress.frames:
+            warnings.warn(f"{path} was written with train.checkpoint_buffer=false: the run continues from an empty "
+                          f"replay buffer (the {self.progress.frames} frames collected before are not in it), "
+                          "not as it would have run uninterrupted", stacklevel=2)
         env, carrier = data.get("env"), data.get("carrier")
         if (self.progress.frames and hasattr(type(self.base_env), "snapshot")
                 and config_get(data["config"], "collector.backend", "local") == "local"):
