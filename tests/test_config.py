@@ -305,6 +305,11 @@ def test_agent_check_leaves_a_config_as_it_is():
     assert out == cfg and "time_hidden" not in out["diffusion"] and time_hidden_of(out["diffusion"]) == 128
     with pytest.raises(ValueError, match="agent.diffusion is required with agent.name='diffusion_td3'"):
         check_agent_config({k: v for k, v in cfg.items() if k != "diffusion"})
+    # a key without such a meaning is refused by name (the builder failed on it with a bare KeyError)
+    for group, key in (("agent", "actor_hidden"), ("agent.diffusion", "q_eta")):
+        broken = _compose(["agent=diffusion_td3", f"~{group}.{key}"])["agent"]
+        with pytest.raises(ValueError, match=rf"^{group} lacks \['{key}'\]: required keys"):
+            check_agent_config(broken)
 
 
 @pytest.mark.parametrize("env", ENVS)

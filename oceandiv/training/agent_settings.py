@@ -9,7 +9,7 @@ Defaults are Table I's (the paper) where it gives them.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, List, Optional
 
 import torch
@@ -164,12 +164,29 @@ class AgentSettings:
             raise ValueError("agent.diffusion is required with agent.name='diffusion_td3'")
 
 
+#: the keys an ``agent`` config may lack, each with the meaning the code gives its absence (configs
+#: saved before the key existed); every other field of the settings is required
+OPTIONAL_AGENT_KEYS = ("warmup", "diffusion")
+OPTIONAL_DIFFUSION_KEYS = ("time_hidden", "precondition", "prior_std", "ddim_eta", "compile")
+
+
+def _require(schema: type, cfg: Mapping[str, Any], optional: tuple, group: str) -> None:
+    missing = [f.name for f in fields(schema) if f.name not in cfg and f.name not in optional]
+    if missing:
+        raise ValueError(f"{group} lacks {missing}: required keys (their defaults are in conf/agent/; a `~key` "
+                         "override removes a key, it does not restore its default)")
+
+
 def check_agent_config(cfg: Mapping[str, Any]) -> dict:
-    """Validate an ``agent`` config (schema: unknown keys and types; then values) and return it as a
-    plain dict, unchanged: keys it lacks keep the meaning the code gives their absence (configs
-    saved before a key existed), rather than being filled in here."""
+    """Validate an ``agent`` config (schema: required and unknown keys, types; then values) and return it
+    as a plain dict, unchanged: the keys of :data:`OPTIONAL_AGENT_KEYS` / :data:`OPTIONAL_DIFFUSION_KEYS`
+    it lacks keep the meaning the code gives their absence (configs saved before a key existed),
+    rather than being filled in here; any other missing key is refused by name."""
     a = to_dict(cfg)
+    _require(AgentSettings, a, OPTIONAL_AGENT_KEYS, "agent")
     d = a.get("diffusion")
+    if d is not None and a.get("name") == "diffusion_td3":  # td3 ignores the block (a sweep's shared overrides)
+        _require(DiffusionSettings, d, OPTIONAL_DIFFUSION_KEYS, "agent.diffusion")
     diffusion = None if d is None else DiffusionSettings(**check_against(DiffusionSettings, d, "agent.diffusion"))
     top = check_against(AgentSettings, {k: v for k, v in a.items() if k != "diffusion"}, "agent")
     AgentSettings(**{**top, "diffusion": diffusion})
