@@ -182,6 +182,8 @@ def test_channel_parameters_change_rates_in_the_expected_direction():
         ("wind_speed_mps", -1.0),
         ("tx_power_w", 0.0),
         ("tx_power_w", float("inf")),
+        ("frequency_khz", "20"),  # compared before it was checked a number: a TypeError naming nothing
+        ("wind_speed_mps", None),
         ("snr_convention", "linear"),
     ],
 )

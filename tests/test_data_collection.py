@@ -404,6 +404,27 @@ def test_autopilot_settings_the_env_owns_or_does_not_know_are_refused_by_name(ke
     assert make(1, autopilot={"pitch_gain": 2.0}).loop.autopilot.pitch_gain == 2.0
 
 
+def test_settings_that_would_start_in_collision_or_round_a_segment_are_refused():
+    with pytest.raises(ValueError, match=r"start_separation_m must be > collision_m = 5.0 \(the AUVs would start "
+                                         r"in collision\), got 3.0"):
+        DataCollectionConfig(start_separation_m=3.0)
+    DataCollectionConfig(start_separation_m=0.0, n_auv=1)  # one AUV: no separation to keep
+    with pytest.raises(ValueError, match=r"env.segment_s must be a whole multiple of rl_dt_s = 1.0, got 2.5"):
+        TrackingConfig(segment_s=2.5)
+
+
+def test_the_observed_rpm_reference_is_scaled_by_the_vehicles_rpm_max():
+    from oceandiv.physics.remus100 import Remus100Params
+
+    obs = {}
+    for rpm_max in (1525.0, 3050.0):
+        env = make(1, "ideal", seed=3, vehicle=Remus100Params(rpm_max=rpm_max))
+        td = env.reset()
+        td.set(("agents", "action"), torch.zeros(1, env.n_auv, 3))
+        obs[rpm_max] = env.step(td)["next", "agents", "observation"][0, 0, env.cfg.obs_layout["rpm_ref"]].item()
+    assert obs[3050.0] == pytest.approx(obs[1525.0] / 2) and obs[1525.0] > 0
+
+
 def test_clipped_actions_are_counted_for_auvs_under_way_only():
     """A hovering AUV's action is ignored (its references hold): out of range or not, nothing of it was
     clipped into the simulation, so it is not counted as clipped."""

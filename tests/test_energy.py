@@ -78,6 +78,8 @@ def test_power_w_selects_hover_where_mask_true():
         # 0.5 - 1.2 * 0.3849 = 0.0381 at V = 1 + 1/sqrt(3)
         ({"efficiency_coeffs": (0.0, 0.5, -1.0, 0.51), "efficiency_max_speed_mps": 1.5}, "efficiency_coeffs"),
         ({"efficiency_coeffs": (1.2, -3.6, 2.4, 0.5), "efficiency_max_speed_mps": 2.0}, "efficiency_coeffs"),
+        ({"hotel_power_w": "15"}, r"^PropulsionEnergy.hotel_power_w must be finite and >= 0, got '15'"),
+        ({"drag_coefficient": None}, r"^PropulsionEnergy.drag_coefficient must be finite"),
     ],
 )
 def test_bad_values_rejected(kwargs, name):

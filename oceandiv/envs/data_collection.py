@@ -199,6 +199,9 @@ class DataCollectionConfig:
         if not (is_int(self.buffer_init_max) and 0 <= self.buffer_init_max <= self.buffer_capacity):
             _fail("buffer_init_max", f"an integer in [0, buffer_capacity={self.buffer_capacity}]",
                   self.buffer_init_max)
+        if self.n_auv > 1 and self.start_separation_m <= self.collision_m:
+            _fail("start_separation_m", f"> collision_m = {self.collision_m} (the AUVs would start in collision)",
+                  self.start_separation_m)
         if self.n_auv > self.n_sensors:
             _fail("n_auv", f"<= n_sensors ({self.n_sensors}) so every AUV can have its own target", self.n_auv)
         # AUVs start on a line with start_separation_m spacing, 10 m inside the border.
@@ -223,7 +226,7 @@ class DataCollectionConfig:
         start altitude; ``heading_sin``, ``heading_cos``; ``violations`` / 100; ``overflow`` ratio
         of full SN buffers; ``speed`` u / 2.5 m/s; ``hovering`` flag; ``target_fill`` buffer
         ratio; ``depth_ref_err`` (ref - z) / 10 m; ``yaw_ref_err`` wrap(ref - psi) rad; ``rpm_ref``
-        / 1525; ``time`` fraction of the episode."""
+        / the propeller's rpm_max (1525 rpm for the REMUS 100); ``time`` fraction of the episode."""
         sizes = [("others", 3 * (self.n_auv - 1)), ("target", 3), ("position", 3), ("current", 3),
                  ("altitude", 1), ("heading_sin", 1), ("heading_cos", 1), ("violations", 1), ("overflow", 1),
                  ("speed", 1), ("hovering", 1), ("target_fill", 1), ("depth_ref_err", 1), ("yaw_ref_err", 1),
@@ -311,6 +314,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
                              device=device, dtype=dtype)
         self.ocean = Ocean(self.sea, (E,), water_depth_m=sum(cfg.seabed_depth_m) / 2, device=device, dtype=dtype)
         vehicle_model = Remus100(vehicle, dt=cfg.physics_dt_s, device=device, dtype=dtype)
+        self._rpm_scale = float(vehicle_model.params.rpm_max)  # the observed rpm reference's scale
         if 4.0 * cfg.rpm_per_unit > vehicle_model.params.rpm_max:
             # the full-throttle action (a2 = 1) would be clipped by the autopilot without a record
             _fail("rpm_per_unit", f"<= rpm_max / 4 = {vehicle_model.params.rpm_max / 4} (a2 = 1 asks for "
@@ -619,7 +623,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
             (self.violations / 100.0).unsqueeze(-1), overflow_ratio.unsqueeze(1).expand(E, A, 1),
             (nu[..., 0] / 2.5).unsqueeze(-1), (self.hover_left > 0).to(self.sim_dtype).unsqueeze(-1),
             fill.unsqueeze(-1), (self.depth_ref - eta[..., 2]).unsqueeze(-1) / 10.0,
-            wrap_angle(self.yaw_ref - heading).unsqueeze(-1), (self.rpm_ref / 1525.0).unsqueeze(-1),
+            wrap_angle(self.yaw_ref - heading).unsqueeze(-1), (self.rpm_ref / self._rpm_scale).unsqueeze(-1),
             (self.steps.to(self.sim_dtype) / cfg.max_steps).reshape(E, 1, 1).expand(E, A, 1),
         ), -1)
         return feats, self._finalise_metrics()

@@ -59,6 +59,10 @@ class TrackingConfig:
         if self.segment_s < self.rl_dt_s:
             raise ValueError(f"env.segment_s must be >= rl_dt_s = {self.rl_dt_s} (targets change at most "
                              f"once a step), got {self.segment_s!r}")
+        if abs(self.segment_s / self.rl_dt_s - round(self.segment_s / self.rl_dt_s)) > 1e-9:
+            # the targets change on steps: 2.5 s segments of 1-s steps were rounded (to even) without a record
+            raise ValueError(f"env.segment_s must be a whole multiple of rl_dt_s = {self.rl_dt_s}, got "
+                             f"{self.segment_s!r}")
         rpm_max = Remus100Params().rpm_max
         if self.rpm > rpm_max:
             raise ValueError(f"env.rpm must be <= the propeller's {rpm_max} rpm, got {self.rpm!r}")

@@ -12,8 +12,9 @@ layout (chosen so that one step is a single ``torch.cat`` of views)::
     [ o_t | o_{t-L}, ..., o_{t-1} | a_{t-L}, ..., a_{t-1} ]      (oldest first in each block)
 
 At a step ``o_t`` moves into the observation history and the action found in the step's input
-tensordict (the action actually executed, after any inverse action transforms of the same
-``TransformedEnv``) moves into the action history. At a reset, the envs flagged in the ``"_reset"``
+tensordict (the policy's action, after any inverse action transforms of the same
+``TransformedEnv``; as the policy gave it, before the env clips it to [-1, 1] or ignores it for a
+hovering AUV) moves into the action history. At a reset, the envs flagged in the ``"_reset"``
 masks start again from ``[o_0, 0, ..., 0]``; the other envs keep their state.
 """
 

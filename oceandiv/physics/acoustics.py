@@ -149,17 +149,17 @@ class AcousticChannel:
     _rate_scale: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        checks = (
-            ("frequency_khz", self.frequency_khz > 0.0, "> 0"),
-            ("bandwidth_hz", self.bandwidth_hz > 0.0, "> 0"),
-            ("spreading_k", 1.0 <= self.spreading_k <= 2.0, "in [1, 2]"),
-            ("shipping_activity", 0.0 <= self.shipping_activity <= 1.0, "in [0, 1]"),
-            ("wind_speed_mps", self.wind_speed_mps >= 0.0, ">= 0"),
-            ("tx_power_w", self.tx_power_w > 0.0, "> 0"),
+        checks = (  # the ranges are tested after is_real: a string or None is refused by name, not a TypeError
+            ("frequency_khz", lambda v: v > 0.0, "> 0"),
+            ("bandwidth_hz", lambda v: v > 0.0, "> 0"),
+            ("spreading_k", lambda v: 1.0 <= v <= 2.0, "in [1, 2]"),
+            ("shipping_activity", lambda v: 0.0 <= v <= 1.0, "in [0, 1]"),
+            ("wind_speed_mps", lambda v: v >= 0.0, ">= 0"),
+            ("tx_power_w", lambda v: v > 0.0, "> 0"),
         )
         for name, ok, allowed in checks:
             value = getattr(self, name)
-            if not (is_real(value) and ok):
+            if not (is_real(value) and ok(value)):
                 raise ValueError(f"env.channel.{name} (AcousticChannel.{name}) must be finite and {allowed}, "
                                  f"got {value!r}")
         if self.snr_convention not in SNR_CONVENTIONS:

@@ -64,16 +64,16 @@ class PropulsionEnergy:
     _eta_over_drag: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        checks = (
-            ("drag_coefficient", self.drag_coefficient > 0.0, "> 0"),
-            ("reference_area", self.reference_area > 0.0, "> 0"),
-            ("efficiency_max_speed_mps", self.efficiency_max_speed_mps > 0.0, "> 0"),
-            ("hotel_power_w", self.hotel_power_w >= 0.0, ">= 0"),
-            ("hover_thruster_power_w", self.hover_thruster_power_w >= 0.0, ">= 0"),
+        checks = (  # the ranges are tested after is_real: a string or None is refused by name, not a TypeError
+            ("drag_coefficient", lambda v: v > 0.0, "> 0"),
+            ("reference_area", lambda v: v > 0.0, "> 0"),
+            ("efficiency_max_speed_mps", lambda v: v > 0.0, "> 0"),
+            ("hotel_power_w", lambda v: v >= 0.0, ">= 0"),
+            ("hover_thruster_power_w", lambda v: v >= 0.0, ">= 0"),
         )
         for name, ok, allowed in checks:
             value = getattr(self, name)
-            if not (is_real(value) and ok):
+            if not (is_real(value) and ok(value)):
                 raise ValueError(f"PropulsionEnergy.{name} must be finite and {allowed}, got {value!r}")
         coeffs = tuple(float(c) for c in self.efficiency_coeffs)
         if len(coeffs) != 4 or not all(math.isfinite(c) for c in coeffs):

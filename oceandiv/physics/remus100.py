@@ -101,8 +101,8 @@ class Remus100Params:
         for f in fields(self):
             v = getattr(self, f.name)
             vals = v if isinstance(v, tuple) else (v,)
-            if not all(math.isfinite(x) for x in vals):
-                raise ValueError(f"remus100.{f.name} must be finite, got {v!r}")
+            if not all(is_real(x) for x in vals):
+                raise ValueError(f"remus100.{f.name} must be a finite number, got {v!r}")
         positive = ("length_m", "diameter_m", "rho_kg_m3", "g_m_s2", "t_surge_s", "t_sway_s",
                     "t_heave_s", "t_yaw_s", "fin_area_m2", "prop_diameter_m", "j_max",
                     "fin_limit_rad", "rpm_max", "t_fin_s", "t_rpm_s", "oswald_efficiency")
@@ -262,7 +262,6 @@ class Remus100:
         self._lag = torch.tensor([math.exp(-dt / p.t_fin_s)] * 2 + [math.exp(-dt / p.t_rpm_s)], **kw)
         self._cmd_lo = torch.tensor([-p.fin_limit_rad, -p.fin_limit_rad, 0.0], **kw)
         self._cmd_hi = torch.tensor([p.fin_limit_rad, p.fin_limit_rad, p.rpm_max], **kw)
-        self._zero3 = torch.zeros(3, **kw)
 
     # ------------------------------------------------------------------ state
     def initial_state(self, batch_shape: tuple[int, ...] | torch.Size, eta: torch.Tensor | None = None,
