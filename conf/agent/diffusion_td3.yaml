@@ -24,7 +24,8 @@ diffusion:
   lr: 1.0e-4
   batch_size: 32
   target: q_best          # q_best (default): the better, by the critic, of the replay action and the TD3 actor's
-                          #   (oceandiv/objectives/diffusion.py) | replay (the paper) | q_improved (DIPO) | q_weighted (QVPO)
+                          #   (oceandiv/objectives/diffusion.py) | replay (the paper) | q_improved (DIPO's target, not
+                          #   written back to the buffer) | q_weighted (QVPO)
   q_eta: 0.05             # step size of the Q-improved targets
   noise_scale_start: 1.0  # sigma_t of the proposal: decays over training (paper eq. 5)
   noise_scale_end: 0.2

@@ -10,8 +10,10 @@ on replay actions ``a``. Two better-than-paper options:
 * ``"q_improved"`` (DIPO: Yang et al. 2023, "Policy Representation via Diffusion Probability Model
   for Reinforcement Learning", §4.3 action gradient): the target is ``a' = clip(a + eta grad_a Q(s, a))``
   (``steps`` ascent steps), with the critic frozen (gradients reach the action only). The improved
-  action is written back into the input tensordict at ``improved_action_key`` so a caller can store
-  it in the replay buffer as DIPO does.
+  action is written into the input tensordict at ``improved_action_key``, from where a caller could
+  store it in the replay buffer as DIPO does; the training loop (:mod:`oceandiv.training.loop`) does
+  not, so there each replayed action is improved afresh from its behaviour action every time it is
+  sampled, not cumulatively over training as in DIPO.
 * ``"q_weighted"`` (QVPO: Ding et al. 2024, "Diffusion-based Reinforcement Learning via Q-weighted
   Variational Policy Optimization", §4.1): per-sample weights from the advantage
   ``A = Q(s, a) - V(s)``. ``weighting="qadv"`` is QVPO's ``w = max(A, 0)``; ``"exp"`` is the

@@ -91,8 +91,12 @@ def run_episodes(env, policy: Callable[[TensorDictBase], TensorDictBase], n_epis
                 new = done & ~ended
                 if bool(new.any()):
                     final = nxt[metrics_key] if metrics_key in nxt.keys() else {}
-                    for i in new.nonzero().reshape(-1).tolist():
-                        ends[i] = {"return": float(ret[i]), **{k: float(v[i]) for k, v in final.items()}}
+                    idx = new.nonzero().reshape(-1)
+                    # one host copy per entry, not one per env and entry (each a device sync on CUDA)
+                    cols = {"return": ret[idx].reshape(-1).tolist(),
+                            **{k: v[idx].reshape(-1).tolist() for k, v in final.items()}}
+                    for j, i in enumerate(idx.tolist()):
+                        ends[i] = {k: float(c[j]) for k, c in cols.items()}
                     ended = ended | new
                 if bool(ended.all()):
                     break
