@@ -273,6 +273,38 @@ def test_a_killed_worker_process_stops_the_run_with_a_resumable_checkpoint(tmp_p
     assert len(set(made[-1].worker_policy_seeds)) == 2
 
 
+def test_a_worker_collected_run_continued_locally_plays_new_envs_and_noise(tmp_path, monkeypatch):
+    """collector=local after collector=process: the learner's env and proposal streams never ran in the
+    worker run, so from their fresh states the continued run replayed the run's first envs and noise."""
+    Trainer(tiny_cfg(episodes=4, collector="process", extra=["collector.sync=true"]), tmp_path).run()
+    ckpt = tmp_path / "checkpoints" / "last.pt"
+    frames = load_checkpoint(ckpt)["progress"]["frames"]
+    seen = {}
+    restore = Trainer._restore_runtime
+
+    def spy(self, collector):
+        restore(self, collector)
+        seen["sensors"] = self.base_env.sensor_pos.clone()
+        seen["noise"] = self.agent.diffusion_actor.generator(self.device).get_state()
+
+    monkeypatch.setattr(Trainer, "_restore_runtime", spy)
+    local = tiny_cfg(episodes=6, collector="local")
+    resumed = Trainer(local, tmp_path)
+    resumed.load(ckpt)
+    p = resumed.run()
+    assert p.episodes == 6
+    n = resumed.base_env.n_envs
+    assert resumed.base_env.first_env == frames * n
+    first = make_env(local)  # the run's first envs, as a fresh run (or the workers' first episodes) plays them
+    first.reset()
+    new = make_env(local, first_env=frames * n)
+    new.reset()
+    assert not torch.equal(seen["sensors"], first.sensor_pos) and torch.equal(seen["sensors"], new.sensor_pos)
+    # the proposal stream is not where a fresh run's starts (the state the worker run left it in)
+    fresh = Trainer(local, tmp_path / "fresh").agent.diffusion_actor.generator(torch.device("cpu")).get_state()
+    assert not torch.equal(seen["noise"], fresh)
+
+
 def test_launcher_configs_extend_the_plugin_configs():
     for name, base in [("oceandiv_slurm", "submitit_slurm"), ("oceandiv_local", "submitit_local"),
                        ("oceandiv_ray", "ray")]:

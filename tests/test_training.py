@@ -665,8 +665,10 @@ def test_episodes_cut_short_do_not_stretch_the_run_past_its_episode_count(tmp_pa
     """The frame budget is train.episodes full episodes: with every step a collision ending the
     episode (terminate_on_collision), it held 80 one-step episodes; the run stops at the batch that
     reaches the count."""
-    tr = Trainer(tiny_cfg("td3", episodes=4, extra=["env.terminate_on_collision=true", "env.collision_m=1000",
-                                                    "train.steps_per_batch=2"]), tmp_path)
+    tr = Trainer(tiny_cfg("td3", episodes=4, extra=["env.terminate_on_collision=true", "train.steps_per_batch=2"]),
+                 tmp_path)
+    # a collision at every step: AUVs in collision range from the start, which the config refuses
+    object.__setattr__(tr.base_env.cfg, "collision_m", 1000.0)
     p = tr.run()
     assert p.episodes == 4 and p.frames == 4  # 2 envs x 2 steps: one batch of four one-step episodes
 

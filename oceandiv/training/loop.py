@@ -393,7 +393,8 @@ class Trainer:
             env = None
         # RNG streams, env state and the collector's in-flight step are applied by run() once the
         # new collector exists: building a collector resets the env and runs the policy once.
-        self._runtime = {"rng": data["rng"], "env": env, "carrier": carrier}
+        self._runtime = {"rng": data["rng"], "env": env, "carrier": carrier,
+                         "by_workers": config_get(data["config"], "collector.backend", "local") != "local"}
         _trim_csv_logs(self.run_dir / "train" / "scalars", self.progress.frames, self.progress.episodes)
         self.last_checkpoint = Path(path)
 
@@ -422,12 +423,12 @@ class Trainer:
             for i, state in cuda_rng_restores(rng["cuda"], rng.get("cuda_index"), _cuda_index(self.device),
                                               torch.cuda.device_count()):
                 torch.cuda.set_rng_state(state.cpu(), i)
+        frames = self.progress.frames
+        fresh = lambda purpose: stream_seed(self.seed, f"{purpose} after frame {frames}")  # noqa: E731
         # checkpoints before the key: a CUDA run's also holds the CUDA generator states
         saved = rng.get("device_type", "cuda" if "cuda" in rng else "cpu")
         if saved != self.device.type:
             # a CPU generator's state does not fit a CUDA (Philox) generator, nor the reverse
-            frames = self.progress.frames
-            fresh = lambda purpose: stream_seed(self.seed, f"{purpose} after frame {frames}")  # noqa: E731
             warnings.warn(f"resume: the checkpoint's noise streams are {saved} generator states and this run is on "
                           f"{self.device.type}; they restart from seed {self.seed} at frame {self.progress.frames} "
                           "(the diffusion proposals, and on CUDA also replay sampling and the TD3 noise), so the "
@@ -446,6 +447,17 @@ class Trainer:
             self.base_env.restore(rt["env"].to(self.device))
         if rt["carrier"] is not None:
             collector._carrier = self._carrier_for(rt["carrier"].to(self.device).clone(), collector._carrier)
+        elif rt.get("by_workers") and frames and collector._carrier is not None:
+            # Workers collected the run: this learner's env and proposal streams never ran, so from
+            # their fresh states they would replay the run's first envs and noise. New envs, as
+            # resumed workers get (oceandiv.training.distributed.RemoteCollection), and new streams.
+            if a.diffusion_actor is not None:
+                a.diffusion_actor.manual_seed(fresh("diffusion_actor"))
+                a.policy.selector.generator.manual_seed(fresh("selector"))
+            if hasattr(self.base_env, "first_env"):
+                self.base_env.first_env = frames * self.base_env.n_envs
+                self.base_env.set_seed(self.seed)
+                collector._carrier.update(self.env.reset())
         self._runtime = None
 
     def _carrier_for(self, saved: TensorDict, fresh: TensorDict | None) -> TensorDict:
