@@ -93,8 +93,9 @@ def run_episodes(env, policy: Callable[[TensorDictBase], TensorDictBase], n_epis
                     final = nxt[metrics_key] if metrics_key in nxt.keys() else {}
                     idx = new.nonzero().reshape(-1)
                     # one host copy per entry, not one per env and entry (each a device sync on CUDA)
-                    cols = {"return": ret[idx].reshape(-1).tolist(),
-                            **{k: v[idx].reshape(-1).tolist() for k, v in final.items()}}
+                    # (reshape to one value an env: a metric of several values per env raises, as float() did)
+                    cols = {"return": ret[idx].reshape(idx.numel()).tolist(),
+                            **{k: v[idx].reshape(idx.numel()).tolist() for k, v in final.items()}}
                     for j, i in enumerate(idx.tolist()):
                         ends[i] = {k: float(c[j]) for k, c in cols.items()}
                     ended = ended | new

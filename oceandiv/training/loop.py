@@ -433,9 +433,8 @@ class Trainer:
                           f"{self.device.type}; they restart from seed {self.seed} at frame {self.progress.frames} "
                           "(the diffusion proposals, and on CUDA also replay sampling and the TD3 noise), so the "
                           f"continued run differs from one that stayed on {saved}", stacklevel=2)
+            self._reseed_proposals(fresh)
             if a.diffusion_actor is not None:
-                a.diffusion_actor.manual_seed(fresh("diffusion_actor"))
-                a.policy.selector.generator.manual_seed(fresh("selector"))
                 a.diffusion_loss.generator.manual_seed(fresh("diffusion_loss"))
             if self.device.type == "cuda":  # else the CUDA streams would replay the first run's from its seed
                 torch.cuda.manual_seed_all(fresh("cuda"))
@@ -451,14 +450,19 @@ class Trainer:
             # Workers collected the run: this learner's env and proposal streams never ran, so from
             # their fresh states they would replay the run's first envs and noise. New envs, as
             # resumed workers get (oceandiv.training.distributed.RemoteCollection), and new streams.
-            if a.diffusion_actor is not None:
-                a.diffusion_actor.manual_seed(fresh("diffusion_actor"))
-                a.policy.selector.generator.manual_seed(fresh("selector"))
+            self._reseed_proposals(fresh)
             if hasattr(self.base_env, "first_env"):
                 self.base_env.first_env = frames * self.base_env.n_envs
                 self.base_env.set_seed(self.seed)
                 collector._carrier.update(self.env.reset())
         self._runtime = None
+
+    def _reseed_proposals(self, fresh) -> None:
+        """The diffusion proposal and selection streams from ``fresh(purpose)`` seeds (no-op for TD3)."""
+        a = self.agent
+        if a.diffusion_actor is not None:
+            a.diffusion_actor.manual_seed(fresh("diffusion_actor"))
+            a.policy.selector.generator.manual_seed(fresh("selector"))
 
     def _carrier_for(self, saved: TensorDict, fresh: TensorDict | None) -> TensorDict:
         """The checkpoint's in-flight step, completed with the entries this code's env writes that
