@@ -25,7 +25,7 @@ from collections.abc import Sequence
 
 import torch
 
-__all__ = ["BatchRNG", "env_seeds", "splitmix64", "derive_seeds", "stream_seed"]
+__all__ = ["BatchRNG", "env_seeds", "resumed_first_env", "splitmix64", "derive_seeds", "stream_seed"]
 
 
 def _signed(c: int) -> int:
@@ -62,6 +62,16 @@ def env_seeds(seed: int, n: int, first: int = 0, device: torch.device | str | No
     """
     base = splitmix64(torch.tensor(int(seed), dtype=torch.int64, device=device))
     return base + (int(first) + torch.arange(int(n), dtype=torch.int64, device=device))
+
+
+def resumed_first_env(frames_done: int, n_envs: int) -> int:
+    """First env index of ``n_envs`` envs that continue a run after ``frames_done`` frames.
+
+    ``frames_done * n_envs``: the run's earlier parts used envs ``0 .. n_envs - 1`` and, for each
+    earlier resume after ``f < frames_done`` frames, ``f * n_envs .. (f + 1) * n_envs - 1``, all
+    below it, so a continued run never replays an episode of its earlier parts.
+    """
+    return int(frames_done) * int(n_envs)
 
 
 def derive_seeds(seeds: torch.Tensor, salt: int) -> torch.Tensor:

@@ -2,7 +2,7 @@
 
 import torch
 
-from oceandiv.rng import BatchRNG, splitmix64
+from oceandiv.rng import BatchRNG, resumed_first_env, splitmix64
 from oceandiv.compiling import compile_step
 
 
@@ -105,3 +105,12 @@ def test_derived_seed_families_share_no_stream_with_their_parents():
     a, b = derive_seeds(parents, 0x6A09E667F3BCC908), derive_seeds(parents, 0xBB67AE8584CAA73B)  # > 2**63 too
     assert len(set(torch.cat((parents, a, b)).tolist())) == 3000
     assert torch.equal(a, splitmix64(parents ^ 0x6A09E667F3BCC908))
+
+
+def test_resumed_runs_play_envs_their_earlier_parts_did_not():
+    n = 4
+    for stops in ([0, 1, 2], [0, 3, 7], [0, 80, 81]):
+        used = [set(range(resumed_first_env(f, n), resumed_first_env(f, n) + n)) for f in stops]
+        for i, earlier in enumerate(used):
+            for later in used[i + 1:]:
+                assert not earlier & later

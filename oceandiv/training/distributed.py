@@ -66,7 +66,7 @@ from torchrl.collectors import Collector
 
 from oceandiv.checks import is_int, is_real
 from oceandiv.config import check_against, run_seed, set_threads, to_dict
-from oceandiv.rng import stream_seed
+from oceandiv.rng import resumed_first_env, stream_seed
 
 __all__ = ["EXTRA_HINT", "BACKENDS", "POLICY_VERSION_KEY", "WORKER_KEY", "CollectorSettings",
            "CollectorWorkerError", "collector_settings", "require_ray", "EnvFactory", "PolicyFactory", "SyncedPolicy",
@@ -395,7 +395,7 @@ class RemoteCollection:
         self._snapshots = ([self._weights.to("cpu") if not self._weights_on_cpu else self._weights.clone()
                             for _ in range(2)] if settings.backend == "process" else [])
         seed = run_seed(cfg)
-        first = int(frames_done) * self.num_envs
+        first = resumed_first_env(frames_done, self.num_envs)
         self.worker_first_envs = [first + i * self.n_envs for i in range(w)]
         self.worker_policy_seeds = [stream_seed(seed, f"collector worker {i} after frame {int(frames_done)}")
                                     for i in range(w)]

@@ -32,7 +32,7 @@ from oceandiv.checks import is_int, is_real
 from oceandiv.config import (RUN_INDEPENDENT_KEYS, check_against, check_top_level_keys, config_differences,
                              config_get, config_pop, config_set, resolve_device, run_seed, set_threads, to_dict, under)
 from oceandiv.modules.networks import expand_done_to_group
-from oceandiv.rng import stream_seed
+from oceandiv.rng import resumed_first_env, stream_seed
 from oceandiv.training.builders import (Agent, Keys, keys_for, make_agent, make_collector, make_env,
                                         make_logger, make_replay_buffer, make_transformed_env)
 from oceandiv.training.agent_settings import AgentSettings, check_agent_config
@@ -452,7 +452,7 @@ class Trainer:
             # resumed workers get (oceandiv.training.distributed.RemoteCollection), and new streams.
             self._reseed_proposals(fresh)
             if hasattr(self.base_env, "first_env"):
-                self.base_env.first_env = frames * self.base_env.n_envs
+                self.base_env.first_env = resumed_first_env(frames, self.base_env.n_envs)
                 self.base_env.set_seed(self.seed)
                 collector._carrier.update(self.env.reset())
         self._runtime = None
