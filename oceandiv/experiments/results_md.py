@@ -556,7 +556,7 @@ def _table2_section(results: Path, man: Mapping) -> tuple[str, list[str]]:
                 if all((c, sea, m) in units for c in ours):
                     # over the seeds' means; with one policy per seed (shared), each seed's policy was
                     # evaluated with every controller on the same envs: the cells pair by seed
-                    pairs = _shared_units(_seed_means(sea_rows, m), lambda r: r["controller"],
+                    pairs = _shared_units(_seed_means(sea_rows, (m,)), lambda r: r["controller"],
                                           lambda r: r["train_seed"], m, ours,
                                           str(episodes_csv)) if policy == "shared" else None
                 elif any((c, sea, m) in units for c in ours):
@@ -603,11 +603,12 @@ def _table2_unit(sea: str, m: str, ours: Mapping, units: Mapping, n_seeds: int, 
     return f" (t-test over {each}, one training seed's policy)"
 
 
-def _seed_means(rows: Sequence[Mapping], metric: str) -> list[dict]:
-    """One row per (controller, training seed) of Table II's per-episode ``rows``: ``metric``'s mean
-    over that seed's episodes."""
-    return [{"controller": c, "train_seed": seed, metric: sum(float(r[metric]) for r in rs) / len(rs)}
-            for (c, seed), rs in _by_list(rows, "controller", "train_seed").items()]
+def _seed_means(rows: Sequence[Mapping], metrics: Sequence[str]) -> list[dict]:
+    """One row per (controller, sea state, training seed) of Table II's per-episode ``rows``: each of
+    ``metrics``' mean over that seed's episodes."""
+    return [{"controller": c, "sea_state": sea, "train_seed": seed,
+             **{m: sum(float(r[m]) for r in rs) / len(rs) for m in metrics}}
+            for (c, sea, seed), rs in _by_list(rows, "controller", "sea_state", "train_seed").items()]
 
 
 def _table2_seed_units(rows: Sequence[Mapping] | None) -> dict:
@@ -618,14 +619,9 @@ def _table2_seed_units(rows: Sequence[Mapping] | None) -> dict:
     out: dict = {}
     if not rows or "train_seed" not in rows[0]:
         return out
-    for (ctrl, sea), cell in _by_list(rows, "controller", "sea_state").items():
-        per_seed = _by_list(cell, "train_seed")
-        if len(per_seed) < 2:
-            continue
-        seed_means = [summarize([{m: float(r[m]) for m in TABLE2_METRICS} for r in rs], TABLE2_METRICS)
-                      for rs in per_seed.values()]
-        for m, v in summarize([{m: s[m]["mean"] for m in TABLE2_METRICS} for s in seed_means], TABLE2_METRICS).items():
-            out[(ctrl, sea, m)] = v
+    for (ctrl, sea), seeds in _by_list(_seed_means(rows, TABLE2_METRICS), "controller", "sea_state").items():
+        if len(seeds) >= 2:
+            out.update({(ctrl, sea, m): v for m, v in summarize(seeds, TABLE2_METRICS).items()})
     return out
 
 
