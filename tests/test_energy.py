@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-from oceandiv.physics.energy import EnergyMeter, PropulsionEnergy
+from oceandiv.physics.energy import PropulsionEnergy
 
 # Hand computation at V = 1.5 m/s with the defaults:
 #   F   = 0.5 * 0.7 * 60 * 1.5^2 = 21 * 2.25 = 47.25 N;  F V = 70.875 W
@@ -92,63 +92,3 @@ def test_valid_alternative_efficiency_fits_accepted():
     assert PropulsionEnergy(efficiency_max_speed_mps=3.0).efficiency_max_speed_mps == 3.0
     m = PropulsionEnergy(efficiency_coeffs=(1.0, -3.0, 2.0, 0.5), efficiency_max_speed_mps=2.0)
     assert m.propulsion_efficiency(torch.tensor([1.0], dtype=torch.float64)).item() == pytest.approx(0.5)
-
-
-def test_meter_on_known_sequence():
-    meter = EnergyMeter((2, 3), dtype=torch.float64)
-    assert torch.equal(meter.mean_power_w, torch.zeros(2, 3, dtype=torch.float64))
-    meter.update(torch.full((2, 3), 100.0, dtype=torch.float64), 1.0)
-    meter.update(torch.full((2, 3), 200.0, dtype=torch.float64), 3.0)
-    # 100 W * 1 s + 200 W * 3 s = 700 J over 4 s -> 175 W
-    assert torch.allclose(meter.energy_j, torch.full((2, 3), 700.0, dtype=torch.float64))
-    assert torch.allclose(meter.duration_s, torch.full((2, 3), 4.0, dtype=torch.float64))
-    assert torch.allclose(meter.mean_power_w, torch.full((2, 3), 175.0, dtype=torch.float64))
-    # per-env dt as a tensor: env 0 advances 2 s, env 1 advances 1 s at 50 W
-    meter.update(torch.full((2, 3), 50.0, dtype=torch.float64), torch.tensor([[2.0], [1.0]], dtype=torch.float64))
-    assert torch.allclose(meter.energy_j[:, 0], torch.tensor([800.0, 750.0], dtype=torch.float64))
-    assert torch.allclose(meter.mean_power_w[:, 0], torch.tensor([800.0 / 6.0, 150.0], dtype=torch.float64))
-
-
-def test_meter_masked_reset_per_env_and_per_auv():
-    meter = EnergyMeter((3, 2))
-    meter.update(torch.tensor([[10.0, 20.0], [30.0, 40.0], [50.0, 60.0]]), 2.0)
-    before = meter.energy_j
-    meter.reset(torch.tensor([True, False, False]))
-    assert torch.equal(meter.energy_j, torch.tensor([[0.0, 0.0], [60.0, 80.0], [100.0, 120.0]]))
-    assert torch.equal(meter.duration_s, torch.tensor([[0.0, 0.0], [2.0, 2.0], [2.0, 2.0]]))
-    assert before[0, 0] == 20.0  # earlier references are not modified in place
-    meter.reset(torch.tensor([[False, False], [False, True], [False, False]]))
-    assert torch.equal(meter.energy_j, torch.tensor([[0.0, 0.0], [60.0, 0.0], [100.0, 120.0]]))
-    assert torch.equal(meter.mean_power_w, torch.tensor([[0.0, 0.0], [30.0, 0.0], [50.0, 60.0]]))
-    meter.reset()
-    assert torch.equal(meter.energy_j, torch.zeros(3, 2))
-
-
-def test_meter_rejects_bad_shapes():
-    meter = EnergyMeter((3, 2))
-    with pytest.raises(ValueError, match="power_w"):
-        meter.update(torch.zeros(3), 1.0)
-    with pytest.raises(ValueError, match="dt_s"):
-        meter.update(torch.zeros(3, 2), -1.0)
-    with pytest.raises(ValueError, match="dt_s"):
-        meter.update(torch.zeros(3, 2), torch.ones(4, 3, 2))
-    with pytest.raises(ValueError, match="mask"):
-        meter.reset(torch.tensor([True, False]))
-    with pytest.raises(ValueError, match="mask"):
-        meter.reset(torch.ones(3, dtype=torch.float32))
-    with pytest.raises(ValueError, match="batch_shape"):
-        EnergyMeter(())
-
-
-def test_meter_with_power_model_over_an_episode():
-    # 2 envs x 2 AUVs, 10 steps of 1 s: AUV 0 moves at 1.5 m/s throughout, AUV 1 hovers for the
-    # first 4 steps then moves at 1.5 m/s -> energies 10 P_15 and 4 * 105 + 6 P_15.
-    model = PropulsionEnergy()
-    meter = EnergyMeter((2, 2), dtype=torch.float64)
-    speed = torch.full((2, 2), 1.5, dtype=torch.float64)
-    for step in range(10):
-        hovering = torch.tensor([[False, step < 4]] * 2)
-        meter.update(model.power_w(speed, hovering), 1.0)
-    expected = torch.tensor([[10 * P_15, 4 * 105.0 + 6 * P_15]] * 2, dtype=torch.float64)
-    assert torch.allclose(meter.energy_j, expected, rtol=1e-6)
-    assert torch.allclose(meter.mean_power_w, expected / 10.0, rtol=1e-6)

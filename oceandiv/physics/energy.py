@@ -1,4 +1,4 @@
-"""AUV power draw (propulsion + hotel load, or hovering) and a batched energy meter.
+"""AUV power draw (propulsion + hotel load, or hovering).
 
 The model is the one of docs/DESIGN.md §4.5, itself taken from the predecessor code of the Ocean Diviner
 paper's authors: while moving at speed V (m/s)
@@ -14,14 +14,13 @@ no published source. The paper reports energy consumption (EC) as mean power ove
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import torch
 
 from oceandiv.checks import is_real
 
-__all__ = ["MIN_EFFICIENCY", "PropulsionEnergy", "EnergyMeter"]
+__all__ = ["MIN_EFFICIENCY", "PropulsionEnergy"]
 
 MIN_EFFICIENCY = 0.05
 """Smallest propulsive efficiency `PropulsionEnergy` accepts over its speed range; it bounds
@@ -130,80 +129,3 @@ def _cubic_range(coeffs: tuple[float, float, float, float], v_max: float) -> tup
         candidates.append(-c / b)
     values = [((c3 * v + c2) * v + c1) * v + c0 for v in candidates if 0.0 <= v <= v_max]
     return min(values), max(values)
-
-
-class EnergyMeter:
-    """Running energy (J) and elapsed time (s) per environment and AUV, as `[*E, A]` tensors.
-
-    `update(power_w, dt_s)` integrates power with the rectangle rule (power held over the step, as
-    the simulator applies it); `mean_power_w` is the paper's EC metric, energy / duration (0 before
-    any update); `reset(mask)` zeroes the selected entries at episode starts. Tensors are replaced,
-    never modified in place, so references taken earlier (e.g. into a TensorDict) stay valid.
-    Precision: float32 sums drift (measured over 20000 steps of 0.05 s at ~100 W: energy 4e-6,
-    duration and so mean power 2e-4 relative, as 0.05 is inexact in binary); pass
-    dtype=torch.float64 where that matters.
-    """
-
-    def __init__(
-        self,
-        batch_shape: Sequence[int],
-        *,
-        device: torch.device | str | None = None,
-        dtype: torch.dtype = torch.float32,
-    ) -> None:
-        shape = torch.Size(batch_shape)
-        if len(shape) < 1:
-            raise ValueError(f"EnergyMeter batch_shape must be [*E, A] with at least the AUV dim, got {tuple(shape)}")
-        self.shape = shape
-        self._energy = torch.zeros(shape, device=device, dtype=dtype)
-        self._duration = torch.zeros(shape, device=device, dtype=dtype)
-
-    @property
-    def energy_j(self) -> torch.Tensor:
-        """Energy consumed since the last reset, J, `[*E, A]`."""
-        return self._energy
-
-    @property
-    def duration_s(self) -> torch.Tensor:
-        """Time integrated since the last reset, s, `[*E, A]`."""
-        return self._duration
-
-    @property
-    def mean_power_w(self) -> torch.Tensor:
-        """energy_j / duration_s in W, `[*E, A]`; 0 where nothing was integrated yet."""
-        return self._energy / self._duration.clamp_min(torch.finfo(self._duration.dtype).tiny)
-
-    def update(self, power_w: torch.Tensor, dt_s: float | torch.Tensor) -> None:
-        """Add power_w * dt_s to the energy and dt_s to the duration; power_w has the meter's shape."""
-        if power_w.shape != self.shape:
-            raise ValueError(
-                f"EnergyMeter.update power_w must have shape {tuple(self.shape)}, got {tuple(power_w.shape)}"
-            )
-        if isinstance(dt_s, torch.Tensor):
-            if torch.broadcast_shapes(dt_s.shape, self.shape) != self.shape:
-                raise ValueError(
-                    f"EnergyMeter.update dt_s must broadcast to {tuple(self.shape)}, got {tuple(dt_s.shape)}"
-                )
-            self._energy = self._energy + power_w * dt_s
-        else:
-            if not dt_s >= 0.0:
-                raise ValueError(f"EnergyMeter.update dt_s must be >= 0, got {dt_s!r}")
-            self._energy = torch.add(self._energy, power_w, alpha=dt_s)
-        self._duration = self._duration + dt_s
-
-    def reset(self, mask: torch.Tensor | None = None) -> None:
-        """Zero energy and duration where the bool `mask` is True (`[*E]` per env, or `[*E, A]`);
-        all entries when mask is None."""
-        if mask is None:
-            self._energy = torch.zeros_like(self._energy)
-            self._duration = torch.zeros_like(self._duration)
-            return
-        if mask.dtype != torch.bool or mask.shape not in (self.shape, self.shape[:-1]):
-            raise ValueError(
-                f"EnergyMeter.reset mask must be a bool tensor of shape {tuple(self.shape[:-1])} or "
-                f"{tuple(self.shape)}, got {mask.dtype} {tuple(mask.shape)}"
-            )
-        if mask.shape != self.shape:
-            mask = mask.unsqueeze(-1)
-        self._energy = self._energy.masked_fill(mask, 0.0)
-        self._duration = self._duration.masked_fill(mask, 0.0)
