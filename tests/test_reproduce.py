@@ -1064,9 +1064,23 @@ def test_record_recipe_draws_the_candidates_of_every_stage(quick, tmp_path):
     rrd = tmp_path / "ep.rrd"
     run_recipe("record.py", f"checkpoint={ckpt}", f"out={rrd}", "candidates_at=2", "candidate_steps=3", "steps=6",
                cwd=tmp_path)
+    from oceandiv.viz.rrd_figure import read_recording
+
     entities = {c.entity_path for c in RrdReader(rrd).stream()}
     assert {f"/world/candidates/stage_{s}/k{k}" for s in range(3) for k in range(5)} <= entities
     assert "/world/paths/auv1" in entities
+    _, rows = read_recording(rrd)
+    start = {a: next(r["Transform3D:translation"][0] for r in rows[f"/world/auv/{a}"] if r["step"] == 2)
+             for a in range(2)}
+    for s in range(3):
+        for k in range(5):
+            (row,) = rows[f"/world/candidates/stage_{s}/k{k}"]
+            assert row["step"] == 2  # logged at the state they were executed from
+            strips = row["LineStrips3D:strips"]
+            assert len(strips) == 2 and all(len(st) == 4 for st in strips)  # the start and 3 candidate steps
+            for a in range(2):  # every AUV's strip starts where that AUV was at step 2
+                np.testing.assert_allclose(np.array(strips[a][0]), np.array(start[a]), atol=1e-3)
+            assert "Q(first decision)=" in row["LineStrips3D:labels"][0]
 
 
 def test_candidates_are_refused_where_the_recording_would_never_reach_them(quick, tmp_path):
@@ -1914,3 +1928,26 @@ def test_committed_runs_are_still_the_runs_their_presets_ask_for(preset, sea):
     trimmed = json.loads(json.dumps(d))
     del trimmed["agent"]["diffusion"]["ddim_eta"]
     assert config_differences(trimmed, d) == [] and config_differences(trimmed, other) == ["agent.diffusion.ddim_eta"]
+
+
+def test_candidates_an_episode_never_reached_leave_the_recording_at_its_part_name(tmp_path, monkeypatch):
+    """An episode that ends before candidates_at used to be renamed to the final name, a whole-looking
+    recording without its candidates beside the error."""
+    from oceandiv.viz import recording
+
+    cfg = compose_config([*TINY, *TINY_DIFFUSION])
+    base = make_env(cfg, n_envs=1, seed=0)
+    env = make_transformed_env(base, int(cfg["agent"]["history_length"]))
+    agent = make_agent(cfg["agent"], env)
+
+    def ends_at_once(rec, env, policy, steps=None, on_state=None):  # as if the episode terminated at step 1
+        env.reset()
+        rec.log_step(env)
+        return 1
+
+    monkeypatch.setattr(recording, "run_recorded_episode", ends_at_once)
+    rrd = tmp_path / "ep.rrd"
+    with pytest.raises(ValueError, match=r"^the episode ended after 1 steps, before candidates_at=3: pick an earlier"):
+        recording.record_agent_episode(env, agent.eval_policy, rrd, agent=agent, cfg=cfg, candidates_at=3,
+                                       candidate_steps=2, steps=8)
+    assert not rrd.exists() and (tmp_path / "ep.rrd.part").stat().st_size > 0

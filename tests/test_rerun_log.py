@@ -198,8 +198,12 @@ def test_scalars_match_unrecorded_run_and_env_metrics(recorded, ref):
     yaw = by_step(rows["/plots/yaw_rad"], "Scalars:scalars")
     depth = by_step(rows["/plots/depth_m"], "Scalars:scalars")
     sdr = by_step(rows["/plots/sdr_mbps"], "Scalars:scalars")
+    # the yaw without its wraps, each reference within pi of its AUV's yaw
+    yaw_u = np.unwrap(eta[:, :, 5], axis=0)
+    ref_u = yaw_u + np.arctan2(np.sin(ref["yaw_ref"] - eta[:, :, 5]), np.cos(ref["yaw_ref"] - eta[:, :, 5]))
+    assert np.abs(ref["yaw_ref"] - eta[:, :, 5]).max() > math.pi  # a reference across +-pi from its yaw
     for i in range(STEPS + 1):
-        want_yaw = np.stack((eta[i, :, 5], ref["yaw_ref"][i]), 1).reshape(-1)  # auv0, auv0 ref, auv1, ...
+        want_yaw = np.stack((yaw_u[i], ref_u[i]), 1).reshape(-1)  # auv0, auv0 ref, auv1, ...
         want_depth = np.stack((eta[i, :, 2], ref["depth_ref"][i]), 1).reshape(-1)
         np.testing.assert_allclose(yaw[i], want_yaw, atol=1e-5)
         np.testing.assert_allclose(depth[i], want_depth, atol=1e-4)
@@ -256,7 +260,7 @@ def test_log_candidates_writes_each_stage_and_candidate(tmp_path, gen):
         rec.log_candidates(paths, ["t=999", "t=500", "t=0"], q)
         td = env.step(TensorDict({("agents", "action"): torch.zeros(1, 2, 3)}, batch_size=[1]))
         rec.log_step(env, td)
-        rec.log_candidates(paths.numpy() * 0 + 1.0, ["a", "b", "c"], q_stage, env=env)
+        rec.log_candidates(paths.numpy() * 0 + 1.0, ["a", "b", "c"], q_stage, env=env, q_label="Q0")
     _, rows = read_rrd(path)
     for s in range(S):
         for k in range(K):
@@ -267,7 +271,8 @@ def test_log_candidates_writes_each_stage_and_candidate(tmp_path, gen):
             np.testing.assert_allclose(np.array(rs[1]["LineStrips3D:strips"][0]), [[1.0, 1.0, -1.0]] * T)
             label = rs[0]["LineStrips3D:labels"][0]
             assert label.startswith(["t=999", "t=500", "t=0"][s]) and f"k{k}" in label
-            assert f"Q={q[k].item():.3g}" in label
+            assert f" Q={q[k].item():.3g}" in label
+            assert f" Q0={q_stage[s, k].item():.3g}" in rs[1]["LineStrips3D:labels"][0]
             assert rs[0]["LineStrips3D:radii"][0] == pytest.approx(0.5 if k == 1 else 0.2)  # argmax q = 1
             assert rs[1]["LineStrips3D:radii"][0] == pytest.approx(0.5 if k == [4, 0, 2][s] else 0.2)
 
@@ -317,6 +322,8 @@ def test_recorders_are_independent_of_each_other_and_of_the_global_stream(tmp_pa
     _, rows_two = read_rrd(two.path)
     assert "/world/auv/0" in rows_one and not any(k.startswith("/world/candidates") for k in rows_one)
     assert "/world/candidates/stage_0/k1" in rows_two and "/world/auv/0" not in rows_two
+    static_two, _ = read_rrd(two.path)  # candidates before any frame still come with their scene
+    assert {"/world", "/world/seabed", "/world/sensors"} <= set(static_two)
     ids = {RrdReader(p).recordings()[0].recording_id for p in (one.path, two.path)}
     assert len(ids) == 2
     assert len(RrdReader(two.path).blueprints()) == 0 and len(RrdReader(one.path).blueprints()) == 1
@@ -324,27 +331,45 @@ def test_recorders_are_independent_of_each_other_and_of_the_global_stream(tmp_pa
         one.log_step(env)
 
 
-def test_reset_starts_a_new_path_and_new_scene(tmp_path):
+def test_a_reset_inside_one_recording_raises_and_keeps_the_first_episode(tmp_path):
     env = DataCollectionEnv(CFG, seed=0)
     policy = GreedyPolicy(CFG)
     path = tmp_path / "two_episodes.rrd"
-    with EpisodeRecorder(path, env) as rec:
+    with pytest.raises(ValueError, match="holds one episode: env 0's step went from 3 to 0"):
+        with EpisodeRecorder(path, env) as rec:
+            td = env.reset()
+            rec.log_step(env)
+            for _ in range(3):
+                td = env.step(policy(td))
+                rec.log_step(env, td)
+                td = step_mdp(td)
+            env.reset()
+            rec.log_step(env)
+    assert not path.exists()
+    static, rows = read_rrd(path.with_name(path.name + ".part"))
+    assert [len(r["LineStrips3D:strips"][0]) for r in rows["/world/paths/auv0"]] == [1, 2, 3, 4]
+
+
+def test_the_yaw_plot_is_continuous_across_south(tmp_path):
+    # the heading of AUV 0 is set across +-pi between frames: the plotted yaw moves by the turn, not 2 pi
+    env = DataCollectionEnv(CFG, seed=0)
+    policy = GreedyPolicy(CFG)
+    turns = [3.1, -3.1, -3.0, 3.05]  # wrapped headings; the turns are +0.083, +0.1, -0.233 rad
+    with EpisodeRecorder(tmp_path / "south.rrd", env) as rec:
         td = env.reset()
-        rec.log_step(env)
-        for _ in range(3):
-            td = env.step(policy(td))
-            rec.log_step(env, td)
-            td = step_mdp(td)
-        env.set_seed(7)
-        env.reset()
-        rec.log_step(env)
-    static, rows = read_rrd(path)
-    strips = [r["LineStrips3D:strips"] for r in rows["/world/paths/auv0"]]
-    assert [len(s[0]) for s in strips] == [1, 2, 3, 4, 1]
-    np.testing.assert_allclose(np.array(strips[-1][0]), view(env.vehicles.eta[0, :1, :3].numpy()), atol=1e-3)
-    # the static scene now shows the new episode's sensors
-    np.testing.assert_allclose(np.array(static["/world/sensors"]["Points3D:positions"]),
-                               view(env.sensor_pos[0].numpy()), atol=1e-4)
+        for i, yaw in enumerate(turns):
+            if i:
+                td = step_mdp(env.step(policy(td)))
+            env.vehicles.eta[0, 0, 5] = yaw
+            env.yaw_ref[0, 0] = -3.1 if i == 0 else 3.1  # each within 0.1 rad of a heading near south
+            rec.log_step(env)
+    _, rows = read_rrd(tmp_path / "south.rrd")
+    plotted = by_step(rows["/plots/yaw_rad"], "Scalars:scalars")
+    yaw = np.array([plotted[i][0] for i in range(len(turns))])
+    ref = np.array([plotted[i][1] for i in range(len(turns))])
+    two_pi = 2 * math.pi
+    np.testing.assert_allclose(yaw, [3.1, two_pi - 3.1, two_pi - 3.0, 3.05], atol=1e-5)
+    np.testing.assert_allclose(ref, [two_pi - 3.1, 3.1, 3.1, 3.1], atol=1e-5)
 
 
 def test_record_episode_steps_env_index_and_transformed_env(tmp_path):
@@ -450,23 +475,17 @@ def test_kept_generators_restore_the_cuda_global_rng_too(monkeypatch):
     assert torch.equal(torch.get_rng_state(), cpu_before) and torch.equal(gen.get_state(), gen_before)
 
 
-def test_fig5_plot_sets_the_under_way_errors_beside_the_all_steps_ones(tmp_path, monkeypatch):
-    from oceandiv.viz import plots
+def _view_origins(node):
+    contents = getattr(node, "contents", None)
+    if isinstance(contents, (list, tuple)):
+        return [o for c in contents for o in _view_origins(c)]
+    return [str(node.origin)]
 
-    drawn = {}
-    monkeypatch.setattr(plots, "save", lambda fig, path, pdf=False: drawn.setdefault("fig", fig) and path)
-    t = np.arange(5.0)
-    traj = {c: {"t_s": t, "yaw": t * 0.1, "yaw_ref": t * 0.0, "depth": t + 20, "depth_ref": t * 0 + 20} for c in ("pid", "smc")}
-    base = {"yaw_err_mean": (0.1, 0.01), "yaw_err_std": (0.05, 0.0), "depth_err_mean": (1.0, 0.1),
-            "depth_err_std": (0.5, 0.0), "yaw_mse": (0.02, 0.0), "depth_mse": (1.5, 0.0)}
-    moving = {"yaw_err_mean_moving": (0.3, 0.02), "yaw_err_std_moving": (0.1, 0.0),
-              "depth_err_mean_moving": (2.0, 0.2), "depth_err_std_moving": (0.7, 0.0)}
 
-    def heights(stats):
-        drawn.clear()
-        plots.plot_controller_comparison(traj, stats, tmp_path / "f.png")
-        yaw_panel = next(ax for ax in drawn["fig"].axes if ax.get_ylabel() == "yaw error mean |e| (rad)")
-        return sorted(round(p.get_height(), 6) for p in yaw_panel.patches)
-
-    assert heights({c: base for c in traj}) == [0.1, 0.1]
-    assert heights({c: {**base, **moving} for c in traj}) == [0.1, 0.1, 0.3, 0.3]
+def test_every_view_of_the_default_blueprint_shows_logged_entities(recorded):
+    # a renamed entity would leave its panel empty without an error
+    origins = _view_origins(default_blueprint().root_container)
+    assert len(origins) == 7
+    logged = set(recorded["static"]) | set(recorded["rows"])
+    for origin in origins:
+        assert any(p == "/" + origin or p.startswith("/" + origin + "/") for p in logged), origin

@@ -14,9 +14,10 @@ import torch
 __all__ = ["wrap_angle", "rotation_matrix", "euler_rates", "yaw_rate"]
 
 
-def wrap_angle(a: torch.Tensor) -> torch.Tensor:
-    """Wrap angles (rad) to (-pi, pi]."""
-    return math.pi - torch.remainder(math.pi - a, 2.0 * math.pi)
+def wrap_angle(a):
+    """Wrap angles (rad) to (-pi, pi]: a tensor (``torch.remainder``) or a NumPy array or float
+    (``np.remainder``), the same formula for both."""
+    return math.pi - (math.pi - a) % (2.0 * math.pi)
 
 
 def rotation_matrix(cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:

@@ -12,7 +12,9 @@ import numpy as np
 import torch
 from matplotlib.figure import Figure
 
-__all__ = ["plot_tracking", "plot_training_curves", "plot_training_grid", "plot_candidate_paths_2d",
+from oceandiv.physics.kinematics import wrap_angle
+
+__all__ = ["continuous_yaw", "plot_tracking", "plot_training_curves", "plot_training_grid", "plot_candidate_paths_2d",
            "plot_candidate_paths_3d", "plot_controller_comparison", "plot_selection_comparison", "smooth", "save"]
 
 
@@ -28,6 +30,16 @@ def save(fig, path: str | Path, pdf: bool = False) -> Path:
 
 def _np(x) -> np.ndarray:
     return x.detach().cpu().double().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+
+def continuous_yaw(yaw, ref=None, axis: int = 0):
+    """Headings ``yaw`` (rad, wrapped) without their 2 pi jumps along the time ``axis``
+    (``np.unwrap``), and, given ``ref`` (rad, same shape), the reference placed within pi of them
+    (``yaw + wrap(ref - yaw)``): a heading and its reference a few hundredths of a radian apart
+    across south (+-pi) plot a few hundredths apart, not 2 pi. Returns ``yaw`` or ``(yaw, ref)``."""
+    y = _np(yaw).astype(np.float64)
+    u = np.unwrap(y, axis=axis)
+    return u if ref is None else (u, u + wrap_angle(_np(ref).astype(np.float64) - y))
 
 
 def plot_tracking(runs: Mapping[str, Mapping], path: str | Path, env_index: int = 0, auv_index: int = 0,
@@ -46,12 +58,13 @@ def plot_tracking(runs: Mapping[str, Mapping], path: str | Path, env_index: int 
         ref = _np(r["references"])[:, env_index, auv_index]
         cmd = _np(r["command"])[:, env_index, auv_index]
         color = f"C{i}"
-        axes[0].plot(t, np.degrees(eta[:, 5]), color=color, label=f"{label} yaw")
+        yaw, yaw_ref = continuous_yaw(eta[:, 5], ref[:, 0])
+        axes[0].plot(t, np.degrees(yaw), color=color, label=f"{label} yaw")
         axes[1].plot(t, eta[:, 2], color=color, label=f"{label} depth")
         axes[2].plot(t, np.degrees(cmd[:, 0]), color=color, lw=0.8, label=f"{label} rudder")
         axes[2].plot(t, np.degrees(cmd[:, 1]), color=color, lw=0.8, ls="--", label=f"{label} stern plane")
         if i == 0:
-            axes[0].plot(t, np.degrees(np.arctan2(np.sin(ref[:, 0]), np.cos(ref[:, 0]))), "k:", label="reference")
+            axes[0].plot(t, np.degrees(yaw_ref), "k:", label="reference")
             axes[1].plot(t, ref[:, 1], "k:", label="reference")
     axes[0].set_ylabel("yaw (deg)")
     axes[1].set_ylabel("depth (m)")
@@ -259,10 +272,6 @@ def plot_candidate_paths_3d(paths, stage_labels: Sequence[str], path: str | Path
     return save(fig, path, pdf)
 
 
-def _wrap_deg(x) -> np.ndarray:
-    return np.degrees(np.arctan2(np.sin(x), np.cos(x)))
-
-
 def _bars(ax, labels: Sequence[str], stats: Mapping[str, Mapping], metric: str, ylabel: str, paper=None,
           shift: float = 0.0, width: float = 0.8, **bar) -> None:
     means = [stats[lb][metric][0] if metric in stats[lb] else np.nan for lb in labels]
@@ -296,8 +305,9 @@ def plot_controller_comparison(traj: Mapping[str, Mapping], stats: Mapping[str, 
     ay, ad = fig.add_subplot(gs[0, 0]), fig.add_subplot(gs[1, 0])
     for i, lb in enumerate(labels):
         r = traj[lb]
-        ay.plot(r["t_s"], _wrap_deg(r["yaw"]), color=f"C{i}", lw=1.1, label=f"{lb}")
-        ay.plot(r["t_s"], _wrap_deg(r["yaw_ref"]), color=f"C{i}", lw=0.8, ls=":", label=f"{lb} reference")
+        yaw, yaw_ref = continuous_yaw(r["yaw"], r["yaw_ref"])
+        ay.plot(r["t_s"], np.degrees(yaw), color=f"C{i}", lw=1.1, label=f"{lb}")
+        ay.plot(r["t_s"], np.degrees(yaw_ref), color=f"C{i}", lw=0.8, ls=":", label=f"{lb} reference")
         ad.plot(r["t_s"], r["depth"], color=f"C{i}", lw=1.1, label=f"{lb}")
         ad.plot(r["t_s"], r["depth_ref"], color=f"C{i}", lw=0.8, ls=":", label=f"{lb} reference")
     ay.set_ylabel("yaw (deg)")
@@ -355,7 +365,7 @@ def plot_selection_comparison(traj: Mapping[str, Mapping], stats: Mapping[str, M
     ay, ad, aq = fig.add_subplot(gs[0, 0:4]), fig.add_subplot(gs[0, 4:8]), fig.add_subplot(gs[0, 8:12])
     for i, lb in enumerate(labels):
         r = traj[lb]
-        ay.plot(r["t_s"], _wrap_deg(r["yaw"]), color=f"C{i}", lw=1.0, label=lb)
+        ay.plot(r["t_s"], np.degrees(continuous_yaw(r["yaw"])), color=f"C{i}", lw=1.0, label=lb)
         ad.plot(r["t_s"], r["depth"], color=f"C{i}", lw=1.0, label=lb)
         aq.plot(r["t_s"][:len(r["q"])], r["q"], color=f"C{i}", lw=1.0, label=lb)  # Q(s_t, a_t) at t
     ay.set_ylabel("yaw (deg)")

@@ -30,11 +30,10 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from oceandiv.checks import is_int
 from oceandiv.config import int_setting, seed_setting
-from oceandiv.viz.rerun_log import EpisodeRecorder, record_episode
+from oceandiv.viz.rerun_log import EpisodeRecorder, checked_steps, record_episode, run_recorded_episode
 
 __all__ = ["TrainingRecorder", "record_agent_episode", "record_trained_episode", "recording_summary",
            "RecordSettings", "RECORDED_ENV"]
@@ -103,9 +102,11 @@ class TrainingRecorder:
 
     def __init__(self, trainer, settings: RecordSettings, out_dir: str | Path | None = None):
         if settings.every < 1:
-            raise ValueError("TrainingRecorder needs record.every >= 1 (0 means off: use from_config)")
+            raise ValueError(f"TrainingRecorder needs record.every >= 1, got {settings.every} (0 means off: use "
+                             "from_config)")
         if trainer.cfg["env"]["name"] != RECORDED_ENV:
-            raise ValueError(f"record.every > 0 needs env.name={RECORDED_ENV} (the recorder draws that scene)")
+            raise ValueError(f"record.every > 0 needs env.name={RECORDED_ENV} (the recorder draws that scene), got "
+                             f"env.name={trainer.cfg['env']['name']}")
         if settings.every > trainer.episodes:
             raise ValueError(f"record.every={settings.every} exceeds train.episodes={trainer.episodes}: the run "
                              "would record nothing (record.every=0 switches recording off)")
@@ -153,10 +154,9 @@ class TrainingRecorder:
 
 def _recording_env(cfg: Mapping, seed: int, device):
     """One env of the run's config ``cfg`` with the agent's history encoding, to record on."""
-    from oceandiv.training.builders import keys_for, make_env, make_transformed_env
+    from oceandiv.training.builders import make_env, make_transformed_env
 
-    base = make_env(cfg, n_envs=1, seed=seed, device=device)
-    return make_transformed_env(base, int(cfg["agent"]["history_length"]), keys_for(base))
+    return make_transformed_env(make_env(cfg, n_envs=1, seed=seed, device=device), int(cfg["agent"]["history_length"]))
 
 
 def record_trained_episode(agent, cfg: Mapping, path: str | Path, *, seed: int, device=None) -> Path | None:
@@ -206,9 +206,11 @@ def record_agent_episode(env, policy: Callable[[TensorDictBase], TensorDictBase]
     from oceandiv.envs.transforms import unwrap
 
     if agent is None or agent.diffusion_actor is None or cfg is None:
-        raise ValueError("candidates_at needs a diffusion agent (agent=...) and its config (cfg=...)")
+        lacks = ("agent=None" if agent is None else f"agent={agent.name} has no diffusion actor"
+                 if agent.diffusion_actor is None else "cfg=None")
+        raise ValueError(f"candidates_at needs a diffusion agent (agent=...) and its config (cfg=...); got {lacks}")
     base = unwrap(env)
-    n = base.cfg.max_steps if steps is None else min(steps, base.cfg.max_steps)
+    n = min(checked_steps(base, steps), base.cfg.max_steps)
     # the state after the last step of a full episode is terminal: no decision is taken there
     last = n if n < base.cfg.max_steps else n - 1
     if not (is_int(candidates_at) and 0 <= candidates_at <= last):
@@ -218,26 +220,21 @@ def record_agent_episode(env, policy: Callable[[TensorDictBase], TensorDictBase]
         raise ValueError(f"candidates_at={candidates_at} + candidate_steps={candidate_steps} runs past the episode's "
                          f"{base.cfg.max_steps} steps: at most {base.cfg.max_steps - candidates_at} candidate steps "
                          "fit from there")
-    logged = False
-    with set_exploration_type(ExplorationType.DETERMINISTIC), EpisodeRecorder(path, env) as rec:
-        td = env.reset()
-        rec.log_step(env)
-        for i in range(n + 1):
-            if i == candidates_at:
-                # the candidates draw from the actor's generator: the episode goes on as without them
-                with _kept_generators(_generators(agent)):
-                    run = execute_stage_candidates(agent, cfg, base.snapshot(), td, stages, candidate_steps,
-                                                   stage_output=stage_output, device=device)
-                rec.log_candidates(run.paths, run.stage_labels, run.first_q.mean(-1), env=env)
-                logged = True
-            if i == n:
-                break
-            out = env.step(policy(td))
-            rec.log_step(env, out)
-            if bool(out["next", "done"].any()):
-                break
-            td = step_mdp(out)
-    if not logged:  # the episode terminated early
-        raise ValueError(f"the episode ended after {i + 1} steps, before candidates_at={candidates_at}; the "
-                         f"recording {path} has the episode without the candidates: pick an earlier step")
+    logged = []
+
+    def candidates(rec: EpisodeRecorder, i: int, td: TensorDictBase) -> None:
+        if i == candidates_at:
+            # the candidates draw from the actor's generator: the episode goes on as without them
+            with _kept_generators(_generators(agent)):
+                run = execute_stage_candidates(agent, cfg, base.snapshot(), td, stages, candidate_steps,
+                                               stage_output=stage_output, device=device)
+            rec.log_candidates(run.paths, run.stage_labels, run.first_q.mean(-1), env=env,
+                               q_label="Q(first decision)")
+            logged.append(i)
+
+    with EpisodeRecorder(path, env) as rec:
+        taken = run_recorded_episode(rec, env, policy, n, on_state=candidates)
+        if not logged:  # raised inside the recorder: the file stays at its .part name
+            raise ValueError(f"the episode ended after {taken} steps, before candidates_at={candidates_at}: "
+                             "pick an earlier step")
     return Path(path)

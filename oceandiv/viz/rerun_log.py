@@ -36,9 +36,10 @@ from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from oceandiv.checks import is_int
-from oceandiv.physics.kinematics import rotation_matrix
+from oceandiv.physics.kinematics import rotation_matrix, wrap_angle
 
-__all__ = ["EpisodeRecorder", "record_episode", "default_blueprint", "ned_to_view", "NED_TO_VIEW"]
+__all__ = ["EpisodeRecorder", "record_episode", "run_recorded_episode", "default_blueprint", "ned_to_view",
+           "NED_TO_VIEW"]
 
 #: Rotation taking NED vectors (north, east, down) to the viewer's ENU frame (east, north, up).
 NED_TO_VIEW = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -100,8 +101,8 @@ class EpisodeRecorder:
 
     Call :meth:`log_step` right after ``env.reset()`` (the initial frame, ``step`` 0) and after
     every ``env.step``; :meth:`log_static` runs on the first :meth:`log_step` unless called before.
-    One recorder holds one episode: when the env's step counter goes back (a reset), the path
-    history restarts and the static scene (seabed, SNs) is logged again, overwriting the old one.
+    One recorder holds one episode: a frame whose step counter is not past the last one's (the env
+    was reset) raises, as a second episode on the same timelines would show both at once.
 
     Entity paths (viewer frame, see the module docstring):
 
@@ -115,7 +116,9 @@ class EpisodeRecorder:
     - ``plots/reward`` (one series per AUV), ``plots/sdr_mbps`` (``metrics["sdr_mbps"]``),
       ``plots/power_w`` (per-AUV mean power since the previous frame, and EC = fleet energy /
       elapsed time, the env's ``ec_w``), ``plots/yaw_rad`` and ``plots/depth_m`` (series
-      ``auv<a>`` and ``auv<a> ref`` in that order, AUV after AUV);
+      ``auv<a>`` and ``auv<a> ref`` in that order, AUV after AUV; the yaw is continuous, without
+      the env's wrap to (-pi, pi], and each reference within pi of its AUV's yaw, so that a heading
+      near south and its reference plot close together);
     - ``world/candidates/stage_<s>/k<k>`` from :meth:`log_candidates`.
 
     The file is written as ``<path>.part`` and renamed to ``path`` by :meth:`close`: an episode
@@ -167,28 +170,27 @@ class EpisodeRecorder:
         self._static_done = False
         self._closed = False
         self._sensors_view = np.zeros((self.n_sensors, 3), np.float32)
-        self._reset_history()
-
-    # ------------------------------------------------------------------ helpers
-    def _reset_history(self) -> None:
         self._path = np.zeros((64, self.n_auv, 3), np.float32)
         self._path_len = 0
         self._last_step: int | None = None
         self._prev_hover: np.ndarray | None = None
         self._prev_energy: np.ndarray | None = None
         self._prev_t: float | None = None
+        self._yaw: np.ndarray | None = None  # continuous yaw of the last frame (rad)
         self._collections: list[tuple[int, int]] = []  # (auv, SN) of each started collection
+
+    # ------------------------------------------------------------------ helpers
 
     def _check_open(self) -> None:
         if self._closed:
             raise RuntimeError(f"EpisodeRecorder for {self.path} is closed")
 
-    def _resolve(self, env):
+    def _resolve(self, env, method: str):
         if env is None:
             return self.env
         base = _unwrap(env)
         if base is not self.env:
-            raise ValueError("log_step(env) must be given the env the recorder was built with "
+            raise ValueError(f"{method}(env=...) must be given the env the recorder was built with "
                              "(or a TransformedEnv around it)")
         return base
 
@@ -290,12 +292,13 @@ class EpisodeRecorder:
                 plotted under ``plots/reward``.
         """
         self._check_open()
-        env = self._resolve(env)
+        env = self._resolve(env, "log_step")
         s = self._pack(env, td)
         step, t = int(s["steps"][0]), float(s["t_s"][0])
-        if self._last_step is not None and step <= self._last_step:  # the env was reset: a new episode
-            self._reset_history()
-            self._static_done = False
+        if self._last_step is not None and step <= self._last_step:
+            raise ValueError(f"an EpisodeRecorder holds one episode: env {self.env_index}'s step went from "
+                             f"{self._last_step} to {step} (the env was reset); record the next episode with a "
+                             f"new EpisodeRecorder ({self.path} keeps the first)")
         if not self._static_done:
             self.log_static()
         rec, A = self.rec, self.n_auv
@@ -342,7 +345,10 @@ class EpisodeRecorder:
         if self._prev_energy is not None and t > self._prev_t:
             power = (energy - self._prev_energy) / (t - self._prev_t)
             rec.log("plots/power_w", rr.Scalars(np.append(power, energy.sum() / t)))
-        rec.log("plots/yaw_rad", rr.Scalars(np.stack((s["eta"][:, 5], s["yaw_ref"]), 1).reshape(-1)))
+        yaw = s["eta"][:, 5]
+        self._yaw = yaw if self._yaw is None else self._yaw + wrap_angle(yaw - self._yaw)
+        yaw_ref = self._yaw + wrap_angle(s["yaw_ref"] - yaw)
+        rec.log("plots/yaw_rad", rr.Scalars(np.stack((self._yaw, yaw_ref), 1).reshape(-1)))
         rec.log("plots/depth_m", rr.Scalars(np.stack((s["eta"][:, 2], s["depth_ref"]), 1).reshape(-1)))
 
         self._prev_hover, self._prev_energy, self._prev_t = hover, energy, t
@@ -350,12 +356,14 @@ class EpisodeRecorder:
         self.frames += 1
 
     # ------------------------------------------------------------------ candidates
-    def log_candidates(self, paths, stage_labels: Sequence[str], q_values=None, env=None) -> None:
+    def log_candidates(self, paths, stage_labels: Sequence[str], q_values=None, env=None,
+                       q_label: str = "Q") -> None:
         """Log K candidate trajectories executed from one state, per denoising stage.
 
         Written to ``world/candidates/stage_<s>/k<k>`` (one LineStrips3D each, coloured by k; the
         best-Q candidate of a stage is drawn thicker) at the time of ``env`` if given, else of
-        the last :meth:`log_step` frame (step 0 before any).
+        the last :meth:`log_step` frame (step 0 before any); the static scene is logged first if no
+        frame was.
 
         Args:
             paths: NED positions ``[S, K, T, 3]`` (m), tensor or array, or ``[S, K, T, n_auv, 3]``
@@ -363,6 +371,7 @@ class EpisodeRecorder:
             stage_labels: S labels (e.g. ``"t=999"``), shown with each strip.
             q_values: optional critic values ``[K]`` (one state for all stages) or ``[S, K]``.
             env: take the time from this env instead of the last frame.
+            q_label: what ``q_values`` are, shown in the labels (``"<q_label>=<value>"``).
         """
         self._check_open()
         p = paths.detach().cpu().numpy() if isinstance(paths, torch.Tensor) else np.asarray(paths)
@@ -383,8 +392,10 @@ class EpisodeRecorder:
                 q = np.broadcast_to(q, (S, K))
             if q.shape != (S, K):
                 raise ValueError(f"q_values must have shape [K]=[{K}] or [S, K]=[{S}, {K}], got {list(q.shape)}")
+        if not self._static_done:
+            self.log_static()
         if env is not None:
-            base = self._resolve(env)
+            base = self._resolve(env, "log_candidates")
             e = self.env_index
             self._set_time(int(base.steps[e]), float(base.t_s[e]))
         elif self._last_step is None:
@@ -394,7 +405,7 @@ class EpisodeRecorder:
         for s in range(S):
             best = int(np.argmax(q[s])) if q is not None else -1
             for k in range(K):
-                text = f"{labels[s]} k{k}" + (f" Q={q[s, k]:.3g}" if q is not None else "")
+                text = f"{labels[s]} k{k}" + (f" {q_label}={q[s, k]:.3g}" if q is not None else "")
                 n = view.shape[3]  # a strip per AUV
                 self.rec.log(f"world/candidates/stage_{s}/k{k}",
                              rr.LineStrips3D(list(view[s, k].swapaxes(0, 1)), radii=[0.5 if k == best else 0.2] * n,
@@ -423,10 +434,8 @@ class EpisodeRecorder:
 
 def record_episode(env, policy: Callable[[TensorDictBase], TensorDictBase], path: str | Path,
                    steps: int | None = None, env_index: int = 0, **recorder_kwargs) -> Path:
-    """Reset ``env``, run ``policy`` for one episode (or ``steps`` steps) and record it.
-
-    The policy runs under ``ExplorationType.DETERMINISTIC`` and ``torch.no_grad()``; the run stops
-    early when env ``env_index`` is done. Frames: the initial state (step 0) and one per step.
+    """Reset ``env``, run ``policy`` for one episode (or ``steps`` steps) and record it
+    (:func:`run_recorded_episode` into a new :class:`EpisodeRecorder`).
 
     Args:
         env: a DataCollectionEnv (possibly transformed).
@@ -439,18 +448,47 @@ def record_episode(env, policy: Callable[[TensorDictBase], TensorDictBase], path
     Returns:
         ``path`` as a :class:`~pathlib.Path`.
     """
-    base = _unwrap(env)
-    n = base.cfg.max_steps if steps is None else steps
+    steps = checked_steps(env, steps)  # before the recorder: a bad value leaves no .part file
+    with EpisodeRecorder(path, env, env_index=env_index, **recorder_kwargs) as rec:
+        run_recorded_episode(rec, env, policy, steps)
+    return Path(path)
+
+
+def checked_steps(env, steps: int | None) -> int:
+    """The number of steps to record: ``steps``, or the episode length of ``env`` for None."""
+    n = _unwrap(env).cfg.max_steps if steps is None else steps
     if not (is_int(n) and n >= 0):
         raise ValueError(f"steps must be None or an integer >= 0, got {steps!r}")
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad(), \
-            EpisodeRecorder(path, env, env_index=env_index, **recorder_kwargs) as rec:
+    return int(n)
+
+
+def run_recorded_episode(rec: EpisodeRecorder, env, policy: Callable[[TensorDictBase], TensorDictBase],
+                         steps: int | None = None,
+                         on_state: Callable[[EpisodeRecorder, int, TensorDictBase], None] | None = None) -> int:
+    """Reset ``env`` and run ``policy`` for one episode (or ``steps`` steps), logging every frame to
+    ``rec``: the initial state (step 0) and one per step. Returns the number of steps taken.
+
+    The policy runs under ``ExplorationType.DETERMINISTIC`` and ``torch.no_grad()``; the run stops
+    early when the recorded env is done. ``on_state(rec, i, td)`` is called at every state ``i``
+    a decision could be taken in, ``i = 0 .. steps`` (the last only if the episode has not ended
+    there), before the policy acts on ``td``.
+    """
+    base = _unwrap(env)
+    if base is not rec.env:
+        raise ValueError("run_recorded_episode: env must be the env the recorder was built with "
+                         "(or a TransformedEnv around it)")
+    n = checked_steps(base, steps)
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         td = env.reset()
         rec.log_step(env)
-        for _ in range(n):
-            td = env.step(policy(td))
-            rec.log_step(env, td)
-            if bool(td.get(("next", "done"))[env_index].any()):
-                break
-            td = step_mdp(td)
-    return Path(path)
+        for i in range(n + 1):
+            if on_state is not None:
+                on_state(rec, i, td)
+            if i == n:
+                return n
+            out = env.step(policy(td))
+            rec.log_step(env, out)
+            if bool(out.get(("next", "done"))[rec.env_index].any()):
+                return i + 1
+            td = step_mdp(out)
+    return n

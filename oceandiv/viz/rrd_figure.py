@@ -5,8 +5,8 @@
 arrays; :func:`plot_recording` draws them as the viewer's default blueprint lays them out, for
 documents and machines without a display: (a) the top view (east, north; m) with the seabed depth,
 the sensor nodes coloured by their buffer fill at the last frame, the USV, each AUV's path and the
-collection events; (b) reward, (c) power (propulsion and the hotel load), (d) depth against its reference, per AUV over
-the episode's steps. Every drawn value comes from the file, in the recording's view frame
+collection events; (b) reward, (c) power per AUV and the fleet's EC, (d) depth against its reference, per
+AUV over the episode's steps. Every drawn value comes from the file, in the recording's view frame
 (east, north, up = ``(y, x, -z)`` of NED; ``rerun_log.ned_to_view``).
 """
 
