@@ -195,14 +195,17 @@ def test_reset_by_mask_resets_only_masked_rows(name):
 @pytest.mark.parametrize("name", NAMES)
 def test_float64_and_float32_agree(name):
     e64, d64 = _inputs((4,), dtype=torch.float64)
-    out64 = _drive(make_controller(name, **STATEFUL[name]), e64, d64)
+    ctrl64, surface = make_controller(name, **STATEFUL[name]), []
+    out = []
+    for k in range(e64.shape[0]):
+        if name == "smc":  # the surface the step switches on: this controller's, with its integral
+            surface.append(ctrl64.sliding_variable(e64[k], d64[k]))
+        out.append(ctrl64(e64[k], d64[k]))
+    out64 = torch.stack(out)
     out32 = _drive(make_controller(name, **STATEFUL[name]), e64.float(), d64.float())
     assert out64.dtype == torch.float64 and out32.dtype == torch.float32
     # SMC's sign(s) may flip where |s| ~ float32 eps; compare away from the switching surface.
-    keep = torch.ones_like(out64, dtype=torch.bool)
-    if name == "smc":
-        s = make_controller(name).sliding_variable(e64, d64)
-        keep = s.abs() > 1e-5
+    keep = torch.stack(surface).abs() > 1e-5 if name == "smc" else torch.ones_like(out64, dtype=torch.bool)
     torch.testing.assert_close(out32.double()[keep], out64[keep], atol=1e-5, rtol=0)
     assert out64.abs().max() <= 1.0
 

@@ -1065,3 +1065,27 @@ def test_near_empty_sensors_are_ranked_by_their_priority_in_float32_too():
     double = DataCollectionEnv(cfg, batch_size=(256,), seed=3, dtype=torch.float64)
     single.reset(), double.reset()
     assert torch.equal(single.target, double.target)
+
+
+@pytest.mark.parametrize("build", [lambda c: DataCollectionEnv(controller=c), lambda c: TrackingEnv(controller=c)])
+def test_a_controller_dt_other_than_the_physics_step_is_refused_not_replaced(build):
+    dt = DataCollectionConfig().physics_dt_s
+    with pytest.raises(ValueError, match=r"^controller.dt=0.1 must equal env.physics_dt_s=0.05 "):
+        build({"name": "pid", "dt": 0.1})
+    assert build({"name": "pid", "dt": dt}).loop.autopilot.controller.dt == dt
+
+
+def test_gym_reset_refuses_options_it_would_ignore():
+    env = gymnasium.make("oceandiv/DataCollection-v0")
+    env.reset(seed=0, options={})
+    with pytest.raises(ValueError, match=r"^reset\(options=\{'n_auv': 3\}\): this env takes no reset options"):
+        env.reset(options={"n_auv": 3})
+
+
+def test_the_greedy_policy_refuses_an_observation_of_another_config():
+    three = DataCollectionConfig(n_auv=3)
+    td = make(1, cfg=three).reset()
+    with pytest.raises(ValueError, match=rf"^GreedyPolicy: the observation has {three.obs_dim} features, its config's "
+                                         rf"obs_dim is {DataCollectionConfig().obs_dim} \(n_auv=2\)"):
+        GreedyPolicy(DataCollectionConfig())(td)
+    assert GreedyPolicy(three)(td)["agents", "action"].shape == (1, 3, 3)

@@ -41,7 +41,8 @@ from oceandiv.control.smc import SMCConfig, SMCController
 from oceandiv.physics.kinematics import wrap_angle, yaw_rate
 from oceandiv.physics.remus100 import VehicleState
 
-__all__ = ["CONTROLLERS", "Autopilot", "make_controller", "build_controller", "build_autopilot", "controller_config"]
+__all__ = ["CONTROLLERS", "Autopilot", "make_controller", "build_controller", "build_env_controller", "build_autopilot",
+           "controller_config"]
 
 CONTROLLERS: dict[str, tuple[type[nn.Module], type]] = {
     "s_surface": (SSurfaceController, SSurfaceConfig),
@@ -86,6 +87,15 @@ def build_controller(cfg: Mapping[str, Any]) -> nn.Module:
         raise ValueError(f"controller.name is required, one of {sorted(CONTROLLERS)}")
     fields = {k: v for k, v in cfg.items() if k != "name"}
     return make_controller(str(cfg["name"]), **fields)
+
+
+def build_env_controller(cfg: Mapping[str, Any], physics_dt_s: float) -> nn.Module:
+    """:func:`build_controller` stepping at an env's physics step ``physics_dt_s`` (s): the env sets
+    the controller's ``dt``, and refuses a different ``controller.dt`` rather than replace it."""
+    if "dt" in cfg and cfg["dt"] != physics_dt_s:
+        raise ValueError(f"controller.dt={cfg['dt']!r} must equal env.physics_dt_s={physics_dt_s} (the controller "
+                         "steps with the physics); leave controller.dt out")
+    return build_controller({**cfg, "dt": physics_dt_s})
 
 
 def build_autopilot(controller_cfg: Mapping[str, Any], **autopilot_kwargs: Any) -> "Autopilot":

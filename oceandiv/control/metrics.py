@@ -72,7 +72,7 @@ def settling_time(error: torch.Tensor, tol: torch.Tensor | float, dt: float) -> 
     _check_time_major(error, "error")
     if not (is_real(dt) and dt > 0):
         raise ValueError(f"dt must be a finite number > 0, got {dt}")
-    inside = error.abs() <= tol
+    inside = error.abs() <= torch.as_tensor(tol, dtype=error.dtype, device=error.device)
     # Length of the final run of in-band samples: cumulative product from the end.
     tail = inside.flip(0).to(torch.int64).cumprod(0).sum(0)
     t = (error.shape[0] - tail).to(error.dtype) * dt

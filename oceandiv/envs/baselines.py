@@ -35,6 +35,9 @@ class GreedyPolicy(nn.Module):
 
     def act(self, obs: torch.Tensor) -> torch.Tensor:
         L, cfg = self.layout, self.cfg
+        if obs.shape[-1] != cfg.obs_dim:  # the slices below would read other features
+            raise ValueError(f"GreedyPolicy: the observation has {obs.shape[-1]} features, its config's obs_dim is "
+                             f"{cfg.obs_dim} (n_auv={cfg.n_auv}); build it with the env's config (env.cfg)")
         tgt = obs[..., L["target"]]
         scale_xy, scale_z = cfg.area_m, cfg.seabed_depth_m[1]
         bearing = torch.atan2(tgt[..., 1] * scale_xy, tgt[..., 0] * scale_xy)

@@ -48,7 +48,7 @@ from torchrl.envs import EnvBase
 
 from oceandiv.checks import checked_seed, is_int, is_real, whole_floats_as_ints
 from oceandiv.compiling import compile_step
-from oceandiv.control.autopilot import Autopilot, build_controller, controller_config
+from oceandiv.control.autopilot import Autopilot, build_env_controller, controller_config
 from oceandiv.control.metrics import TrackingStats
 from oceandiv.envs.snapshot import SnapshotMixin
 from oceandiv.envs.specs import done_spec, reset_mask, step_action
@@ -319,7 +319,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
             # the full-throttle action (a2 = 1) would be clipped by the autopilot without a record
             _fail("rpm_per_unit", f"<= rpm_max / 4 = {vehicle_model.params.rpm_max / 4} (a2 = 1 asks for "
                   "4 rpm_per_unit)", cfg.rpm_per_unit)
-        ctrl = build_controller({**self.controller_cfg, "dt": cfg.physics_dt_s})
+        ctrl = build_env_controller(self.controller_cfg, cfg.physics_dt_s)
         # the vehicle's limits and the physics step are the env's; the rest may be tuned
         tunable = ("rpm_rate_limit", "pitch_gain", "pitch_rate_gain")
         bad = sorted(set(autopilot or {}) - set(tunable))

@@ -51,6 +51,8 @@ class TorchRLGymAdapter(gymnasium.Env):
         return {"metrics": {k: float(v[0]) for k, v in entries}}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if options:
+            raise ValueError(f"reset(options={options!r}): this env takes no reset options (seed= reseeds it)")
         super().reset(seed=seed)
         if seed is not None:
             self.env.set_seed(seed)

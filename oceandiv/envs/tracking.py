@@ -19,7 +19,7 @@ from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from oceandiv.checks import checked_seed, is_int, is_real
-from oceandiv.control.autopilot import Autopilot, build_controller, controller_config
+from oceandiv.control.autopilot import Autopilot, build_env_controller, controller_config
 from oceandiv.physics.kinematics import wrap_angle
 from oceandiv.physics.ocean import Ocean, SeaState, get_sea_state, ocean_stream_seeds
 from oceandiv.physics.remus100 import Remus100, Remus100Params
@@ -117,7 +117,7 @@ class TrackingEnv(SnapshotMixin, EnvBase):
         self.rng = BatchRNG(env_seeds(checked_seed(seed), E, self.first_env), device=device)
         self.ocean_rng = BatchRNG(ocean_stream_seeds(self.rng.seed), device=device)
         ocean = Ocean(self.sea, (E,), water_depth_m=cfg.water_depth_m, device=device, dtype=dtype)
-        ctrl = build_controller({**controller_config(controller), "dt": cfg.physics_dt_s})
+        ctrl = build_env_controller(controller_config(controller), cfg.physics_dt_s)
         vehicle = Remus100(dt=cfg.physics_dt_s, device=device, dtype=dtype)
         self.loop = ClosedLoop(vehicle, Autopilot(ctrl, dt=cfg.physics_dt_s), ocean)
         self.vehicles = vehicle.initial_state((E, 1))  # one AUV per env: [E, A=1]
