@@ -16,6 +16,7 @@ import argparse
 import time
 
 import torch
+from _timing import clock
 
 from oceandiv.envs.data_collection import DataCollectionEnv
 
@@ -27,15 +28,15 @@ def measure(batch: int, sea: str, steps: int, repeats: int, compile: bool,
     td = env.reset()
     gen = torch.Generator().manual_seed(0)
     td.set(("agents", "action"), (torch.rand(batch, env.n_auv, 3, generator=gen) * 2 - 1).to(device))
-    t0 = time.perf_counter()
+    t0 = clock(device)
     env.step(td)
-    first = time.perf_counter() - t0
+    first = clock(device) - t0
     best = best_cpu = float("inf")
     for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0, c0 = clock(device), time.process_time()
         for _ in range(steps):
             env.step(td)
-        best = min(best, (time.perf_counter() - t0) / steps)
+        best = min(best, (clock(device) - t0) / steps)
         best_cpu = min(best_cpu, (time.process_time() - c0) / steps)
     return best, best_cpu, first
 

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 import torch
+from _timing import clock
 
 from oceandiv.control.autopilot import Autopilot, make_controller
 from oceandiv.physics.ocean import Ocean, get_sea_state
@@ -42,13 +42,11 @@ def time_substeps(step_fn, state, t, refs, steps: int, repeats: int = 3) -> floa
         state = step_fn(state, t, refs)
     runs = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock(state.eta.device)
         for _ in range(steps):
             state = step_fn(state, t, refs)
             t = t + dt
-        if state.eta.is_cuda:
-            torch.cuda.synchronize()
-        runs.append((time.perf_counter() - t0) / steps)
+        runs.append((clock(state.eta.device) - t0) / steps)
     return statistics.median(runs)
 
 
@@ -74,9 +72,9 @@ def main():
                 return loop.substep(s, t, r[..., 0], r[..., 1], r[..., 2])[0]
 
             if mode == "compiled":
-                t0 = time.perf_counter()
+                t0 = clock(args.device)
                 fn(state, t, refs)
-                print(f"  compile batch {b}: {time.perf_counter() - t0:.1f} s")
+                print(f"  compile batch {b}: {clock(args.device) - t0:.1f} s")
             sec = time_substeps(fn, state, t, refs, args.steps)
             results[(mode, b)] = sec
             print(f"{mode:9s} batch {b:5d}: {sec * 1e3:8.3f} ms/step  {b / sec:12,.0f} vehicle-steps/s")

@@ -9,7 +9,7 @@ noisy), a naive baseline built with the same class: 256/512 channels, k = 5, and
 re-runs the full ``denoiser(x_t, t, state)`` (state MLP, time MLP, FiLM) at every step.
 
     python benchmarks/bench_policy.py                 # one thread, 1 env x 2 AUVs x K=5
-    python benchmarks/bench_policy.py --horizon 4 --profile
+    python benchmarks/bench_policy.py --horizon 4 --profile --no-policy   # other shapes: the bare actors only
     python benchmarks/bench_policy.py --compile --no-naive   # + the compiled sampler body (DiffusionActor(compile=True))
     python benchmarks/bench_policy.py --no-policy            # the bare proposal actor only
 """
@@ -99,6 +99,12 @@ def main() -> None:
     p.add_argument("--compile", action="store_true",
                    help="also time the default U-Net with its sampler body compiled (compile=True), interleaved")
     args = p.parse_args()
+    geometry = ("obs_dim", "action_dim", "horizon", "n_auv", "candidates", "channels")
+    same = lambda v: tuple(v) if isinstance(v, (list, tuple)) else v  # noqa: E731  (--channels parses to a list)
+    changed = [g for g in geometry if same(getattr(args, g)) != same(p.get_default(g))]
+    if changed and not args.no_policy:  # the policy rows are the default agent's, not these shapes
+        p.error(f"--{changed[0].replace('_', '-')} changes the bare actors only; the policy rows are the default "
+                "agent's: add --no-policy")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
 

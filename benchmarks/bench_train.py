@@ -18,6 +18,7 @@ import argparse
 import time
 
 import torch
+from _timing import clock
 
 from oceandiv.config import compose_config
 from oceandiv.training.builders import make_collector
@@ -37,20 +38,20 @@ def measure(tr: Trainer, batches: int, updates: int) -> tuple[float, float]:
                                device=tr.device)
     it = iter(collector)
     first = next(it)  # warm-up (and compilation when enabled)
-    t0 = time.perf_counter()
+    t0 = clock(tr.device)
     frames = 0
     for batch in it:
         frames += tr.store(batch).numel()
-    collect_fps = frames / (time.perf_counter() - t0)
+    collect_fps = frames / (clock(tr.device) - t0)
     collector.shutdown()
     while len(tr.buffer) < 256:
         tr.store(first)
     for _ in range(5):
         tr._update()
-    t0 = time.perf_counter()
+    t0 = clock(tr.device)
     for _ in range(updates):
         tr._update()
-    ups = updates / (time.perf_counter() - t0)
+    ups = updates / (clock(tr.device) - t0)
     return collect_fps, ups
 
 
@@ -68,11 +69,12 @@ def measure_overlapped(agent: str, n_envs: int, overrides: list[str], compile_ph
         for _ in range(int(round(batch.numel() * tr.settings.updates_per_step))):
             tr._update()
         if i == 1:  # steady state from here: worker start-up, compilation and the pipeline fill not timed
-            t0 = time.perf_counter()
+            t0 = clock(tr.device)
         elif i > 1:
             frames += batch.numel()
+    elapsed = clock(tr.device) - t0  # before the shutdown: joining the worker is not training time
     collector.shutdown()
-    return frames / (time.perf_counter() - t0)
+    return frames / elapsed
 
 
 def main():

@@ -23,6 +23,7 @@ import argparse
 import time
 
 import torch
+from _timing import clock
 
 from oceandiv.config import compose_config
 from oceandiv.training.builders import make_collector
@@ -34,10 +35,10 @@ def per_call_ms(fn, repeats: int) -> tuple[float, float]:
     every thread's, so the wall time is what a run waits."""
     for _ in range(10):
         fn()
-    t0, w0 = time.process_time(), time.perf_counter()
+    t0, w0 = time.process_time(), clock()
     for _ in range(repeats):
         fn()
-    return (time.process_time() - t0) / repeats * 1e3, (time.perf_counter() - w0) / repeats * 1e3
+    return (time.process_time() - t0) / repeats * 1e3, (clock() - w0) / repeats * 1e3
 
 
 def main():

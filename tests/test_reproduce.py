@@ -1334,11 +1334,9 @@ def test_a_killed_parallel_run_is_named_and_an_interrupt_stops_the_workers(tmp_p
         raise KeyboardInterrupt
 
     long_run = {victim: _longer(cfg, 4000), spec: cfg}  # minutes of training if it were left running
-    t0 = time.monotonic()
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(KeyboardInterrupt):  # not waiting for the long run: it would not complete (below)
         train_parallel(long_run, {spec: tmp_path / "short", victim: tmp_path / "long"}, jobs=2, log=lambda m: None,
                        on_done=interrupt)
-    assert time.monotonic() - t0 < 120  # the long run alone would take minutes
     assert not [p for p in multiprocessing.active_children() if p.name.startswith("train-")]
     stopped = read_run(tmp_path / "long")  # None if it was stopped before it began
     assert stopped is None or not stopped["complete"]

@@ -78,8 +78,9 @@ SMALL_BATCH_VEHICLES = 32
 
 #: Control periods per compiled graph at small batch sizes (the largest divisor of the step's
 #: periods up to this). Measured at batch 1 on the 2-core CPU, in one process: 2 periods make the
-#: env step ~1.35x faster than 1 for 10-30 % more compilation; 5 another ~1.35x, but compile in
-#: 45-60 s per batch shape instead of 25-40 s (all 20 periods of a step took 141 s).
+#: env step ~1.35x faster than 1 for 10-30 % more compilation; 5 looked another ~1.35x faster in a
+#: first measurement, within noise of 2 in two later pairs of runs (BENCHMARKS.md, the env section),
+#: and compiles in 36-60 s per batch shape instead of 23-40 s (all 20 periods of a step took 141 s).
 SMALL_BATCH_PERIODS = 2
 
 

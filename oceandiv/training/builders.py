@@ -176,8 +176,8 @@ def make_transformed_env(env, history_length: int, keys: Keys | None = None):
 
 def make_adam(params, lr: float) -> torch.optim.Adam:
     """Adam with the fused kernel (CPU and CUDA): one kernel over all parameters instead of a
-    loop of small per-tensor ops, ~5x faster on the 1.2 M-parameter U-Net on CPU
-    (benchmarks/bench_train.py); the same update as the default implementation."""
+    loop of small per-tensor ops, ~5x faster on the 1.2 M-parameter U-Net on CPU (11.4 -> 2.3 ms a
+    step, a one-off measurement recorded in BENCHMARKS.md); the same update as the default one."""
     return torch.optim.Adam(params, lr=lr, fused=True)
 
 
