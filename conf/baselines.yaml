@@ -13,7 +13,7 @@ seeds: 2         # number of seeds, run as one batched env
 episodes: 1      # episodes per seed
 policies: [greedy, random]
 device: cpu
-out_dir: results/baselines/${sea_state.name}_${controller.name}_s${seed}   # one folder per condition: another run does not overwrite it
+out_dir: results/baselines/${sea_state.name}_${controller.name}_s${seed}   # one folder per sea state, controller and seed: a rerun of those (other policies, episodes or env settings) writes over it
 env:
   n_envs: ${seeds}  # the batch is the seeds (recipes/baselines.py refuses another env.n_envs)
 

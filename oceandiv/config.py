@@ -20,7 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from oceandiv.checks import SEED_RANGE, field_types, is_real, whole_floats_as_ints
-from oceandiv.control.autopilot import CONTROLLERS
+from oceandiv.control.autopilot import CONTROLLERS, with_physics_dt
 from oceandiv.physics.ocean import SeaState
 
 __all__ = ["CONF_DIR", "compose_config", "set_threads", "resolve_device", "to_dict", "sea_state_from_cfg", "controller_from_cfg", "check_against", "time_hidden_of",
@@ -74,12 +74,31 @@ def check_top_level_keys(cfg: Mapping[str, Any]) -> None:
         raise ValueError(f"unknown top-level config key(s) {unknown} (a typo? allowed: {list(TOP_LEVEL_KEYS)})")
 
 
+def check_recipe_keys(cfg: Mapping[str, Any], config_name: str) -> None:
+    """``ValueError`` naming a top-level key of a recipe's composed ``cfg`` that ``conf/<config_name>.yaml``
+    does not define (its keys, its defaults' keys and the groups of its defaults list, e.g. an
+    optional ``sea_state``): ``+stage=fig4`` or ``+n_auvs=4`` would otherwise be taken without a word
+    and the recipe run with its defaults."""
+    from omegaconf import OmegaConf
+
+    allowed = set(compose_config([], config_name=config_name))
+    for entry in OmegaConf.to_container(OmegaConf.load(CONF_DIR / f"{config_name}.yaml")).get("defaults", []):
+        if isinstance(entry, dict):
+            allowed |= {k for k in entry if not k.startswith("override ")}
+    unknown = sorted(set(cfg) - allowed)
+    if unknown:
+        raise ValueError(f"unknown top-level key(s) {unknown} for conf/{config_name}.yaml (a typo, or another "
+                         f"recipe's key? allowed: {sorted(allowed)})")
+
+
 #: Config keys that do not change what a training run computes, its length aside: two runs whose
 #: configs differ only there are the same run (a reproduction reuses it; ``resume`` may change them).
-#: ``threads`` and ``agent.diffusion.compile`` change only float rounding (and so, over a long run,
-#: the exact numbers, as a rerun on another machine does), not the computation.
-RUN_INDEPENDENT_KEYS = ("train.progress", "train.episodes", "train.checkpoint_every", "eval", "record", "resume",
-                        "run_dir", "threads", "logger", "agent.diffusion.compile")
+#: ``threads``, ``agent.diffusion.compile`` and ``env.compile_physics`` change only float rounding
+#: (and so, over a long run, the exact numbers, as a rerun on another machine does), not the
+#: computation; ``train.checkpoint_buffer`` only what a checkpoint stores.
+RUN_INDEPENDENT_KEYS = ("train.progress", "train.episodes", "train.checkpoint_every", "train.checkpoint_buffer",
+                        "eval", "record", "resume", "run_dir", "threads", "logger", "agent.diffusion.compile",
+                        "env.compile_physics")
 
 
 def config_get(cfg: Mapping[str, Any], dotted: str, default: Any = None) -> Any:
@@ -156,6 +175,10 @@ def check_against(schema: type, cfg: Mapping[str, Any], group: str) -> dict:
     true / false, not 2 or ``yes``). A whole float for an integer field (``2e5`` on the command
     line, which Hydra reads as a float) is taken as that integer; ``2.5`` is refused."""
     values = whole_floats_as_ints(schema, dict(to_dict(cfg)))
+    init = {f.name for f in dataclasses.fields(schema) if f.init}
+    if internal := sorted(k for k in values if k not in init and k in {f.name for f in dataclasses.fields(schema)}):
+        # the merge would take a derived (init=False) field and the result drop it without a word
+        raise ValueError(f"{group}.{internal[0]} is derived, not a setting (allowed keys: {sorted(init)})")
     hints = field_types(schema)
     for name, v in values.items():
         # OmegaConf would read 2, "yes" or "off" as a bool
@@ -165,9 +188,7 @@ def check_against(schema: type, cfg: Mapping[str, Any], group: str) -> dict:
         merged = OmegaConf.merge(OmegaConf.structured(schema), values)
     except OmegaConfBaseException as e:
         key = getattr(e, "full_key", None) or "?"
-        allowed = sorted(f.name for f in dataclasses.fields(schema) if f.init)
-        raise ValueError(f"{group}.{key}: {str(e).splitlines()[0]} (allowed keys: {allowed})") from None
-    init = {f.name for f in dataclasses.fields(schema) if f.init}
+        raise ValueError(f"{group}.{key}: {str(e).splitlines()[0]} (allowed keys: {sorted(init)})") from None
     return {k: v for k, v in OmegaConf.to_container(merged, resolve=True).items() if k in init}
 
 
@@ -229,17 +250,19 @@ def sea_state_from_cfg(cfg: Mapping[str, Any]) -> SeaState:
         raise ValueError(msg if msg.startswith("sea_state") else f"sea_state: {msg}") from None
 
 
-def controller_from_cfg(cfg: Mapping[str, Any], dt: float | None = None) -> dict:
+def controller_from_cfg(cfg: Mapping[str, Any], dt: float | None = None,
+                        dt_setting: str = "env.physics_dt_s") -> dict:
     """A validated controller mapping (``name`` + gains) from the ``controller`` group.
 
-    ``dt`` (the physics step) overrides the group's own when given. The result is what
-    :func:`oceandiv.control.autopilot.build_controller` takes."""
+    ``dt`` (the physics step, the setting ``dt_setting``) is the controller's step when given: a
+    ``controller.dt`` must equal it (:func:`~oceandiv.control.autopilot.with_physics_dt`). The result
+    is what :func:`oceandiv.control.autopilot.build_controller` takes."""
     d = to_dict(cfg)
     name = d.pop("name", None)
     if name not in CONTROLLERS:
         raise ValueError(f"controller.name must be one of {sorted(CONTROLLERS)}, got {name!r}")
     if dt is not None:
-        d["dt"] = dt
+        d = with_physics_dt(d, dt, dt_setting)
     d = check_against(CONTROLLERS[name][1], d, "controller")
     CONTROLLERS[name][1](**d)  # value checks (ranges) with the key named
     return {"name": name, **d}
@@ -305,7 +328,10 @@ def path_setting(cfg: Mapping[str, Any], key: str) -> Path:
 def refuse_multirun(argv: Sequence[str], recipe: str, why: str) -> None:
     """``SystemExit`` when ``argv`` asks Hydra for a sweep (``-m`` / ``--multirun``) of a recipe that
     runs one job: ``why`` says what its jobs would share (one output path, overwritten job by job)."""
-    if any(a in ("-m", "--multirun") or a.replace(" ", "").lower().lstrip("+") == "hydra.mode=multirun" for a in argv):
+    # Hydra's parser takes any unambiguous prefix of --multirun (--m, --mu, ...) as it
+    sweep = [a for a in argv if a == "-m" or len(a) >= 3 and "--multirun".startswith(a)
+             or a.replace(" ", "").lower().lstrip("+") == "hydra.mode=multirun"]
+    if sweep:
         raise SystemExit(f"{recipe} runs one job, not a sweep (-m): {why}. Run it once per setting, each with "
                          "its own output path")
 

@@ -12,8 +12,8 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from oceandiv.config import (CONF_DIR, int_setting, names_setting, path_setting, refuse_multirun, seed_setting,
-                             set_threads)
+from oceandiv.config import (CONF_DIR, check_recipe_keys, int_setting, names_setting, path_setting, refuse_multirun,
+                             seed_setting, set_threads)
 from oceandiv.envs.baselines import make_baseline
 from oceandiv.training.builders import make_env
 from oceandiv.training.evaluation import format_table, run_episodes, summarize, write_table
@@ -21,6 +21,7 @@ from oceandiv.training.evaluation import format_table, run_episodes, summarize, 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="baselines", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
+    check_recipe_keys(cfg, "baselines")
     set_threads(cfg.threads)
     seeds, episodes, seed = int_setting(cfg, "seeds", 1), int_setting(cfg, "episodes", 1), seed_setting(cfg)
     policies, out_dir = names_setting(cfg, "policies"), path_setting(cfg, "out_dir")

@@ -10,13 +10,13 @@ evaluation.json (and episode.rrd) to ``out_dir``.
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
 
-from oceandiv.config import (CONF_DIR, EVAL_SEED_OFFSET, bool_setting, float_setting, group_overrides, int_setting,
-                             refuse_multirun, resolve_device, run_seed, seed_setting, set_threads)
+from oceandiv.config import (CONF_DIR, EVAL_SEED_OFFSET, bool_setting, check_recipe_keys, float_setting,
+                             group_overrides, int_setting, path_setting, refuse_multirun, resolve_device, run_seed,
+                             seed_setting, set_threads)
 from oceandiv.training.checkpoint import run_dir_of
 from oceandiv.training.evaluation import eval_dir_name, evaluate_agent, format_table, load_trained_agent, write_table
 from oceandiv.viz.recording import record_trained_episode, recording_summary
@@ -24,6 +24,7 @@ from oceandiv.viz.recording import record_trained_episode, recording_summary
 
 @hydra.main(config_path=str(CONF_DIR), config_name="evaluate", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
+    check_recipe_keys(cfg, "evaluate")
     set_threads(cfg.threads)
     device = resolve_device(cfg.device)
     # checked before the checkpoint is loaded
@@ -32,7 +33,7 @@ def main(cfg: DictConfig) -> dict:
     episode_s = None if cfg.episode_s is None else float_setting(cfg, "episode_s", above=0.0)
     baseline, record = bool_setting(cfg, "baseline"), bool_setting(cfg, "record")
     overrides = group_overrides(cfg)
-    out = (Path(cfg.out_dir) if cfg.out_dir else
+    out = (path_setting(cfg, "out_dir") if cfg.out_dir is not None else
            run_dir_of(cfg.checkpoint, "out_dir") / eval_dir_name(cfg.checkpoint, overrides, seed, episode_s))
     agent, train_cfg = load_trained_agent(cfg.checkpoint, device=device, overrides=overrides)
     if seed is None:  # the envs train.py evaluated the run on: its evaluation.csv again

@@ -14,12 +14,13 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from oceandiv.config import CONF_DIR
+from oceandiv.config import CONF_DIR, check_recipe_keys
 from oceandiv.experiments.pipeline import STAGES, reproduce
 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="figures", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    check_recipe_keys(cfg, "figures")
     if cfg.figure not in STAGES:
         raise ValueError(f"figure must be one of {list(STAGES)}, got {cfg.figure!r}")
     plain = OmegaConf.to_container(cfg, resolve=True)

@@ -14,8 +14,9 @@ import sys
 import hydra
 from omegaconf import DictConfig, ListConfig
 
-from oceandiv.config import (CONF_DIR, bool_setting, compose_config, float_setting, group_overrides, int_setting,
-                             path_setting, refuse_multirun, resolve_device, seed_setting, set_threads)
+from oceandiv.config import (CONF_DIR, check_recipe_keys, bool_setting, compose_config, float_setting,
+                             group_overrides, int_setting, path_setting, refuse_multirun, resolve_device,
+                             seed_setting, set_threads)
 from oceandiv.envs.baselines import GreedyPolicy
 from oceandiv.experiments.candidates import STAGE_OUTPUTS, stage_steps
 from oceandiv.training.builders import make_env, make_transformed_env
@@ -26,6 +27,7 @@ from oceandiv.viz.rrd_figure import plot_recording
 
 @hydra.main(config_path=str(CONF_DIR), config_name="record", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    check_recipe_keys(cfg, "record")
     set_threads(cfg.threads)
     device = resolve_device(cfg.device)
     # checked before the checkpoint is loaded (the stages against its denoising steps, right after)

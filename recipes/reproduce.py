@@ -16,12 +16,13 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from oceandiv.config import CONF_DIR
+from oceandiv.config import CONF_DIR, check_recipe_keys
 from oceandiv.experiments.pipeline import reproduce
 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="reproduce", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    check_recipe_keys(cfg, "reproduce")
     command = " ".join(["python recipes/reproduce.py", *HydraConfig.get().overrides.task])
     reproduce(OmegaConf.to_container(cfg, resolve=True), command=command)
 

@@ -12,12 +12,11 @@ from __future__ import annotations
 
 import sys
 import json
-from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
 
-from oceandiv.config import CONF_DIR, refuse_multirun
+from oceandiv.config import CONF_DIR, check_recipe_keys, path_setting, refuse_multirun
 from oceandiv.experiments.results_md import report_targets, write_results_md
 
 PRESET_DOCS = "preset"
@@ -25,7 +24,11 @@ PRESET_DOCS = "preset"
 
 @hydra.main(config_path=str(CONF_DIR), config_name="results", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    man = Path(cfg.results_dir) / "manifest.json"
+    check_recipe_keys(cfg, "results")
+    results_dir = path_setting(cfg, "results_dir")
+    if cfg.out is not None:
+        path_setting(cfg, "out")
+    man = results_dir / "manifest.json"
     try:
         data = json.loads(man.read_text()) if man.is_file() else {}
     except (OSError, json.JSONDecodeError):

@@ -16,7 +16,7 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
-from oceandiv.config import (CONF_DIR, controller_from_cfg, float_setting, int_setting, path_setting,
+from oceandiv.config import (CONF_DIR, check_recipe_keys, controller_from_cfg, float_setting, int_setting, path_setting,
                              refuse_multirun, resolve_device, sea_state_from_cfg, seed_setting, set_threads)
 from oceandiv.control.autopilot import Autopilot, build_controller
 from oceandiv.control.metrics import step_response_metrics, total_variation
@@ -30,6 +30,7 @@ from oceandiv.viz.plots import plot_tracking
 
 @hydra.main(config_path=str(CONF_DIR), config_name="simulate", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
+    check_recipe_keys(cfg, "simulate")
     set_threads(cfg.threads)
     device = resolve_device(cfg.device)
     dt, duration = float_setting(cfg, "physics_dt_s", above=0.0), float_setting(cfg, "duration_s", above=0.0)
@@ -58,7 +59,7 @@ def main(cfg: DictConfig) -> dict:
     rng = BatchRNG([seed_setting(cfg)], device=device)
     ocean = Ocean(sea, (1,), water_depth_m=water_depth, device=device)
     ocean.reset(rng)
-    ctrl = build_controller(controller_from_cfg(cfg.controller, dt=dt))
+    ctrl = build_controller(controller_from_cfg(cfg.controller, dt=dt, dt_setting="physics_dt_s"))
     loop = ClosedLoop(vehicle, Autopilot(ctrl, dt=dt), ocean)
 
     spacing = torch.arange(n_auv, device=device, dtype=torch.float32) * 30.0

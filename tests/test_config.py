@@ -468,3 +468,82 @@ def test_a_sweep_asked_for_in_any_form_is_refused_by_one_job_recipes():
         with pytest.raises(SystemExit, match="x.py runs one job, not a sweep"):
             refuse_multirun(["seed=1", *argv], "x.py", "one output")
     refuse_multirun(["seed=1", "hydra.mode=RUN"], "x.py", "one output")  # a single run passes
+
+
+@pytest.mark.parametrize("name, bad, good", [
+    ("reproduce", "+stage=fig4", "stages=[fig4]"), ("simulate", "+n_auvs=4", "n_auv=4"),
+    ("evaluate", "+env={episode_s: 300}", "sea_state=ves"), ("record", "+candidate_step=3", "controller=pid"),
+    ("figures", "+stage=fig3", "figure=fig3"), ("results", "+results=x", "results_dir=x"),
+    ("baselines", "+policy=[greedy]", "policies=[greedy]")])
+def test_every_recipe_refuses_a_top_level_key_its_config_lacks(name, bad, good):
+    """Added with +, a misspelt key composed without a word and the recipe ran its defaults (all six
+    stages for reproduce.py +stage=fig4); the optional groups of a recipe's defaults list stay allowed."""
+    from oceandiv.config import check_recipe_keys, compose_config
+
+    check_recipe_keys(compose_config([good], config_name=name), name)
+    key = bad.lstrip("+").split("=")[0]
+    with pytest.raises(ValueError, match=rf"^unknown top-level key\(s\) \['{key}'\] for conf/{name}.yaml"):
+        check_recipe_keys(compose_config([bad], config_name=name), name)
+
+
+def test_a_controller_dt_in_the_config_must_be_the_physics_step():
+    from oceandiv.config import compose_config
+    from oceandiv.training.builders import make_env
+
+    with pytest.raises(ValueError, match=r"^controller.dt=0.5 must equal env.physics_dt_s=0.05 "):
+        make_env(compose_config(["+controller.dt=0.5"]), n_envs=1)
+    assert make_env(compose_config(["+controller.dt=0.025", "env.physics_dt_s=0.025"]),
+                    n_envs=1).loop.autopilot.controller.dt == 0.025
+    with pytest.raises(ValueError, match=r"^controller.dt=0.1 must equal physics_dt_s=0.05 "):
+        controller_from_cfg({"name": "pid", "dt": 0.1}, dt=0.05, dt_setting="physics_dt_s")
+
+
+@pytest.mark.parametrize("argv", [["-m"], ["--multirun"], ["--multi"], ["--mu"], ["hydra.mode=MULTIRUN"]])
+def test_refuse_multirun_sees_every_spelling_hydra_takes(argv):
+    from oceandiv.config import refuse_multirun
+
+    with pytest.raises(SystemExit, match="runs one job, not a sweep"):
+        refuse_multirun(["seed=1", *argv], "x.py", "why")
+    refuse_multirun(["seed=1", "--cfg", "job"], "x.py", "why")  # not a sweep
+
+
+def test_rounding_only_and_storage_only_keys_do_not_change_a_run():
+    from oceandiv.config import compose_config, config_differences
+
+    base = compose_config([])
+    other = compose_config(["env.compile_physics=true", "train.checkpoint_buffer=false"])
+    assert config_differences(base, other) == []
+    assert config_differences(base, compose_config(["env.n_envs=3"])) == ["env.n_envs"]
+
+
+def test_a_resume_of_the_demo_run_writes_its_hydra_files_beside_the_run(tmp_path):
+    """experiment=demo fixed hydra.run.dir to demo_out/train: a resume overwrote the run's own .hydra files."""
+    from omegaconf import OmegaConf
+
+    ckpt = tmp_path / "demo_out" / "train" / "checkpoints" / "last.pt"
+    ckpt.parent.mkdir(parents=True)
+    ckpt.write_bytes(b"")
+    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        for overrides, want in ((["experiment=demo"], "demo_out/train"),
+                                (["experiment=demo", f"resume={ckpt}"], f"{tmp_path}/demo_out/train/resumes/")):
+            cfg = compose("config", overrides=overrides, return_hydra_config=True)
+            cfg.hydra.runtime.output_dir = "unused"  # set by a running app; the resolver reads only run.dir's inputs
+            assert OmegaConf.select(cfg, "hydra.run.dir").startswith(want)
+
+
+def test_a_derived_field_given_as_a_setting_is_refused_not_dropped():
+    from oceandiv.config import compose_config
+    from oceandiv.training.builders import make_env
+
+    with pytest.raises(ValueError, match=r"^env.channel._rate_scale is derived, not a setting \(allowed keys: "
+                                         r"\['bandwidth_hz'"):
+        make_env(compose_config(["+env.channel._rate_scale=5"]), n_envs=1)
+
+
+def test_reproduce_refuses_an_out_dir_that_is_no_path(tmp_path):
+    from oceandiv.config import compose_config
+    from oceandiv.experiments.pipeline import reproduce
+
+    cfg = compose_config(["preset=quick", f"out_dir={tmp_path}"], config_name="reproduce")
+    with pytest.raises(ValueError, match=r"^out_dir must be a path \(a non-empty string\), got None$"):
+        reproduce({**cfg, "out_dir": None}, log=lambda m: None)

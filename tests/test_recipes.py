@@ -129,3 +129,13 @@ def test_recipes_refuse_bad_values_of_their_own_keys_by_name(recipe, overrides, 
                          env={**os.environ, "HYDRA_FULL_ERROR": "1"})
     assert out.returncode != 0 and message in out.stderr, out.stderr[-2000:]
     assert not (tmp_path / "multirun").exists()  # a refused sweep leaves no Hydra folder behind
+
+
+@pytest.mark.parametrize("recipe, bad", [("simulate.py", "+n_auvs=4"), ("reproduce.py", "+stage=fig4")])
+def test_a_recipe_refuses_a_key_added_with_plus_before_any_work(tmp_path, recipe, bad):
+    cmd = [sys.executable, str(ROOT / "recipes" / recipe), bad, f"out_dir={tmp_path}/out", "plan_only=true"
+           if recipe == "reproduce.py" else "duration_s=1", f"hydra.run.dir={tmp_path}/hydra"]
+    out = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    key = bad.lstrip("+").split("=")[0]
+    assert out.returncode != 0 and f"unknown top-level key(s) ['{key}']" in out.stderr, out.stderr[-2000:]
+    assert not (tmp_path / "out").exists()

@@ -1949,3 +1949,23 @@ def test_candidates_an_episode_never_reached_leave_the_recording_at_its_part_nam
         recording.record_agent_episode(env, agent.eval_policy, rrd, agent=agent, cfg=cfg, candidates_at=3,
                                        candidate_steps=2, steps=8)
     assert not rrd.exists() and (tmp_path / "ep.rrd.part").stat().st_size > 0
+
+
+@pytest.mark.parametrize("where, override, message", [
+    ("agent_overrides", "+agent.lr_actr=1", r"agent\.lr_actr"),
+    ("train_overrides", "train.updates_per_step=-1", r"train\.updates_per_step"),
+    ("train_overrides", "+train.episods=2", r"train\.episods")])
+def test_a_preset_override_a_run_would_refuse_fails_before_any_training(tmp_path, where, override, message):
+    """Each run's config was only checked when its Trainer was built: at preset=paper, a bad TD3
+    override failed after the diffusion-TD3 runs before it had trained."""
+    cfg = compose_config(["preset=quick", f"out_dir={tmp_path}"], config_name="reproduce")
+    preset = dict(cfg["preset"])
+    if where == "agent_overrides":
+        preset["agent_overrides"] = {**(preset.get("agent_overrides") or {}),
+                                     "td3": [*(preset.get("agent_overrides") or {}).get("td3", []), override]}
+    else:
+        preset["train_overrides"] = [*preset.get("train_overrides", []), override]
+    for plan_only in (True, False):
+        with pytest.raises(ValueError, match=rf"^run \w+ \(preset\.train_overrides, .*{message}"):
+            reproduce({**cfg, "preset": preset, "plan_only": plan_only}, log=lambda m: None)
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "manifest.json").exists()

@@ -12,4 +12,4 @@ num_cpus: null          # CPUs of the local instance (null: num_workers x cpus_p
 cpus_per_worker: 1.0    # Ray resources reserved by each worker
 gpus_per_worker: 0.0
 device: cpu             # the workers' env + policy device (cpu | cuda: the worker's own GPU, as Ray numbers it from 0)
-init_kwargs: {}         # further ray.init arguments, e.g. {object_store_memory: 200000000, namespace: oceandiv}
+init_kwargs: {}         # further ray.init arguments, added with +: +collector.init_kwargs.namespace=oceandiv (the empty dict takes no plain override)

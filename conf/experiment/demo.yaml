@@ -20,4 +20,5 @@ eval:
   record: true
 hydra:
   run:
-    dir: demo_out/train
+    # a resume of the demo run writes its Hydra files to demo_out/train/resumes/<stamp>, as config.yaml does
+    dir: ${oceandiv_run_dir:${resume},demo_out/train,${now:%Y-%m-%d_%H-%M-%S}}

@@ -41,7 +41,8 @@ from oceandiv.control.smc import SMCConfig, SMCController
 from oceandiv.physics.kinematics import wrap_angle, yaw_rate
 from oceandiv.physics.remus100 import VehicleState
 
-__all__ = ["CONTROLLERS", "Autopilot", "make_controller", "build_controller", "build_env_controller", "build_autopilot",
+__all__ = ["CONTROLLERS", "Autopilot", "make_controller", "build_controller", "build_env_controller", "with_physics_dt",
+           "build_autopilot",
            "controller_config"]
 
 CONTROLLERS: dict[str, tuple[type[nn.Module], type]] = {
@@ -89,13 +90,19 @@ def build_controller(cfg: Mapping[str, Any]) -> nn.Module:
     return make_controller(str(cfg["name"]), **fields)
 
 
-def build_env_controller(cfg: Mapping[str, Any], physics_dt_s: float) -> nn.Module:
-    """:func:`build_controller` stepping at an env's physics step ``physics_dt_s`` (s): the env sets
-    the controller's ``dt``, and refuses a different ``controller.dt`` rather than replace it."""
+def with_physics_dt(cfg: Mapping[str, Any], physics_dt_s: float, where: str = "env.physics_dt_s") -> dict:
+    """The controller mapping ``cfg`` stepping at the physics step ``physics_dt_s`` (s, the setting
+    ``where``): a ``controller.dt`` given must equal it, as the controller steps with the physics
+    (it was replaced without a word)."""
     if "dt" in cfg and cfg["dt"] != physics_dt_s:
-        raise ValueError(f"controller.dt={cfg['dt']!r} must equal env.physics_dt_s={physics_dt_s} (the controller "
-                         "steps with the physics); leave controller.dt out")
-    return build_controller({**cfg, "dt": physics_dt_s})
+        raise ValueError(f"controller.dt={cfg['dt']!r} must equal {where}={physics_dt_s} (the controller steps with "
+                         "the physics); leave controller.dt out")
+    return {**cfg, "dt": physics_dt_s}
+
+
+def build_env_controller(cfg: Mapping[str, Any], physics_dt_s: float) -> nn.Module:
+    """:func:`build_controller` stepping at an env's physics step (:func:`with_physics_dt`)."""
+    return build_controller(with_physics_dt(cfg, physics_dt_s))
 
 
 def build_autopilot(controller_cfg: Mapping[str, Any], **autopilot_kwargs: Any) -> "Autopilot":

@@ -406,10 +406,24 @@ def _run_stage(stage: str, preset: Mapping, out: Path, run_dirs: Mapping[RunSpec
     raise ValueError(f"unknown stage {stage!r}")
 
 
+def _check_trainable(states: Sequence[_RunState]) -> None:
+    """Build every run to be trained as its Trainer will (:func:`~oceandiv.training.loop.check_run_config`):
+    a bad override in the preset fails now, not after the runs before it have trained for hours."""
+    from oceandiv.training.loop import check_run_config
+
+    for r in states:
+        if r.why is not None:
+            check_run_config(r.config, f"run {r.spec.name} (preset.train_overrides, preset.agent_overrides."
+                                       f"{r.spec.agent})")
+
+
 def _print_plan(stages: Sequence[str], preset: Mapping, out: Path, log: Callable[[str], None]) -> dict:
-    """Log (and return) the runs the stages need, their budget and whether ``out`` already holds them."""
+    """Log (and return) the runs the stages need, their budget and whether ``out`` already holds them
+    (the runs to train checked as :func:`_check_trainable` does)."""
     plan = []
-    for r in _run_states(stages, preset, out):
+    states = _run_states(stages, preset, out)
+    _check_trainable(states)
+    for r in states:
         rc = r.config
         frames = int(rc["train"]["episodes"]) * int(round(float(rc["env"]["episode_s"]) / float(rc["env"]["rl_dt_s"])))
         state = ("complete" if r.loaded_by else "complete (curves)") if r.why is None else r.why.reason
@@ -448,7 +462,7 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     stages' folders and manifest records stay), ``plan_only`` (only list the runs),
     ``device``, ``threads``. Returns the manifest (also written to
     ``<out_dir>/manifest.json``)."""
-    from oceandiv.config import bool_setting, names_setting, resolve_device, set_threads
+    from oceandiv.config import bool_setting, names_setting, path_setting, resolve_device, set_threads
 
     preset = copy.deepcopy(dict(cfg["preset"]))
     stages = names_setting(cfg, "stages", STAGES)
@@ -457,7 +471,7 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
         raise ValueError(f"unknown stage(s) {bad}; stages: {list(STAGES)}")
     _check_preset(preset, stages)
     _check_stage_runs(stages, preset)
-    out = Path(cfg["out_dir"])
+    out = path_setting(cfg, "out_dir")
     force = bool_setting(cfg, "force", False)
     train = bool_setting(cfg, "train", True)
     # a whole float (train_jobs=2.0) counts, as for the other recipe keys
@@ -467,6 +481,8 @@ def reproduce(cfg: Mapping, *, command: str | None = None, log: Callable[[str], 
     if bool_setting(cfg, "plan_only", False):  # after the checks: a plan is of a run that could start
         return _print_plan(stages, preset, out, log)
     states = _run_states(stages, preset, out, fresh=force and train)
+    if train:
+        _check_trainable(states)
     run_dirs = {r.spec: r.run_dir for r in states}
     configs = {r.spec: r.config for r in states}
     records: dict[RunSpec, dict] = {}

@@ -41,7 +41,7 @@ from oceandiv.training.checkpoint import (CheckpointError, buffer_state, checkpo
 from oceandiv.training.distributed import collector_settings
 from oceandiv.training.evaluation import EvalSettings
 
-__all__ = ["TrainSettings", "NonFiniteError", "Trainer", "train", "RESUMABLE_KEYS", "resume_config"]
+__all__ = ["TrainSettings", "NonFiniteError", "Trainer", "train", "check_run_config", "RESUMABLE_KEYS", "resume_config"]
 
 
 class NonFiniteError(RuntimeError):
@@ -688,6 +688,22 @@ def _trim_csv_logs(scalars: Path, frames: int, episodes: int) -> None:
         kept = [ln for ln in lines if ln.strip() and int(float(ln.split(",", 1)[0])) <= last]
         if len(kept) != len(lines):
             path.write_text("".join(kept))
+
+
+def check_run_config(cfg: Mapping[str, Any], what: str = "the run") -> None:
+    """Refuse ``cfg`` now as :class:`Trainer` would when the run starts: builds its settings, env and
+    agent (nothing runs, nothing is written; torch's global RNG and thread count are left as they
+    were, the Trainer's warnings are not shown twice). A ``ValueError`` names ``what``."""
+    rng, threads = torch.get_rng_state(), torch.get_num_threads()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            Trainer(cfg, Path("unused-run-dir"))
+    except ValueError as e:
+        raise ValueError(f"{what}: {e}") from e
+    finally:
+        torch.set_rng_state(rng)
+        torch.set_num_threads(threads)
 
 
 def train(cfg: Mapping[str, Any], run_dir: str | Path, resume: str | Path | None = None) -> Trainer:
