@@ -241,3 +241,26 @@ def test_compiled_sampler_matches_eager_and_follows_parameter_updates(gen, preco
         torch.testing.assert_close(clone_unet.out.weight, unet.out.weight)
     with pytest.raises(ValueError, match="compile must be True or False, got 'yes'"):
         DiffusionActor(actor.denoiser, compile="yes")
+
+
+def test_the_configured_method_is_the_sampler_that_runs(gen):
+    """method reached only an attribute in the tests: a sampler that always ran DDPM passed them all."""
+    ddim = make_actor(4, method="ddim", eta=0.0).double()
+    ddpm = make_actor(4, method="ddpm").double()
+    ddpm.load_state_dict(ddim.state_dict())
+    states = torch.randn(3, OBS, generator=gen, dtype=torch.float64)
+    x_T = torch.randn(1, 3 * 5, 4, 3, generator=gen, dtype=torch.float64)
+    deterministic = ddim.propose(states, noise=x_T)  # deterministic DDIM draws the initial noise only
+    with pytest.raises(ValueError, match=r"noise must have shape \(10, 15, 4, 3\)"):
+        ddpm.propose(states, noise=x_T)  # ancestral sampling draws once more per step
+    no_step_noise = ddpm.propose(states, noise=torch.cat([x_T, torch.zeros(9, 15, 4, 3, dtype=torch.float64)]))
+    assert (deterministic - no_step_noise).abs().max() > 1e-3  # DDPM's posterior mean is another update
+
+
+def test_candidates_stay_inside_the_actor_s_clip(gen):
+    wide = make_actor(4, seed=0, noise_scale=3.0)  # wide initial noise: many samples end past 0.5
+    narrow = make_actor(4, seed=0, clip=0.5, noise_scale=3.0)
+    td = agents_td([8], 2, gen)
+    assert wide(td.clone())["agents", "candidates"].abs().max() > 0.5
+    cand = narrow(td.clone())["agents", "candidates"]
+    assert cand.abs().max() <= 0.5 and (cand.abs() == 0.5).any()  # clipped at 0.5, not at 1

@@ -435,3 +435,48 @@ def test_a_float64_replay_batch_trains_a_float32_denoiser(gen):
     assert loss.dtype == torch.float32 and torch.isfinite(loss)
     loss.backward()
     assert all(p.grad is not None for p in net.parameters() if p.requires_grad)
+
+
+def test_exp_weights_are_capped_at_max_weight_before_normalising(gen):
+    """The cap was never reached (the largest exp(A / T) of the weighting test is ~8 of 100): here
+    a low temperature drives several samples above it."""
+    schedule = DDPMSchedule()
+
+    class Zero(nn.Module):
+        def forward(self, x_t, t, state):
+            return torch.zeros_like(x_t)
+
+    holder = Holder(Zero(), schedule)
+    td = ma_batch(gen, action=torch.rand(B, N_AUV, ACT, generator=gen) * 2 - 1)
+    cap, temperature = 2.0, 0.05
+    weighted = DiffusionLoss(holder, target="q_weighted", critic=critic(), weighting="exp", temperature=temperature,
+                             max_weight=cap, generator=torch.Generator().manual_seed(8), reduction="none")(td.clone())
+    plain = DiffusionLoss(holder, generator=torch.Generator().manual_seed(8), reduction="none")(td.clone())
+    w = weighted["loss_diffusion"] / plain["loss_diffusion"]
+    qv = -(td["agents", "action"] - a_star(td["agents", "observation"])).square().sum(-1)
+    raw = torch.exp((qv - qv.mean()) / temperature)
+    capped = raw > cap
+    assert 1 < int(capped.sum()) < raw.numel()  # several samples above the cap, not all
+    ref = raw.clamp_max(cap)
+    torch.testing.assert_close(w, ref / ref.mean(), rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(weighted["weight_max"], cap / ref.mean())
+    assert torch.allclose(w[capped], w[capped][0].expand_as(w[capped]))  # every capped sample weighs the same
+
+
+def test_q_best_keeps_the_replay_action_on_a_tie(gen):
+    """a' = a if Q(s, a) >= Q(s, mu(s)): mirrored actions around a*(s) = 0 score exactly alike."""
+    schedule = DDPMSchedule()
+    holder = Holder(OracleDenoiser(schedule), schedule)
+    c = torch.rand(B, N_AUV, ACT, generator=gen) * 2 - 1
+
+    class Mirror(nn.Module):  # mu(s) = c, the replay action -c
+        def forward(self, obs):
+            return c
+
+    actor = TensorDictModule(Mirror(), in_keys=[OBS_KEY], out_keys=[ACT_KEY])
+    td = TensorDict({"agents": TensorDict({"observation": torch.zeros(B, N_AUV, OBS), "action": -c},
+                                          [B, N_AUV])}, [B])
+    out = DiffusionLoss(holder, target="q_best", critic=critic(), baseline_actor=actor,
+                        generator=torch.Generator().manual_seed(5))(td)
+    torch.testing.assert_close(td["agents", "action_improved"], -c, rtol=0, atol=0)
+    assert out["actor_fraction"] == 0

@@ -121,3 +121,18 @@ def test_an_evaluation_under_other_conditions_gets_a_folder_of_its_own():
     assert eval_dir_name("run/checkpoints/last.pt", {"sea_state": {"name": "ves"}, "controller": {"name": "pid"}},
                          seed=7, episode_s=200.0) == "eval_ves_pid_seed7_200s"
     assert eval_dir_name("run/checkpoints/ep100.pt") == "eval_ep100"
+
+
+def test_the_policy_acts_in_deterministic_mode_and_without_gradients():
+    """A softmax selector samples outside DETERMINISTIC mode: an evaluation outside it would not
+    repeat. Nothing in the other tests saw the mode (argmax and TD3's eval policy ignore it)."""
+    from torchrl.envs.utils import exploration_type
+
+    seen = []
+
+    def policy(td):
+        seen.append((exploration_type(), torch.is_grad_enabled()))
+        return td
+
+    run_episodes(_EndsAtItsOwnStep(), policy, n_episodes=1)
+    assert len(seen) == 4 and set(seen) == {(ExplorationType.DETERMINISTIC, False)}

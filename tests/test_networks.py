@@ -100,6 +100,8 @@ def test_td3_loss_forward_backward_and_soft_update(gen, setting):
     out = loss(data)
     assert out["target_value"].shape == value_shape
     assert out["pred_value"].shape == (2, *value_shape)
+    # the critic loss is the MSE of Fujimoto's TD3 (l2), summed over the twins: not TorchRL's smooth-L1 default
+    torch.testing.assert_close(out["loss_qvalue"], (out["pred_value"] - out["target_value"]).pow(2).sum(0).mean())
     (out["loss_actor"] + out["loss_qvalue"]).backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in actor.parameters())
     qgrads = [p.grad for p in loss.qvalue_network_params.values(True, True)]

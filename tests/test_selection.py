@@ -136,9 +136,8 @@ def test_include_actor_adds_a_candidate(gen):
     torch.testing.assert_close(td["agents", "candidate_q"][..., K], torch.zeros(B, N_AUV))
 
 
-def test_twinq_from_loss_matches_td3loss_and_stays_live(gen):
-    actor, critic = make_td3_actor(OBS, ACT), make_twin_critic(OBS, ACT)
-    loss, updater = make_td3_loss(actor, critic)
+def td3_batch(gen):
+    """A replay batch TD3Loss can take: observation, action, next observation and reward per AUV."""
     td = TensorDict({
         "agents": TensorDict({"observation": torch.randn(B, N_AUV, OBS, generator=gen),
                               "action": torch.rand(B, N_AUV, ACT, generator=gen) * 2 - 1}, [B, N_AUV]),
@@ -146,7 +145,13 @@ def test_twinq_from_loss_matches_td3loss_and_stays_live(gen):
                                                   "reward": torch.randn(B, N_AUV, 1, generator=gen)}, [B, N_AUV]),
                             "done": torch.zeros(B, 1, dtype=torch.bool),
                             "terminated": torch.zeros(B, 1, dtype=torch.bool)}, [B])}, [B])
-    expand_done_to_group(td)
+    return expand_done_to_group(td)
+
+
+def test_twinq_from_loss_matches_td3loss_and_stays_live(gen):
+    actor, critic = make_td3_actor(OBS, ACT), make_twin_critic(OBS, ACT)
+    loss, updater = make_td3_loss(actor, critic)
+    td = td3_batch(gen)
     twin, target = TwinQ.from_loss(loss), TwinQ.from_loss(loss, target=True)
     out = loss(td.clone())
     torch.testing.assert_close(twin(td, td["agents", "action"]), out["pred_value"])
@@ -190,6 +195,19 @@ def test_twinq_stacked_matmuls_match_the_vmap_path_with_action_gradients(gen):
     (g_slow,) = torch.autograd.grad(q_slow.sum(), action)
     torch.testing.assert_close(g_fast, g_slow)
     assert all(p.grad is None for p in loss.qvalue_network_params.values(True, True))  # critics stay frozen
+
+
+@pytest.mark.parametrize("kind", [dict(share_params=False), dict(centralised=True, share_params=False),
+                                  dict(centralised=True)])
+def test_twinq_on_multiagent_critics_is_td3loss_s_own_q(gen, kind):
+    """On MultiAgentMLP critics TwinQ takes the vmap path; it was compared with itself only."""
+    loss, _ = make_td3_loss(make_td3_actor(OBS, ACT), make_twin_critic(OBS, ACT, n_agents=N_AUV, **kind))
+    twin = TwinQ.from_loss(loss)
+    assert twin._layers is None
+    td = td3_batch(gen)
+    q = twin(td, td["agents", "action"])
+    torch.testing.assert_close(q, loss(td.clone())["pred_value"])
+    assert not torch.allclose(q[0], q[1])  # the twins differ: a swapped ensemble index would show
 
 
 def test_unshared_multiagent_critic_and_single_agent_keys(gen):
