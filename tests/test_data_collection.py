@@ -458,6 +458,25 @@ def test_a_depth_reference_held_at_its_bound_is_counted():
     assert env.reset()["episode", "depth_ref_limited"].item() == 0
 
 
+def test_a_depth_reference_is_held_at_half_the_minimum_depth_going_up():
+    """The shallow bound of the reference, min_depth_m / 2 (the deep one is tested above)."""
+    env = make(1, "ideal", seed=3)
+    td = env.reset()
+    for _ in range(60):
+        td.set(("agents", "action"), torch.tensor([[[-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]]))
+        td = env.step(td)["next"].clone()
+    assert env.depth_ref[0, 0].item() == env.cfg.min_depth_m * 0.5 == 0.5
+    assert td["episode", "depth_ref_limited"].item() > 0
+
+
+def test_the_waves_take_each_env_s_mean_seabed_depth_as_their_reference_depth():
+    env = make(3, "es", seed=2)
+    env.reset()
+    depth = env.seabed.mean_depth
+    assert depth.shape == (3,) and depth.std() > 0  # the envs' seabeds differ
+    torch.testing.assert_close(env.ocean.waves.water_depth_m.reshape(3), depth.to(env.ocean.waves.water_depth_m.dtype))
+
+
 def test_wrong_action_shape_raises():
     env = make(1, "ideal")
     with pytest.raises(ValueError, match="shape"):
@@ -653,7 +672,7 @@ def test_substep_reports_the_speed_through_the_water():
 # ------------------------------------------------------------------ reward, collection, targets by hand
 def _placed(weights: dict, poses=(), n_auv: int = 2) -> DataCollectionEnv:
     """One ideal-sea env whose reward has only ``weights`` (the other weights 0), AUV ``a`` placed at
-    ``poses[a] = (x, y, altitude or None for depth 10 m, yaw)`` with its references held there."""
+    ``poses[a] = (x, y, depth or None for 10 m, yaw)`` with its references held there."""
     rw = RewardWeights(**({f.name: 0.0 for f in dataclasses.fields(RewardWeights)} | weights))
     env = make(1, "ideal", cfg=dataclasses.replace(SHORT, reward=rw, n_auv=n_auv))
     env.reset()
@@ -717,6 +736,45 @@ def test_border_and_clearance_penalties_count_the_violating_auv_only():
     assert out["agents", "reward"][0, :, 0].tolist() == [-1.0, -1.0]
     ep = out["episode"]
     assert (ep["border_violations"].item(), ep["surface_violations"].item(), ep["seabed_violations"].item()) == (1, 1, 0)
+
+
+def test_the_seabed_clearance_penalty_counts_an_auv_below_min_altitude_only():
+    env = _placed({"clearance": 1.0})
+    x, y = torch.tensor([[100.0, 120.0]]), torch.tensor([[100.0, 100.0]])
+    bottom = env.seabed.depth(x, y)[0]
+    assert env.cfg.min_altitude_m == 2.0
+    # 1 m above the bottom (inside the 2-m margin) and 3 m above it (clear of it), both under way
+    env = _placed({"clearance": 1.0}, [(100.0, 100.0, float(bottom[0]) - 1.0, 0.0),
+                                       (120.0, 100.0, float(bottom[1]) - 3.0, 0.0)])
+    out = _step(env)
+    assert out["agents", "reward"][0, :, 0].tolist() == [-1.0, 0.0]
+    ep = out["episode"]
+    assert (ep["seabed_violations"].item(), ep["surface_violations"].item(), ep["border_violations"].item()) == (1, 0, 0)
+
+
+def test_the_border_counts_every_side_of_the_area():
+    area = SHORT.area_m
+    env = _placed({"border": 1.0}, [(100.0, area + 3.0, None, math.pi / 2), (area + 3.0, 100.0, None, 0.0)])
+    out = _step(env)
+    assert out["agents", "reward"][0, :, 0].tolist() == [-1.0, -1.0]  # east and north of the area
+    env = _placed({"border": 1.0}, [(100.0, -3.0, None, -math.pi / 2), (100.0, 100.0, None, 0.0)])
+    assert _step(env)["agents", "reward"][0, :, 0].tolist() == [-1.0, 0.0]  # west of it; the other inside
+
+
+@pytest.mark.parametrize("above_m, starts", [(17.0, True), (19.0, False)])
+def test_a_collection_starts_inside_the_collection_radius_only(above_m, starts):
+    """collect_radius_m = 18 m (3-D) from the target SN after the step: 17 m above it starts a
+    collection, 19 m does not (the AUV barely moves vertically in one step with its depth held)."""
+    env = _placed({"collect": 10.0}, [(50.0, 50.0, None, 0.0), (100.0, 100.0, None, 0.0)])
+    env.buffers = torch.full_like(env.buffers, 500.0)
+    n = env.target[0, 0].item()
+    eta = env.vehicles.eta.clone()
+    eta[0, 0, :3] = env.sensor_pos[0, n] + torch.tensor([0.0, 0.0, -above_m])
+    env.vehicles.eta = eta
+    env.depth_ref = eta[..., 2].clone()
+    out = _step(env)
+    assert abs(env._target_distance()[0, 0].item() - above_m) < 0.5
+    assert (out["episode", "ssn"].item() == 1) is starts and (env.hover_left[0, 0].item() > 0) is starts
 
 
 def test_a_collection_books_its_reward_hover_time_and_data():

@@ -43,6 +43,13 @@ def test_noise_changes_observed_positions_not_the_physics_nor_the_task():
     per_auv = ((noisy["obs"][..., pos] - clean["obs"][..., pos]) * SCALE)[:, 0]  # [steps, AUVs, 3]
     lag = torch.corrcoef(torch.stack([per_auv[1:].flatten(), per_auv[:-1].flatten()]))[0, 1]
     assert abs(lag.item()) < 0.25
+    # the relative slots see the same noisy positions: the target's and the other AUV's offsets
+    # are taken from them, not from the true ones
+    seen = noisy["obs"][..., pos] * SCALE  # [steps, 1, AUVs, 3]
+    L = env.cfg.obs_layout
+    sensors = env.sensor_pos[0][noisy["target"][:, 0]]  # [steps, AUVs, 3] (one episode: the SNs stay put)
+    torch.testing.assert_close(noisy["obs"][:, 0][..., L["target"]] * SCALE, sensors - seen[:, 0], rtol=0, atol=1e-3)
+    torch.testing.assert_close(noisy["obs"][..., L["others"]] * SCALE, seen[..., [1, 0], :] - seen, rtol=0, atol=1e-3)
     # the rest of the observation is the noise-free one
     rest = torch.ones(env.cfg.obs_dim, dtype=torch.bool)
     rest[pos] = False

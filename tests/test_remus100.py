@@ -29,7 +29,7 @@ def simulate(cmd, seconds, dt=0.05, u0=0.0, rpm0=0.0, water=None, dtype=F64, bat
 def test_steady_surge_monotonic_in_rpm_and_25_mps_at_full():
     speeds = [simulate([0, 0, rpm], 40.0)[0].nu[0, 0].item() for rpm in (300, 600, 900, 1200, 1525)]
     assert all(b > a for a, b in zip(speeds, speeds[1:])), speeds
-    assert speeds[-1] == pytest.approx(2.5, rel=0.05)
+    assert speeds[-1] == pytest.approx(2.55, abs=0.01)  # README: 2.55 m/s at 1525 rpm
 
 
 def test_surge_settles_with_time_constant_of_a_few_seconds():
@@ -214,11 +214,12 @@ def test_mass_matches_published_figure():
     assert d["mass"] + d["added"][0] == pytest.approx(31.9, abs=0.1)
 
 
-def _acc(model, nu, water_vel=None, water_acc=None, rpm=0.0):
-    """Body accelerations at zero attitude with ``nu [6]`` and NED water velocity / acceleration."""
+def _acc(model, nu, water_vel=None, water_acc=None, rpm=0.0, rudder=0.0, stern=0.0):
+    """Body accelerations at zero attitude with ``nu [6]``, NED water velocity / acceleration and the
+    actuators at ``rudder``, ``stern`` (rad) and ``rpm``."""
     ang = torch.zeros(1, 3, dtype=F64)
     rot = rotation_matrix(ang.cos(), ang.sin())
-    act = torch.tensor([[0.0, 0.0, rpm]], dtype=F64)
+    act = torch.tensor([[rudder, stern, rpm]], dtype=F64)
     wv = None if water_vel is None else torch.tensor([water_vel], dtype=F64)
     wa = None if water_acc is None else torch.tensor([water_acc], dtype=F64)
     return model.accelerations(torch.tensor([nu], dtype=F64), act, ang.cos(), ang.sin(), rot, wv, wa)[0]
@@ -366,3 +367,41 @@ def test_coriolis_is_fossens_m2c_with_the_reference_models_zeroed_added_mass_ent
         crb = _m2c(mrb, nu)
         assert torch.allclose(g, (crb + ca) @ nu, atol=1e-10)
         assert abs(float(nu @ (crb @ nu))) < 1e-10  # the rigid-body terms do no work
+
+
+def _wrench(model, nu, **actuators):
+    """The body wrench the actuators add at ``nu``: M (nu'(actuators) - nu'(none))."""
+    d = model.params.derived()
+    mass = torch.tensor(d["mrb"], dtype=F64) + torch.diag(torch.tensor(d["added"], dtype=F64))
+    return mass @ (_acc(model, nu, **actuators) - _acc(model, nu))
+
+
+def test_fin_forces_are_the_lift_of_two_fins_per_plane_at_the_stern():
+    """Fossen's REMUS 100 model: Y = -1/2 rho (2 A_fin) CL_r U^2 d_r and Z = -1/2 rho (2 A_fin) CL_s U^2 d_s
+    at x_fin (N = x_fin Y, M = -x_fin Z), and the deflected fins' drag X = Y d_r + Z d_s. The turn
+    and dive tests saw signs only: a rudder twice as strong passed them."""
+    model = Remus100(dtype=F64)
+    p = model.params
+    u, dr, ds = 2.0, 0.1, -0.15
+    k = 0.5 * p.rho_kg_m3 * 2 * p.fin_area_m2 * u**2
+    y, z = -k * p.cl_rudder * dr, -k * p.cl_stern * ds
+    want = torch.tensor([y * dr + z * ds, y, z, 0.0, -p.fin_x_m * z, p.fin_x_m * y], dtype=F64)
+    torch.testing.assert_close(_wrench(model, [u, 0, 0, 0, 0, 0], rudder=dr, stern=ds), want, rtol=1e-9, atol=1e-12)
+
+
+def test_propeller_thrust_and_roll_torque_are_the_reference_open_water_curves():
+    """T = (1 - t) rho D^4 KT(J) n^2 and K = rho D^5 KQ(J) n^2 / 10 (the reference's scaled roll
+    torque, positive), with KT(J) = KT0 + (KTmax - KT0) J / Jmax (KQ alike) at J = Va / (n D),
+    Va = 0.944 U; the propeller adds nothing else."""
+    model = Remus100(dtype=F64)
+    p = model.params
+    u, rpm = 1.5, 1200.0
+    n = rpm / 60.0
+    j = p.wake_fraction_factor * u / (n * p.prop_diameter_m)
+    kt = p.kt0 + (p.kt_max - p.kt0) * j / p.j_max
+    kq = p.kq0 + (p.kq_max - p.kq0) * j / p.j_max
+    thrust = (1 - p.thrust_deduction) * p.rho_kg_m3 * p.prop_diameter_m**4 * kt * n * n
+    torque = p.rho_kg_m3 * p.prop_diameter_m**5 * kq * n * n / 10.0
+    want = torch.tensor([thrust, 0.0, 0.0, torque, 0.0, 0.0], dtype=F64)
+    torch.testing.assert_close(_wrench(model, [u, 0, 0, 0, 0, 0], rpm=rpm), want, rtol=1e-9, atol=1e-12)
+    assert torque > 0

@@ -131,6 +131,16 @@ def test_known_steps_exact_values():
                                torch.tensor([o0 + 0.25, o0, o0 + 0.5, 0.5, -0.25]))
 
 
+def test_the_action_history_holds_the_action_as_the_policy_gave_it():
+    """Out of [-1, 1] too: the history is what the policy decided, not what the env applied (the
+    data-collection env clips and records that)."""
+    env = TransformedEnv(ToyTeamEnv(n_envs=1, n_agents=1, obs_dim=1, act_dim=1), HistoryEncoding(2, **MA_KEYS))
+    td = env.reset()
+    td["agents", "action"] = torch.full((1, 1, 1), 3.0)
+    td = step_mdp(env.step(td))
+    assert td["agents", "state"][0, 0, -1].item() == 3.0
+
+
 def test_partial_reset_zeroes_only_the_reset_env():
     torch.manual_seed(1)
     env = TransformedEnv(ToyTeamEnv(n_envs=3), HistoryEncoding(2, **MA_KEYS))
