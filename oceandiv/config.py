@@ -325,15 +325,32 @@ def path_setting(cfg: Mapping[str, Any], key: str) -> Path:
     return Path(v)
 
 
+def asks_for_multirun(argv: Sequence[str]) -> bool:
+    """Whether a recipe's command line ``argv`` asks Hydra for a sweep: ``-m``, ``--multirun`` or any
+    unambiguous prefix of it (Hydra's parser takes ``--m``, ``--mu``, ...), or ``hydra.mode=MULTIRUN``."""
+    return any(a == "-m" or len(a) >= 3 and "--multirun".startswith(a)
+               or a.replace(" ", "").lower().lstrip("+") == "hydra.mode=multirun" for a in argv)
+
+
 def refuse_multirun(argv: Sequence[str], recipe: str, why: str) -> None:
-    """``SystemExit`` when ``argv`` asks Hydra for a sweep (``-m`` / ``--multirun``) of a recipe that
+    """``SystemExit`` when ``argv`` asks Hydra for a sweep (:func:`asks_for_multirun`) of a recipe that
     runs one job: ``why`` says what its jobs would share (one output path, overwritten job by job)."""
-    # Hydra's parser takes any unambiguous prefix of --multirun (--m, --mu, ...) as it
-    sweep = [a for a in argv if a == "-m" or len(a) >= 3 and "--multirun".startswith(a)
-             or a.replace(" ", "").lower().lstrip("+") == "hydra.mode=multirun"]
-    if sweep:
+    if asks_for_multirun(argv):
         raise SystemExit(f"{recipe} runs one job, not a sweep (-m): {why}. Run it once per setting, each with "
                          "its own output path")
+
+
+def refuse_a_sweep_of_one_resume(argv: Sequence[str]) -> None:
+    """``SystemExit`` for a ``train.py`` sweep whose jobs would all continue one run (``-m resume=<ckpt>
+    train.episodes=400,600``): each would extend and overwrite the same run directory. A sweep over
+    several checkpoints (``resume=a.pt,b.pt``) continues each in its own."""
+    if not asks_for_multirun(argv):
+        return
+    for a in argv:
+        key, _, value = a.lstrip("+").partition("=")
+        if key == "resume" and value not in ("", "null") and "," not in value:
+            raise SystemExit(f"train.py -m with one resume={value}: every job would continue, and overwrite, that "
+                             "run; sweep over checkpoints (resume=a.pt,b.pt) or continue the run once per setting")
 
 
 def time_hidden_of(diffusion_cfg: Mapping[str, Any]) -> int:

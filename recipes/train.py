@@ -22,7 +22,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from oceandiv.config import CONF_DIR, EVAL_SEED_OFFSET
+from oceandiv.config import CONF_DIR, EVAL_SEED_OFFSET, refuse_a_sweep_of_one_resume
 from oceandiv.experiments.io import write_csv
 from oceandiv.training.checkpoint import run_dir_of
 from oceandiv.training.distributed import check_launcher
@@ -74,4 +74,5 @@ def main(cfg: DictConfig) -> float:
 
 if __name__ == "__main__":
     check_launcher(sys.argv[1:])
+    refuse_a_sweep_of_one_resume(sys.argv[1:])
     main()

@@ -547,3 +547,13 @@ def test_reproduce_refuses_an_out_dir_that_is_no_path(tmp_path):
     cfg = compose_config(["preset=quick", f"out_dir={tmp_path}"], config_name="reproduce")
     with pytest.raises(ValueError, match=r"^out_dir must be a path \(a non-empty string\), got None$"):
         reproduce({**cfg, "out_dir": None}, log=lambda m: None)
+
+
+def test_a_train_sweep_that_would_continue_one_run_in_every_job_is_refused():
+    from oceandiv.config import refuse_a_sweep_of_one_resume
+
+    with pytest.raises(SystemExit, match=r"^train.py -m with one resume=r/checkpoints/last.pt: every job"):
+        refuse_a_sweep_of_one_resume(["-m", "resume=r/checkpoints/last.pt", "train.episodes=400,600"])
+    refuse_a_sweep_of_one_resume(["-m", "resume=a/checkpoints/last.pt,b/checkpoints/last.pt"])  # one run a job
+    refuse_a_sweep_of_one_resume(["resume=r/checkpoints/last.pt", "train.episodes=400"])  # one job
+    refuse_a_sweep_of_one_resume(["-m", "seed=0,1"])  # fresh runs
