@@ -82,9 +82,20 @@ def check_recipe_keys(cfg: Mapping[str, Any], config_name: str) -> None:
     from omegaconf import OmegaConf
 
     allowed = set(compose_config([], config_name=config_name))
-    for entry in OmegaConf.to_container(OmegaConf.load(CONF_DIR / f"{config_name}.yaml")).get("defaults", []):
-        if isinstance(entry, dict):
-            allowed |= {k for k in entry if not k.startswith("override ")}
+
+    def groups(name: str) -> set[str]:  # the groups of a config's defaults list, its parents' included
+        found: set[str] = set()
+        for entry in OmegaConf.to_container(OmegaConf.load(CONF_DIR / f"{name}.yaml")).get("defaults", []):
+            if isinstance(entry, str) and entry != "_self_" and (CONF_DIR / f"{entry}.yaml").is_file():
+                found |= groups(entry)
+            elif isinstance(entry, dict):
+                for key in entry:
+                    if not key.startswith("override "):
+                        group = key.removeprefix("optional ")
+                        found.add(group.split("@", 1)[1] if "@" in group else group)
+        return found
+
+    allowed |= groups(config_name)
     unknown = sorted(set(cfg) - allowed)
     if unknown:
         raise ValueError(f"unknown top-level key(s) {unknown} for conf/{config_name}.yaml (a typo, or another "
@@ -95,10 +106,9 @@ def check_recipe_keys(cfg: Mapping[str, Any], config_name: str) -> None:
 #: configs differ only there are the same run (a reproduction reuses it; ``resume`` may change them).
 #: ``threads``, ``agent.diffusion.compile`` and ``env.compile_physics`` change only float rounding
 #: (and so, over a long run, the exact numbers, as a rerun on another machine does), not the
-#: computation; ``train.checkpoint_buffer`` only what a checkpoint stores.
-RUN_INDEPENDENT_KEYS = ("train.progress", "train.episodes", "train.checkpoint_every", "train.checkpoint_buffer",
-                        "eval", "record", "resume", "run_dir", "threads", "logger", "agent.diffusion.compile",
-                        "env.compile_physics")
+#: computation.
+RUN_INDEPENDENT_KEYS = ("train.progress", "train.episodes", "train.checkpoint_every", "eval", "record", "resume",
+                        "run_dir", "threads", "logger", "agent.diffusion.compile", "env.compile_physics")
 
 
 def config_get(cfg: Mapping[str, Any], dotted: str, default: Any = None) -> Any:
@@ -340,17 +350,42 @@ def refuse_multirun(argv: Sequence[str], recipe: str, why: str) -> None:
                          "its own output path")
 
 
+_SWEEP_FUNCTIONS = ("range(", "choice(", "interval(", "glob(", "tag(")
+
+
+def _sweep_values(value: str) -> int:
+    """How many values a Hydra override value sweeps: commas outside brackets and quotes separate them
+    (``a,b`` is 2, ``[a,b]`` is 1); a sweep function (``range(...)``, ``choice(...)``) counts as many."""
+    if value.strip().startswith(_SWEEP_FUNCTIONS):
+        return 2
+    depth, quote, n = 0, None, 1
+    for ch in value:
+        if quote:
+            quote = None if ch == quote else quote
+        elif ch in "'\"":
+            quote = ch
+        elif ch in "[{(":
+            depth += 1
+        elif ch in "]})":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            n += 1
+    return n
+
+
 def refuse_a_sweep_of_one_resume(argv: Sequence[str]) -> None:
-    """``SystemExit`` for a ``train.py`` sweep whose jobs would all continue one run (``-m resume=<ckpt>
-    train.episodes=400,600``): each would extend and overwrite the same run directory. A sweep over
-    several checkpoints (``resume=a.pt,b.pt``) continues each in its own."""
+    """``SystemExit`` for a ``train.py`` sweep in which several jobs would continue one run
+    (``-m resume=<ckpt> train.episodes=400,600``, or ``resume=a.pt,b.pt`` with another swept key):
+    each would extend and overwrite the same run directory. One job per checkpoint is fine
+    (``-m resume=a.pt,b.pt``, or ``-m`` with one ``resume`` to reach a launcher)."""
     if not asks_for_multirun(argv):
         return
-    for a in argv:
-        key, _, value = a.lstrip("+").partition("=")
-        if key == "resume" and value not in ("", "null") and "," not in value:
-            raise SystemExit(f"train.py -m with one resume={value}: every job would continue, and overwrite, that "
-                             "run; sweep over checkpoints (resume=a.pt,b.pt) or continue the run once per setting")
+    overrides = [a.lstrip("+").partition("=") for a in argv if "=" in a and not a.startswith("-")]
+    resume = [v for k, _, v in overrides if k == "resume" and v not in ("", "null")]
+    swept = [k for k, _, v in overrides if k != "resume" and not k.startswith("hydra") and _sweep_values(v) > 1]
+    if resume and swept:
+        raise SystemExit(f"train.py -m resume={resume[0]} with {swept[0]} swept: several jobs would continue, and "
+                         "overwrite, one run; continue each run once per setting (or sweep over checkpoints alone)")
 
 
 def time_hidden_of(diffusion_cfg: Mapping[str, Any]) -> int:

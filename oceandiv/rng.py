@@ -25,7 +25,8 @@ from collections.abc import Sequence
 
 import torch
 
-__all__ = ["BatchRNG", "env_seeds", "resumed_first_env", "splitmix64", "derive_seeds", "stream_seed"]
+__all__ = ["BatchRNG", "env_seeds", "resumed_first_env", "RESUME_ENV_STRIDE", "splitmix64", "derive_seeds",
+           "stream_seed"]
 
 
 def _signed(c: int) -> int:
@@ -64,14 +65,24 @@ def env_seeds(seed: int, n: int, first: int = 0, device: torch.device | str | No
     return base + (int(first) + torch.arange(int(n), dtype=torch.int64, device=device))
 
 
-def resumed_first_env(frames_done: int, n_envs: int) -> int:
-    """First env index of ``n_envs`` envs that continue a run after ``frames_done`` frames.
+#: Env indices reserved per frame of a run for the envs of a part continued after it: a run of
+#: up to this many envs side by side (all workers together) never replays its earlier parts' envs.
+RESUME_ENV_STRIDE = 2**20
 
-    ``frames_done * n_envs``: the run's earlier parts used envs ``0 .. n_envs - 1`` and, for each
-    earlier resume after ``f < frames_done`` frames, ``f * n_envs .. (f + 1) * n_envs - 1``, all
-    below it, so a continued run never replays an episode of its earlier parts.
+
+def resumed_first_env(frames_done: int, n_envs: int) -> int:
+    """First env index of ``n_envs`` envs (all workers together) that continue a run after
+    ``frames_done`` frames.
+
+    ``frames_done * RESUME_ENV_STRIDE``: a part continued after ``f`` frames uses envs
+    ``f * stride .. f * stride + n - 1``; the first part ``0 .. n - 1``. Parts start at distinct
+    frame counts, so their envs never overlap, whatever number of envs each part runs (a run
+    collected by workers may continue in one process, with another ``env.n_envs`` or
+    ``collector.num_workers``). ``frames_done * n_envs`` overlapped when the env count changed.
     """
-    return int(frames_done) * int(n_envs)
+    if not 1 <= int(n_envs) <= RESUME_ENV_STRIDE:
+        raise ValueError(f"a run continues with 1 to {RESUME_ENV_STRIDE} envs side by side, got {n_envs}")
+    return int(frames_done) * RESUME_ENV_STRIDE
 
 
 def derive_seeds(seeds: torch.Tensor, salt: int) -> torch.Tensor:

@@ -511,8 +511,9 @@ def test_rounding_only_and_storage_only_keys_do_not_change_a_run():
     from oceandiv.config import compose_config, config_differences
 
     base = compose_config([])
-    other = compose_config(["env.compile_physics=true", "train.checkpoint_buffer=false"])
-    assert config_differences(base, other) == []
+    assert config_differences(base, compose_config(["env.compile_physics=true"])) == []
+    # a continuation from a checkpoint without its buffer starts from an empty one: another run
+    assert config_differences(base, compose_config(["train.checkpoint_buffer=false"])) == ["train.checkpoint_buffer"]
     assert config_differences(base, compose_config(["env.n_envs=3"])) == ["env.n_envs"]
 
 
@@ -549,11 +550,16 @@ def test_reproduce_refuses_an_out_dir_that_is_no_path(tmp_path):
         reproduce({**cfg, "out_dir": None}, log=lambda m: None)
 
 
-def test_a_train_sweep_that_would_continue_one_run_in_every_job_is_refused():
+def test_a_train_sweep_that_would_continue_one_run_in_several_jobs_is_refused():
     from oceandiv.config import refuse_a_sweep_of_one_resume
 
-    with pytest.raises(SystemExit, match=r"^train.py -m with one resume=r/checkpoints/last.pt: every job"):
-        refuse_a_sweep_of_one_resume(["-m", "resume=r/checkpoints/last.pt", "train.episodes=400,600"])
-    refuse_a_sweep_of_one_resume(["-m", "resume=a/checkpoints/last.pt,b/checkpoints/last.pt"])  # one run a job
-    refuse_a_sweep_of_one_resume(["resume=r/checkpoints/last.pt", "train.episodes=400"])  # one job
+    for argv in (["-m", "resume=r/checkpoints/last.pt", "train.episodes=400,600"],
+                 ["-m", "resume=a.pt,b.pt", "train.episodes=400,600"],  # each checkpoint continued twice
+                 ["--multirun", "resume=r.pt", "seed=range(0,2)"]):
+        with pytest.raises(SystemExit, match=r"^train.py -m resume=\S+ with \S+ swept: several jobs"):
+            refuse_a_sweep_of_one_resume(argv)
+    refuse_a_sweep_of_one_resume(["-m", "resume=a/checkpoints/last.pt,b/checkpoints/last.pt"])  # one job a run
+    refuse_a_sweep_of_one_resume(["-m", "hydra/launcher=oceandiv_slurm", "resume=r.pt"])  # one job, via a launcher
+    refuse_a_sweep_of_one_resume(["-m", "resume=r.pt", "agent.actor_hidden=[64,64]"])  # a list, not a sweep
+    refuse_a_sweep_of_one_resume(["resume=r/checkpoints/last.pt", "train.episodes=400"])  # not a sweep
     refuse_a_sweep_of_one_resume(["-m", "seed=0,1"])  # fresh runs

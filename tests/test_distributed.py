@@ -24,6 +24,7 @@ from oceandiv.training import distributed
 from oceandiv.training.builders import keys_for, make_agent, make_collector, make_env, make_transformed_env
 from oceandiv.training.checkpoint import load_checkpoint
 from oceandiv.training.distributed import POLICY_VERSION_KEY, WORKER_KEY, CollectorWorkerError, collector_settings
+from oceandiv.rng import RESUME_ENV_STRIDE
 from oceandiv.training.loop import Trainer
 
 ROOT = CONF_DIR.parent
@@ -266,9 +267,9 @@ def test_a_killed_worker_process_stops_the_run_with_a_resumable_checkpoint(tmp_p
     resumed.load(ckpt)
     p = resumed.run()
     assert p.episodes == 8 and p.frames == 160
-    # the resumed workers play envs no earlier worker played (env index offset by frames x envs),
+    # the resumed workers play envs no earlier worker played (env index offset by frames x the stride),
     # with policy noise streams no earlier worker drew
-    assert made[-1].worker_first_envs == [0 + 80 * 4, 2 + 80 * 4]
+    assert made[-1].worker_first_envs == [0 + 80 * RESUME_ENV_STRIDE, 2 + 80 * RESUME_ENV_STRIDE]
     assert not set(made[-1].worker_policy_seeds) & set(made[0].worker_policy_seeds)
     assert len(set(made[-1].worker_policy_seeds)) == 2
 
@@ -294,10 +295,10 @@ def test_a_worker_collected_run_continued_locally_plays_new_envs_and_noise(tmp_p
     p = resumed.run()
     assert p.episodes == 6
     n = resumed.base_env.n_envs
-    assert resumed.base_env.first_env == frames * n
+    assert resumed.base_env.first_env == frames * RESUME_ENV_STRIDE
     first = make_env(local)  # the run's first envs, as a fresh run (or the workers' first episodes) plays them
     first.reset()
-    new = make_env(local, first_env=frames * n)
+    new = make_env(local, first_env=frames * RESUME_ENV_STRIDE)
     new.reset()
     assert not torch.equal(seen["sensors"], first.sensor_pos) and torch.equal(seen["sensors"], new.sensor_pos)
     # the proposal stream is not where a fresh run's starts (the state the worker run left it in)
@@ -391,7 +392,7 @@ def test_a_killed_worker_stops_the_run_with_a_resumable_checkpoint(ray_cluster, 
     p = resumed.run()
     assert p.episodes == 8 and p.frames == 160
     assert [r["episode"] for r in p.episode_rows] == list(range(8))
-    assert made[-1].worker_first_envs == [0 + 80 * 4, 2 + 80 * 4]  # the resumed workers play new episodes
+    assert made[-1].worker_first_envs == [0 + 80 * RESUME_ENV_STRIDE, 2 + 80 * RESUME_ENV_STRIDE]  # new episodes
 
 
 @distributed_mark

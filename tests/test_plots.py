@@ -53,3 +53,13 @@ def test_fig5_plot_sets_the_under_way_errors_beside_the_all_steps_ones(tmp_path,
 
     assert heights({c: base for c in traj}) == [0.1, 0.1]
     assert heights({c: {**base, **moving} for c in traj}) == [0.1, 0.1, 0.3, 0.3]
+
+
+def test_continuous_yaw_skips_a_missing_sample_instead_of_blanking_the_rest():
+    two_pi = 2 * math.pi
+    u = continuous_yaw(np.array([3.0, np.nan, -3.1, -3.0]))
+    assert np.isnan(u[1])
+    np.testing.assert_allclose(u[[0, 2, 3]], [3.0, two_pi - 3.1, two_pi - 3.0])
+    np.testing.assert_allclose(continuous_yaw(np.array([np.nan, 3.0, -3.1]))[1:], [3.0, two_pi - 3.1])
+    grid = continuous_yaw(np.array([[3.0, 0.0], [np.nan, 0.5], [-3.1, 1.0]]))  # along axis 0, per column
+    np.testing.assert_allclose(grid[[0, 2]], [[3.0, 0.0], [two_pi - 3.1, 1.0]])

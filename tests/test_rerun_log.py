@@ -489,3 +489,20 @@ def test_every_view_of_the_default_blueprint_shows_logged_entities(recorded):
     logged = set(recorded["static"]) | set(recorded["rows"])
     for origin in origins:
         assert any(p == "/" + origin or p.startswith("/" + origin + "/") for p in logged), origin
+
+
+def test_run_recorded_episode_offers_every_state_a_decision_is_taken_in(tmp_path):
+    """on_state sees states 0 .. steps; a state that ends the episode (its last step's) gets none,
+    and the steps taken are returned."""
+    from oceandiv.viz.rerun_log import run_recorded_episode
+
+    cfg = DataCollectionConfig(episode_s=5.0)
+    for steps, states, taken in ((None, [0, 1, 2, 3, 4], 5), (3, [0, 1, 2, 3], 3)):
+        env = DataCollectionEnv(cfg, seed=0)
+        seen = []
+        with EpisodeRecorder(tmp_path / f"states_{steps}.rrd", env) as rec:
+            n = run_recorded_episode(rec, env, GreedyPolicy(cfg), steps,
+                                     on_state=lambda r, i, td: seen.append((i, int(env.steps[0]))))
+        assert n == taken and [i for i, _ in seen] == states
+        assert all(i == s for i, s in seen)  # state i is the env after i steps
+        assert rec.frames == taken + 1

@@ -1,5 +1,6 @@
 """BatchRNG: per-env streams independent of the batch, and the same bits inside a compiled graph."""
 
+import pytest
 import torch
 
 from oceandiv.rng import BatchRNG, resumed_first_env, splitmix64
@@ -108,9 +109,13 @@ def test_derived_seed_families_share_no_stream_with_their_parents():
 
 
 def test_resumed_runs_play_envs_their_earlier_parts_did_not():
-    n = 4
-    for stops in ([0, 1, 2], [0, 3, 7], [0, 80, 81]):
-        used = [set(range(resumed_first_env(f, n), resumed_first_env(f, n) + n)) for f in stops]
+    """Parts continued after f frames with n envs use envs [first, first + n): disjoint whatever the
+    env counts (frames x n envs overlapped: 2 workers x 4 envs from frame F, then 4 envs from 2F)."""
+    for parts in ([(0, 4), (1, 4), (2, 4)], [(0, 8), (10, 8), (20, 4)], [(0, 1), (80, 64), (81, 2)]):
+        used = [set(range(resumed_first_env(f, n), resumed_first_env(f, n) + n)) for f, n in parts]
         for i, earlier in enumerate(used):
             for later in used[i + 1:]:
-                assert not earlier & later
+                assert not earlier & later, parts
+    assert resumed_first_env(0, 4) == 0  # a fresh run's envs are 0 .. n - 1
+    with pytest.raises(ValueError, match="1 to 1048576 envs"):
+        resumed_first_env(5, 2**20 + 1)

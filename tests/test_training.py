@@ -916,3 +916,15 @@ def test_a_checkpoint_from_before_progress_owe_with_a_credit_a_rounding_below_ze
     assert Progress(update_credit=-4e-16).update_credit == 0.0
     with pytest.raises(TypeError, match="progress.update_credit must be a finite number >= 0, got -0.5"):
         Progress(update_credit=-0.5)
+
+
+def test_check_run_config_builds_the_run_without_touching_global_state():
+    from oceandiv.training.loop import check_run_config
+
+    torch.manual_seed(123)
+    rng, threads = torch.get_rng_state(), torch.get_num_threads()
+    check_run_config(tiny_cfg(), "run x")  # builds on the CPU: networks initialised, torch seeded
+    assert torch.equal(torch.get_rng_state(), rng) and torch.get_num_threads() == threads
+    with pytest.raises(ValueError, match=r"^run x: train.updates_per_step must be"):
+        check_run_config({**tiny_cfg(), "train": {**tiny_cfg()["train"], "updates_per_step": -1}}, "run x")
+    assert torch.equal(torch.get_rng_state(), rng)

@@ -30,8 +30,8 @@ sent after the update before that (``POLICY_VERSION_KEY`` of every frame records
 Seeds: worker ``w`` builds its env with the run's seed and first env index ``w * n_envs`` (the
 data-collection env's env ``i`` draws from stream ``(seed, first_env + i)``, :func:`oceandiv.rng.env_seeds`),
 so W workers of n envs see the episodes of one in-process env of ``W * n`` envs. A resumed run
-shifts the env indices by ``frames_done * W * n`` so that it does not replay the first run's
-episodes. Each worker's policy streams (its global torch RNG, diffusion proposals, selection) are
+shifts the env indices by ``frames_done * RESUME_ENV_STRIDE`` (:func:`oceandiv.rng.resumed_first_env`)
+so that it does not replay its earlier parts' episodes, whatever their env counts. Each worker's policy streams (its global torch RNG, diffusion proposals, selection) are
 seeded ``stream_seed(seed, "collector worker w after frame F")`` (:func:`oceandiv.rng.stream_seed`),
 distinct from each other, from the learner's and, for a resumed run (``F = frames_done``), from
 the first part's.

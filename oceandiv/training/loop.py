@@ -178,8 +178,9 @@ class Progress:
 
 #: What may change when a run continues from its checkpoint: the keys that do not change what it
 #: computes (:data:`oceandiv.config.RUN_INDEPENDENT_KEYS`, ``train.episodes`` among them, to extend
-#: it) and where and how it is collected (e.g. a Ray run continued locally after its cluster went).
-RESUMABLE_KEYS = (*RUN_INDEPENDENT_KEYS, "collector", "device")
+#: it), where and how it is collected (e.g. a Ray run continued locally after its cluster went) and
+#: whether later checkpoints hold the replay buffer (a resume from one without it warns).
+RESUMABLE_KEYS = (*RUN_INDEPENDENT_KEYS, "collector", "device", "train.checkpoint_buffer")
 
 _MISSING = object()
 
@@ -692,18 +693,23 @@ def _trim_csv_logs(scalars: Path, frames: int, episodes: int) -> None:
 
 def check_run_config(cfg: Mapping[str, Any], what: str = "the run") -> None:
     """Refuse ``cfg`` now as :class:`Trainer` would when the run starts: builds its settings, env and
-    agent (nothing runs, nothing is written; torch's global RNG and thread count are left as they
-    were, the Trainer's warnings are not shown twice). A ``ValueError`` names ``what``."""
+    agent on the CPU (its ``device`` is only resolved: no CUDA context is started here; nothing runs,
+    nothing is written). torch's global RNG states (CPU, and CUDA when initialised) and thread count
+    are left as they were; the Trainer's warnings are not shown twice. A ``ValueError`` names ``what``."""
     rng, threads = torch.get_rng_state(), torch.get_num_threads()
+    cuda = torch.cuda.get_rng_state_all() if torch.cuda.is_initialized() else None
     try:
+        resolve_device(cfg.get("device", "auto"))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            Trainer(cfg, Path("unused-run-dir"))
+            Trainer({**to_dict(cfg), "device": "cpu"}, Path("unused-run-dir"))
     except ValueError as e:
         raise ValueError(f"{what}: {e}") from e
     finally:
         torch.set_rng_state(rng)
         torch.set_num_threads(threads)
+        if cuda is not None:
+            torch.cuda.set_rng_state_all(cuda)
 
 
 def train(cfg: Mapping[str, Any], run_dir: str | Path, resume: str | Path | None = None) -> Trainer:

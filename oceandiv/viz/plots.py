@@ -38,7 +38,15 @@ def continuous_yaw(yaw, ref=None, axis: int = 0):
     (``yaw + wrap(ref - yaw)``): a heading and its reference a few hundredths of a radian apart
     across south (+-pi) plot a few hundredths apart, not 2 pi. Returns ``yaw`` or ``(yaw, ref)``."""
     y = _np(yaw).astype(np.float64)
-    u = np.unwrap(y, axis=axis)
+    # a missing sample (NaN) must not blank every later one, as np.unwrap's running sum would:
+    # unwrap with each gap held at the last finite heading, then leave the gaps empty
+    yt = np.moveaxis(y, axis, 0)
+    finite = np.isfinite(yt)
+    last = np.where(finite, np.arange(len(yt)).reshape(-1, *[1] * (yt.ndim - 1)), 0)
+    np.maximum.accumulate(last, axis=0, out=last)
+    held = np.take_along_axis(yt, last, axis=0)
+    u = np.unwrap(np.where(np.isfinite(held), held, 0.0), axis=0)
+    u = np.moveaxis(np.where(finite, u, np.nan), 0, axis)
     return u if ref is None else (u, u + wrap_angle(_np(ref).astype(np.float64) - y))
 
 

@@ -345,10 +345,14 @@ class EpisodeRecorder:
         if self._prev_energy is not None and t > self._prev_t:
             power = (energy - self._prev_energy) / (t - self._prev_t)
             rec.log("plots/power_w", rr.Scalars(np.append(power, energy.sum() / t)))
-        yaw = s["eta"][:, 5]
-        self._yaw = yaw if self._yaw is None else self._yaw + wrap_angle(yaw - self._yaw)
-        yaw_ref = self._yaw + wrap_angle(s["yaw_ref"] - yaw)
-        rec.log("plots/yaw_rad", rr.Scalars(np.stack((self._yaw, yaw_ref), 1).reshape(-1)))
+        yaw, finite = s["eta"][:, 5], np.isfinite(s["eta"][:, 5])
+        if self._yaw is None:
+            self._yaw = yaw.copy()
+        else:  # a NaN heading is not plotted and does not carry into the later frames
+            fresh = ~np.isfinite(self._yaw)
+            self._yaw = np.where(finite, np.where(fresh, yaw, self._yaw + wrap_angle(yaw - self._yaw)), self._yaw)
+        shown = np.where(finite, self._yaw, np.nan)
+        rec.log("plots/yaw_rad", rr.Scalars(np.stack((shown, shown + wrap_angle(s["yaw_ref"] - yaw)), 1).reshape(-1)))
         rec.log("plots/depth_m", rr.Scalars(np.stack((s["eta"][:, 2], s["depth_ref"]), 1).reshape(-1)))
 
         self._prev_hover, self._prev_energy, self._prev_t = hover, energy, t
