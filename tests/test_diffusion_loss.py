@@ -21,6 +21,13 @@ def a_star(obs):
     return torch.tanh(obs[..., :ACT])
 
 
+class ZeroEps(nn.Module):
+    """A denoiser that predicts zero noise: the loss is then the mean squared noise drawn."""
+
+    def forward(self, x_t, t, state):
+        return torch.zeros_like(x_t)
+
+
 class OracleDenoiser(nn.Module):
     """The exact eps-predictor for data a = a*(s): eps = (x_t - sqrt(abar_t) a*(s)) / sqrt(1 - abar_t)."""
 
@@ -87,11 +94,7 @@ def test_oracle_denoiser_gives_zero_loss_and_closed_form_offsets(gen):
 def test_zero_denoiser_loss_is_mean_squared_noise_for_every_layout():
     schedule = DDPMSchedule()
 
-    class Zero(nn.Module):
-        def forward(self, x_t, t, state):
-            return torch.zeros_like(x_t)
-
-    holder = Holder(Zero(), schedule)
+    holder = Holder(ZeroEps(), schedule)
     cases = {
         "multi_agent_H1": (("agents", "observation"), ("agents", "action"), (B, N_AUV), (ACT,), 1),
         "multi_agent_chunk": (("agents", "observation"), ("agents", "chunk"), (B, N_AUV), (4, ACT), 4),
@@ -215,11 +218,7 @@ def test_q_improved_with_twins_uses_min(gen):
 def test_q_weighted_weights_grow_with_q(gen, weighting):
     schedule = DDPMSchedule()
 
-    class Zero(nn.Module):
-        def forward(self, x_t, t, state):
-            return torch.zeros_like(x_t)
-
-    holder = Holder(Zero(), schedule)
+    holder = Holder(ZeroEps(), schedule)
     td = ma_batch(gen, action=torch.rand(B, N_AUV, ACT, generator=gen) * 2 - 1)
     kw = dict(reduction="none")
     weighted = DiffusionLoss(holder, target="q_weighted", critic=critic(), weighting=weighting, temperature=0.5,
@@ -240,15 +239,11 @@ def test_q_weighted_weights_grow_with_q(gen, weighting):
 def test_q_weighted_baseline_actor(gen):
     schedule = DDPMSchedule()
 
-    class Zero(nn.Module):
-        def forward(self, x_t, t, state):
-            return torch.zeros_like(x_t)
-
     class Half(nn.Module):  # baseline policy: half-way to the optimum
         def forward(self, obs):
             return 0.5 * a_star(obs)
 
-    holder = Holder(Zero(), schedule)
+    holder = Holder(ZeroEps(), schedule)
     actor = TensorDictModule(Half(), in_keys=[OBS_KEY], out_keys=[ACT_KEY])
     td = ma_batch(gen, action=torch.rand(B, N_AUV, ACT, generator=gen) * 2 - 1)
     weighted = DiffusionLoss(holder, target="q_weighted", critic=critic(), baseline_actor=actor, reduction="none",
@@ -326,11 +321,6 @@ def test_q_best_takes_the_better_of_replay_and_actor(gen):
     torch.testing.assert_close(out["loss_diffusion"], ref["loss_diffusion"])
     with pytest.raises(ValueError, match="baseline_actor"):
         DiffusionLoss(holder, target="q_best", critic=q)
-
-
-class ZeroEps(nn.Module):
-    def forward(self, x_t, t, state):
-        return torch.zeros_like(x_t)
 
 
 def test_q_weighted_falls_back_to_uniform_weights_when_no_sample_has_an_advantage(gen):
@@ -442,11 +432,7 @@ def test_exp_weights_are_capped_at_max_weight_before_normalising(gen):
     a low temperature drives several samples above it."""
     schedule = DDPMSchedule()
 
-    class Zero(nn.Module):
-        def forward(self, x_t, t, state):
-            return torch.zeros_like(x_t)
-
-    holder = Holder(Zero(), schedule)
+    holder = Holder(ZeroEps(), schedule)
     td = ma_batch(gen, action=torch.rand(B, N_AUV, ACT, generator=gen) * 2 - 1)
     cap, temperature = 2.0, 0.05
     weighted = DiffusionLoss(holder, target="q_weighted", critic=critic(), weighting="exp", temperature=temperature,
