@@ -4,16 +4,10 @@
 # as paper_es (30 envs in a collector worker, 0.5 updates per frame). With paper_es and paper_ves it
 # covers Fig. 4's three sea states at the paper's episode budget.
 # Its RESULTS file is docs/RESULTS_paper_ideal.md, its figures docs/figures/paper_ideal/.
-# Seed 0 trained at 47fc5b6, seed 1 at b234b4b (`preset.seeds=[0,1]`, seed 0's runs skipped as done).
-# Fig. 4's curves have a third seed (fig4.seeds), trained at 699bbce by `reproduce.py preset=paper_ideal
-# 'preset.seeds=[2]' 'stages=[fig4]' out_dir=results/paper_ideal_s2 train_jobs=2` after the VM had lost
-# the checkpoints of seeds 0 and 1; its runs were moved into results/paper_ideal/runs/ beside the
-# curves of seeds 0 and 1 copied back from docs/figures/paper_ideal/data/runs/, then `stages=[fig4,results]`.
-# A fourth seed likewise (`'preset.seeds=[3]' 'preset.fig4.seeds=[3]' 'stages=[fig4]'
-# out_dir=results/paper_ideal_s3`), started at b37c1eb and resumed at b37c1eb in the next session, so
-# that its runs draw as seeds 0-2 did (the seeding changes of 419ad67 came in between).
-# Fig. 4 reads training curves only; the other stages stay at two seeds (Figs. 3, 5, 6: seed 0).
-# The committed report's manifest (trained before this count was corrected) says "6 runs": it ran 8.
+# All 8 runs (seeds 0-3; Table II and Figs. 3, 5, 6 use seeds 0-1 / seed 0, Fig. 4 all four) trained at
+# 0ee478c by `reproduce.py preset=paper_ideal train_jobs=2 out_dir=results/paper_ideal_v2` (resumed over
+# two sessions), the experiments at cc381f1 (`train=false`). The older report's runs (47fc5b6-b37c1eb)
+# are in git history.
 defaults:
   - paper_es
   - _self_
