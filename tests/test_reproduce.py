@@ -1067,12 +1067,12 @@ def test_record_recipe_draws_the_candidates_of_every_stage(quick, tmp_path):
     from oceandiv.viz.rrd_figure import read_recording
 
     entities = {c.entity_path for c in RrdReader(rrd).stream()}
-    assert {f"/world/candidates/stage_{s}/k{k}" for s in range(3) for k in range(5)} <= entities
+    assert {f"/world/candidates/stage_{s}/k{k}" for s in (1, 2, 3) for k in range(5)} <= entities
     assert "/world/paths/auv1" in entities
     _, rows = read_recording(rrd)
     start = {a: next(r["Transform3D:translation"][0] for r in rows[f"/world/auv/{a}"] if r["step"] == 2)
              for a in range(2)}
-    for s in range(3):
+    for s in (1, 2, 3):
         for k in range(5):
             (row,) = rows[f"/world/candidates/stage_{s}/k{k}"]
             assert row["step"] == 2  # logged at the state they were executed from

@@ -264,7 +264,7 @@ def test_log_candidates_writes_each_stage_and_candidate(tmp_path, gen):
     _, rows = read_rrd(path)
     for s in range(S):
         for k in range(K):
-            rs = rows[f"/world/candidates/stage_{s}/k{k}"]
+            rs = rows[f"/world/candidates/stage_{s + 1}/k{k}"]
             assert [r["step"] for r in rs] == [0, 1]
             np.testing.assert_allclose(np.array(rs[0]["LineStrips3D:strips"][0]), view(paths[s, k].numpy()),
                                        atol=1e-4)
@@ -321,7 +321,7 @@ def test_recorders_are_independent_of_each_other_and_of_the_global_stream(tmp_pa
     _, rows_one = read_rrd(one.path)
     _, rows_two = read_rrd(two.path)
     assert "/world/auv/0" in rows_one and not any(k.startswith("/world/candidates") for k in rows_one)
-    assert "/world/candidates/stage_0/k1" in rows_two and "/world/auv/0" not in rows_two
+    assert "/world/candidates/stage_1/k1" in rows_two and "/world/auv/0" not in rows_two
     static_two, _ = read_rrd(two.path)  # candidates before any frame still come with their scene
     assert {"/world", "/world/seabed", "/world/sensors"} <= set(static_two)
     ids = {RrdReader(p).recordings()[0].recording_id for p in (one.path, two.path)}

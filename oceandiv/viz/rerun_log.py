@@ -119,7 +119,7 @@ class EpisodeRecorder:
       ``auv<a>`` and ``auv<a> ref`` in that order, AUV after AUV; the yaw is continuous, without
       the env's wrap to (-pi, pi], and each reference within pi of its AUV's yaw, so that a heading
       near south and its reference plot close together);
-    - ``world/candidates/stage_<s>/k<k>`` from :meth:`log_candidates`.
+    - ``world/candidates/stage_<s>/k<k>`` (s from 1) from :meth:`log_candidates`.
 
     The file is written as ``<path>.part`` and renamed to ``path`` by :meth:`close`: an episode
     interrupted by an error stays at the ``.part`` name (the error says so), never passing for a
@@ -364,7 +364,8 @@ class EpisodeRecorder:
                        q_label: str = "Q") -> None:
         """Log K candidate trajectories executed from one state, per denoising stage.
 
-        Written to ``world/candidates/stage_<s>/k<k>`` (one LineStrips3D each, coloured by k; the
+        Written to ``world/candidates/stage_<s>/k<k>`` (s = 1..S as in the Fig. 3 CSVs and labels,
+        k = 0..K-1 as the candidate index; one LineStrips3D each, coloured by k; the
         best-Q candidate of a stage is drawn thicker) at the time of ``env`` if given, else of
         the last :meth:`log_step` frame (step 0 before any); the static scene is logged first if no
         frame was.
@@ -411,7 +412,7 @@ class EpisodeRecorder:
             for k in range(K):
                 text = f"{labels[s]} k{k}" + (f" {q_label}={q[s, k]:.3g}" if q is not None else "")
                 n = view.shape[3]  # a strip per AUV
-                self.rec.log(f"world/candidates/stage_{s}/k{k}",
+                self.rec.log(f"world/candidates/stage_{s + 1}/k{k}",
                              rr.LineStrips3D(list(view[s, k].swapaxes(0, 1)), radii=[0.5 if k == best else 0.2] * n,
                                              colors=[palette[k]] * n, labels=[f"{text} auv{a}" for a in range(n)]))
 
