@@ -192,6 +192,28 @@ def test_reset_by_mask_resets_only_masked_rows(name):
         ctrl.reset(torch.tensor([True, False]))
 
 
+def _law_state(ctrl):
+    return (ctrl.disturbance_estimate if isinstance(ctrl, SSurfaceController) else ctrl.integral).clone()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_inactive_rows_hold_the_law_state(name):
+    e, e_dot = _inputs((3,), steps=20)
+    ctrl = make_controller(name, **STATEFUL[name])
+    free = make_controller(name, **STATEFUL[name])
+    _drive(ctrl, e[:10], e_dot[:10])
+    _drive(free, e[:10], e_dot[:10])
+    before = _law_state(ctrl)
+    active = torch.tensor([True, False, True])
+    for k in range(10, 20):
+        ctrl(e[k], e_dot[k], active)
+        free(e[k], e_dot[k])
+    held = _law_state(ctrl)
+    torch.testing.assert_close(held[1], before[1], atol=0, rtol=0)
+    torch.testing.assert_close(held[[0, 2]], _law_state(free)[[0, 2]], atol=0, rtol=0)
+    assert not torch.equal(_law_state(free)[1], before[1])  # without the mask it would have moved
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_float64_and_float32_agree(name):
     e64, d64 = _inputs((4,), dtype=torch.float64)
@@ -303,7 +325,7 @@ def test_autopilot_error_rates_are_the_heading_and_heave_rates():
     class Spy:
         dt = 0.05
 
-        def __call__(self, error, error_rate):
+        def __call__(self, error, error_rate, active):
             seen["e"], seen["e_dot"] = error.clone(), error_rate.clone()
             return torch.zeros_like(error)
 
@@ -335,7 +357,24 @@ def test_autopilot_rpm_rate_limit_clip_and_reset():
     torch.testing.assert_close(nxt, t(1525.0, 375.0))  # reset row restarts from the vehicle's rpm
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_autopilot_holds_the_law_state_while_the_propeller_is_stopped(name):
+    """A stopped vehicle (rpm command 0) cannot correct its errors: its law must not wind up."""
+    ap = Autopilot(make_controller(name, **STATEFUL[name]))
+    stopped, under_way = _state(2, rpm=0.0), t(0.0, 1000.0)
+    for _ in range(40):
+        ap(stopped, t(0.05, 0.05), t(20.3, 20.3), under_way)
+    state = _law_state(ap.controller)
+    assert torch.all(state[0] == 0) and torch.all(state[1] != 0)
+    ap = Autopilot(make_controller(name, **STATEFUL[name]), hold_when_stopped=False)  # the old behaviour
+    for _ in range(40):
+        ap(stopped, t(0.05, 0.05), t(20.3, 20.3), under_way)
+    assert torch.all(_law_state(ap.controller) != 0)
+
+
 def test_autopilot_rejects_bad_settings():
+    with pytest.raises(ValueError, match="autopilot.hold_when_stopped must be true or false, got 'no'"):
+        Autopilot(make_controller("pid"), hold_when_stopped="no")
     with pytest.raises(ValueError, match=r"autopilot.dt \(0.1\) must equal controller.dt"):
         Autopilot(make_controller("pid"), dt=0.1)
     with pytest.raises(ValueError, match="autopilot.fin_limit_rad"):

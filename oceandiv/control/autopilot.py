@@ -21,7 +21,12 @@ stern plane rad, propeller rpm) of :meth:`oceandiv.physics.remus100.Remus100.ste
   nose-up pitch or pitch rate is answered by positive stern plane;
 - fin commands are clipped to [-1, 1] and scaled to +-fin_limit_rad; the rpm reference is clipped
   to ``rpm_limits`` and rate-limited to ``rpm_rate_limit`` rpm/s, starting from the vehicle's
-  actual rpm after a reset.
+  actual rpm after a reset;
+- the law's integrating state (S-surface du, PID and SMC integrals) is held while the rpm command
+  is 0 (``hold_when_stopped``, on by default): a stopped vehicle (a hovering AUV of the data-collection task) has no flow over its fins,
+  so its heading and depth errors cannot be corrected and integrating them would only wind the
+  state up (to its bound within ~10 s), biasing the first turn and dive after the stop
+  (conditional integration, Astrom & Hagglund 2006 §3.5).
 
 Controllers are built by name with :func:`make_controller` / :func:`build_controller`.
 """
@@ -122,7 +127,8 @@ class Autopilot(nn.Module):
     """Batched yaw/depth/rpm autopilot for the REMUS 100 at a fixed control period.
 
     Args:
-        controller: a two-channel law mapping (e, e_dot) ``[*B, 2]`` to [-1, 1] ``[*B, 2]`` with a
+        controller: a two-channel law mapping (e, e_dot) ``[*B, 2]`` and an ``active [*B]`` mask
+            (the rows whose propeller command is above 0, or None) to [-1, 1] ``[*B, 2]``, with a
             ``dt`` attribute and ``reset(mask)``.
         fin_limit_rad: fin deflection at a normalised command of 1 (rad).
         rpm_limits: (min, max) propeller rpm.
@@ -130,6 +136,8 @@ class Autopilot(nn.Module):
         dt: control period (s); must equal ``controller.dt``.
         pitch_gain: inner-loop pitch stiffness, normalised stern command per rad of pitch.
         pitch_rate_gain: inner-loop pitch damping, normalised stern command per rad/s of pitch rate.
+        hold_when_stopped: hold the law's integrating state while the rpm command is 0 (default;
+            False integrates regardless, as the autopilot did before it had the hold).
     """
 
     def __init__(
@@ -141,6 +149,7 @@ class Autopilot(nn.Module):
         dt: float = 0.05,
         pitch_gain: float = 1.5,
         pitch_rate_gain: float = 1.0,
+        hold_when_stopped: bool = True,
     ) -> None:
         super().__init__()
         self.fin_limit_rad = _check("fin_limit_rad", fin_limit_rad, positive=True)
@@ -154,6 +163,9 @@ class Autopilot(nn.Module):
             raise ValueError(f"autopilot.dt ({self.dt}) must equal controller.dt ({controller.dt})")
         self.pitch_gain = _check("pitch_gain", pitch_gain, positive=False)
         self.pitch_rate_gain = _check("pitch_rate_gain", pitch_rate_gain, positive=False)
+        if not isinstance(hold_when_stopped, bool):
+            raise ValueError(f"autopilot.hold_when_stopped must be true or false, got {hold_when_stopped!r}")
+        self.hold_when_stopped = hold_when_stopped
         self.controller = controller
         self._rpm_step = self.rpm_rate_limit * self.dt
         self._key: tuple | None = None
@@ -193,15 +205,15 @@ class Autopilot(nn.Module):
         neg_z_dot = torch.addcmul(u * sth, cth, torch.addcmul(v * sphi, w, cphi), value=-1.0)
         error = torch.stack((wrap_angle(yaw_ref - psi), depth_ref - z), -1)
         error_rate = torch.stack((torch.neg(yaw_rate(cphi, sphi, cth, q, r)), neg_z_dot), -1)
-        cmd = self.controller(error, error_rate)
-        cmd = cmd + torch.stack((theta, q), -1) @ self._inner
-        fins = torch.clamp(cmd, self._neg_one, self._one) * self._fin
-
         prev = self._rpm
         prev = torch.where(torch.isnan(prev), state.actuators[..., 2], prev)
         target = torch.clamp(rpm_ref, self._rpm_lo, self._rpm_hi)
         rpm = prev + torch.clamp(target - prev, self._dn_min, self._dn_max)
         self._rpm = rpm
+
+        cmd = self.controller(error, error_rate, rpm > 0 if self.hold_when_stopped else None)
+        cmd = cmd + torch.stack((theta, q), -1) @ self._inner
+        fins = torch.clamp(cmd, self._neg_one, self._one) * self._fin
         return torch.cat((fins, rpm.unsqueeze(-1)), -1)
 
     def reset(self, mask: torch.Tensor | None = None) -> None:

@@ -11,6 +11,8 @@ reference gives no derivative kick) and two anti-windup measures (ibid. §3.5, "
 Limitation: "beyond the limit" is judged on this controller's own output. The autopilot adds its
 inner pitch terms (``1.5 theta + q`` on the stern plane) before the fins saturate, so the depth
 integrator can keep integrating while the stern plane is clipped; the clamp bounds what that adds.
+The autopilot also freezes the integrator while the propeller is stopped (the ``active`` mask of
+:meth:`PIDController.forward`).
 
 Both channels run as one ``[*B, 2]`` tensor (channel 0 yaw, e in rad; channel 1 depth, e in m);
 the output is a normalised fin command in [-1, 1]. Positive error gives a positive command.
@@ -96,8 +98,12 @@ class PIDController(nn.Module):
         """The integrator state ``I [*B, 2]`` (rad s, m s); None before the first call."""
         return self._integral
 
-    def forward(self, error: torch.Tensor, error_rate: torch.Tensor) -> torch.Tensor:
-        """Normalised command ``[*B, 2]`` in [-1, 1] from error and error rate ``[*B, 2]``."""
+    def forward(self, error: torch.Tensor, error_rate: torch.Tensor,
+                active: torch.Tensor | None = None) -> torch.Tensor:
+        """Normalised command ``[*B, 2]`` in [-1, 1] from error and error rate ``[*B, 2]``.
+
+        ``active [*B]`` (bool, None for all rows): rows where it is False keep their integrator
+        (the autopilot passes "propeller turning": a stopped vehicle has no fin authority)."""
         if self._key != (error.shape, error.dtype, error.device):
             self._allocate(error)
         i_old = self._integral
@@ -106,6 +112,8 @@ class PIDController(nn.Module):
         u_raw = torch.addcmul(pd, self._ki, i_new)
         # Saturated in the direction of e: integrating would only wind the integrator up.
         frozen = u_raw * torch.sign(error) > self._one
+        if active is not None:
+            frozen = frozen | ~active.unsqueeze(-1)
         i_new = torch.clamp(torch.where(frozen, i_old, i_new), self._neg_i_max, self._i_max)
         self._integral = i_new
         return torch.clamp(torch.addcmul(pd, self._ki, i_new), self._neg_one, self._one)

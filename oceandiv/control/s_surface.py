@@ -116,8 +116,13 @@ class SSurfaceController(nn.Module):
         """The current ``du [*B, 2]`` (None before the first call)."""
         return self._du
 
-    def forward(self, error: torch.Tensor, error_rate: torch.Tensor) -> torch.Tensor:
-        """Normalised command ``[*B, 2]`` in [-1, 1] from error and error rate ``[*B, 2]``."""
+    def forward(self, error: torch.Tensor, error_rate: torch.Tensor,
+                active: torch.Tensor | None = None) -> torch.Tensor:
+        """Normalised command ``[*B, 2]`` in [-1, 1] from error and error rate ``[*B, 2]``.
+
+        ``active [*B]`` (bool, None for all rows): rows where it is False keep their ``du`` as it
+        was, neither integrating nor leaking (the autopilot passes "propeller turning": a stopped
+        vehicle has no fin authority, so its error would only wind the estimate up)."""
         if self._key != (error.shape, error.dtype, error.device):
             self._allocate(error)
         u = torch.tanh(torch.addcmul(self._h1 * error, self._h2, error_rate))
@@ -125,6 +130,8 @@ class SSurfaceController(nn.Module):
             near = torch.where(error.abs() <= self._band, error, self._zero)
             du = torch.addcmul(self._du * self._leak_t, self._gdt, near)
             du = torch.clamp(du, self._neg_lim, self._lim)
+            if active is not None:
+                du = torch.where(active.unsqueeze(-1), du, self._du)
             self._du = du
             u = u + du
         return torch.clamp(u, self._neg_one, self._one)

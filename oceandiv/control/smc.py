@@ -118,13 +118,20 @@ class SMCController(nn.Module):
             s = torch.addcmul(s, self._lam_i, self._integral)
         return s
 
-    def forward(self, error: torch.Tensor, error_rate: torch.Tensor) -> torch.Tensor:
-        """Normalised command ``[*B, 2]`` in [-1, 1] from error and error rate ``[*B, 2]``."""
+    def forward(self, error: torch.Tensor, error_rate: torch.Tensor,
+                active: torch.Tensor | None = None) -> torch.Tensor:
+        """Normalised command ``[*B, 2]`` in [-1, 1] from error and error rate ``[*B, 2]``.
+
+        ``active [*B]`` (bool, None for all rows): rows where it is False keep their integral
+        (the autopilot passes "propeller turning": a stopped vehicle has no fin authority)."""
         if self._key != (error.shape, error.dtype, error.device):
             self._allocate(error)
         s = torch.addcmul(error_rate, self._lam, error)
         if self._use_integral:
-            self._integral = torch.clamp(torch.add(self._integral, error, alpha=self.dt), self._neg_i_max, self._i_max)
+            i_new = torch.clamp(torch.add(self._integral, error, alpha=self.dt), self._neg_i_max, self._i_max)
+            if active is not None:
+                i_new = torch.where(active.unsqueeze(-1), i_new, self._integral)
+            self._integral = i_new
             s = torch.addcmul(s, self._lam_i, self._integral)
         switch = torch.clamp(s * self._inv_phi, self._neg_one, self._one) if self._sat else torch.sign(s)
         return torch.clamp(torch.addcmul(self._k_sw * switch, self._k_eq, s), self._neg_one, self._one)

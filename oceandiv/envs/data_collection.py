@@ -264,7 +264,8 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
             (:func:`~oceandiv.rng.env_seeds`), so runs with different seeds share no episode.
         device: torch device of all state.
         dtype: floating dtype of the simulation.
-        autopilot: extra :class:`~oceandiv.control.autopilot.Autopilot` settings (rate limits, pitch gains).
+        autopilot: extra :class:`~oceandiv.control.autopilot.Autopilot` settings (rate limits, pitch gains,
+            ``hold_when_stopped``).
         compile_physics: run the step's tensor programs through ``torch.compile``
             (:func:`oceandiv.compiling.compile_step`): the 20 Hz physics with its per-period
             statistics (several periods per graph for small batches, see
@@ -322,7 +323,7 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
                   "4 rpm_per_unit)", cfg.rpm_per_unit)
         ctrl = build_env_controller(self.controller_cfg, cfg.physics_dt_s)
         # the vehicle's limits and the physics step are the env's; the rest may be tuned
-        tunable = ("rpm_rate_limit", "pitch_gain", "pitch_rate_gain")
+        tunable = ("rpm_rate_limit", "pitch_gain", "pitch_rate_gain", "hold_when_stopped")
         bad = sorted(set(autopilot or {}) - set(tunable))
         if bad:
             raise ValueError(f"autopilot setting(s) {bad} cannot be set here; allowed: {list(tunable)} "
