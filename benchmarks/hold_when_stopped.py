@@ -3,11 +3,13 @@
     python benchmarks/hold_when_stopped.py [--seas ideal ves] [--controllers s_surface pid] [--envs 4]
 
 The greedy policy runs one episode (the env's default 1000 s) on ``--envs`` envs of the
-data-collection task, seed 0, once with ``Autopilot(hold_when_stopped=False)`` (the law integrates
-while an AUV hovers at 0 rpm, as before the hold) and once with the hold (the default). Printed per
-sea and controller: the integrating state's size while hovering, as a fraction of its bound (mean
-over the hovering AUV-steps of max over the channels of |du| / du_limit for the S-surface, |ki I| /
-integral_limit for the PID), and the Table II metrics of both runs. SMC has no integral by default
+data-collection task, seed 0, once with ``env.hold_when_stopped=false`` (the law integrates while an
+AUV's rpm command is 0, as before the hold) and once with the hold (the default). Printed per
+sea and controller: the integrating state's size while stopped, as a fraction of its bound (mean
+over the AUV-steps whose rpm command is 0 at the end of the 1-s step, of max over the channels of
+|du| / du_limit for the S-surface, |ki I| / integral_limit for the PID: the state a hovering AUV
+holds, what it had built up under way and in the 2-3 s ramp-down included), and the Table II
+metrics of both runs. SMC has no integral by default
 (lam_i = 0), so the hold does not change it.
 """
 
@@ -37,14 +39,14 @@ def bound_fraction(ctrl) -> torch.Tensor:
 
 
 def run(sea: str, controller: str, envs: int, hold: bool) -> tuple[float, dict]:
-    env = DataCollectionEnv(DataCollectionConfig(), sea_state=sea, controller=controller, batch_size=(envs,),
-                            seed=0, autopilot={"hold_when_stopped": hold})
+    env = DataCollectionEnv(DataCollectionConfig(hold_when_stopped=hold), sea_state=sea, controller=controller,
+                            batch_size=(envs,), seed=0)
     seen = []
 
     def on_step(_):
-        hovering = env.hover_left > 0
-        if bool(hovering.any()):
-            seen.append(bound_fraction(env.loop.autopilot.controller)[hovering])
+        stopped = env.loop.autopilot._rpm == 0
+        if bool(stopped.any()):
+            seen.append(bound_fraction(env.loop.autopilot.controller)[stopped])
 
     rows = run_episodes(env, GreedyPolicy(env.cfg), 1, seed=0, on_step=on_step)
     return torch.cat(seen).mean().item(), summarize(rows, METRICS)
@@ -61,7 +63,7 @@ def main():
         for controller in args.controllers:
             (f_off, off), (f_on, on) = (run(sea, controller, args.envs, hold) for hold in (False, True))
             table = ", ".join(f"{m} {off[m]['mean']:.3f} -> {on[m]['mean']:.3f}" for m in METRICS)
-            print(f"{sea} {controller}: state/bound while hovering {f_off:.2f} -> {f_on:.2f}; {table} "
+            print(f"{sea} {controller}: state/bound while stopped {f_off:.2f} -> {f_on:.2f}; {table} "
                   f"(hold off -> on, {args.envs} envs x 1 episode, greedy, seed 0)", flush=True)
 
 

@@ -146,7 +146,7 @@ def config_set(cfg: dict, dotted: str, value: Any) -> None:
 
 #: Keys added after runs were saved, with the value their absence means (what the code did before
 #: the key existed): a saved config without one equals a config that sets it to that value.
-ABSENT_MEANS = {"agent.diffusion.ddim_eta": 0.0}
+ABSENT_MEANS = {"agent.diffusion.ddim_eta": 0.0, "env.hold_when_stopped": False}
 
 
 def config_differences(a: Mapping[str, Any], b: Mapping[str, Any],

@@ -6,6 +6,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from hydra.errors import MissingConfigException
+from omegaconf import open_dict
 
 from oceandiv.config import CONF_DIR, controller_from_cfg, float_setting, int_setting, sea_state_from_cfg
 from oceandiv.control.autopilot import CONTROLLERS, build_controller
@@ -84,6 +85,22 @@ def test_a_whole_float_for_an_integer_env_key_is_taken_and_a_fraction_refused():
     assert make_env(_compose(["experiment=quick", "env.n_auv=3.0", "env.n_envs=1"])).n_auv == 3
     with pytest.raises(ValueError, match=r"^env\.n_auv must be an integer >= 1, got 2.5"):
         make_env(_compose(["experiment=quick", "env.n_auv=2.5"]))
+
+
+def test_hold_when_stopped_is_on_from_conf_and_off_for_a_config_saved_without_it():
+    """A run saved before env.hold_when_stopped existed was trained without the hold; its config
+    must build that autopilot again (evaluate.py, record.py, the experiments on old runs)."""
+    from oceandiv.training.builders import make_env
+
+    cfg = _compose(["experiment=quick", "env.n_envs=1"])
+    assert make_env(cfg).loop.autopilot.hold_when_stopped is True
+    old = cfg.copy()
+    with open_dict(old):
+        del old.env["hold_when_stopped"]
+    assert make_env(old).loop.autopilot.hold_when_stopped is False
+    assert make_env(_compose(["experiment=quick", "env.hold_when_stopped=false"])).loop.autopilot.hold_when_stopped is False
+    with pytest.raises(ValueError, match=r"env\.hold_when_stopped must be true or false, got 1"):
+        make_env(_compose(["experiment=quick", "env.hold_when_stopped=1"]))
 
 
 def test_device_names_are_parsed_whole_and_checked_against_the_machine():

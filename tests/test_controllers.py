@@ -359,17 +359,30 @@ def test_autopilot_rpm_rate_limit_clip_and_reset():
 
 @pytest.mark.parametrize("name", NAMES)
 def test_autopilot_holds_the_law_state_while_the_propeller_is_stopped(name):
-    """A stopped vehicle (rpm command 0) cannot correct its errors: its law must not wind up."""
-    ap = Autopilot(make_controller(name, **STATEFUL[name]))
-    stopped, under_way = _state(2, rpm=0.0), t(0.0, 1000.0)
-    for _ in range(40):
-        ap(stopped, t(0.05, 0.05), t(20.3, 20.3), under_way)
-    state = _law_state(ap.controller)
-    assert torch.all(state[0] == 0) and torch.all(state[1] != 0)
-    ap = Autopilot(make_controller(name, **STATEFUL[name]), hold_when_stopped=False)  # the old behaviour
-    for _ in range(40):
-        ap(stopped, t(0.05, 0.05), t(20.3, 20.3), under_way)
-    assert torch.all(_law_state(ap.controller) != 0)
+    """Under way, then row 0's rpm reference drops to 0: its law integrates while the rate limiter
+    ramps the command down, and holds its state exactly once the command is 0; row 1 keeps going.
+    A stopped vehicle cannot correct its errors, so its law must not wind up."""
+    def run(hold):
+        ap = Autopilot(make_controller(name, **STATEFUL[name]), hold_when_stopped=hold)
+        st, e_ref = _state(2, rpm=1000.0), (t(0.01, 0.01), t(20.02, 20.02))  # below every clamp
+        for _ in range(10):
+            ap(st, *e_ref, t(1000.0, 1000.0))
+        seen = []
+        for _ in range(60):  # 1000 rpm at 500 rpm/s: the command reaches 0 after 40 periods
+            ap(st, *e_ref, t(0.0, 1000.0))
+            seen.append((ap._rpm[0].item(), _law_state(ap.controller)))
+        return seen
+
+    seen = run(True)
+    ramp = [state for rpm, state in seen if rpm > 0]
+    stopped = [state for rpm, state in seen if rpm == 0]
+    assert len(ramp) == 39 and len(stopped) == 21
+    assert not torch.equal(ramp[0][0], ramp[-1][0])  # integrating while the command ramps down
+    for state in stopped:
+        torch.testing.assert_close(state[0], stopped[0][0], atol=0, rtol=0)
+    assert not torch.equal(stopped[0][1], stopped[-1][1])  # the row under way goes on integrating
+    free = run(False)  # the old behaviour: row 0 integrates regardless
+    assert not torch.equal(free[-1][1][0], free[39][1][0])
 
 
 def test_autopilot_rejects_bad_settings():

@@ -399,12 +399,9 @@ def test_a_controller_may_be_given_by_name_and_a_wrong_kind_is_named():
 @pytest.mark.parametrize("key", ["dt", "fin_limit_rad", "pitch_gian"])
 def test_autopilot_settings_the_env_owns_or_does_not_know_are_refused_by_name(key):
     with pytest.raises(ValueError, match=rf"autopilot setting\(s\) \['{key}'\] cannot be set here; allowed: "
-                                         r"\['rpm_rate_limit', 'pitch_gain', 'pitch_rate_gain', "
-                                         r"'hold_when_stopped'\]"):
+                                         r"\['rpm_rate_limit', 'pitch_gain', 'pitch_rate_gain'\]"):
         make(1, autopilot={key: 1.0})
     assert make(1, autopilot={"pitch_gain": 2.0}).loop.autopilot.pitch_gain == 2.0
-    assert make(1).loop.autopilot.hold_when_stopped
-    assert not make(1, autopilot={"hold_when_stopped": False}).loop.autopilot.hold_when_stopped
 
 
 def test_settings_that_would_start_in_collision_or_round_a_segment_are_refused():

@@ -45,17 +45,26 @@ REPORTS = [("RESULTS.md", "docs/figures/data"), ("docs/RESULTS_paper_es.md", "do
 def test_committed_reports_presets_compose_as_their_manifests_recorded(data):
     """The README's `make reproduce PRESET=<name>` reruns what a committed report measured: the preset
     composes today to the settings its manifest recorded (seeds, overrides, stages), description aside.
-    paper_ves once inherited paper_es's second seed while its report and description said one."""
+    paper_ves once inherited paper_es's second seed while its report and description said one.
+    A training override that sets a key added since to what its absence means (ABSENT_MEANS, e.g.
+    env.hold_when_stopped=false) asks for the same runs, and is the only difference allowed."""
     import json
 
+    import yaml
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from oceandiv.config import CONF_DIR
+    from oceandiv.config import ABSENT_MEANS, CONF_DIR
 
     recorded = json.loads((README.parent / data / "manifest.json").read_text())["preset"]
     with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
         now = OmegaConf.to_container(compose("reproduce", overrides=[f"preset={recorded['name']}"]).preset)
+
+    def absent_as_before(override: str) -> bool:
+        key, _, value = override.partition("=")
+        return key in ABSENT_MEANS and yaml.safe_load(value) == ABSENT_MEANS[key]
+
+    now["train_overrides"] = [o for o in now["train_overrides"] if not absent_as_before(o)]
     keys = (set(recorded) | set(now)) - {"description"}
     assert {k: now.get(k) for k in keys} == {k: recorded.get(k) for k in keys}
 

@@ -1907,7 +1907,8 @@ def test_the_report_names_the_commands_of_runs_trained_elsewhere():
     assert _training_commands({k: runs[k] for k in ("a_s0", "b_s0")}, man) == ""
 
 
-@pytest.mark.parametrize("preset, sea", [("paper_es", "es"), ("paper_ves", "ves"), ("paper_ideal", "ideal")])
+@pytest.mark.parametrize("preset, sea", [("paper_es", "es"), ("paper_ves", "ves"), ("paper_ideal", "ideal"),
+                                         ("large", "es")])
 def test_committed_runs_are_still_the_runs_their_presets_ask_for(preset, sea):
     """A key added to conf/ since (agent.diffusion.ddim_eta) must not make the committed runs "a run
     of another config": the pipeline would refuse to rerun their experiments (train=false) or retrain them."""
@@ -1915,9 +1916,9 @@ def test_committed_runs_are_still_the_runs_their_presets_ask_for(preset, sea):
     from oceandiv.experiments.runs import RunSpec
 
     p = compose_config([f"preset={preset}"], config_name="reproduce")["preset"]
+    data = ROOT / "docs" / "figures" / ("" if preset == "large" else preset) / "data"
     for agent in ("diffusion_td3", "td3"):
-        rec = json.loads((ROOT / "docs" / "figures" / preset / "data" / "runs" / f"{agent}_{sea}_s_surface_s0"
-                          / "run.json").read_text())
+        rec = json.loads((data / "runs" / f"{agent}_{sea}_s_surface_s0" / "run.json").read_text())
         assert config_differences(rec["config"], preset_run_config(RunSpec(agent, sea, "s_surface", 0), p)) == []
     # what the absence means is the only value it matches
     d = preset_run_config(RunSpec("diffusion_td3", sea, "s_surface", 0), p)
@@ -1926,6 +1927,12 @@ def test_committed_runs_are_still_the_runs_their_presets_ask_for(preset, sea):
     trimmed = json.loads(json.dumps(d))
     del trimmed["agent"]["diffusion"]["ddim_eta"]
     assert config_differences(trimmed, d) == [] and config_differences(trimmed, other) == ["agent.diffusion.ddim_eta"]
+    # runs saved before env.hold_when_stopped were trained without the hold: the preset asks for false
+    saved = json.loads((data / "runs" / f"diffusion_td3_{sea}_s_surface_s0" / "run.json").read_text())["config"]
+    assert d["env"]["hold_when_stopped"] is False and "hold_when_stopped" not in saved["env"]
+    held = json.loads(json.dumps(d))
+    held["env"]["hold_when_stopped"] = True
+    assert config_differences(saved, held) == ["env.hold_when_stopped"]
 
 
 def test_candidates_an_episode_never_reached_leave_the_recording_at_its_part_name(tmp_path, monkeypatch):

@@ -31,6 +31,7 @@ min_altitude_m: 2.0
 min_depth_m: 1.0
 positioning_noise_m: 0.0   # USBL-style noise (std, m) on the positions the policy sees
 terminate_on_collision: false
+hold_when_stopped: true    # the autopilot holds its law's integrators while an AUV's rpm command is 0 (hovering); false: as before the hold (runs saved without the key)
 reward:
   approach: 0.5
   collect: 10.0

@@ -14,7 +14,8 @@ description: 18 runs of 48 episodes x 1000 s (16 envs, 0.5 updates per frame), 3
 seeds: [0, 1, 2]
 train_overrides: [device=cpu, env.n_envs=16, env.episode_s=1000.0, env.compile_physics=true, train.episodes=48,
                   train.warmup_frames=2000, train.updates_per_step=0.5, train.checkpoint_every=16,
-                  train.buffer_size=48000, train.progress=false, eval.record=false]
+                  train.buffer_size=48000, train.progress=false, eval.record=false,
+                  env.hold_when_stopped=false]   # as its committed runs were trained (before the hold)
 fig4:
   window: 16                     # one round of the 16 envs' episodes
   final_frac: 0.333              # the last round

@@ -16,8 +16,10 @@ name: paper_es
 description: 4 runs of 300 episodes x 1000 s in ES (30 envs in a worker process, 0.5 updates per frame), 2 seeds; 1.3-1.9 h per seed with train_jobs=2 on 2 cores (VM-dependent, BENCHMARKS.md)
 seeds: [0, 1]
 sea_states: [es]
+# env.hold_when_stopped=false: the committed runs of paper_es, paper_ves and paper_ideal were trained
+# before the autopilot held its integrators while hovering; the preset asks for them as they are
 train_overrides: [experiment=paper, device=cpu, env.n_envs=30, collector=process, train.updates_per_step=0.5,
-                  train.checkpoint_every=30, train.progress=false, eval.record=false]
+                  train.checkpoint_every=30, train.progress=false, eval.record=false, env.hold_when_stopped=false]
 fig4:
   window: 30                     # one round of the 30 envs' episodes
   final_frac: 0.1                # the last round

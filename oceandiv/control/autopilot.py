@@ -22,11 +22,14 @@ stern plane rad, propeller rpm) of :meth:`oceandiv.physics.remus100.Remus100.ste
 - fin commands are clipped to [-1, 1] and scaled to +-fin_limit_rad; the rpm reference is clipped
   to ``rpm_limits`` and rate-limited to ``rpm_rate_limit`` rpm/s, starting from the vehicle's
   actual rpm after a reset;
-- the law's integrating state (S-surface du, PID and SMC integrals) is held while the rpm command
-  is 0 (``hold_when_stopped``, on by default): a stopped vehicle (a hovering AUV of the data-collection task) has no flow over its fins,
-  so its heading and depth errors cannot be corrected and integrating them would only wind the
-  state up (to its bound within ~10 s), biasing the first turn and dive after the stop
-  (conditional integration, Astrom & Hagglund 2006 §3.5).
+- the law's integrating state (S-surface du, PID and SMC integrals) is held while the rate-limited
+  rpm command is 0 (``hold_when_stopped``, on by default): a vehicle with its propeller stopped (a
+  hovering AUV of the data-collection task) loses its way and, with it, its fin authority, so its
+  heading and depth errors cannot be corrected and integrating them only winds the state up,
+  biasing the first turn and dive after the stop (conditional integration, Astrom & Hagglund 2006
+  §3.5). The gate is the command, not the speed: the hold starts when the rate limiter reaches 0
+  (about 2-3 s after a stop from cruise, the vehicle still coasting) and ends on the first step of
+  the ramp-up.
 
 Controllers are built by name with :func:`make_controller` / :func:`build_controller`.
 """

@@ -11,8 +11,8 @@ reference gives no derivative kick) and two anti-windup measures (ibid. §3.5, "
 Limitation: "beyond the limit" is judged on this controller's own output. The autopilot adds its
 inner pitch terms (``1.5 theta + q`` on the stern plane) before the fins saturate, so the depth
 integrator can keep integrating while the stern plane is clipped; the clamp bounds what that adds.
-The autopilot also freezes the integrator while the propeller is stopped (the ``active`` mask of
-:meth:`PIDController.forward`).
+The autopilot also has the integrator keep its value while the propeller command is 0 (the
+``active`` mask of :meth:`PIDController.forward`).
 
 Both channels run as one ``[*B, 2]`` tensor (channel 0 yaw, e in rad; channel 1 depth, e in m);
 the output is a normalised fin command in [-1, 1]. Positive error gives a positive command.

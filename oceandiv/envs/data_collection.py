@@ -144,6 +144,10 @@ class DataCollectionConfig:
     min_depth_m: float = 1.0
     positioning_noise_m: float = 0.0  # USBL-style noise on observed positions (std, m)
     terminate_on_collision: bool = False
+    # the autopilot holds its law's integrators while an AUV's rpm command is 0 (hovering); False:
+    # they integrate regardless, as before the hold existed (a saved config without the key means
+    # False: oceandiv.config.ABSENT_MEANS)
+    hold_when_stopped: bool = True
     reward: RewardWeights = field(default_factory=RewardWeights)
 
     def __post_init__(self):
@@ -163,8 +167,9 @@ class DataCollectionConfig:
             object.__setattr__(self, key, tuple(float(v) for v in values))
         if len(self.seabed_depth_m) != 2:
             _fail("seabed_depth_m", "(min, max): two depths in m", self.seabed_depth_m)
-        if not isinstance(self.terminate_on_collision, bool):
-            _fail("terminate_on_collision", "true or false", self.terminate_on_collision)
+        for key in ("terminate_on_collision", "hold_when_stopped"):
+            if not isinstance(getattr(self, key), bool):
+                _fail(key, "true or false", getattr(self, key))
         if not isinstance(self.reward, RewardWeights):
             _fail("reward", f"a mapping of the weights {[f.name for f in fields(RewardWeights)]}", self.reward)
         for key in ("n_auv", "n_sensors"):
@@ -264,8 +269,8 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
             (:func:`~oceandiv.rng.env_seeds`), so runs with different seeds share no episode.
         device: torch device of all state.
         dtype: floating dtype of the simulation.
-        autopilot: extra :class:`~oceandiv.control.autopilot.Autopilot` settings (rate limits, pitch gains,
-            ``hold_when_stopped``).
+        autopilot: extra :class:`~oceandiv.control.autopilot.Autopilot` settings (rate limits, pitch gains;
+            its ``hold_when_stopped`` is the config's).
         compile_physics: run the step's tensor programs through ``torch.compile``
             (:func:`oceandiv.compiling.compile_step`): the 20 Hz physics with its per-period
             statistics (several periods per graph for small batches, see
@@ -323,14 +328,14 @@ class DataCollectionEnv(SnapshotMixin, EnvBase):
                   "4 rpm_per_unit)", cfg.rpm_per_unit)
         ctrl = build_env_controller(self.controller_cfg, cfg.physics_dt_s)
         # the vehicle's limits and the physics step are the env's; the rest may be tuned
-        tunable = ("rpm_rate_limit", "pitch_gain", "pitch_rate_gain", "hold_when_stopped")
+        tunable = ("rpm_rate_limit", "pitch_gain", "pitch_rate_gain")
         bad = sorted(set(autopilot or {}) - set(tunable))
         if bad:
             raise ValueError(f"autopilot setting(s) {bad} cannot be set here; allowed: {list(tunable)} "
                              "(fin and rpm limits come from the vehicle, dt from env.physics_dt_s)")
         pilot = Autopilot(ctrl, fin_limit_rad=vehicle_model.params.fin_limit_rad,
                           rpm_limits=(0.0, vehicle_model.params.rpm_max), dt=cfg.physics_dt_s,
-                          **(autopilot or {}))
+                          hold_when_stopped=cfg.hold_when_stopped, **(autopilot or {}))
         self.loop = ClosedLoop(vehicle_model, pilot, self.ocean)
         self._periods_per_call = cfg.substeps
         self._steer_fn, self._advance_fn, self._task_fn = self._steer, self._advance, self._task_update

@@ -18,7 +18,7 @@ from torchrl.envs import Compose, DoubleToFloat, TransformedEnv
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.record.loggers import get_logger
 
-from oceandiv.config import (check_against, controller_from_cfg, int_setting, resolve_device, run_seed,
+from oceandiv.config import (ABSENT_MEANS, check_against, controller_from_cfg, int_setting, resolve_device, run_seed,
                              sea_state_from_cfg, time_hidden_of, to_dict)
 from oceandiv.envs.data_collection import DataCollectionEnv, config_from_dict
 from oceandiv.envs.tracking import TrackingConfig, TrackingEnv
@@ -107,6 +107,8 @@ def make_env(cfg: Mapping[str, Any], n_envs: int | None = None, seed: int | None
         return TrackingEnv(tcfg, controller=controller_from_cfg(cfg["controller"], dt=tcfg.physics_dt_s),
                            first_env=int(first_env), **common)
     channel = AcousticChannel(**check_against(AcousticChannel, env_cfg.pop("channel", {}) or {}, "env.channel"))
+    # a run saved before the key existed keeps the autopilot it was trained with
+    env_cfg.setdefault("hold_when_stopped", ABSENT_MEANS["env.hold_when_stopped"])
     task = config_from_dict(env_cfg)
     return DataCollectionEnv(task, controller=controller_from_cfg(cfg["controller"], dt=task.physics_dt_s),
                              channel=channel, compile_physics=compile_, first_env=int(first_env), **common)
