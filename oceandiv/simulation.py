@@ -100,12 +100,13 @@ class ClosedLoop:
         """
         n = references.shape[0]
         batch = state.eta.shape[:-2]
-        t = torch.as_tensor(t0_s, dtype=state.eta.dtype, device=state.eta.device).expand(batch).clone()
+        t0 = torch.as_tensor(t0_s, dtype=state.eta.dtype, device=state.eta.device).expand(batch)
         rec = {k: [] for k in ("eta", "nu", "command", "actuators", "saturated")}
         for k in range(n):
             ref = references[k]
+            # from the step count, not accumulated: t + dt repeated drifts in float32 (0.17 s by 1000 s)
+            t = t0 + k * self.dt
             state, cmd, sat, _ = self.substep(state, t, ref[..., 0], ref[..., 1], ref[..., 2])
-            t = t + self.dt
             if rng is not None and not self.still_water:
                 self.ocean.step(self.dt, rng)
             for key, val in (("eta", state.eta), ("nu", state.nu), ("command", cmd),

@@ -486,3 +486,26 @@ def test_closed_loop_records_fins_at_the_autopilot_limit_and_clipped_rpm_referen
     assert not sat[:, 1, :, :2].any()  # a course held at constant depth never reaches the limit
     assert not sat[:200, 1, 0, 2].any() and sat[200:, 1, 0, 2].all() and not sat[:, 0, 0, 2].any()
     assert cmd[..., 2].max() <= 1525.0  # the reference is clipped, and the mask records it
+
+
+def test_rollout_times_come_from_the_step_count_not_an_accumulated_sum():
+    """``t + dt`` repeated in float32 lags (0.17 s by 1000 s), and the waves are evaluated at that time."""
+    from oceandiv.simulation import ClosedLoop, reference_schedule
+
+    sim = Remus100(dtype=torch.float32)
+    loop = ClosedLoop(sim, Autopilot(make_controller("pid")))
+    st = sim.initial_state((1, 1), eta=torch.tensor([0.0, 0.0, Z0, 0.0, 0.0, 0.0]), u=U0, rpm=RPM)
+    n = 4000
+    refs = reference_schedule(n, 0.05, (1, 1), start_depth_m=Z0, rpm=RPM, dtype=torch.float32)
+    seen = []
+    step = loop.substep
+
+    def spy(state, t_s, *refs):
+        seen.append(t_s.clone())
+        return step(state, t_s, *refs)
+
+    loop.substep = spy
+    loop.rollout(st, refs, t0_s=10.0)
+    times = torch.cat(seen)
+    expected = 10.0 + torch.arange(n, dtype=torch.float32) * 0.05
+    assert torch.allclose(times, expected, atol=1e-4, rtol=0)  # rounding of one product; the sum drifted 8e-3 s

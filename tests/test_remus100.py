@@ -191,6 +191,9 @@ def test_a_vehicle_at_rest_settles_where_its_cg_hangs_below_the_cb(r_bg, pitch, 
     (dict(fin_x_m=0.8), r"fin_x_m must be < 0 \(the fins' x behind the CO, m\), got 0.8"),
     (dict(zeta_pitch=-0.1), r"zeta_pitch must be >= 0, got -0.1"),
     (dict(roll_added_inertia_ratio=-0.3), r"roll_added_inertia_ratio must be >= 0"),
+    (dict(cd_hull=-0.42), r"cd_hull must be >= 0, got -0.42"),
+    (dict(crossflow_cd_2d=-1.0), r"crossflow_cd_2d must be >= 0"),
+    (dict(linear_damping_fade=-3.0), r"linear_damping_fade must be >= 0"),
     (dict(thrust_deduction=1.0), r"thrust_deduction must be in \[0, 1\)"),
 ])
 def test_bad_parameters_are_rejected_with_the_key(kwargs, key):

@@ -109,8 +109,9 @@ def noise_level_db(
 def source_level_db(tx_power_w: torch.Tensor | float) -> torch.Tensor:
     """Source level SL = 10 log10(P) + 170.77 in dB re 1 uPa at 1 m, P the acoustic power in W.
 
-    170.77 dB = 10 log10(rho c / (4 pi r^2 I_ref)) for an omnidirectional point source with
-    rho c = 1.5e6 kg/(m^2 s), r = 1 m and reference intensity from 1 uPa (Urick 1983, §4.2).
+    170.77 dB = 10 log10(rho c / (4 pi r^2 p_ref^2)) for an omnidirectional point source
+    (intensity P / (4 pi r^2) against the reference I_ref = p_ref^2 / (rho c)) with
+    rho c = 1.5e6 kg/(m^2 s), r = 1 m and p_ref = 1 uPa (Urick 1983, §4.2).
     """
     return 10.0 * torch.log10(_as_tensor(tx_power_w)) + 170.77
 

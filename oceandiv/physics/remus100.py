@@ -18,8 +18,9 @@ through the water, also when the water comes from astern.
 Departures from the reference implementation, on purpose:
 - the cross-flow strips sample the local velocity ``v + omega x r`` at strip midpoints, so the heave
   velocity at station x is ``w - x q`` (the reference adds ``x q``);
-- actuator lags are integrated exactly for a command held over the step (first-order hold-free
-  exponential), which is stable for any step, unlike forward Euler at T_delta = 2 dt.
+- actuator lags are integrated exactly for a command held constant over the step (zero-order
+  hold: the exponential solution), which is stable for any step, unlike forward Euler at
+  T_delta = 2 dt.
 
 Integration: semi-implicit (symplectic) Euler at 0.05 s: velocities first, then positions with the
 new velocities: one right-hand-side evaluation per step (RK4 would cost four) and, unlike explicit
@@ -121,8 +122,11 @@ class Remus100Params:
                 raise ValueError(f"remus100.{name} must be > 0 (lift slope per rad), got {getattr(self, name)!r}")
         if self.fin_x_m >= 0:  # fins ahead of the CO would reverse both fin moments silently
             raise ValueError(f"remus100.fin_x_m must be < 0 (the fins' x behind the CO, m), got {self.fin_x_m!r}")
-        for name in ("zeta_roll", "zeta_pitch", "roll_added_inertia_ratio"):
-            if getattr(self, name) < 0:  # negative damping or inertia: an unstable or undefined model
+        for name in ("zeta_roll", "zeta_pitch", "roll_added_inertia_ratio", "cd_hull", "crossflow_cd_2d",
+                     "linear_damping_fade"):
+            # negative damping, drag or inertia: an unstable or undefined model (a negative fade
+            # makes the linear damping grow exponentially with speed)
+            if getattr(self, name) < 0:
                 raise ValueError(f"remus100.{name} must be >= 0, got {getattr(self, name)!r}")
         if not 0 <= self.thrust_deduction < 1:
             raise ValueError(f"remus100.thrust_deduction must be in [0, 1) (fraction of thrust lost), got "
