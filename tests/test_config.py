@@ -202,6 +202,31 @@ def test_every_agent_and_experiment_composes_and_builds(agent, experiment):
     assert built.name == agent and (built.diffusion_actor is not None) == (agent == "diffusion_td3")
 
 
+def test_selection_and_the_diffusion_target_score_with_the_critic_td3_trains():
+    """The selector and the diffusion loss must use the TD3 loss's online critic parameters: TD3Loss
+    keeps its own copies, so a selector on the critic as built would rank with weights that never
+    train, and one on the target critic with lagging ones (only the slow learning test would notice)."""
+    from omegaconf import OmegaConf
+
+    from oceandiv.training.builders import make_agent, make_env, make_transformed_env
+
+    cfg = OmegaConf.to_container(_compose(["agent=diffusion_td3", "experiment=quick", "device=cpu"]), resolve=False)
+    base = make_env(cfg, n_envs=1)
+    env = make_transformed_env(base, int(cfg["agent"]["history_length"]))
+    agent = make_agent(cfg["agent"], env)
+    trained = agent.td3_loss.qvalue_network_params
+    for twin in (agent.policy.selector.critic, agent.diffusion_loss.critic):
+        assert twin.params is trained
+    # and through the values: a change to the trained parameters reaches the selector's scores
+    td = env.reset()
+    action = torch.zeros(*td.batch_size, base.n_auv, 3)
+    before = agent.policy.selector.critic(td, action)
+    with torch.no_grad():
+        for p in trained.values(True, True):
+            p.add_(0.05)
+    assert not torch.allclose(agent.policy.selector.critic(td, action), before)
+
+
 def test_the_agents_generators_share_no_stream_across_purposes_or_run_seeds():
     """Runs seeded 0, 1, 2: the proposal, selection and diffusion-loss generators and the global
     torch RNG of every run start apart (with seeds s, s + 1, s + 2, run 0's selector would draw run

@@ -120,7 +120,10 @@ class Agent:
     """Everything an algorithm needs, built from ``cfg.agent`` for one env.
 
     policy: acts during collection (diffusion proposal + critic selection, or TD3 actor + noise).
-    eval_policy: deterministic version used by evaluation (same modules).
+    eval_policy: what evaluation runs, in DETERMINISTIC exploration mode (same modules): TD3's actor
+    without its noise; for diffusion-TD3 the collection policy itself, whose proposals still sample
+    at the noise scale training reached (from a seeded generator: repeatable, not noise-free) and
+    whose selector then takes the argmax.
     td3_loss / target_updater: ``TD3Loss`` and its ``SoftUpdate``.
     diffusion_loss: the diffusion ``LossModule`` (None for plain TD3).
     optimizers: name -> optimizer (``critic``, ``actor``, ``diffusion``).
