@@ -88,10 +88,12 @@ def test_update_schedule_delayed_actor_and_targets_and_noise_decay_per_frame(age
     tr = Trainer(tiny_cfg(agent, episodes=4, extra=extra), tmp_path)
     a = tr.agent
     calls = {k: 0 for k in [*a.optimizers, "targets"]}
+    order = []
 
     def counted(name, fn):
         def step(*args, **kwargs):
             calls[name] += 1
+            order.append(name)
             return fn(*args, **kwargs)
         return step
 
@@ -109,6 +111,11 @@ def test_update_schedule_delayed_actor_and_targets_and_noise_decay_per_frame(age
     if agent == "diffusion_td3":
         want["diffusion"] = 60
     assert calls == want
+    # TD3's order (Fujimoto et al. 2018, Algorithm 1): the critic first, then on every 2nd update the
+    # actor against the updated critic, then the targets; the diffusion step last, on the new critic
+    one = ["critic", *(["diffusion"] if agent == "diffusion_td3" else [])]
+    two = ["critic", "actor", "targets", *(["diffusion"] if agent == "diffusion_td3" else [])]
+    assert order == (one + two) * 30
     # the critic's (and actor's) batch, then the diffusion loss's own
     assert sizes == ([16] * 60 if agent == "td3" else [16, 24] * 60)
     after = params(tr)
