@@ -8,7 +8,7 @@ AUV's rpm command is 0, as before the hold) and once with the hold (the default)
 sea and controller: the integrating state's size while stopped, as a fraction of its bound (mean
 over the AUV-steps whose rpm command is 0 at the end of the 1-s step, of max over the channels of
 |du| / du_limit for the S-surface, |ki I| / integral_limit for the PID: the state a hovering AUV
-holds, what it had built up under way and in the 2-3 s ramp-down included), and the Table II
+holds, what it had built up under way and in the 1.5-3 s ramp-down included), and the Table II
 metrics of both runs. SMC has no integral by default
 (lam_i = 0), so the hold does not change it.
 """

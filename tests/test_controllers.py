@@ -385,6 +385,23 @@ def test_autopilot_holds_the_law_state_while_the_propeller_is_stopped(name):
     assert not torch.equal(free[-1][1][0], free[39][1][0])
 
 
+def test_a_two_argument_law_runs_without_the_hold():
+    """A custom law written for (e, e_dot) only still runs with hold_when_stopped=False."""
+    class TwoArgs:
+        dt = 0.05
+
+        def __call__(self, error, error_rate):
+            return torch.full_like(error, 0.5)
+
+        def reset(self, mask=None):
+            pass
+
+    ap = Autopilot(TwoArgs(), pitch_gain=0.0, pitch_rate_gain=0.0, hold_when_stopped=False)
+    assert ap(_state(1), t(0.1), t(20.0), t(1000.0))[0, 0].item() == pytest.approx(0.5 * FIN)
+    with pytest.raises(TypeError):
+        Autopilot(TwoArgs())(_state(1), t(0.1), t(20.0), t(1000.0))
+
+
 def test_autopilot_rejects_bad_settings():
     with pytest.raises(ValueError, match="autopilot.hold_when_stopped must be true or false, got 'no'"):
         Autopilot(make_controller("pid"), hold_when_stopped="no")

@@ -1976,3 +1976,22 @@ def test_a_preset_override_a_run_would_refuse_fails_before_any_training(tmp_path
         with pytest.raises(ValueError, match=rf"^run \w+ \(preset\.train_overrides, .*{message}"):
             reproduce({**cfg, "preset": preset, "plan_only": plan_only}, log=lambda m: None)
     assert not (tmp_path / "runs").exists() and not (tmp_path / "manifest.json").exists()
+
+
+def test_fig6_takes_checkpoints_of_one_task_as_the_pipeline_compares_runs():
+    """A key one run was saved without reads as what its absence means (env.hold_when_stopped=false
+    for a run saved before it); another sea or a changed key is refused by group."""
+    from oceandiv.experiments.fig6_selection import _check_same_task
+
+    cfg = compose_config(["agent=td3"])
+    old = json.loads(json.dumps(cfg))
+    del old["env"]["hold_when_stopped"]
+    pinned = json.loads(json.dumps(cfg))
+    pinned["env"]["hold_when_stopped"] = False
+    _check_same_task(old, pinned, "a", "b")
+    with pytest.raises(ValueError, match=r"differ in \['env'\]"):
+        _check_same_task(old, cfg, "a", "b")
+    other = json.loads(json.dumps(cfg))
+    other["sea_state"]["name"] = "ves"
+    with pytest.raises(ValueError, match=r"differ in \['sea_state'\]"):
+        _check_same_task(cfg, other, "a", "b")

@@ -789,6 +789,28 @@ def test_resume_repeating_the_agent_group_may_differ_only_at_resumable_keys(tmp_
         resume_config(ckpt, requested, ["agent=diffusion_td3"])
 
 
+def test_resume_of_a_run_saved_before_a_conf_key_reads_its_absence_as_what_the_code_did(tmp_path):
+    """A run saved before env.hold_when_stopped trained without the hold: pinning the key to false
+    (what its absence means, ABSENT_MEANS) continues it; a group repeated without the pin would
+    bring today's default (true) and is refused, saying which pin keeps the run as it was."""
+    from oceandiv.training.checkpoint import save_checkpoint
+    from oceandiv.training.loop import resume_config
+
+    Trainer(tiny_cfg("td3", episodes=2), tmp_path).run()
+    ckpt = tmp_path / "checkpoints" / "last.pt"
+    data = load_checkpoint(ckpt)
+    del data["config"]["env"]["hold_when_stopped"]
+    save_checkpoint(ckpt, data)
+    pinned = tiny_cfg("td3", episodes=2, extra=["env.hold_when_stopped=false"])
+    for overrides in (["env.hold_when_stopped=false"], ["env=data_collection", "env.hold_when_stopped=false"]):
+        assert "hold_when_stopped" not in resume_config(ckpt, pinned, overrides)["env"]
+    with pytest.raises(ValueError, match=r"'env=data_collection' changes \['env.hold_when_stopped'\].*"
+                                         r"\['env.hold_when_stopped=false'\] keep what the run had"):
+        resume_config(ckpt, tiny_cfg("td3", episodes=2), ["env=data_collection"])
+    with pytest.raises(ValueError, match=r"'env.hold_when_stopped=true' changes \['env.hold_when_stopped'\]"):
+        resume_config(ckpt, tiny_cfg("td3", episodes=2), ["env.hold_when_stopped=true"])
+
+
 def test_logger_group_keys_are_checked_and_reach_the_backend(tmp_path, monkeypatch):
     import oceandiv.training.builders as builders
 

@@ -28,7 +28,7 @@ stern plane rad, propeller rpm) of :meth:`oceandiv.physics.remus100.Remus100.ste
   heading and depth errors cannot be corrected and integrating them only winds the state up,
   biasing the first turn and dive after the stop (conditional integration, Astrom & Hagglund 2006
   §3.5). The gate is the command, not the speed: the hold starts when the rate limiter reaches 0
-  (about 2-3 s after a stop from cruise, the vehicle still coasting) and ends on the first step of
+  (1.5-3 s after a stop from cruise, the vehicle still coasting) and ends on the first step of
   the ramp-up.
 
 Controllers are built by name with :func:`make_controller` / :func:`build_controller`.
@@ -131,7 +131,7 @@ class Autopilot(nn.Module):
 
     Args:
         controller: a two-channel law mapping (e, e_dot) ``[*B, 2]`` and an ``active [*B]`` mask
-            (the rows whose propeller command is above 0, or None) to [-1, 1] ``[*B, 2]``, with a
+            (the rows whose propeller command is above 0; passed only with ``hold_when_stopped``) to [-1, 1] ``[*B, 2]``, with a
             ``dt`` attribute and ``reset(mask)``.
         fin_limit_rad: fin deflection at a normalised command of 1 (rad).
         rpm_limits: (min, max) propeller rpm.
@@ -214,7 +214,8 @@ class Autopilot(nn.Module):
         rpm = prev + torch.clamp(target - prev, self._dn_min, self._dn_max)
         self._rpm = rpm
 
-        cmd = self.controller(error, error_rate, rpm > 0 if self.hold_when_stopped else None)
+        # without the hold, the law's documented two-argument call (custom laws need no mask then)
+        cmd = self.controller(error, error_rate, rpm > 0) if self.hold_when_stopped else self.controller(error, error_rate)
         cmd = cmd + torch.stack((theta, q), -1) @ self._inner
         fins = torch.clamp(cmd, self._neg_one, self._one) * self._fin
         return torch.cat((fins, rpm.unsqueeze(-1)), -1)

@@ -235,9 +235,11 @@ class TrackingEnv(SnapshotMixin, EnvBase):
         for _ in range(cfg.substeps):
             state, *_ = self.loop.substep(state, t, yaw_ref, depth_ref, rpm)
             t = t + cfg.physics_dt_s
-        self.vehicles, self.t_s = state, t
+        self.vehicles = state
         self.loop.ocean.step(cfg.rl_dt_s, self.ocean_rng)
         self.steps = self.steps + 1
+        # the clock from the step count, as the data-collection env's: summed steps drift in float32
+        self.t_s = self.steps.to(self.t_s.dtype) * cfg.rl_dt_s
         eta = state.eta[:, 0]
         # scored against the targets the action was chosen for, before a segment's new ones are drawn
         reward = -(wrap_angle(self.yaw_des - eta[:, 5]).abs() / math.pi

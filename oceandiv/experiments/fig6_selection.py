@@ -21,6 +21,7 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictSequential
 
+from oceandiv.config import config_differences
 from oceandiv.experiments.candidates import ExecutedQ, RankedCandidatePolicy
 from oceandiv.experiments.fig3_candidates import sibling_key
 from oceandiv.experiments.io import write_csv
@@ -41,7 +42,8 @@ def strategy_labels(k: int) -> list[str]:
 
 
 def _check_same_task(cfg_a: Mapping, cfg_b: Mapping, a: str, b: str) -> None:
-    bad = [g for g in ENV_GROUPS if cfg_a.get(g) != cfg_b.get(g)]
+    # as the pipeline compares runs: a key one run was saved without reads as what its absence means
+    bad = [g for g in ENV_GROUPS if config_differences({g: cfg_a.get(g)}, {g: cfg_b.get(g)}, ignore=())]
     if cfg_a["agent"]["history_length"] != cfg_b["agent"]["history_length"]:
         bad.append("agent.history_length")
     if bad:

@@ -29,7 +29,7 @@ from tensordict import TensorDict, TensorDictBase
 from tqdm import tqdm
 
 from oceandiv.checks import is_int, is_real
-from oceandiv.config import (RUN_INDEPENDENT_KEYS, check_against, check_top_level_keys, config_differences,
+from oceandiv.config import (ABSENT_MEANS, RUN_INDEPENDENT_KEYS, check_against, check_top_level_keys, config_differences,
                              config_get, config_pop, config_set, resolve_device, run_seed, set_threads, to_dict, under)
 from oceandiv.modules.networks import expand_done_to_group
 from oceandiv.rng import resumed_first_env, stream_seed
@@ -217,10 +217,14 @@ def resume_config(checkpoint: str | Path, requested: Mapping[str, Any], override
             diff = config_differences(saved, requested, ignore=RESUMABLE_KEYS)
         else:
             # a group repeated (agent=diffusion_td3) may differ from the run at its resumable keys
-            diff = config_differences({key: old}, {key: new}, ignore=RESUMABLE_KEYS) if old is not _MISSING else [key]
+            # a key the run was saved without matches what its absence means (ABSENT_MEANS)
+            diff = config_differences({} if old is _MISSING else {key: old}, {key: new}, ignore=RESUMABLE_KEYS)
         if diff:
+            added = [f"{k}={str(ABSENT_MEANS[k]).lower()}" for k in diff if k in ABSENT_MEANS]
+            hint = (f"; {added} keep what the run had: keys added to conf/ since it was saved" if added else "")
             raise ValueError(f"resume: {o!r} changes {diff} of the run in {checkpoint}; a continued run keeps "
-                             f"its config except {list(RESUMABLE_KEYS)} (start a new run for another config)")
+                             f"its config except {list(RESUMABLE_KEYS)} (start a new run for another config)"
+                             + hint)
     return out
 
 
