@@ -174,13 +174,18 @@ def test_batch_equals_per_row(name):
             torch.testing.assert_close(batched[:, i, j], row, atol=1e-14, rtol=0)
 
 
+def _two_driven(name, e, e_dot, steps):
+    """Two identical controllers, each driven through the first ``steps`` inputs."""
+    pair = make_controller(name, **STATEFUL[name]), make_controller(name, **STATEFUL[name])
+    for ctrl in pair:
+        _drive(ctrl, e[:steps], e_dot[:steps])
+    return pair
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_reset_by_mask_resets_only_masked_rows(name):
     e, e_dot = _inputs((3,), steps=30)
-    ctrl = make_controller(name, **STATEFUL[name])
-    untouched = make_controller(name, **STATEFUL[name])
-    _drive(ctrl, e[:20], e_dot[:20])
-    _drive(untouched, e[:20], e_dot[:20])
+    ctrl, untouched = _two_driven(name, e, e_dot, 20)
     ctrl.reset(torch.tensor([True, False, True]))
     after = _drive(ctrl, e[20:], e_dot[20:])
     kept = _drive(untouched, e[20:], e_dot[20:])
@@ -199,10 +204,7 @@ def _law_state(ctrl):
 @pytest.mark.parametrize("name", NAMES)
 def test_inactive_rows_hold_the_law_state(name):
     e, e_dot = _inputs((3,), steps=20)
-    ctrl = make_controller(name, **STATEFUL[name])
-    free = make_controller(name, **STATEFUL[name])
-    _drive(ctrl, e[:10], e_dot[:10])
-    _drive(free, e[:10], e_dot[:10])
+    ctrl, free = _two_driven(name, e, e_dot, 10)
     before = _law_state(ctrl)
     active = torch.tensor([True, False, True])
     for k in range(10, 20):
