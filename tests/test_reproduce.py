@@ -301,6 +301,7 @@ def test_results_md_is_generated_from_the_csvs(quick, tmp_path):
     d = json.loads((run / "run.json").read_text())["config"]["agent"]["diffusion"]
     assert f"target={d['target']} precondition={d['precondition']} n_candidates={d['n_candidates']}" in md
     assert f"time_hidden={d['time_hidden']}" in md
+    assert "the autopilot holds its integrators while an AUV's propeller command is 0 (`env.hold_when_stopped=true`)" in md
     # regenerate elsewhere with figures copied to a docs folder: links point at the copies
     run_recipe("results.py", f"results_dir={out}", f"out={tmp_path / 'R.md'}", f"docs_dir={tmp_path / 'docs'}",
                cwd=tmp_path)

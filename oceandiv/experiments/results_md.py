@@ -20,7 +20,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from oceandiv.checks import is_real
-from oceandiv.config import time_hidden_of
+from oceandiv.config import ABSENT_MEANS, time_hidden_of
 from oceandiv.experiments.io import read_csv
 from oceandiv.experiments.pipeline import STAGE_DIRS
 from oceandiv.experiments.paper import PAPER_BUDGET, PAPER_FIG5_S_SURFACE, PAPER_FIG6, PAPER_SOURCE, PAPER_TABLE2
@@ -903,7 +903,11 @@ def _differences(man: Mapping, results: Path, notes: Sequence[str]) -> str:
                    f"{format_value(env.get('area_m', 0))} m square, Poisson data rates {env.get('data_rates')} "
                    f"units/s, collection within {format_value(env.get('collect_radius_m', 0))} m while hovering; "
                    f"SNs holding less than {format_value(100 * env.get('min_collect_fill', 0))} % of a buffer are "
-                   "not collected (no farming of SSN / SDR by re-collecting an emptied node).")
+                   "not collected (no farming of SSN / SDR by re-collecting an emptied node); "
+                   + ("the autopilot holds its integrators while an AUV's propeller command is 0 "
+                      "(`env.hold_when_stopped=true`)." if env.get("hold_when_stopped", ABSENT_MEANS["env.hold_when_stopped"])
+                      else "the autopilot integrates while an AUV hovers (`env.hold_when_stopped=false`, or runs saved "
+                           "before the key: the README's Low-level controllers)."))
         out.append(f"- **SDR.** Summed Shannon rate per collection with the SNR in dB (`snr_convention="
                    f"{ch.get('snr_convention')}`), {format_value(ch.get('bandwidth_hz', 0))} Hz at "
                    f"{format_value(ch.get('frequency_khz', 0))} kHz, {ch.get('tx_power_w')} W; the predecessor "
