@@ -131,8 +131,8 @@ class Autopilot(nn.Module):
 
     Args:
         controller: a two-channel law mapping (e, e_dot) ``[*B, 2]`` and an ``active [*B]`` mask
-            (the rows whose propeller command is above 0; passed only with ``hold_when_stopped``) to [-1, 1] ``[*B, 2]``, with a
-            ``dt`` attribute and ``reset(mask)``.
+            (the rows whose propeller command is above 0; passed only with ``hold_when_stopped``)
+            to [-1, 1] ``[*B, 2]``, with a ``dt`` attribute and ``reset(mask)``.
         fin_limit_rad: fin deflection at a normalised command of 1 (rad).
         rpm_limits: (min, max) propeller rpm.
         rpm_rate_limit: largest rpm change per second of the propeller command (rpm/s).
@@ -215,7 +215,10 @@ class Autopilot(nn.Module):
         self._rpm = rpm
 
         # without the hold, the law's documented two-argument call (custom laws need no mask then)
-        cmd = self.controller(error, error_rate, rpm > 0) if self.hold_when_stopped else self.controller(error, error_rate)
+        if self.hold_when_stopped:
+            cmd = self.controller(error, error_rate, rpm > 0)
+        else:
+            cmd = self.controller(error, error_rate)
         cmd = cmd + torch.stack((theta, q), -1) @ self._inner
         fins = torch.clamp(cmd, self._neg_one, self._one) * self._fin
         return torch.cat((fins, rpm.unsqueeze(-1)), -1)

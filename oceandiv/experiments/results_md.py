@@ -905,8 +905,8 @@ def _differences(man: Mapping, results: Path, notes: Sequence[str]) -> str:
                    f"SNs holding less than {format_value(100 * env.get('min_collect_fill', 0))} % of a buffer are "
                    "not collected (no farming of SSN / SDR by re-collecting an emptied node); "
                    + ("the autopilot holds its integrators while an AUV's propeller command is 0 "
-                      "(`env.hold_when_stopped=true`)." if env.get("hold_when_stopped", ABSENT_MEANS["env.hold_when_stopped"])
-                      else "the autopilot integrates while an AUV hovers (`env.hold_when_stopped=false`, or runs saved "
+                      "(`env.hold_when_stopped=true`)."
+                      if env.get("hold_when_stopped", ABSENT_MEANS["env.hold_when_stopped"]) else "the autopilot integrates while an AUV hovers (`env.hold_when_stopped=false`, or runs saved "
                            "before the key: the README's Low-level controllers)."))
         out.append(f"- **SDR.** Summed Shannon rate per collection with the SNR in dB (`snr_convention="
                    f"{ch.get('snr_convention')}`), {format_value(ch.get('bandwidth_hz', 0))} Hz at "
